@@ -1,0 +1,134 @@
+"""LabelSet: the few arrays every stage of mbw reads and writes.
+
+=========  ==============  ==========================================================
+name       shape           meaning
+=========  ==============  ==========================================================
+W          (N, V, P, 2)    2D keypoints in full-image pixels, NaN where missing
+manual     (N, V) bool     the sample is a manual label (never changed by mbw)
+score      (N, V, P)       per-joint residual under the prior (fraction of box diag)
+accepted   (N, V) bool     the sample is in the labeled set
+source     (N, V) int8     :class:`Source` of ``W``
+S          (N, P, 3)       canonical 3D per frame (up to similarity), NaN if unknown
+box        (N, V, 4)       x0, y0, x1, y1 per sample, NaN if unknown
+=========  ==============  ==========================================================
+
+The joint mask is ``isfinite(W).all(-1)``. A LabelSet saves itself atomically as one
+``.npz`` (arrays) with a JSON sidecar for metadata.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.atomic import atomic_path, write_text_atomic
+
+
+class Source(enum.IntEnum):
+    """Where a sample's 2D keypoints came from."""
+
+    NONE = 0
+    MANUAL = 1
+    FLOW = 2
+    DETECTOR = 3
+
+
+_ARRAYS = ("W", "manual", "score", "accepted", "source", "S", "box")
+
+
+@dataclass
+class LabelSet:
+    """The labeled-set arrays for N frames, V views and P joints (see module docstring)."""
+
+    W: np.ndarray
+    manual: np.ndarray
+    score: np.ndarray | None = None
+    accepted: np.ndarray | None = None
+    source: np.ndarray | None = None
+    S: np.ndarray | None = None
+    box: np.ndarray | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.W = np.asarray(self.W, dtype=np.float32)
+        if self.W.ndim != 4 or self.W.shape[-1] != 2:
+            raise ValueError(f"W must be (N, V, P, 2), got {self.W.shape}")
+        n, v, p, _ = self.W.shape
+        self.manual = np.asarray(self.manual, dtype=bool).reshape(n, v)
+        if self.score is None:
+            self.score = np.full((n, v, p), np.nan, np.float32)
+        if self.accepted is None:
+            self.accepted = self.manual.copy()
+        if self.source is None:
+            self.source = np.where(self.manual, Source.MANUAL, Source.NONE).astype(np.int8)
+        if self.S is None:
+            self.S = np.full((n, p, 3), np.nan, np.float32)
+        if self.box is None:
+            self.box = np.full((n, v, 4), np.nan, np.float32)
+        self.score = np.asarray(self.score, np.float32).reshape(n, v, p)
+        self.accepted = np.asarray(self.accepted, bool).reshape(n, v)
+        self.source = np.asarray(self.source, np.int8).reshape(n, v)
+        self.S = np.asarray(self.S, np.float32).reshape(n, p, 3)
+        self.box = np.asarray(self.box, np.float32).reshape(n, v, 4)
+
+    # -- shape -------------------------------------------------------------------------
+    @property
+    def num_frames(self) -> int:
+        return self.W.shape[0]
+
+    @property
+    def num_views(self) -> int:
+        return self.W.shape[1]
+
+    @property
+    def num_joints(self) -> int:
+        return self.W.shape[2]
+
+    @property
+    def mask(self) -> np.ndarray:
+        """(N, V, P) bool: the joint is present."""
+        return np.isfinite(self.W).all(-1)
+
+    def labeled_fraction(self) -> np.ndarray:
+        """(V,) fraction of frames accepted per view."""
+        return self.accepted.mean(0)
+
+    def copy(self) -> LabelSet:
+        return LabelSet(**{k: getattr(self, k).copy() for k in _ARRAYS}, meta=dict(self.meta))
+
+    # -- persistence -------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Write ``path`` (``.npz``) and ``path.json`` atomically."""
+        path = Path(path)
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **{k: getattr(self, k) for k in _ARRAYS})
+        write_text_atomic(path.with_suffix(".json"), json.dumps(self.meta, indent=1, default=_jsonable) + "\n")
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> LabelSet:
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in _ARRAYS}
+        except FileNotFoundError:
+            raise InputError(path, "file not found") from None
+        except (OSError, ValueError, KeyError) as exc:
+            raise InputError(path, f"not a readable label set ({exc})") from None
+        meta_path = path.with_suffix(".json")
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        return cls(**arrays, meta=meta)
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x)}")
