@@ -1,0 +1,68 @@
+"""The ``mbw`` command line: ``fit`` through LightningCLI, the other subcommands through argparse.
+
+Every subcommand module in this package exposes ``add_arguments(parser)`` and ``run(args) -> int``.
+A :class:`~mbw.errors.MbwError` anywhere becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from mbw.errors import MbwError
+
+#: subcommand -> (module, one-line help). ``fit`` is handled by LightningCLI.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "fit": ("mbw.cli.fit", "run the bootstrap loop (LightningCLI: --config conf/demo.yaml)"),
+    "synth": ("mbw.cli.synth", "write a synthetic multi-view scene in the MBW-Zoo layout"),
+    "lift": ("mbw.cli.lift", "3D and outlier flags for multi-view 2D keypoints (no calibration)"),
+    "track": ("mbw.cli.track", "propagate manual labels through the video with optical flow"),
+    "predict": ("mbw.cli.predict", "run a trained detector on new videos or frame folders"),
+    "evaluate": ("mbw.cli.evaluate", "score a run directory against ground truth"),
+}
+
+
+def _available() -> dict[str, tuple[str, str]]:
+    out = {}
+    for name, (module, help_) in SUBCOMMANDS.items():
+        if importlib.util.find_spec(module) is not None:
+            out[name] = (module, help_)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mbw",
+        description="Multi-view bootstrapping: label articulated objects in video from a few clicks.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in _available().items():
+        p = sub.add_parser(name, help=help_, description=help_, add_help=name != "fit")
+        if name != "fit":
+            importlib.import_module(module).add_arguments(p)
+    return parser
+
+
+def _fail(message: str) -> int:
+    print(f"mbw: error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "fit" and "fit" in _available():
+            return importlib.import_module(SUBCOMMANDS["fit"][0]).main(argv[1:])
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 0
+        return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
+    except MbwError as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        print("mbw: interrupted", file=sys.stderr)
+        return 130
