@@ -1,0 +1,7 @@
+"""DataModules: the base class a category subclasses, the MBW-Zoo layout and the synthetic scene."""
+
+from mbw.datamodules.base import GroundTruth, MultiViewKeypointDataModule
+from mbw.datamodules.synthetic import SyntheticDataModule
+from mbw.datamodules.zoo import MBWZooDataModule
+
+__all__ = ["GroundTruth", "MBWZooDataModule", "MultiViewKeypointDataModule", "SyntheticDataModule"]

@@ -1,0 +1,182 @@
+"""The base DataModule: one multi-view sequence, its manual labels and the growing labeled set.
+
+A new category plugs in by subclassing :class:`MultiViewKeypointDataModule` and overriding the
+three ``load_*`` hooks (where frames come from, where manual labels come from, the skeleton);
+ground truth for evaluation is an optional fourth hook. Everything else -- validation of the
+input, the held-out split, crops for the detector, the labeled set that the bootstrap callback
+rebuilds after each iteration -- lives here.
+"""
+
+from __future__ import annotations
+
+import functools
+import zlib
+from dataclasses import dataclass
+
+import lightning as L
+import numpy as np
+from torch.utils.data import DataLoader
+
+from mbw.labels import LabelSet
+from mbw.sequence import MultiViewSequence
+from mbw.skeleton import Skeleton
+
+
+@dataclass
+class GroundTruth:
+    """Optional ground truth of a sequence, used only for evaluation and monitoring."""
+
+    W: np.ndarray  # (N, V, P, 2) pixels
+    S: np.ndarray | None = None  # (N, P, 3)
+    visible: np.ndarray | None = None  # (N, V, P) bool
+
+
+class MultiViewKeypointDataModule(L.LightningDataModule):
+    """Frames of V synchronized views, manual labels on a few frames, and the labeled set.
+
+    Subclasses override :meth:`load_sequence`, :meth:`load_manual_labels` and
+    :meth:`load_skeleton` (and optionally :meth:`load_ground_truth`).
+
+    Args:
+        input_size: detector crop size in pixels (square).
+        heatmap_size: detector heatmap size in pixels (square).
+        sigma: Gaussian heatmap sigma, in heatmap pixels.
+        margin: crop margin around each box, as a fraction of the box size.
+        batch_size: detector minibatch size.
+        num_workers: DataLoader workers.
+        val_fraction: fraction of labeled frames held out for detector model selection
+            (chosen by a hash of the frame index, so a frame stays in its split across iterations).
+        augment: augment detector training crops.
+        seed: seed for augmentation.
+    """
+
+    def __init__(
+        self,
+        input_size: int = 256,
+        heatmap_size: int = 64,
+        sigma: float = 2.0,
+        margin: float = 0.15,
+        batch_size: int = 16,
+        num_workers: int = 0,
+        val_fraction: float = 0.15,
+        augment: bool = True,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.input_size = input_size
+        self.heatmap_size = heatmap_size
+        self.sigma = sigma
+        self.margin = margin
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.val_fraction = val_fraction
+        self.augment = augment
+        self.seed = seed
+        self.sequence: MultiViewSequence | None = None
+        self.W_manual: np.ndarray | None = None
+        self.manual: np.ndarray | None = None
+        self.ground_truth: GroundTruth | None = None
+        self.labels: LabelSet | None = None
+
+    # -- hooks a category overrides ------------------------------------------------------
+    def load_sequence(self) -> MultiViewSequence:
+        """The frames: a :class:`~mbw.sequence.MultiViewSequence` (read lazily)."""
+        raise TypeError(f"{type(self).__name__} must override load_sequence()")
+
+    def load_manual_labels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Manual labels: ``W`` (N, V, P, 2) pixels with NaN where unlabeled, ``manual`` (N, V)."""
+        raise TypeError(f"{type(self).__name__} must override load_manual_labels()")
+
+    def load_skeleton(self) -> Skeleton:
+        """The category's skeleton (joint names, bones, left/right pairs)."""
+        raise TypeError(f"{type(self).__name__} must override load_skeleton()")
+
+    def load_ground_truth(self) -> GroundTruth | None:
+        """Ground truth for evaluation, when the data has it (synthetic scenes do)."""
+        return None
+
+    def label_source(self) -> str:
+        """A name for the manual labels in error messages (a file or folder)."""
+        return type(self).__name__
+
+    # -- linked into the detector's arguments by the CLI ------------------------------------
+    @functools.cached_property
+    def skeleton(self) -> Skeleton:
+        return self.load_skeleton()
+
+    @property
+    def num_joints(self) -> int:
+        return self.skeleton.num_joints
+
+    @property
+    def flip_pairs(self) -> list[tuple[int, int]]:
+        return [tuple(p) for p in self.skeleton.pairs]
+
+    # -- Lightning ---------------------------------------------------------------------------
+    def setup(self, stage: str | None = None) -> None:
+        if self.sequence is not None:
+            return
+        self.sequence = self.load_sequence()
+        W, manual = self.load_manual_labels()
+        self.W_manual = np.asarray(W, np.float32)
+        self.manual = np.asarray(manual, bool)
+        self.validate()
+        self.ground_truth = self.load_ground_truth()
+        if self.labels is None:
+            self.labels = LabelSet(W=self.W_manual.copy(), manual=self.manual)
+
+    def validate(self) -> None:
+        """Check the manual labels against the frames and the skeleton, before any training."""
+        from mbw.sequence import validate_labels
+
+        validate_labels(self.sequence, self.W_manual, self.manual, self.label_source(),
+                        num_joints=self.num_joints)
+
+    def set_labels(self, labels: LabelSet) -> None:
+        """Replace the labeled set (the bootstrap callback calls this after each iteration)."""
+        self.labels = labels
+
+    # -- splits and loaders ----------------------------------------------------------------------
+    def is_val_frame(self, frames: np.ndarray) -> np.ndarray:
+        """(M,) bool: the frame is in the held-out split (stable hash of the frame index)."""
+        h = np.array([zlib.crc32(f"{self.seed}:{int(f)}".encode()) for f in np.ravel(frames)], np.int64)
+        return (h % 10_000) < self.val_fraction * 10_000
+
+    def labeled_samples(self, split: str) -> np.ndarray:
+        """(M, 2) int (frame, view) of accepted samples in ``split`` ("train", "val" or "all")."""
+        assert self.labels is not None, "call setup() first"
+        n, v = np.nonzero(self.labels.accepted)
+        samples = np.stack([n, v], 1).astype(np.int64)
+        if split == "all" or len(samples) == 0:
+            return samples
+        val = self.is_val_frame(samples[:, 0])
+        if val.all() or not val.any():  # too few frames to split: keep one frame for validation
+            val = samples[:, 0] == samples[0, 0]
+        return samples[val] if split == "val" else samples[~val]
+
+    def all_samples(self) -> np.ndarray:
+        """(N*V, 2) int (frame, view) of every sample."""
+        n, v = np.meshgrid(np.arange(self.sequence.num_frames), np.arange(self.sequence.num_views),
+                           indexing="ij")
+        return np.stack([n.ravel(), v.ravel()], 1).astype(np.int64)
+
+    def crop_dataset(self, samples: np.ndarray, augment: bool, with_targets: bool = True):
+        from mbw.datamodules.crops import KeypointCropDataset
+
+        return KeypointCropDataset(
+            self.sequence, samples, self.labels.W if with_targets else None, self.labels.box,
+            input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,
+            augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed,
+        )
+
+    def _loader(self, samples: np.ndarray, augment: bool, shuffle: bool) -> DataLoader:
+        return DataLoader(
+            self.crop_dataset(samples, augment), batch_size=self.batch_size, shuffle=shuffle,
+            num_workers=self.num_workers, persistent_workers=False, drop_last=False,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.labeled_samples("train"), self.augment, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.labeled_samples("val"), False, shuffle=False)

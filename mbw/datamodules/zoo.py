@@ -1,0 +1,107 @@
+"""A DataModule for a folder in the MBW-Zoo layout.
+
+::
+
+    ROOT/images/CAM_<k>/0000.jpg ...   (or ROOT/images/CAM_<k>.mp4)
+    ROOT/annot/CAM_<k>.pkl             one dict per frame; manual labels in ``W_GT``
+    ROOT/skeleton.json                 optional: names, bones, pairs
+    ROOT/ground_truth.npz              optional: ``W`` (N,V,P,2), ``S``, ``visible`` (evaluation only)
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from mbw.datamodules.base import GroundTruth, MultiViewKeypointDataModule
+from mbw.errors import InputError
+from mbw.sequence import MultiViewSequence
+from mbw.skeleton import Skeleton
+
+
+class MBWZooDataModule(MultiViewKeypointDataModule):
+    """Frames from ``root/images``, manual labels from ``root/annot``.
+
+    Args:
+        root: the folder in the MBW-Zoo layout.
+        skeleton: a skeleton JSON file; default ``root/skeleton.json`` if present, else joints
+            named ``j0..``.
+        offsets: per-view frame offsets, for views whose recordings start at different times.
+        num_frames: use only this many frames (after the offsets).
+        **kwargs: see :class:`~mbw.datamodules.base.MultiViewKeypointDataModule`.
+    """
+
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        skeleton: str | None = None,
+        offsets: list[int] | None = None,
+        num_frames: int | None = None,
+        **kwargs,
+    ) -> None:
+        super().__init__(**kwargs)
+        self.root = Path(root)
+        self.skeleton_file = skeleton
+        self.offsets = offsets
+        self.num_frames_limit = num_frames
+        if not self.root.is_dir():
+            raise InputError(self.root, "data folder not found")
+        for sub in ("images", "annot"):
+            if not (self.root / sub).is_dir():
+                raise InputError(self.root / sub, f"missing '{sub}' folder (MBW-Zoo layout: "
+                                 "ROOT/images/CAM_<k>/, ROOT/annot/CAM_<k>.pkl)")
+        self._zoo = None
+
+    @property
+    def annot_dir(self) -> Path:
+        return self.root / "annot"
+
+    @property
+    def zoo(self):
+        if self._zoo is None:
+            from mbw.io.zoo import load_zoo
+
+            self._zoo = load_zoo(self.annot_dir)
+        return self._zoo
+
+    def label_source(self) -> str:
+        return str(self.annot_dir)
+
+    def load_sequence(self) -> MultiViewSequence:
+        seq = MultiViewSequence.from_folder(self.root / "images", offsets=self.offsets,
+                                            num_frames=self.num_frames_limit)
+        if list(seq.view_names) != list(self.zoo.view_names):
+            raise InputError(self.root, f"views in images/ {list(seq.view_names)} do not match "
+                             f"views in annot/ {list(self.zoo.view_names)}")
+        return seq
+
+    def load_manual_labels(self) -> tuple[np.ndarray, np.ndarray]:
+        W = self.zoo.W_gt
+        if self.num_frames_limit is not None:
+            W = W[: self.num_frames_limit]
+        manual = np.isfinite(W).all(-1).any(-1)
+        return W, manual
+
+    def load_skeleton(self) -> Skeleton:
+        num_joints = self.zoo.W_gt.shape[2]
+        path = Path(self.skeleton_file) if self.skeleton_file else self.root / "skeleton.json"
+        if path.exists() or self.skeleton_file:
+            skel = Skeleton.load(path, num_joints=num_joints)
+            if skel.num_joints != num_joints:
+                raise InputError(path, f"skeleton has {skel.num_joints} joints but the labels in "
+                                 f"{self.annot_dir} have {num_joints}")
+            return skel
+        return Skeleton.generic(num_joints)
+
+    def load_ground_truth(self) -> GroundTruth | None:
+        path = self.root / "ground_truth.npz"
+        if not path.exists():
+            return None
+        with np.load(path, allow_pickle=False) as z:
+            n = self.sequence.num_frames if self.sequence is not None else None
+            W = z["W"][:n]
+            S = z["S"][:n] if "S" in z else None
+            vis = z["visible"][:n] if "visible" in z else None
+        return GroundTruth(W=W, S=S, visible=vis)
