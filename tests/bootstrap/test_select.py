@@ -1,0 +1,92 @@
+"""Tests for mbw.bootstrap.select: candidate choice, manual labels kept, revoke, frames to label."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbw.bootstrap.select import (
+    Candidate,
+    SelectConfig,
+    frames_to_label,
+    frames_to_label_csv,
+    select_labels,
+)
+from mbw.labels import LabelSet, Source
+
+
+def _cand(W, score, accept, source=Source.DETECTOR, shift=0.0):
+    n, v, p, _ = W.shape
+    return Candidate(W=W, source=source, W_hat=W + shift, score=np.asarray(score, float),
+                     residual=np.repeat(np.asarray(score, np.float32)[..., None], p, -1),
+                     accept=np.asarray(accept, bool))
+
+
+def _prev(n=4, v=2, p=3):
+    W = np.full((n, v, p, 2), np.nan, np.float32)
+    W[0] = 1.0
+    manual = np.zeros((n, v), bool)
+    manual[0] = True
+    return LabelSet(W=W, manual=manual)
+
+
+def test_manual_kept_and_best_accepted_candidate_wins():
+    prev = _prev()
+    n, v, p = 4, 2, 3
+    a = np.full((n, v, p, 2), 10.0, np.float32)
+    b = np.full((n, v, p, 2), 20.0, np.float32)
+    sa = np.full((n, v), 0.02)
+    sb = np.full((n, v), 0.01)
+    acc_a = np.ones((n, v), bool)
+    acc_b = np.ones((n, v), bool)
+    acc_b[2, 1] = False  # b rejected here: a wins although b scores lower
+    out = select_labels(prev, [_cand(a, sa, acc_a, Source.FLOW, shift=0.5), _cand(b, sb, acc_b, shift=0.5)],
+                        SelectConfig())
+    np.testing.assert_array_equal(out.W[0], prev.W[0])
+    assert out.source[0, 0] == Source.MANUAL and out.accepted[0].all()
+    assert out.W[1, 0, 0, 0] == 20.5  # denoised b
+    assert out.source[1, 0] == Source.DETECTOR
+    assert out.W[2, 1, 0, 0] == 10.5 and out.source[2, 1] == Source.FLOW
+    assert out.accepted.all()
+
+
+def test_rejected_keeps_raw_candidate_and_revoke_choice():
+    prev = _prev()
+    prev.accepted[3, 0] = True
+    prev.W[3, 0] = 5.0
+    prev.source[3, 0] = Source.FLOW
+    n, v, p = 4, 2, 3
+    a = np.full((n, v, p, 2), 10.0, np.float32)
+    rej = np.zeros((n, v), bool)
+    out = select_labels(prev, [_cand(a, np.full((n, v), 0.5), rej, shift=1.0)], SelectConfig(revoke=True))
+    assert not out.accepted[1:].any()
+    assert out.W[1, 0, 0, 0] == 10.0  # raw, not denoised
+    kept = select_labels(prev, [_cand(a, np.full((n, v), 0.5), rej)], SelectConfig(revoke=False))
+    assert kept.accepted[3, 0] and kept.W[3, 0, 0, 0] == 5.0 and kept.source[3, 0] == Source.FLOW
+
+
+def test_missing_joints_stay_missing_and_too_few_joints_rejected():
+    prev = _prev(p=4)
+    n, v, p = 4, 2, 4
+    a = np.full((n, v, p, 2), 10.0, np.float32)
+    a[1, 0, 0] = np.nan  # one joint missing: the sample is still usable
+    a[2, 0, :3] = np.nan  # 3 of 4 missing: too few
+    out = select_labels(prev, [_cand(a, np.full((n, v), 0.01), np.ones((n, v), bool))], SelectConfig())
+    assert out.accepted[1, 0] and np.isnan(out.W[1, 0, 0]).all() and np.isfinite(out.W[1, 0, 1:]).all()
+    assert not out.accepted[2, 0]
+
+
+def test_frames_to_label_groups_stretches():
+    prev = _prev(n=10, v=2)
+    labels = prev.copy()
+    labels.accepted[:] = True
+    labels.accepted[3:6, 0] = False
+    labels.accepted[4, 1] = False
+    labels.accepted[8, 1] = False
+    labels.score[:] = 0.01
+    labels.score[4, 0] = 0.3
+    rows = frames_to_label(labels)
+    assert [r["stretch_start"] for r in rows] == [3, 8]
+    assert rows[0]["frame"] == 4 and rows[0]["views_rejected"] == 2 and rows[0]["rank"] == 1
+    text = frames_to_label_csv(rows, ["CAM_1", "CAM_2"])
+    assert text.splitlines()[0].startswith("rank,frame,views")
+    assert "CAM_1;CAM_2" in text.splitlines()[1]
