@@ -262,7 +262,9 @@ def make_frames(
     return out
 
 
-def save_zoo(out_dir: str | os.PathLike, view_names: Sequence[str], frames: Sequence[Sequence[dict]]) -> list[Path]:
+def save_zoo(
+    out_dir: str | os.PathLike, view_names: Sequence[str], frames: Sequence[Sequence[dict]]
+) -> list[Path]:
     """Write ``out_dir/<view_name>.pkl`` for every view atomically; returns the paths."""
     if len(view_names) != len(frames):
         raise ValueError(f"{len(view_names)} view names for {len(frames)} views of frames")

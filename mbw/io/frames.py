@@ -1,0 +1,221 @@
+"""Frame sources: lazily read frames of one view from a folder of images or a video file.
+
+Every source gives ``len(src)`` frames, ``src[i] -> (H, W, 3) uint8 RGB`` and
+``src.size -> (width, height)``. Frames are decoded on demand and only a few recent ones are
+kept in a small LRU cache, so no source ever holds a whole video in memory. Unreadable files
+raise :class:`~mbw.errors.InputError` naming the file.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.zoo import natural_key
+
+IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png")
+VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".webm")
+
+#: Frames kept per source by default.
+DEFAULT_CACHE_SIZE = 8
+
+
+class FrameSource(ABC):
+    """One view's frames with random access and a small LRU cache of decoded frames."""
+
+    def __init__(self, path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> None:
+        self.path = Path(path)
+        self.cache_size = max(0, int(cache_size))
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+
+    @abstractmethod
+    def __len__(self) -> int: ...
+
+    @property
+    @abstractmethod
+    def size(self) -> tuple[int, int]:
+        """(width, height) of every frame."""
+
+    @abstractmethod
+    def _read(self, index: int) -> np.ndarray:
+        """Decode frame ``index`` (already bounds-checked) as (H, W, 3) uint8 RGB."""
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        """Frame ``index`` as a fresh (H, W, 3) uint8 RGB array (negative indices allowed)."""
+        n = len(self)
+        i = int(index)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"frame {index} out of range for {n} frames of {self.path}")
+        frame = self._cache.get(i)
+        if frame is not None:
+            self._cache.move_to_end(i)
+            return frame.copy()
+        frame = self._read(i)
+        if self.cache_size:
+            self._cache[i] = frame
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+            return frame.copy()
+        return frame
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self[i]
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r}, frames={len(self)})"
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read one image file as (H, W, 3) uint8 RGB; InputError naming the file if unreadable."""
+    path = Path(path)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        raise InputError(path, "image not found") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot read image ({exc.strerror})") from None
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if img is None:
+        raise InputError(path, "unreadable image (empty, truncated or not a JPEG/PNG)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+class ImageFolderSource(FrameSource):
+    """Frames from ``*.jpg|*.jpeg|*.png`` files of one folder, in natural sort order."""
+
+    def __init__(self, folder: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> None:
+        super().__init__(folder, cache_size)
+        if not self.path.exists():
+            raise InputError(self.path, "view folder not found")
+        if not self.path.is_dir():
+            raise InputError(self.path, "expected a folder of images, got a file")
+        self.files: list[Path] = sorted(
+            (p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()),
+            key=lambda p: natural_key(p.name),
+        )
+        if not self.files:
+            raise InputError(self.path, "empty view: no .jpg/.jpeg/.png images in this folder")
+        self._size: tuple[int, int] | None = None
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        if self._size is None:
+            first = self[0]
+            self._size = (first.shape[1], first.shape[0])
+        return self._size
+
+    def _read(self, index: int) -> np.ndarray:
+        path = self.files[index]
+        img = read_image(path)
+        wh = (img.shape[1], img.shape[0])
+        if self._size is None:
+            first = img if index == 0 else read_image(self.files[0])
+            self._size = (first.shape[1], first.shape[0])
+        if wh != self._size:
+            raise InputError(
+                path,
+                f"image is {wh[0]}x{wh[1]} but the view's first image is {self._size[0]}x{self._size[1]}",
+            )
+        return img
+
+
+class VideoSource(FrameSource):
+    """Frames of a video file read with OpenCV.
+
+    Sequential reads decode the next frame; other indices seek first. The capture is opened
+    lazily and reopened in a new process (so a source can go to DataLoader workers).
+    """
+
+    def __init__(self, path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> None:
+        super().__init__(path, cache_size)
+        if not self.path.exists():
+            raise InputError(self.path, "video not found")
+        if not self.path.is_file():
+            raise InputError(self.path, "expected a video file, got a folder")
+        self._cap: cv2.VideoCapture | None = None
+        self._pid: int | None = None
+        self._next: int = 0  # index of the frame the capture decodes next
+        cap = self._capture()
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        self.fps: float = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if n <= 0:
+            raise InputError(self.path, "empty view: the video has no frames (or its length is unknown)")
+        self._len = n
+        first = self._read(0)  # fails early on a video that cannot be decoded at all
+        self._size = (first.shape[1], first.shape[0]) if (w <= 0 or h <= 0) else (w, h)
+        if self.cache_size:
+            self._cache[0] = first
+
+    def _capture(self) -> cv2.VideoCapture:
+        if self._cap is None or self._pid != os.getpid():
+            cap = cv2.VideoCapture(str(self.path))
+            if not cap.isOpened():
+                raise InputError(self.path, "unreadable video (OpenCV cannot open it; corrupt or truncated?)")
+            self._cap, self._pid, self._next = cap, os.getpid(), 0
+        return self._cap
+
+    def __len__(self) -> int:
+        return self._len
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self._size
+
+    def _read(self, index: int) -> np.ndarray:
+        cap = self._capture()
+        if index != self._next:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, img = cap.read()
+        if not ok or img is None:
+            self._next = -1  # force a seek next time
+            raise InputError(
+                self.path, f"cannot decode frame {index} of {self._len} (truncated or corrupt video)"
+            )
+        self._next = index + 1
+        if img.ndim == 2:
+            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+    def close(self) -> None:
+        """Release the OpenCV capture (it is reopened on the next read)."""
+        if self._cap is not None:
+            self._cap.release()
+        self._cap = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.update(_cap=None, _pid=None, _next=0, _cache=OrderedDict())
+        return state
+
+    def __del__(self) -> None:
+        cap = self.__dict__.get("_cap")
+        if cap is not None:
+            cap.release()
+
+
+def open_source(path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> FrameSource:
+    """A folder of images -> :class:`ImageFolderSource`; a video file -> :class:`VideoSource`."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "view folder or video not found")
+    if path.is_dir():
+        return ImageFolderSource(path, cache_size)
+    if path.suffix.lower() in VIDEO_SUFFIXES:
+        return VideoSource(path, cache_size)
+    raise InputError(
+        path, f"not a folder of images or a video ({', '.join(VIDEO_SUFFIXES)}): unknown file type"
+    )

@@ -1,0 +1,229 @@
+"""MultiViewSequence: V synchronized views of N frames, read lazily from per-view sources.
+
+Frame ``t`` of view ``v`` is frame ``t + offsets[v]`` of that view's source, so per-view
+offsets align cameras that started recording at different times and ``num_frames`` trims all
+views to a common length. Also :func:`validate_labels`, which checks a label array against
+the sequence before any heavy work.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.frames import VIDEO_SUFFIXES, FrameSource, open_source
+from mbw.io.zoo import natural_key
+from mbw.skeleton import Skeleton
+
+_VIEW_RE = re.compile(r"^CAM_(\d+)$")
+
+
+class MultiViewSequence:
+    """V views x N synchronized frames; frames are decoded only when asked for."""
+
+    def __init__(
+        self,
+        sources: Sequence[FrameSource],
+        view_names: Sequence[str] | None = None,
+        offsets: Sequence[int] | None = None,
+        num_frames: int | None = None,
+    ) -> None:
+        self.sources: list[FrameSource] = list(sources)
+        v = len(self.sources)
+        if v == 0:
+            raise ValueError("a MultiViewSequence needs at least one view")
+        names = [f"CAM_{k + 1}" for k in range(v)] if view_names is None else [str(n) for n in view_names]
+        if len(names) != v:
+            raise ValueError(f"{len(names)} view names for {v} views")
+        if len(set(names)) != v:
+            raise ValueError(f"view names must be unique, got {names}")
+        self._view_names = names
+        aligned = offsets is not None or num_frames is not None
+        offs = [0] * v if offsets is None else [int(o) for o in offsets]
+        if len(offs) != v:
+            raise InputError(self.sources[0].path.parent, f"{len(offs)} offsets given for {v} views")
+        for src, name, o in zip(self.sources, names, offs, strict=True):
+            if o < 0:
+                raise InputError(src.path, f"view {name}: offset {o} is negative")
+            if len(src) - o <= 0:
+                raise InputError(
+                    src.path, f"empty view {name}: {len(src)} frames, nothing left after offset {o}"
+                )
+        self.offsets = offs
+        avail = [len(s) - o for s, o in zip(self.sources, offs, strict=True)]
+        if num_frames is not None:
+            n = int(num_frames)
+            short = [i for i, a in enumerate(avail) if a < n]
+            if n <= 0 or short:
+                i = short[0] if short else 0
+                raise InputError(
+                    self.sources[i].path,
+                    f"view {names[i]} has {avail[i]} frames after offset {offs[i]}, "
+                    f"fewer than num_frames={n}",
+                )
+        elif aligned or len(set(avail)) == 1:
+            n = min(avail)
+        else:
+            odd = next(i for i, a in enumerate(avail) if a != avail[0])
+            counts = ", ".join(f"{nm}: {a}" for nm, a in zip(names, avail, strict=True))
+            raise InputError(
+                self.sources[odd].path,
+                f"views have different frame counts ({counts}); set per-view offsets "
+                "(frames to skip at the start of each view) and/or num_frames to align and trim them",
+            )
+        self._num_frames = n
+
+    # -- shape ---------------------------------------------------------------------------
+    @property
+    def num_views(self) -> int:
+        return len(self.sources)
+
+    @property
+    def num_frames(self) -> int:
+        return self._num_frames
+
+    @property
+    def view_names(self) -> list[str]:
+        return list(self._view_names)
+
+    def __len__(self) -> int:
+        return self._num_frames
+
+    def image_size(self, view: int) -> tuple[int, int]:
+        """(width, height) of the frames of ``view``."""
+        return self.sources[view].size
+
+    def frame(self, view: int, index: int) -> np.ndarray:
+        """Frame ``index`` of ``view`` as (H, W, 3) uint8 RGB."""
+        if not 0 <= view < self.num_views:
+            raise IndexError(f"view {view} out of range for {self.num_views} views")
+        if not 0 <= index < self._num_frames:
+            raise IndexError(f"frame {index} out of range for {self._num_frames} frames")
+        return self.sources[view][index + self.offsets[view]]
+
+    def __repr__(self) -> str:
+        return (
+            f"MultiViewSequence(views={self._view_names}, frames={self._num_frames}, "
+            f"offsets={self.offsets})"
+        )
+
+    # -- construction ----------------------------------------------------------------------
+    @classmethod
+    def from_paths(
+        cls,
+        paths: Sequence[str | os.PathLike],
+        offsets: Sequence[int] | None = None,
+        num_frames: int | None = None,
+        view_names: Sequence[str] | None = None,
+    ) -> MultiViewSequence:
+        """One view per path (a folder of images or a video file).
+
+        View names default to the paths' stems, or ``CAM_1..CAM_V`` when stems repeat.
+        """
+        paths = [Path(p) for p in paths]
+        if not paths:
+            raise ValueError("from_paths needs at least one path")
+        if view_names is None:
+            stems = [p.stem for p in paths]
+            unique = len(set(stems)) == len(stems)
+            view_names = stems if unique else [f"CAM_{k + 1}" for k in range(len(paths))]
+        sources = [open_source(p) for p in paths]
+        return cls(sources, view_names, offsets=offsets, num_frames=num_frames)
+
+    @classmethod
+    def from_folder(
+        cls,
+        images_dir: str | os.PathLike,
+        offsets: Sequence[int] | None = None,
+        num_frames: int | None = None,
+        view_names: Sequence[str] | None = None,
+    ) -> MultiViewSequence:
+        """Views from ``images_dir/CAM_<k>/`` image folders or ``images_dir/CAM_<k>.mp4|avi|mov``.
+
+        With ``view_names`` (e.g. from the annotation files) exactly those views are opened
+        and a missing one is an :class:`~mbw.errors.InputError` naming it.
+        """
+        root = Path(images_dir)
+        if not root.exists():
+            raise InputError(root, "images folder not found")
+        if not root.is_dir():
+            raise InputError(root, "expected a folder with CAM_<k> view folders or videos")
+        found: dict[str, Path] = {}
+        for p in root.iterdir():
+            name = p.name if p.is_dir() else p.stem
+            if not _VIEW_RE.match(name):
+                continue
+            if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES:
+                if name in found and found[name].is_dir():
+                    continue  # a folder of images wins over a video of the same view
+                found[name] = p
+        if view_names is None:
+            if not found:
+                raise InputError(root, "no CAM_<k> view folders or CAM_<k>.mp4/.avi/.mov videos here")
+            names = sorted(found, key=natural_key)
+        else:
+            names = [str(n) for n in view_names]
+            for n in names:
+                if n not in found:
+                    raise InputError(root / n, f"view folder (or {n}.mp4/.avi/.mov video) not found")
+        return cls([open_source(found[n]) for n in names], names, offsets=offsets, num_frames=num_frames)
+
+
+def validate_labels(
+    seq: MultiViewSequence,
+    W: np.ndarray,
+    manual: np.ndarray,
+    path: str | os.PathLike,
+    skeleton: Skeleton | None = None,
+    margin: float = 0.02,
+) -> None:
+    """Check labels ``W`` (N, V, P, 2) and ``manual`` (N, V) from ``path`` against ``seq``.
+
+    Raises :class:`~mbw.errors.InputError` naming ``path`` when the view count differs, the
+    joint count differs from ``skeleton``, a labeled frame lies beyond the video, a label lies
+    outside the image by more than ``margin`` (fraction of the image size, plus 1 px), or a
+    view has no manual labels.
+    """
+    W = np.asarray(W, dtype=np.float64)
+    if W.ndim != 4 or W.shape[-1] != 2:
+        raise InputError(path, f"labels must be (frames, views, joints, 2), got shape {W.shape}")
+    n, v, p, _ = W.shape
+    manual = np.asarray(manual, dtype=bool)
+    if manual.shape != (n, v):
+        raise InputError(path, f"manual flags have shape {manual.shape}, expected {(n, v)}")
+    if v != seq.num_views:
+        raise InputError(path, f"labels have {v} views but the video has {seq.num_views} ({seq.view_names})")
+    if skeleton is not None and p != skeleton.num_joints:
+        raise InputError(path, f"labels have {p} joints but the skeleton has {skeleton.num_joints}")
+    present = np.isfinite(W).all(-1)  # (N, V, P)
+    labeled = present.any(-1)  # (N, V)
+    if n > seq.num_frames and labeled[seq.num_frames :].any():
+        i, j = np.argwhere(labeled[seq.num_frames :])[0]
+        raise InputError(
+            path,
+            f"frame {seq.num_frames + i} of view {seq.view_names[j]} is labeled "
+            f"but the video has only {seq.num_frames} frames",
+        )
+    names = seq.view_names
+    for j in range(v):
+        w, h = seq.image_size(j)
+        tol_x, tol_y = 1.0 + margin * w, 1.0 + margin * h
+        x, y = W[:, j, :, 0], W[:, j, :, 1]
+        with np.errstate(invalid="ignore"):
+            bad = present[:, j] & ((x < -tol_x) | (x > w + tol_x) | (y < -tol_y) | (y > h + tol_y))
+        if bad.any():
+            i, k = np.argwhere(bad)[0]
+            raise InputError(
+                path,
+                f"frame {i}, view {names[j]}, joint {k}: label ({x[i, k]:.1f}, {y[i, k]:.1f}) "
+                f"lies outside the {w}x{h} image ({int(bad.sum())} such labels)",
+            )
+    manual_labeled = (manual & labeled).any(0)  # (V,)
+    if not manual_labeled.all():
+        j = int(np.flatnonzero(~manual_labeled)[0])
+        raise InputError(path, f"view {names[j]} has no manual labels (every view needs at least one)")
