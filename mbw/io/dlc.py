@@ -1,0 +1,206 @@
+"""DeepLabCut CSV keypoints: one file per view, read and written with the ``csv`` module.
+
+The layout is three header rows (``scorer``, ``bodyparts``, ``coords``; multi-animal files add
+an ``individuals`` row) followed by one row per frame. The first column(s) hold the frame index
+or the image path (DeepLabCut >= 2.2 ``CollectedData`` files split the path over three
+columns); then ``x, y[, likelihood]`` per bodypart. Empty cells mean a missing joint.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.atomic import write_text_atomic
+from mbw.skeleton import Skeleton
+
+_COORDS = ("x", "y", "likelihood")
+_HEADERS = ("scorer", "individuals", "bodyparts", "coords")
+_ColumnSpec = tuple[int, int, int | None]  # x column, y column, likelihood column (or None)
+
+
+def _read_rows(path: Path) -> list[list[str]]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read as a text CSV ({exc})") from None
+    return [row for row in csv.reader(io.StringIO(text)) if any(c.strip() for c in row)]
+
+
+def _parse_header(path: Path, rows: list[list[str]]) -> tuple[int, int, list[str], list[_ColumnSpec]]:
+    """Return (header rows, index columns, bodypart names, (x col, y col, likelihood col) each)."""
+    heads: dict[str, list[str]] = {}
+    h = 0
+    while h < len(rows) and rows[h] and rows[h][0].strip().lower() in _HEADERS:
+        heads[rows[h][0].strip().lower()] = [c.strip() for c in rows[h]]
+        h += 1
+    for need in ("scorer", "bodyparts", "coords"):
+        if need not in heads:
+            raise InputError(
+                path, f"not a DeepLabCut CSV: header row '{need}' missing (expected scorer/bodyparts/coords)"
+            )
+    coords, parts = heads["coords"], heads["bodyparts"]
+    inds = heads.get("individuals")
+    first = next((j for j in range(1, len(coords)) if coords[j].lower() in _COORDS), None)
+    if first is None:
+        raise InputError(path, "malformed DeepLabCut header: the coords row has no x/y/likelihood columns")
+    if len(parts) < len(coords) or (inds is not None and len(inds) < len(coords)):
+        raise InputError(path, "malformed DeepLabCut header: header rows have different lengths")
+    names: list[str] = []
+    cols: dict[str, dict[str, int]] = {}
+    for j in range(first, len(coords)):
+        c = coords[j].lower()
+        if c not in _COORDS:
+            raise InputError(path, f"malformed DeepLabCut header: column {j + 1} has coords '{coords[j]}'")
+        name = parts[j] if not inds or not inds[j] or inds[j] == "single" else f"{inds[j]}/{parts[j]}"
+        if not parts[j]:
+            raise InputError(path, f"malformed DeepLabCut header: column {j + 1} has no bodypart name")
+        if name not in cols:
+            cols[name] = {}
+            names.append(name)
+        if c in cols[name]:
+            raise InputError(path, f"malformed DeepLabCut header: bodypart '{name}' has two '{c}' columns")
+        cols[name][c] = j
+    spec = []
+    for name in names:
+        if "x" not in cols[name] or "y" not in cols[name]:
+            raise InputError(path, f"malformed DeepLabCut header: bodypart '{name}' lacks an x or y column")
+        spec.append((cols[name]["x"], cols[name]["y"], cols[name].get("likelihood")))
+    return h, first, names, spec
+
+
+def _number(path: Path, row: int, col: int, cell: str) -> float:
+    cell = cell.strip()
+    if not cell or cell.lower() == "nan":
+        return math.nan
+    try:
+        return float(cell)
+    except ValueError:
+        raise InputError(path, f"row {row + 1}, column {col + 1}: '{cell}' is not a number") from None
+
+
+def read_dlc_csv(
+    path: str | os.PathLike, skeleton: Skeleton | None = None, pcutoff: float | None = None
+) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
+    """Read one DeepLabCut CSV.
+
+    Returns ``W`` (N, P, 2) float32 (NaN where missing), ``likelihood`` (N, P) float32 (1 where
+    the file has no likelihood column and the joint is present, NaN where missing), the
+    bodypart names and the row index (frame number or image path). With ``pcutoff`` joints
+    whose likelihood is below it become NaN. With ``skeleton`` the bodypart count must match;
+    when the names are the skeleton's names in another order, columns are reordered to it.
+    """
+    path = Path(path)
+    rows = _read_rows(path)
+    h, first, names, spec = _parse_header(path, rows)
+    body = rows[h:]
+    n, p = len(body), len(names)
+    W = np.full((n, p, 2), np.nan, np.float32)
+    lik = np.full((n, p), np.nan, np.float32)
+    index: list[str] = []
+    width = max(max(s[0], s[1], s[2] or 0) for s in spec) + 1
+    for i, row in enumerate(body):
+        if len(row) < width:
+            row = row + [""] * (width - len(row))
+        index.append("/".join(c.strip() for c in row[:first] if c.strip()))
+        for k, (cx, cy, cl) in enumerate(spec):
+            x, y = _number(path, h + i, cx, row[cx]), _number(path, h + i, cy, row[cy])
+            if math.isfinite(x) and math.isfinite(y):
+                W[i, k] = (x, y)
+                lik[i, k] = 1.0 if cl is None else _number(path, h + i, cl, row[cl])
+    if pcutoff is not None:
+        with np.errstate(invalid="ignore"):
+            low = ~(lik >= pcutoff)
+        W[low] = np.nan
+    if skeleton is not None:
+        if p != skeleton.num_joints:
+            raise InputError(path, f"has {p} bodyparts but the skeleton has {skeleton.num_joints}")
+        if set(names) == set(skeleton.names) and names != list(skeleton.names):
+            order = [names.index(s) for s in skeleton.names]
+            W, lik, names = W[:, order], lik[:, order], list(skeleton.names)
+    return W, lik, names, index
+
+
+def read_dlc_views(
+    paths: Sequence[str | os.PathLike], skeleton: Skeleton | None = None, pcutoff: float | None = None
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Read one CSV per view into ``W`` (N, V, P, 2), ``likelihood`` (N, V, P) and bodyparts.
+
+    All views must list the same bodyparts and the same number of rows.
+    """
+    if not paths:
+        raise ValueError("read_dlc_views needs at least one CSV")
+    Ws, liks = [], []
+    names0: list[str] | None = None
+    for p in paths:
+        W, lik, names, _ = read_dlc_csv(p, skeleton, pcutoff)
+        if names0 is None:
+            names0 = names
+        elif set(names) != set(names0):
+            raise InputError(p, f"bodyparts {names} differ from {Path(paths[0]).name}'s {names0}")
+        elif names != names0:
+            order = [names.index(s) for s in names0]
+            W, lik = W[:, order], lik[:, order]
+        if Ws and len(W) != len(Ws[0]):
+            raise InputError(p, f"has {len(W)} frames but {Path(paths[0]).name} has {len(Ws[0])}")
+        Ws.append(W)
+        liks.append(lik)
+    assert names0 is not None
+    return np.stack(Ws, 1), np.stack(liks, 1), names0
+
+
+def _fmt(x: float) -> str:
+    return "" if not math.isfinite(x) else format(x, ".9g")  # 9 digits round-trip float32
+
+
+def write_dlc_csv(
+    path: str | os.PathLike,
+    W: np.ndarray,
+    likelihood: np.ndarray | None,
+    bodyparts: Sequence[str],
+    scorer: str = "mbw",
+    index: Sequence[str | int] | None = None,
+) -> None:
+    """Write ``W`` (N, P, 2) and ``likelihood`` (N, P) as a DeepLabCut CSV, atomically.
+
+    Missing joints (NaN) are written as empty cells. ``likelihood=None`` writes 1 for present
+    joints. ``index`` (frame numbers or image paths) defaults to ``0..N-1``.
+    """
+    W = np.asarray(W, np.float64)
+    if W.ndim != 3 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, P, 2), got {W.shape}")
+    n, p, _ = W.shape
+    if len(bodyparts) != p:
+        raise ValueError(f"{len(bodyparts)} bodypart names for {p} joints")
+    present = np.isfinite(W).all(-1)
+    if likelihood is None:
+        lik = np.where(present, 1.0, np.nan)
+    else:
+        lik = np.asarray(likelihood, np.float64).reshape(n, p)
+    if index is None:
+        index = list(range(n))
+    if len(index) != n:
+        raise ValueError(f"{len(index)} index entries for {n} frames")
+    buf = io.StringIO()
+    out = csv.writer(buf, lineterminator="\n")
+    out.writerow(["scorer"] + [scorer] * (3 * p))
+    out.writerow(["bodyparts"] + [b for b in bodyparts for _ in range(3)])
+    out.writerow(["coords"] + list(_COORDS) * p)
+    for i in range(n):
+        cells = [str(index[i])]
+        for k in range(p):
+            if present[i, k]:
+                cells += [_fmt(W[i, k, 0]), _fmt(W[i, k, 1]), _fmt(lik[i, k])]
+            else:
+                cells += ["", "", _fmt(lik[i, k])]
+        out.writerow(cells)
+    write_text_atomic(path, buf.getvalue())
