@@ -1,0 +1,370 @@
+"""Label propagation logic: segments between manual labels, chained checked tracking, merging.
+
+Pure numpy. From every manual label of a view, a *forward* segment runs to the frame before the
+next manual label (or to the last frame) and a *backward* segment runs to the frame after the
+previous manual label (or to frame 0). Each step ``i -> i+1`` of a segment is tracked by a
+backend (:mod:`mbw.models.flow_backends`) with a forward-backward check per joint; a joint
+whose check fails (error above ``fb_threshold`` pixels, tracker status off, or point outside the
+image) is lost for the rest of that segment (drift is never resurrected). Where a forward and a
+backward segment both reach a frame, each joint keeps the track with the lower *accumulated*
+forward-backward error (``merge="error"``) or a distance-weighted blend (``merge="blend"``).
+
+:func:`propagate` is the entry point the bootstrap loop calls; it runs the
+:class:`mbw.models.flow.FlowPropagation` LightningModule through ``trainer.predict``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+#: values of :attr:`TrackResult.direction`
+DIR_NONE, DIR_FORWARD, DIR_BACKWARD, DIR_BLEND, DIR_MANUAL = 0, 1, 2, 3, 4
+
+
+class FrameSequence(Protocol):
+    """What propagation needs of :class:`mbw.sequence.MultiViewSequence`."""
+
+    @property
+    def num_views(self) -> int: ...
+
+    @property
+    def num_frames(self) -> int: ...
+
+    def frame(self, view: int, index: int) -> np.ndarray: ...
+
+    def image_size(self, view: int) -> tuple[int, int]: ...
+
+
+@dataclass
+class Segment:
+    """One chained track: from manual frame ``start`` of ``view`` to ``stop`` (inclusive)."""
+
+    view: int
+    start: int
+    stop: int
+
+    @property
+    def step(self) -> int:
+        """+1 forward in time, -1 backward."""
+        return 1 if self.stop > self.start else -1
+
+    @property
+    def length(self) -> int:
+        """Number of frames reached (``start`` excluded)."""
+        return abs(self.stop - self.start)
+
+    def frames(self) -> np.ndarray:
+        """(length + 1,) frame indices from ``start`` to ``stop``."""
+        return np.arange(self.start, self.stop + self.step, self.step)
+
+
+@dataclass
+class SegmentTrack:
+    """The result of one segment, for frames ``segment.frames()[1:]``.
+
+    ``W`` (L, P, 2) NaN where lost; ``error`` (L, P) accumulated forward-backward error in
+    pixels (NaN where lost); ``step_error`` (L, P) the error of that step alone.
+    """
+
+    segment: Segment
+    W: np.ndarray
+    error: np.ndarray
+    step_error: np.ndarray
+
+
+@dataclass
+class TrackResult:
+    """Propagated candidates for every (frame, view).
+
+    ``W`` (N, V, P, 2): candidates, NaN where the check failed or no track reached; manual
+    frames hold the manual labels exactly. ``fb_error`` (N, V, P): accumulated forward-backward
+    error (pixels) of the kept track (0 on manual labels, NaN where unknown). ``distance``
+    (N, V) float: frames to the nearest manual label of that view (inf if the view has none).
+    ``direction`` (N, V, P) int8: ``DIR_*`` code of where each candidate came from.
+    """
+
+    W: np.ndarray
+    fb_error: np.ndarray
+    distance: np.ndarray
+    direction: np.ndarray | None = None
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(N, V, P) bool: the joint has a candidate."""
+        return np.isfinite(self.W).all(-1)
+
+
+# -- segments --------------------------------------------------------------------------------
+def manual_frames(manual: np.ndarray, view: int) -> np.ndarray:
+    """Sorted frame indices of the manual labels of ``view`` (``manual`` is (N, V) bool)."""
+    return np.flatnonzero(np.asarray(manual, bool)[:, view])
+
+
+def plan_segments(manual: np.ndarray, max_distance: int | None = None) -> list[Segment]:
+    """All forward and backward segments for ``manual`` (N, V) bool, view by view.
+
+    Forward and backward segments of the same gap are listed next to each other so that a
+    batch holds both (dense backends then reuse the flow of each frame pair).
+    """
+    manual = np.asarray(manual, bool)
+    n, v = manual.shape
+    out: list[Segment] = []
+    for view in range(v):
+        m = manual_frames(manual, view)
+        if m.size == 0:
+            continue
+        # backward from the first label to frame 0
+        if m[0] > 0:
+            out.append(_capped(Segment(view, int(m[0]), 0), max_distance))
+        for a, b in zip(m[:-1], m[1:], strict=True):
+            if b - a <= 1:
+                continue
+            out.append(_capped(Segment(view, int(a), int(b) - 1), max_distance))
+            out.append(_capped(Segment(view, int(b), int(a) + 1), max_distance))
+        if m[-1] < n - 1:
+            out.append(_capped(Segment(view, int(m[-1]), n - 1), max_distance))
+    return [s for s in out if s.length > 0]
+
+
+def _capped(seg: Segment, max_distance: int | None) -> Segment:
+    if max_distance is None or seg.length <= max_distance:
+        return seg
+    return Segment(seg.view, seg.start, seg.start + seg.step * max(int(max_distance), 0))
+
+
+def distance_to_manual(manual: np.ndarray) -> np.ndarray:
+    """(N, V) float32: frames to the nearest manual label of each view (inf if none)."""
+    manual = np.asarray(manual, bool)
+    n, v = manual.shape
+    out = np.full((n, v), np.inf, np.float32)
+    idx = np.arange(n)
+    for view in range(v):
+        m = manual_frames(manual, view)
+        if m.size:
+            out[:, view] = np.abs(idx[:, None] - m[None, :]).min(1)
+    return out
+
+
+# -- chained tracking ------------------------------------------------------------------------
+#: one checked step for one segment: (points (P,2) to track, frame from, frame to) ->
+#: (new points (P,2), forward-backward error (P,), ok (P,) bool)
+StepResult = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@dataclass
+class ChainState:
+    """The running state of one segment: current points, alive mask, accumulated error."""
+
+    segment: Segment
+    points: np.ndarray  # (P, 2)
+    alive: np.ndarray  # (P,) bool
+    error: np.ndarray  # (P,) accumulated error
+    W: np.ndarray  # (L, P, 2) output
+    acc: np.ndarray  # (L, P)
+    step_error: np.ndarray  # (L, P)
+    t: int = 0  # steps done
+
+    @classmethod
+    def start(cls, segment: Segment, points: np.ndarray) -> ChainState:
+        points = np.asarray(points, np.float32).reshape(-1, 2)
+        p = points.shape[0]
+        length = segment.length
+        return cls(
+            segment=segment,
+            points=points.copy(),
+            alive=np.isfinite(points).all(-1),
+            error=np.zeros(p, np.float32),
+            W=np.full((length, p, 2), np.nan, np.float32),
+            acc=np.full((length, p), np.nan, np.float32),
+            step_error=np.full((length, p), np.nan, np.float32),
+        )
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.segment.length or not self.alive.any()
+
+    def pair(self) -> tuple[int, int]:
+        """(frame from, frame to) of the next step."""
+        a = self.segment.start + self.segment.step * self.t
+        return a, a + self.segment.step
+
+    def advance(self, new_points: np.ndarray, fb_error: np.ndarray, ok: np.ndarray, fb_threshold: float) -> None:
+        """Apply one checked step for the alive joints (arrays are (A, ...) over alive joints)."""
+        idx = np.flatnonzero(self.alive)
+        new_points = np.asarray(new_points, np.float32).reshape(-1, 2)
+        fb_error = np.asarray(fb_error, np.float32).reshape(-1)
+        passed = np.asarray(ok, bool).reshape(-1) & np.isfinite(new_points).all(-1)
+        passed &= np.isfinite(fb_error) & (fb_error <= fb_threshold)
+        self.step_error[self.t, idx] = fb_error
+        keep = idx[passed]
+        self.alive[idx[~passed]] = False
+        self.points[idx[~passed]] = np.nan
+        self.points[keep] = new_points[passed]
+        self.error[keep] += fb_error[passed]
+        self.W[self.t, keep] = self.points[keep]
+        self.acc[self.t, keep] = self.error[keep]
+        self.t += 1
+
+    def result(self) -> SegmentTrack:
+        return SegmentTrack(self.segment, self.W, self.acc, self.step_error)
+
+
+def run_chains(
+    segments: Sequence[Segment],
+    starts: Sequence[np.ndarray],
+    step: Callable[[list[tuple[int, int, int, np.ndarray]]], list[StepResult]],
+    fb_threshold: float,
+) -> list[SegmentTrack]:
+    """Run ``segments`` in lockstep; ``step`` tracks a batch of (view, from, to, points (A,2)).
+
+    ``starts[k]`` (P, 2) are the points of segment ``k`` on its start frame (NaN rows are not
+    tracked). Only alive joints are passed to ``step``.
+    """
+    states = [ChainState.start(s, p) for s, p in zip(segments, starts, strict=True)]
+    while True:
+        active = [st for st in states if not st.done]
+        if not active:
+            break
+        requests = []
+        for st in active:
+            a, b = st.pair()
+            requests.append((st.segment.view, a, b, st.points[st.alive]))
+        results = step(requests)
+        for st, (pts, err, ok) in zip(active, results, strict=True):
+            st.advance(pts, err, ok, fb_threshold)
+    return [st.result() for st in states]
+
+
+# -- merging ---------------------------------------------------------------------------------
+def merge_tracks(
+    tracks: Sequence[SegmentTrack],
+    W_manual: np.ndarray,
+    manual: np.ndarray,
+    merge: str = "error",
+) -> TrackResult:
+    """Combine segment tracks into one :class:`TrackResult` (see module docstring).
+
+    ``merge="error"`` keeps, per joint, the direction with the lower accumulated error;
+    ``merge="blend"`` averages both with weights inversely proportional to the distance (in
+    frames) from each track's label. Manual frames keep ``W_manual`` exactly.
+    """
+    if merge not in ("error", "blend"):
+        raise ValueError(f"merge must be 'error' or 'blend', got {merge!r}")
+    W_manual = np.asarray(W_manual, np.float32)
+    manual = np.asarray(manual, bool)
+    n, v, p, _ = W_manual.shape
+    # per direction: candidates, accumulated error, distance from the label
+    Wd = np.full((2, n, v, p, 2), np.nan, np.float32)
+    Ed = np.full((2, n, v, p), np.nan, np.float32)
+    Dd = np.full((2, n, v), np.inf, np.float32)
+    for tr in tracks:
+        s = tr.segment
+        d = 0 if s.step > 0 else 1
+        frames = s.frames()[1:]
+        Wd[d, frames, s.view] = tr.W
+        Ed[d, frames, s.view] = tr.error
+        Dd[d, frames, s.view] = np.abs(frames - s.start)
+    ok = np.isfinite(Wd).all(-1) & np.isfinite(Ed)  # (2, N, V, P)
+    W = np.full((n, v, p, 2), np.nan, np.float32)
+    E = np.full((n, v, p), np.nan, np.float32)
+    direction = np.zeros((n, v, p), np.int8)
+    only_f = ok[0] & ~ok[1]
+    only_b = ok[1] & ~ok[0]
+    both = ok[0] & ok[1]
+    W[only_f], E[only_f], direction[only_f] = Wd[0][only_f], Ed[0][only_f], DIR_FORWARD
+    W[only_b], E[only_b], direction[only_b] = Wd[1][only_b], Ed[1][only_b], DIR_BACKWARD
+    if merge == "error":
+        take_f = both & (Ed[0] <= Ed[1])
+        take_b = both & ~(Ed[0] <= Ed[1])
+        W[take_f], E[take_f], direction[take_f] = Wd[0][take_f], Ed[0][take_f], DIR_FORWARD
+        W[take_b], E[take_b], direction[take_b] = Wd[1][take_b], Ed[1][take_b], DIR_BACKWARD
+    else:
+        df = np.broadcast_to(Dd[0][..., None], (n, v, p))
+        db = np.broadcast_to(Dd[1][..., None], (n, v, p))
+        wf = np.where(both, db / np.maximum(df + db, 1e-9), 0.0)  # closer label -> larger weight
+        blend_w = wf[..., None] * Wd[0] + (1 - wf[..., None]) * Wd[1]
+        blend_e = wf * Ed[0] + (1 - wf) * Ed[1]
+        W[both], E[both], direction[both] = blend_w[both], blend_e[both], DIR_BLEND
+    # manual frames: the labels exactly
+    W[manual] = W_manual[manual]
+    E[manual] = np.where(np.isfinite(W_manual[manual]).all(-1), 0.0, np.nan)
+    direction[manual] = np.where(np.isfinite(W_manual[manual]).all(-1), DIR_MANUAL, DIR_NONE)
+    return TrackResult(W=W, fb_error=E, distance=distance_to_manual(manual), direction=direction)
+
+
+def validate_labels(W_manual: np.ndarray, manual: np.ndarray, num_frames: int, num_views: int) -> tuple[np.ndarray, np.ndarray]:
+    """Check shapes of ``W_manual`` (N, V, P, 2) and ``manual`` (N, V); returns float32/bool copies."""
+    W_manual = np.asarray(W_manual, np.float32)
+    manual = np.asarray(manual, bool)
+    if W_manual.ndim != 4 or W_manual.shape[-1] != 2:
+        raise ValueError(f"W_manual must be (N, V, P, 2), got {W_manual.shape}")
+    if W_manual.shape[:2] != (num_frames, num_views):
+        raise ValueError(
+            f"W_manual covers {W_manual.shape[:2]} (frames, views) but the sequence has "
+            f"{(num_frames, num_views)}"
+        )
+    if manual.shape != W_manual.shape[:2]:
+        raise ValueError(f"manual must be (N, V) = {W_manual.shape[:2]}, got {manual.shape}")
+    return W_manual, manual
+
+
+def propagate(
+    seq: FrameSequence,
+    W_manual: np.ndarray,
+    manual: np.ndarray,
+    *,
+    backend: str = "lk",
+    fb_threshold: float = 2.0,
+    weights: str | None = None,
+    cache_dir: str | None = None,
+    max_distance: int | None = None,
+    batch_size: int = 8,
+    progress: bool = True,
+    merge: str = "error",
+    backend_options: dict | None = None,
+) -> TrackResult:
+    """Propagate the manual labels of every view through ``seq`` with optical flow.
+
+    ``W_manual`` (N, V, P, 2) holds the labels on the frames where ``manual`` (N, V) is True.
+    ``backend`` is ``"lk"`` (OpenCV pyramidal Lucas-Kanade, default), ``"dis"`` (OpenCV DIS
+    dense flow), ``"raft"`` / ``"raft_large"`` or ``"raft_small"`` (torchvision RAFT; ``weights``
+    a local ``.pth`` file, random weights when None). ``fb_threshold`` is the per-step
+    forward-backward tolerance in pixels; ``max_distance`` caps how many frames a track may run
+    from its label. With ``cache_dir`` the result is stored on disk keyed by the frames'
+    identity and the settings, and a later identical call loads it instead of recomputing.
+    """
+    from mbw.flow_cache import TrackCache
+    from mbw.models.flow import FlowPropagation, run_propagation
+
+    W_manual, manual = validate_labels(W_manual, manual, seq.num_frames, seq.num_views)
+    if merge not in ("error", "blend"):
+        raise ValueError(f"merge must be 'error' or 'blend', got {merge!r}")
+    module = FlowPropagation(
+        seq,
+        backend=backend,
+        fb_threshold=fb_threshold,
+        weights=weights,
+        max_distance=max_distance,
+        backend_options=backend_options,
+    )
+    cache = None
+    if cache_dir is not None:
+        settings = {
+            "backend": module.backend.cache_settings(),
+            "fb_threshold": float(fb_threshold),
+            "max_distance": max_distance,
+            "merge": merge,
+        }
+        cache = TrackCache(cache_dir, seq, W_manual, manual, settings)
+        hit = cache.load()
+        if hit is not None:
+            return hit
+    tracks = run_propagation(module, W_manual, manual, batch_size=batch_size, progress=progress)
+    result = merge_tracks(tracks, W_manual, manual, merge=merge)
+    if cache is not None:
+        cache.save(result)
+    return result
