@@ -1,0 +1,244 @@
+"""COCO keypoints JSON: read and write multi-view keypoints in the COCO person-keypoints layout.
+
+One ``images`` entry per (frame, view) and one ``annotations`` entry per labeled sample, with
+``keypoints`` flattened as ``x, y, v`` (v = 0 not labeled, 1 labeled but occluded, 2 visible),
+``bbox`` as ``x, y, w, h`` and the category's ``skeleton`` as 1-based joint pairs. mbw adds
+``mbw_frame``/``mbw_view`` to each image (and ``mbw_pairs`` to the category) so that a file it
+wrote reads back exactly; other COCO files are arranged into views by the folder of each
+``file_name`` (natural sort) and into frames by file name order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.atomic import write_text_atomic
+from mbw.io.zoo import natural_key
+from mbw.skeleton import Skeleton
+
+
+@dataclass
+class CocoKeypoints:
+    """Keypoints read from a COCO file, arranged as N frames x V views x P joints."""
+
+    W: np.ndarray  # (N, V, P, 2) float32, NaN where v == 0 or no annotation
+    visibility: np.ndarray  # (N, V, P) int8 COCO flags 0/1/2
+    skeleton: Skeleton
+    file_names: list[list[str]]  # V lists of N image file names
+    image_sizes: np.ndarray  # (N, V, 2) int width, height
+    boxes: np.ndarray  # (N, V, 4) float32 x0, y0, x1, y1, NaN where no annotation
+    view_names: list[str]
+
+
+def write_coco(
+    path: str | os.PathLike,
+    W: np.ndarray,
+    skeleton: Skeleton,
+    image_names: Sequence[Sequence[str]],
+    image_sizes: np.ndarray | Sequence[Sequence[int]],
+    boxes: np.ndarray | None = None,
+    visible: np.ndarray | None = None,
+    category: str = "animal",
+    view_names: Sequence[str] | None = None,
+) -> None:
+    """Write ``W`` (N, V, P, 2) as a COCO keypoints JSON, atomically.
+
+    ``image_names``: V lists of N file names. ``image_sizes``: (V, 2) or (N, V, 2) width, height.
+    ``boxes`` (N, V, 4) x0, y0, x1, y1 (default: the keypoints' extent). ``visible`` (N, V, P)
+    bool marks present joints as visible (2) or occluded (1); default all present are 2.
+    Samples without any present joint get an image entry but no annotation.
+    """
+    W = np.asarray(W, np.float64)
+    if W.ndim != 4 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, V, P, 2), got {W.shape}")
+    n, v, p, _ = W.shape
+    if p != skeleton.num_joints:
+        raise ValueError(f"W has {p} joints but the skeleton has {skeleton.num_joints}")
+    if len(image_names) != v or any(len(names) != n for names in image_names):
+        raise ValueError(f"image_names must be {v} lists of {n} names")
+    sizes = np.asarray(image_sizes, np.int64)
+    sizes = np.broadcast_to(sizes if sizes.ndim == 3 else sizes[None], (n, v, 2))
+    present = np.isfinite(W).all(-1)  # (N, V, P)
+    vis = np.ones((n, v, p), bool) if visible is None else np.asarray(visible, bool).reshape(n, v, p)
+    names = [f"CAM_{k + 1}" for k in range(v)] if view_names is None else list(view_names)
+    images: list[dict[str, Any]] = []
+    annotations: list[dict[str, Any]] = []
+    for j in range(v):
+        for i in range(n):
+            image_id = len(images) + 1
+            images.append(
+                {
+                    "id": image_id,
+                    "file_name": str(image_names[j][i]),
+                    "width": int(sizes[i, j, 0]),
+                    "height": int(sizes[i, j, 1]),
+                    "mbw_frame": i,
+                    "mbw_view": j,
+                }
+            )
+            m = present[i, j]
+            if not m.any():
+                continue
+            flags = np.where(m, np.where(vis[i, j], 2, 1), 0)
+            kp = np.zeros((p, 3))
+            kp[m, :2] = W[i, j, m]
+            kp[:, 2] = flags
+            box = None if boxes is None else np.asarray(boxes[i, j], np.float64)
+            if box is None or not np.isfinite(box).all():
+                lo, hi = W[i, j, m].min(0), W[i, j, m].max(0)
+                box = np.concatenate([lo, hi])
+            bw, bh = float(box[2] - box[0]), float(box[3] - box[1])
+            annotations.append(
+                {
+                    "id": len(annotations) + 1,
+                    "image_id": image_id,
+                    "category_id": 1,
+                    "iscrowd": 0,
+                    "keypoints": [float(x) if k % 3 != 2 else int(x) for k, x in enumerate(kp.ravel())],
+                    "num_keypoints": int(m.sum()),
+                    "bbox": [float(box[0]), float(box[1]), bw, bh],
+                    "area": bw * bh,
+                }
+            )
+    doc = {
+        "info": {"description": "written by mbw", "mbw_views": names},
+        "images": images,
+        "annotations": annotations,
+        "categories": [
+            {
+                "id": 1,
+                "name": category,
+                "supercategory": category,
+                "keypoints": list(skeleton.names),
+                "skeleton": [[a + 1, b + 1] for a, b in skeleton.bones],
+                "mbw_pairs": [list(pair) for pair in skeleton.pairs],
+            }
+        ],
+    }
+    write_text_atomic(path, json.dumps(doc) + "\n")
+
+
+def _layout(path: Path, images: list[dict]) -> tuple[list[str], dict[int, tuple[int, int]], int]:
+    """View names, image id -> (frame, view), and the frame count."""
+    if images and all("mbw_frame" in im and "mbw_view" in im for im in images):
+        pos = {int(im["id"]): (int(im["mbw_frame"]), int(im["mbw_view"])) for im in images}
+        v = 1 + max(j for _, j in pos.values())
+        n = 1 + max(i for i, _ in pos.values())
+        if len(set(pos.values())) != len(pos) or len(pos) != n * v:
+            raise InputError(path, "mbw_frame/mbw_view do not form a complete frames x views grid")
+        return [f"CAM_{k + 1}" for k in range(v)], pos, n
+    groups: dict[str, list[dict]] = {}
+    for im in images:
+        groups.setdefault(str(Path(str(im["file_name"])).parent), []).append(im)
+    names = sorted(groups, key=natural_key)
+    counts = {k: len(g) for k, g in groups.items()}
+    if len(set(counts.values())) != 1:
+        detail = ", ".join(f"{k or '.'}: {c}" for k, c in counts.items())
+        raise InputError(path, f"views (image folders) have different image counts ({detail})")
+    pos = {}
+    for j, name in enumerate(names):
+        ordered = sorted(groups[name], key=lambda im: natural_key(str(im["file_name"])))
+        for i, im in enumerate(ordered):
+            pos[int(im["id"])] = (i, j)
+    return [Path(nm).name or "CAM_1" for nm in names], pos, counts[names[0]]
+
+
+def read_coco(path: str | os.PathLike, category: str | int | None = None) -> CocoKeypoints:
+    """Read a COCO keypoints JSON (see module docstring for how views are found).
+
+    ``category`` picks a category by name or id when the file has several. When an image has
+    several annotations, the one with the most labeled keypoints is used.
+    """
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable JSON file ({exc})") from None
+    if not isinstance(doc, dict) or not all(isinstance(doc.get(k), list) for k in ("images", "categories")):
+        raise InputError(path, "not a COCO file: needs 'images' and 'categories' lists")
+    cats = [c for c in doc["categories"] if isinstance(c, dict) and "keypoints" in c]
+    if category is not None:
+        cats = [c for c in cats if category in (c.get("name"), c.get("id"))]
+    if len(cats) != 1:
+        raise InputError(
+            path, f"expected one keypoint category{'' if category is None else f' {category!r}'}, "
+            f"found {len(cats)}"
+        )
+    cat = cats[0]
+    try:
+        bones = [(int(a) - 1, int(b) - 1) for a, b in cat.get("skeleton", [])]
+        skeleton = Skeleton(
+            names=tuple(cat["keypoints"]), bones=tuple(bones),
+            pairs=tuple(tuple(pair) for pair in cat.get("mbw_pairs", [])),
+        )
+    except (TypeError, ValueError) as exc:
+        raise InputError(path, f"invalid category keypoints/skeleton ({exc})") from None
+    p = skeleton.num_joints
+    images = doc["images"]
+    if not images:
+        raise InputError(path, "the file has no images")
+    try:
+        view_names, pos, n = _layout(path, images)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"malformed 'images' entries ({exc})") from None
+    if isinstance(doc.get("info"), dict) and len(doc["info"].get("mbw_views", [])) == len(view_names):
+        view_names = [str(x) for x in doc["info"]["mbw_views"]]
+    v = len(view_names)
+    W = np.full((n, v, p, 2), np.nan, np.float32)
+    visibility = np.zeros((n, v, p), np.int8)
+    boxes = np.full((n, v, 4), np.nan, np.float32)
+    sizes = np.zeros((n, v, 2), np.int64)
+    file_names = [[""] * n for _ in range(v)]
+    for im in images:
+        i, j = pos[int(im["id"])]
+        file_names[j][i] = str(im["file_name"])
+        try:
+            sizes[i, j] = (int(im.get("width", 0)), int(im.get("height", 0)))
+        except (TypeError, ValueError):
+            raise InputError(path, f"image {im['id']}: width/height are not integers") from None
+    best: dict[int, int] = {}
+    for a, ann in enumerate(doc.get("annotations", [])):
+        if not isinstance(ann, dict) or ann.get("category_id", cat.get("id")) != cat.get("id"):
+            continue
+        kp = ann.get("keypoints")
+        if not isinstance(kp, list) or len(kp) != 3 * p:
+            raise InputError(
+                path, f"annotation {ann.get('id', a)}: keypoints must hold 3 x {p} numbers, "
+                f"got {len(kp) if isinstance(kp, list) else type(kp).__name__}"
+            )
+        image_id = int(ann.get("image_id", -1))
+        if image_id not in pos:
+            raise InputError(path, f"annotation {ann.get('id', a)}: unknown image_id {image_id}")
+        count = sum(1 for f in kp[2::3] if f)
+        prev = best.get(image_id)
+        if prev is not None and prev >= count:
+            continue
+        best[image_id] = count
+        i, j = pos[image_id]
+        try:
+            arr = np.asarray(kp, np.float64).reshape(p, 3)
+        except (TypeError, ValueError):
+            raise InputError(path, f"annotation {ann.get('id', a)}: keypoints are not all numbers") from None
+        flags = arr[:, 2].astype(np.int8)
+        if not np.isin(flags, (0, 1, 2)).all():
+            raise InputError(path, f"annotation {ann.get('id', a)}: visibility flags must be 0, 1 or 2")
+        visibility[i, j] = flags
+        W[i, j] = np.where((flags > 0)[:, None], arr[:, :2], np.nan)
+        bbox = ann.get("bbox")
+        if isinstance(bbox, list) and len(bbox) == 4:
+            x, y, bw, bh = (float(b) for b in bbox)
+            boxes[i, j] = (x, y, x + bw, y + bh)
+    return CocoKeypoints(
+        W=W, visibility=visibility, skeleton=skeleton, file_names=file_names,
+        image_sizes=sizes, boxes=boxes, view_names=view_names,
+    )

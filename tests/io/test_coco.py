@@ -1,0 +1,148 @@
+"""Tests for COCO keypoints JSON reading/writing (mbw.io.coco)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbw.errors import InputError
+from mbw.io.coco import read_coco, write_coco
+from mbw.skeleton import Skeleton
+
+SKEL = Skeleton(names=("nose", "l_eye", "r_eye", "tail"), bones=((0, 1), (0, 2), (0, 3)), pairs=((1, 2),))
+
+
+def _data(n: int = 3, v: int = 2, seed: int = 0) -> tuple[np.ndarray, np.ndarray, list[list[str]]]:
+    rng = np.random.default_rng(seed)
+    W = rng.uniform(0, 100, (n, v, 4, 2)).astype(np.float32)
+    W[0, 1] = np.nan  # unlabeled sample: image but no annotation
+    W[1, 0, 3] = np.nan  # missing joint
+    visible = rng.uniform(size=(n, v, 4)) > 0.3
+    names = [[f"CAM_{j + 1}/{i:04d}.jpg" for i in range(n)] for j in range(v)]
+    return W, visible, names
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    W, visible, names = _data()
+    boxes = np.array([[[0, 0, 50, 60]] * 2] * 3, np.float32)
+    path = tmp_path / "coco.json"
+    write_coco(path, W, SKEL, names, [(640, 480), (320, 240)], boxes=boxes, visible=visible)
+    doc = json.loads(path.read_text())
+    assert doc["categories"][0]["skeleton"] == [[1, 2], [1, 3], [1, 4]]  # 1-based
+    assert len(doc["images"]) == 6 and len(doc["annotations"]) == 5
+    ann = doc["annotations"][0]
+    assert len(ann["keypoints"]) == 12 and ann["bbox"] == [0.0, 0.0, 50.0, 60.0] and ann["area"] == 3000.0
+    got = read_coco(path)
+    np.testing.assert_array_equal(got.W, W)
+    present = np.isfinite(W).all(-1)
+    np.testing.assert_array_equal(got.visibility, np.where(present, np.where(visible, 2, 1), 0))
+    assert got.skeleton == SKEL
+    assert got.file_names == names and got.view_names == ["CAM_1", "CAM_2"]
+    np.testing.assert_array_equal(got.image_sizes[2], [[640, 480], [320, 240]])
+    assert np.isnan(got.boxes[0, 1]).all()
+    np.testing.assert_array_equal(got.boxes[1, 0], [0, 0, 50, 60])
+
+
+def test_default_box_is_keypoint_extent(tmp_path: Path) -> None:
+    W, _, names = _data()
+    write_coco(tmp_path / "c.json", W, SKEL, names, [(100, 100)] * 2)
+    got = read_coco(tmp_path / "c.json")
+    m = np.isfinite(W[1, 0]).all(-1)
+    np.testing.assert_allclose(got.boxes[1, 0], [*W[1, 0, m].min(0), *W[1, 0, m].max(0)], rtol=1e-6)
+    assert (got.visibility[np.isfinite(W).all(-1)] == 2).all()
+
+
+def test_foreign_coco_file_grouped_by_folder(tmp_path: Path) -> None:
+    """A COCO file not written by mbw: views from folders, frames by natural file order."""
+    doc = {
+        "images": [
+            {"id": 7, "file_name": "CAM_2/img10.jpg", "width": 10, "height": 10},
+            {"id": 3, "file_name": "CAM_1/img2.jpg", "width": 10, "height": 10},
+            {"id": 4, "file_name": "CAM_1/img10.jpg", "width": 10, "height": 10},
+            {"id": 5, "file_name": "CAM_2/img2.jpg", "width": 10, "height": 10},
+        ],
+        "annotations": [
+            {"id": 1, "image_id": 4, "category_id": 1, "keypoints": [1, 2, 2, 0, 0, 0], "bbox": [0, 0, 5, 5]},
+            {"id": 2, "image_id": 4, "category_id": 1, "keypoints": [1, 2, 2, 3, 4, 1]},  # more joints wins
+        ],
+        "categories": [{"id": 1, "name": "x", "keypoints": ["a", "b"], "skeleton": [[1, 2]]}],
+    }
+    path = tmp_path / "foreign.json"
+    path.write_text(json.dumps(doc))
+    got = read_coco(path)
+    assert got.view_names == ["CAM_1", "CAM_2"]
+    assert got.file_names == [["CAM_1/img2.jpg", "CAM_1/img10.jpg"], ["CAM_2/img2.jpg", "CAM_2/img10.jpg"]]
+    np.testing.assert_array_equal(got.W[1, 0], [[1, 2], [3, 4]])
+    np.testing.assert_array_equal(got.visibility[1, 0], [2, 1])
+    assert np.isnan(got.W[0]).all() and got.skeleton.bones == ((0, 1),)
+
+
+@pytest.mark.parametrize(
+    "doc,problem",
+    [
+        ("{not json", "not a readable JSON"),
+        ({"images": []}, "needs 'images' and 'categories'"),
+        ({"images": [], "categories": []}, "expected one keypoint category, found 0"),
+        ({"images": [], "categories": [{"id": 1, "keypoints": ["a"]}]}, "no images"),
+        (
+            {
+                "images": [{"id": 1, "file_name": "a/1.jpg"}, {"id": 2, "file_name": "b/1.jpg"},
+                           {"id": 3, "file_name": "b/2.jpg"}],
+                "categories": [{"id": 1, "keypoints": ["a"]}],
+            },
+            "different image counts",
+        ),
+        (
+            {
+                "images": [{"id": 1, "file_name": "1.jpg"}],
+                "annotations": [{"id": 9, "image_id": 1, "category_id": 1, "keypoints": [1, 2]}],
+                "categories": [{"id": 1, "keypoints": ["a"]}],
+            },
+            "annotation 9: keypoints must hold 3 x 1 numbers, got 2",
+        ),
+        (
+            {
+                "images": [{"id": 1, "file_name": "1.jpg"}],
+                "annotations": [{"id": 9, "image_id": 5, "category_id": 1, "keypoints": [1, 2, 2]}],
+                "categories": [{"id": 1, "keypoints": ["a"]}],
+            },
+            "unknown image_id 5",
+        ),
+        (
+            {
+                "images": [{"id": 1, "file_name": "1.jpg"}],
+                "annotations": [{"id": 9, "image_id": 1, "category_id": 1, "keypoints": [1, 2, 7]}],
+                "categories": [{"id": 1, "keypoints": ["a"]}],
+            },
+            "visibility flags must be 0, 1 or 2",
+        ),
+        (
+            {
+                "images": [{"id": 1, "file_name": "1.jpg"}],
+                "annotations": [{"id": 9, "image_id": 1, "category_id": 1, "keypoints": ["x", 2, 2]}],
+                "categories": [{"id": 1, "keypoints": ["a"]}],
+            },
+            "keypoints are not all numbers",
+        ),
+        (
+            {"images": [{"id": 1, "file_name": "1.jpg"}],
+             "categories": [{"id": 1, "keypoints": ["a", "b"], "skeleton": [[1, 5]]}]},
+            "invalid category",
+        ),
+    ],
+)
+def test_malformed(tmp_path: Path, doc: object, problem: str) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(doc if isinstance(doc, str) else json.dumps(doc))
+    with pytest.raises(InputError) as e:
+        read_coco(path)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(str(path)) and problem in msg
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="file not found"):
+        read_coco(tmp_path / "nope.json")
