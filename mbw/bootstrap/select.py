@@ -38,7 +38,7 @@ class Candidate:
     """One candidate set of 2D keypoints and its scores under the filter."""
 
     W: np.ndarray  # (N, V, P, 2) raw candidate, pixels
-    source: Source
+    source: Source | np.ndarray  # one source, or (N, V) per sample
     W_hat: np.ndarray  # (N, V, P, 2) reprojection under the prior
     score: np.ndarray  # (N, V) per-sample uncertainty (lower is better)
     residual: np.ndarray  # (N, V, P) per-joint residual
@@ -68,7 +68,8 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         W[better] = np.where(ok[better][:, None, None], denoised[better], cand.W[better])
         score[better] = cand.residual[better]
         accepted[better] = ok[better]
-        source[better] = int(cand.source)
+        src = np.broadcast_to(np.asarray(cand.source, np.int8), (n, v))
+        source[better] = src[better]
         best[better] = s[better]
 
     if not config.revoke:

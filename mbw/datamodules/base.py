@@ -130,7 +130,13 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         from mbw.sequence import validate_labels
 
         validate_labels(self.sequence, self.W_manual, self.manual, self.label_source(),
-                        num_joints=self.num_joints)
+                        skeleton=self.skeleton)
+        n = self.sequence.num_frames
+        if len(self.W_manual) != n:  # label file longer (unlabeled tail) or shorter than the video
+            pad = max(0, n - len(self.W_manual))
+            self.W_manual = np.concatenate(
+                [self.W_manual[:n], np.full((pad, *self.W_manual.shape[1:]), np.nan, np.float32)])
+            self.manual = np.concatenate([self.manual[:n], np.zeros((pad, self.manual.shape[1]), bool)])
 
     def set_labels(self, labels: LabelSet) -> None:
         """Replace the labeled set (the bootstrap callback calls this after each iteration)."""

@@ -1,0 +1,232 @@
+"""BootstrapCallback: runs the MBW iterations around the detector's training.
+
+``trainer.fit(detector, datamodule)`` trains the detector for ``iterations x
+epochs_per_iteration`` epochs. This callback
+
+* before the first epoch (iteration 0): trains the shape prior on the manual labels, propagates
+  them through the video with optical flow, scores, filters and denoises the tracks and hands the
+  resulting labeled set to the DataModule;
+* after every ``epochs_per_iteration`` epochs (iterations 1..K): restores the detector weights
+  that did best on the held-out labels, predicts every sample, retrains the prior on the labeled
+  set, scores the detections (and the previous labels), selects, and rebuilds the labeled set,
+  so the next epoch's dataloaders see it;
+* after the last iteration: writes the final labels, the detector checkpoint, the frames to label
+  next and the report.
+
+The stages themselves live in :mod:`mbw.bootstrap.stages` and :mod:`mbw.bootstrap.select`; this
+class only orders them, saves their results and logs. Each completed iteration is saved under
+``<run>/iterations/iter_XX/``, and the callback's state (the last completed iteration) travels in
+Lightning's checkpoints, so ``mbw fit --resume`` continues after the last completed iteration.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.utilities import rank_zero_info
+
+from mbw.bootstrap import outputs
+from mbw.bootstrap.select import SelectConfig, select_labels
+from mbw.bootstrap.stages import (
+    BoxConfig,
+    FlowConfig,
+    compute_boxes,
+    fit_prior,
+    lift,
+    predict_detector,
+    propagate_labels,
+    score_candidates,
+)
+from mbw.labels import LabelSet, Source
+from mbw.prior import PriorConfig
+
+
+class BootstrapCallback(L.Callback):
+    """Coordinates flow, shape prior and detector over K bootstrap iterations.
+
+    Args:
+        iterations: K, the number of detector iterations after the flow iteration.
+        epochs_per_iteration: detector epochs per iteration (the trainer's ``max_epochs`` is set
+            to ``iterations * epochs_per_iteration``).
+        prior: shape prior settings (:class:`~mbw.prior.PriorConfig`).
+        flow: flow propagation settings.
+        select: how candidates become labels (revoke, denoise, ...).
+        boxes: box padding and smoothing.
+        keep_previous: also score the previous iteration's labels as candidates, so a sample the
+            detector gets wrong keeps its earlier (still consistent) label.
+        predict_batch_size: detector inference batch size.
+        report: write ``report/`` (PNGs and a short labeled video per view) at the end.
+        report_video_frames: frames in each report video.
+    """
+
+    def __init__(
+        self,
+        iterations: int = 2,
+        epochs_per_iteration: int = 5,
+        prior: PriorConfig | None = None,
+        flow: FlowConfig | None = None,
+        select: SelectConfig | None = None,
+        boxes: BoxConfig | None = None,
+        keep_previous: bool = False,
+        predict_batch_size: int = 64,
+        report: bool = True,
+        report_video_frames: int = 120,
+    ) -> None:
+        super().__init__()
+        if iterations < 0 or epochs_per_iteration < 1:
+            raise ValueError("iterations must be >= 0 and epochs_per_iteration >= 1")
+        self.iterations = iterations
+        self.epochs_per_iteration = epochs_per_iteration
+        self.prior_config = prior or PriorConfig()
+        self.flow_config = flow or FlowConfig()
+        self.select_config = select or SelectConfig()
+        self.box_config = boxes or BoxConfig()
+        self.keep_previous = keep_previous
+        self.predict_batch_size = predict_batch_size
+        self.report = report
+        self.report_video_frames = report_video_frames
+        self.completed = -1  # last completed iteration
+        self.history: list[dict[str, Any]] = []
+        self._best_val: float = float("inf")
+        self._best_state: dict[str, torch.Tensor] | None = None
+
+    # -- state in Lightning checkpoints ----------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"completed": self.completed, "history": self.history}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.completed = int(state_dict.get("completed", -1))
+        self.history = list(state_dict.get("history", []))
+
+    # -- helpers -----------------------------------------------------------------------------
+    def run_dir(self, trainer: L.Trainer) -> Path:
+        return Path(trainer.default_root_dir)
+
+    def _progress(self, trainer: L.Trainer) -> bool:
+        return trainer.progress_bar_callback is not None
+
+    def _log(self, trainer: L.Trainer, metrics: dict[str, Any], k: int) -> None:
+        scalars = {f"bootstrap/{key}": float(val) for key, val in metrics.items()
+                   if isinstance(val, int | float) and np.isfinite(val)}
+        for logger in trainer.loggers:
+            logger.log_metrics(scalars, step=k)
+
+    # -- Lightning hooks -----------------------------------------------------------------------
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if stage != "fit":
+            return
+        trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
+        trainer.reload_dataloaders_every_n_epochs = self.epochs_per_iteration
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        dm = trainer.datamodule
+        if self.completed >= 0:
+            path = outputs.iteration_dir(self.run_dir(trainer), self.completed) / "labels.npz"
+            dm.set_labels(LabelSet.load(path))
+            rank_zero_info(f"mbw: resuming after iteration {self.completed} ({path})")
+            return
+        self._iteration_zero(trainer, dm)
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.sanity_checking:
+            return
+        metrics = trainer.callback_metrics
+        key = "val/loss" if "val/loss" in metrics else next((k for k in metrics if k.startswith("val")), None)
+        if key is None:
+            return
+        val = float(metrics[key])
+        if val < self._best_val:
+            self._best_val = val
+            self._best_state = {k: v.detach().clone() for k, v in pl_module.state_dict().items()}
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        epoch = trainer.current_epoch + 1
+        if epoch % self.epochs_per_iteration:
+            return
+        k = epoch // self.epochs_per_iteration
+        if k <= self.completed:
+            return
+        if self._best_state is not None:
+            pl_module.load_state_dict(self._best_state)
+        self._best_val, self._best_state = float("inf"), None
+        if self.iterations > 0:
+            self._detector_iteration(trainer, pl_module, trainer.datamodule, k)
+        if k >= max(1, self.iterations):
+            self._finish(trainer, pl_module, trainer.datamodule)
+
+    # -- the iterations --------------------------------------------------------------------
+    def _iteration_zero(self, trainer: L.Trainer, dm) -> None:
+        t0 = time.perf_counter()
+        run_dir = self.run_dir(trainer)
+        timings: dict[str, float] = {}
+        manual_labels = dm.labels
+        prior = fit_prior(self.prior_config, manual_labels)
+        timings["prior"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer))
+        timings["flow"] = time.perf_counter() - t1
+        cand, _ = score_candidates(prior, W_flow, Source.FLOW)
+        labels = select_labels(manual_labels, [cand], self.select_config)
+        labels.box = self._boxes(dm, labels, W_flow, self.box_config.pad)
+        self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0)
+
+    def _detector_iteration(self, trainer: L.Trainer, pl_module: L.LightningModule, dm, k: int) -> None:
+        t0 = time.perf_counter()
+        prev = dm.labels
+        timings: dict[str, float] = {}
+        was_training = pl_module.training
+        W_det = predict_detector(pl_module, dm, prev.box, self.predict_batch_size, self._progress(trainer))
+        pl_module.train(was_training)
+        timings["detector_predict"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        prior = fit_prior(self.prior_config, prev)
+        timings["prior"] = time.perf_counter() - t1
+        cands = [score_candidates(prior, W_det, Source.DETECTOR)[0]]
+        if self.keep_previous:
+            W_prev = np.where(prev.manual[..., None, None], np.nan, prev.W)
+            cands.append(score_candidates(prior, W_prev, prev.source)[0])
+        labels = select_labels(prev, cands, self.select_config)
+        labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
+        self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0)
+
+    def _boxes(self, dm, labels: LabelSet, fallback: np.ndarray, pad: float) -> np.ndarray:
+        sizes = [dm.sequence.image_size(v) for v in range(dm.sequence.num_views)]
+        W = np.where(labels.accepted[..., None, None], labels.W, np.nan)
+        return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
+
+    def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
+        labels = lift(prior, labels)
+        metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior)
+        metrics.update({f"time/{key}": val for key, val in timings.items()})
+        metrics["time/iteration"] = seconds
+        labels.meta.update({"iteration": k, "view_names": list(dm.sequence.view_names),
+                            "threshold": float(getattr(prior, "threshold", float("nan")))})
+        outputs.save_iteration(self.run_dir(trainer), k, labels, metrics)
+        outputs.log_iteration(trainer, dm, labels, prior, metrics, k)
+        self._log(trainer, metrics, k)
+        dm.set_labels(labels)
+        self.completed = k
+        self.history.append({"iteration": k, **{m: v for m, v in metrics.items() if isinstance(v, int | float)}})
+        rank_zero_info(outputs.summary_line(k, metrics))
+
+    def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm) -> None:
+        run_dir = self.run_dir(trainer)
+        outputs.write_final(run_dir, dm, dm.labels)
+        outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")
+        if self.report:
+            outputs.write_report(run_dir, dm, dm.labels, self.history, self.report_video_frames)
+        rank_zero_info(outputs.summary_table(self.history))
+        rank_zero_info(f"mbw: results in {run_dir / 'labels'}; next frames to label in "
+                       f"{run_dir / 'frames_to_label.csv'}")
+
+    # make deepcopy (used by Lightning for some strategies) cheap and safe
+    def __deepcopy__(self, memo):
+        new = copy.copy(self)
+        new._best_state = None
+        return new

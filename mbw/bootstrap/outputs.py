@@ -1,0 +1,220 @@
+"""The run directory: per-iteration results, final labels, checkpoint, report and monitoring.
+
+::
+
+    RUN/iterations/iter_XX/labels.npz (+ .json)   the labeled set after iteration XX
+    RUN/iterations/iter_XX/metrics.json           labeled fraction, residuals, timings (+ accuracy)
+    RUN/labels/CAM_<k>.pkl                        final MBW-Zoo labels (W_GT unchanged, W_Predictions,
+                                                  S_Pred, BBox, confidence, uncertainty)
+    RUN/labels/CAM_<k>.csv                        the same 2D in DeepLabCut's CSV format
+    RUN/detector.ckpt                             the final detector (for ``mbw predict``)
+    RUN/frames_to_label.csv                       rejected stretches ranked: what to label next
+    RUN/report/*.png, RUN/report/CAM_<k>.mp4      plots and short labeled videos
+
+Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from mbw.bootstrap.select import frames_to_label, frames_to_label_csv, sample_scores
+from mbw.evaluation import evaluate_labels
+from mbw.io.atomic import atomic_path, write_text_atomic
+from mbw.labels import LabelSet
+
+
+def iteration_dir(run_dir: Path, k: int) -> Path:
+    return Path(run_dir) / "iterations" / f"iter_{k:02d}"
+
+
+def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
+    """Scalars describing one iteration's labeled set (and its accuracy, with ground truth)."""
+    m: dict[str, Any] = {}
+    frac = labels.labeled_fraction()
+    m["labeled_fraction"] = float(labels.accepted.mean())
+    for v, f in enumerate(frac):
+        m[f"labeled_fraction/view{v}"] = float(f)
+    s = sample_scores(labels)
+    finite = s[np.isfinite(s)]
+    for q in (50, 90, 99):
+        m[f"residual/q{q}"] = float(np.percentile(finite, q)) if finite.size else float("nan")
+    thr = getattr(prior, "threshold", None)
+    if thr is not None:
+        m["threshold"] = float(thr)
+    history = getattr(prior, "history", None)
+    if isinstance(history, dict):
+        for key, vals in history.items():
+            if len(vals):
+                m[f"prior/{key}"] = float(vals[-1])
+    if ground_truth is not None:
+        m.update(evaluate_labels(labels, ground_truth))
+    return m
+
+
+def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, Any]) -> Path:
+    d = iteration_dir(run_dir, k)
+    d.mkdir(parents=True, exist_ok=True)
+    labels.save(d / "labels.npz")
+    write_text_atomic(d / "metrics.json", json.dumps(metrics, indent=1, default=float) + "\n")
+    return d
+
+
+def summary_line(k: int, metrics: dict[str, Any]) -> str:
+    parts = [f"mbw: iteration {k}: labeled {100 * metrics['labeled_fraction']:.1f}%"]
+    if "pck_auc" in metrics:
+        parts.append(f"PCK AUC {metrics['pck_auc']:.3f}")
+    if "accepted_precision" in metrics:
+        parts.append(f"accepted precision {metrics['accepted_precision']:.3f}")
+    if "pa_mpjpe" in metrics:
+        parts.append(f"PA-MPJPE {metrics['pa_mpjpe']:.4f}")
+    if "time/iteration" in metrics:
+        parts.append(f"{metrics['time/iteration']:.0f} s")
+    return ", ".join(parts)
+
+
+def summary_table(history: list[dict[str, Any]]) -> str:
+    cols = [("iteration", "{:.0f}"), ("labeled_fraction", "{:.3f}"), ("pck_auc", "{:.3f}"),
+            ("pck@0.05", "{:.3f}"), ("accepted_precision", "{:.3f}"), ("pa_mpjpe", "{:.4f}"),
+            ("time/iteration", "{:.0f}")]
+    cols = [c for c in cols if any(c[0] in h for h in history)]
+    lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
+    for h in history:
+        lines.append("| " + " | ".join(f.format(h[c]) if c in h else "" for c, f in cols) + " |")
+    return "mbw summary:\n" + "\n".join(lines)
+
+
+def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
+    """One list of frame dicts per view: the input's keys untouched, the results added."""
+    zoo = getattr(dm, "zoo", None)
+    n, v = labels.num_frames, labels.num_views
+    s = sample_scores(labels)
+    views = []
+    for k in range(v):
+        frames = []
+        for i in range(n):
+            base = dict(zoo.frames[k][i]) if zoo is not None and i < len(zoo.frames[k]) else {
+                "W_GT": dm.W_manual[i, k].astype(np.float64)}
+            base["W_Predictions"] = labels.W[i, k].astype(np.float64)
+            base["S_Pred"] = labels.S[i].astype(np.float64)
+            base["BBox"] = labels.box[i, k].astype(np.float64)
+            base["confidence"] = bool(labels.accepted[i, k])
+            base["uncertainty"] = float(s[i, k])
+            frames.append(base)
+        views.append(frames)
+    return views
+
+
+def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
+    """Final labels (MBW-Zoo pkl and DeepLabCut CSV per view) and the frames to label next."""
+    from mbw.io.dlc import write_dlc_csv
+    from mbw.io.zoo import save_zoo
+
+    out = Path(run_dir) / "labels"
+    names = list(dm.sequence.view_names)
+    save_zoo(out, names, _final_frames(dm, labels))
+    for k, name in enumerate(names):
+        # DeepLabCut's likelihood column holds mbw's confidence flag (1 accepted, 0 rejected)
+        lik = np.repeat(labels.accepted[:, k, None].astype(np.float32), labels.num_joints, 1)
+        lik[~np.isfinite(labels.W[:, k]).all(-1)] = np.nan
+        write_dlc_csv(out / f"{name}.csv", labels.W[:, k], lik, list(dm.skeleton.names))
+    rows = frames_to_label(labels)
+    write_text_atomic(Path(run_dir) / "frames_to_label.csv", frames_to_label_csv(rows, names))
+
+
+def save_checkpoint(trainer, path: Path) -> None:
+    """``trainer.save_checkpoint`` to a temporary name, then rename."""
+    with atomic_path(path) as tmp:
+        trainer.save_checkpoint(str(tmp))
+
+
+def _plot_history(history: list[dict]):
+    """Labeled fraction and (with ground truth) accuracy per iteration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5, 3.2), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    it = [h["iteration"] for h in history]
+    for key in ("labeled_fraction", "pck_auc", "accepted_precision"):
+        if all(key in h for h in history):
+            ax.plot(it, [h[key] for h in history], marker="o", label=key)
+    ax.set_xlabel("iteration")
+    ax.set_ylim(0, 1.02)
+    ax.set_xticks(it)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def write_report(run_dir: Path, dm, labels: LabelSet, history: list[dict], video_frames: int) -> None:
+    """PNG plots and a short labeled video per view under ``RUN/report``."""
+    from mbw import viz
+
+    rep = Path(run_dir) / "report"
+    rep.mkdir(parents=True, exist_ok=True)
+    s = sample_scores(labels)
+    names = list(dm.sequence.view_names)
+    thr = labels.meta.get("threshold")
+    viz.save_figure(viz.plot_residual_histograms(s, thr, names), rep / "residual_histograms.png")
+    finite = np.isfinite(labels.S).all((-1, -2))
+    if finite.any():
+        i = int(np.nonzero(finite)[0][len(np.nonzero(finite)[0]) // 2])
+        viz.save_figure(viz.plot_skeleton_3d(labels.S[i], dm.skeleton), rep / f"skeleton_3d_frame{i:04d}.png")
+    if history:
+        viz.save_figure(_plot_history(history), rep / "iterations.png")
+    for k, name in enumerate(tqdm(names, desc="mbw: report videos", leave=False)):
+        idx = np.arange(min(labels.num_frames, video_frames))
+        frames = (dm.sequence.frame(k, int(i)) for i in idx)
+        viz.write_labeled_video(frames, labels.W[idx, k], dm.skeleton, rep / f"{name}.mp4", fps=30)
+
+
+def log_iteration(trainer, dm, labels: LabelSet, prior, metrics: dict[str, Any], k: int) -> None:
+    """TensorBoard images and figures for one iteration (skipped for other loggers)."""
+    from mbw import viz
+
+    s = sample_scores(labels)
+    names = list(dm.sequence.view_names)
+    for logger in trainer.loggers:
+        exp = getattr(logger, "experiment", None)
+        if exp is None or not hasattr(exp, "add_figure"):
+            continue
+        exp.add_figure("bootstrap/residual_histograms",
+                       viz.plot_residual_histograms(s, metrics.get("threshold"), names), k)
+        code = getattr(prior, "last_code", None)
+        if code is not None and len(code) == labels.num_frames:
+            exp.add_figure("bootstrap/code", viz.plot_code_scatter(code[:, :2], np.nanmax(s, 1)), k)
+        finite = np.nonzero(np.isfinite(labels.S).all((-1, -2)))[0]
+        if len(finite):
+            exp.add_figure("bootstrap/skeleton_3d", viz.plot_skeleton_3d(labels.S[finite[0]], dm.skeleton), k)
+        rng = np.random.default_rng(k)
+        for v in range(labels.num_views):
+            for tag, pool in (("accepted", labels.accepted[:, v]), ("rejected", ~labels.accepted[:, v])):
+                idx = np.nonzero(pool)[0]
+                if len(idx) == 0:
+                    continue
+                i = int(rng.choice(idx))
+                img = viz.draw_keypoints(dm.sequence.frame(v, i), labels.W[i, v], dm.skeleton,
+                                         accepted=tag == "accepted")
+                exp.add_image(f"bootstrap/{names[v]}/{tag}", img, k, dataformats="HWC")
+
+
+def hash_tree(root: str | os.PathLike) -> dict[str, str]:
+    """SHA-256 of every file under ``root`` (used to prove inputs are never modified)."""
+    import hashlib
+
+    out = {}
+    for dirpath, _dirs, files in os.walk(root):
+        for f in sorted(files):
+            p = Path(dirpath) / f
+            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out

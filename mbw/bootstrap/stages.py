@@ -1,0 +1,112 @@
+"""The stages of one bootstrap iteration, as plain functions with arrays in and arrays out.
+
+The :class:`~mbw.bootstrap.callback.BootstrapCallback` calls these in order; none of them
+knows about the others' internals, and none writes files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mbw.bootstrap.select import Candidate
+from mbw.labels import LabelSet, Source
+
+
+@dataclass
+class FlowConfig:
+    """Label propagation by optical flow (iteration 0).
+
+    Args:
+        backend: ``lk`` (OpenCV pyramidal Lucas-Kanade, the default), ``dis`` or ``raft``.
+        fb_threshold: forward-backward consistency threshold, pixels.
+        weights: RAFT weights file (a local path); unused by the OpenCV backends.
+        max_distance: do not track further than this many frames from a manual label.
+        cache: cache tracks under the run directory, so a resumed run does not recompute them.
+    """
+
+    backend: str = "lk"
+    fb_threshold: float = 2.0
+    weights: str | None = None
+    max_distance: int | None = None
+    cache: bool = True
+
+
+@dataclass
+class BoxConfig:
+    """Boxes per sample.
+
+    Args:
+        pad: padding around candidate keypoints, as a fraction of the box size (iteration 0).
+        pad_detections: padding around denoised detections (later iterations).
+        smooth: temporal smoothing window, frames.
+    """
+
+    pad: float = 0.25
+    pad_detections: float = 0.1
+    smooth: int = 5
+
+
+def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bool = True) -> np.ndarray:
+    """(N, V, P, 2) flow candidates from the manual labels of ``dm``."""
+    from mbw.tracking import propagate
+
+    result = propagate(
+        dm.sequence, dm.W_manual, dm.manual, backend=config.backend, fb_threshold=config.fb_threshold,
+        weights=config.weights, cache_dir=cache_dir if config.cache else None,
+        max_distance=config.max_distance, progress=progress,
+    )
+    return result.W
+
+
+def score_candidates(prior, W: np.ndarray, source: Source) -> tuple[Candidate, object]:
+    """Score one candidate set under a fitted outlier filter."""
+    res = prior.score(W)
+    return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
+                     accept=res.accept), res
+
+
+def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int) -> np.ndarray:
+    """(N, V, 4) boxes around ``W`` per sample, smoothed over time, gaps filled, clipped.
+
+    Samples with no keypoints anywhere near them in time get the whole image.
+    """
+    from mbw.boxes import boxes_from_keypoints, smooth_boxes
+
+    n, v = W.shape[:2]
+    box = np.full((n, v, 4), np.nan, np.float32)
+    for k in range(v):
+        b = boxes_from_keypoints(W[:, k], image_sizes[k], pad=pad)
+        if smooth > 1:
+            b = smooth_boxes(b, window=smooth)
+        w, h = image_sizes[k]
+        missing = ~np.isfinite(b).all(-1)
+        b[missing] = (0, 0, w, h)
+        box[:, k] = b
+    return box
+
+
+def predict_detector(model, dm, box: np.ndarray, batch_size: int, progress: bool = True) -> np.ndarray:
+    """(N, V, P, 2) detector predictions on every sample of ``dm``."""
+    from mbw.models.detector import predict_keypoints
+
+    W, _conf = predict_keypoints(model, dm.sequence, dm.all_samples(), box, batch_size=batch_size,
+                                 progress=progress)
+    return W
+
+
+def fit_prior(prior_config, labels: LabelSet):
+    """A :class:`~mbw.prior.ShapePriorFilter` trained on the accepted samples of ``labels``."""
+    from mbw.prior import ShapePriorFilter
+
+    return ShapePriorFilter(prior_config).fit(labels.W, labels.accepted)
+
+
+def lift(prior, labels: LabelSet) -> LabelSet:
+    """Fill ``labels.S`` (3D per frame) and ``labels.score`` from the prior, on the final labels."""
+    res = prior.score(labels.W)
+    out = labels.copy()
+    if res.S is not None:
+        out.S = res.S.astype(np.float32)
+    return out

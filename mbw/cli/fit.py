@@ -1,0 +1,54 @@
+"""``mbw fit``: the bootstrap loop through LightningCLI.
+
+``python -m mbw fit --config conf/demo.yaml [--trainer.default_root_dir RUN] [--resume]``
+
+The model is the detector (any :class:`~mbw.models.detector.KeypointDetector` subclass), the
+data any :class:`~mbw.datamodules.MultiViewKeypointDataModule` subclass, and the loop itself is
+the :class:`~mbw.bootstrap.BootstrapCallback` in ``trainer.callbacks``. The detector's joint count
+and left/right pairs are linked from the DataModule's skeleton. ``--resume`` continues the run in
+``default_root_dir`` after its last completed iteration (it is ``--ckpt_path last``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.cli import LightningCLI
+
+from mbw.datamodules.base import MultiViewKeypointDataModule
+from mbw.models.detector import KeypointDetector
+
+
+class MBWCLI(LightningCLI):
+    """LightningCLI with the skeleton linked into the detector and a resumable checkpoint."""
+
+    def add_arguments_to_parser(self, parser) -> None:
+        parser.link_arguments("data.num_joints", "model.init_args.num_joints", apply_on="instantiate")
+        parser.link_arguments("data.flip_pairs", "model.init_args.flip_pairs", apply_on="instantiate")
+
+    def instantiate_trainer(self, **kwargs):
+        cfg = self.config_init[self.subcommand]["trainer"] if self.subcommand else self.config_init["trainer"]
+        root = Path(cfg.get("default_root_dir") or ".")
+        extra = kwargs.setdefault("callbacks", [])
+        # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
+        extra.append(ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch{epoch:03d}",
+                                     save_last=True, save_top_k=0, every_n_epochs=1))
+        return super().instantiate_trainer(**kwargs)
+
+
+def main(argv: list[str]) -> int:
+    args = list(argv)
+    if "--resume" in args:
+        args.remove("--resume")
+        args += ["--ckpt_path", "last"]
+    MBWCLI(
+        KeypointDetector,
+        MultiViewKeypointDataModule,
+        subclass_mode_model=True,
+        subclass_mode_data=True,
+        args=["fit", *args],
+        save_config_kwargs={"overwrite": True},
+        auto_configure_optimizers=False,
+    )
+    return 0
