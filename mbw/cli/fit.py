@@ -24,8 +24,10 @@ class MBWCLI(LightningCLI):
     """LightningCLI with the skeleton linked into the detector and a resumable checkpoint."""
 
     def add_arguments_to_parser(self, parser) -> None:
-        parser.link_arguments("data.num_joints", "model.init_args.num_joints", apply_on="instantiate")
-        parser.link_arguments("data.flip_pairs", "model.init_args.flip_pairs", apply_on="instantiate")
+        for src, dst in (("num_joints", "num_joints"), ("flip_pairs", "flip_pairs"),
+                         ("joint_names", "joint_names"), ("bones", "bones"), ("input_size", "input_size"),
+                         ("heatmap_size", "heatmap_size"), ("sigma", "sigma")):
+            parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
 
     def instantiate_trainer(self, **kwargs):
         cfg = self.config_init[self.subcommand]["trainer"] if self.subcommand else self.config_init["trainer"]

@@ -112,6 +112,14 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
     def flip_pairs(self) -> list[tuple[int, int]]:
         return [tuple(p) for p in self.skeleton.pairs]
 
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.skeleton.names)
+
+    @property
+    def bones(self) -> list[tuple[int, int]]:
+        return [tuple(b) for b in self.skeleton.bones]
+
     # -- Lightning ---------------------------------------------------------------------------
     def setup(self, stage: str | None = None) -> None:
         if self.sequence is not None:

@@ -1,0 +1,40 @@
+# The built-in demo: a synthetic scene (2 views x 300 frames, 320x240, 1.5% of frames labeled),
+# the whole MBW method on a CPU. Run: python -m mbw fit --config conf/demo.yaml
+# Results go to runs/demo (override: --trainer.default_root_dir DIR).
+seed_everything: 0
+trainer:
+  default_root_dir: runs/demo
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+  callbacks:
+    - class_path: mbw.bootstrap.BootstrapCallback
+      init_args:
+        iterations: 2
+        epochs_per_iteration: 6
+        prior:
+          seed: 0
+        flow:
+          backend: lk
+          fb_threshold: 2.0
+        select:
+          revoke: true
+model:
+  class_path: mbw.models.detector.KeypointDetector
+  init_args:
+    backbone: hrnet_tiny_w8
+    lr: 0.002
+data:
+  class_path: mbw.datamodules.SyntheticDataModule
+  init_args:
+    views: 2
+    frames: 300
+    width: 320
+    height: 240
+    scene_seed: 0
+    label_fraction: 0.015
+    input_size: 128
+    heatmap_size: 32
+    sigma: 1.5
+    batch_size: 16

@@ -1,0 +1,29 @@
+# Any folder in the MBW-Zoo layout on a CPU (smaller detector, fewer epochs):
+#   python -m mbw fit --config conf/zoo_cpu.yaml --data.root PATH/TO/FOLDER --trainer.default_root_dir runs/NAME
+seed_everything: 0
+trainer:
+  default_root_dir: runs/zoo_cpu
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+  callbacks:
+    - class_path: mbw.bootstrap.BootstrapCallback
+      init_args:
+        iterations: 2
+        epochs_per_iteration: 6
+        flow:
+          backend: lk
+model:
+  class_path: mbw.models.detector.KeypointDetector
+  init_args:
+    backbone: hrnet_tiny_w8
+    lr: 0.002
+data:
+  class_path: mbw.datamodules.MBWZooDataModule
+  init_args:
+    root: REQUIRED_SET_WITH_--data.root
+    input_size: 128
+    heatmap_size: 32
+    sigma: 1.5
+    batch_size: 16

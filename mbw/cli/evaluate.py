@@ -1,0 +1,84 @@
+"""``mbw evaluate --run DIR --ground-truth FILE``: accuracy of every iteration of a run.
+
+Reads ``RUN/iterations/iter_XX/labels.npz`` and a ground-truth ``.npz`` (``W`` (N,V,P,2), optional
+``S`` (N,P,3); the synthetic scenes' ``ground_truth.npz``), prints a table and writes
+``RUN/evaluation.json`` (or ``--output``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.evaluation import evaluate_labels
+from mbw.io.atomic import write_text_atomic
+from mbw.labels import LabelSet
+from mbw.metrics import box_diagonal, pck
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", required=True, help="a run directory written by `mbw fit`")
+    parser.add_argument("--ground-truth", required=True, help="ground truth .npz with W (N,V,P,2) [and S]")
+    parser.add_argument("--output", help="JSON file to write (default RUN/evaluation.json)")
+    parser.add_argument("--threshold", type=float, default=0.05,
+                        help="accepted-sample tolerance, fraction of the box diagonal (default 0.05)")
+
+
+def load_ground_truth(path: Path) -> SimpleNamespace:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "W" not in z:
+                raise InputError(path, "ground truth needs an array 'W' (frames, views, joints, 2)")
+            return SimpleNamespace(W=z["W"], S=z["S"] if "S" in z else None)
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable .npz ({exc})") from None
+
+
+def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:
+    """One dict of metrics per completed iteration of ``run``."""
+    paths = sorted((run / "iterations").glob("iter_*/labels.npz"))
+    if not paths:
+        raise InputError(run, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
+    rows = []
+    for p in paths:
+        labels = LabelSet.load(p)
+        if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
+            raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
+        m = evaluate_labels(labels, gt, tolerance)
+        W_gt = gt.W[: labels.num_frames]
+        per_joint = pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True)
+        rows.append({"iteration": int(p.parent.name.split("_")[-1]),
+                     "labeled_fraction": float(labels.accepted.mean()), **m,
+                     "pck@0.1_per_joint": [float(x) for x in per_joint]})
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    cols = ["iteration", "labeled_fraction", "pck_auc", "pck@0.05", "pck@0.1", "accepted_precision",
+            "pa_mpjpe"]
+    cols = [c for c in cols if any(c in r for r in rows)]
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        out.append("| " + " | ".join(
+            (f"{r[c]:.0f}" if c == "iteration" else f"{r[c]:.4f}") if c in r else "" for c in cols) + " |")
+    return "\n".join(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run)
+    if not run_dir.is_dir():
+        raise InputError(run_dir, "run directory not found")
+    gt = load_ground_truth(Path(args.ground_truth))
+    rows = evaluate_run(run_dir, gt, args.threshold)
+    print(format_table(rows))
+    out = Path(args.output) if args.output else run_dir / "evaluation.json"
+    write_text_atomic(out, json.dumps(rows, indent=1) + "\n")
+    print(f"mbw: wrote {out}")
+    return 0
