@@ -311,8 +311,10 @@ def factorize_views(
     W (B, V, P, 2) with one frame per batch entry, mask (B, V, P) (default: finite joints).
     For each frame the 2V x P matrix of centred coordinates is factorised at ``rank`` by SVD,
     and for ``rank == 3`` upgraded to metric (every view's two rows orthogonal and of equal
-    norm). Returns ``S`` (B, P, 3) (up to one rotation-free gauge: view 0 looks down the z
-    axis with unit scale, so S is in view-0 pixels; still up to a mirror ``z -> -z``),
+    norm). Returns ``S`` (B, P, 3) in a fixed gauge: the first valid view looks down the z
+    axis with unit scale (S is in its pixels), and of the two mirror images (``z -> -z``) the
+    one where the next valid view's larger depth-column entry is positive (consistent across
+    frames for a fixed camera arrangement; the true mirror is still unknowable),
     ``M`` (B, V, 2, rank) cameras, ``t`` (B, V, 2) offsets and ``W_hat = M S + t``
     (B, V, P, 2).
 
@@ -403,6 +405,16 @@ def factorize_views(
         s0 = s0.clamp_min(1e-12)
         Mf = Mf @ R0.transpose(-1, -2).unsqueeze(1) / s0[:, None, None, None]
         St = (R0 @ St) * s0[:, None, None]
+        # mirror convention (z -> -z is also a solution): the next valid view's larger
+        # depth-column entry is positive, so a fixed rig gets the same mirror in every frame
+        ok_other = view_ok.clone()
+        ok_other[torch.arange(B), first] = False
+        nxt = torch.argmax(ok_other.to(torch.int64), dim=1)  # (B,)
+        zc = Mf[torch.arange(B), nxt][..., 2]  # (B, 2)
+        big = torch.gather(zc, 1, zc.abs().argmax(1, keepdim=True)).squeeze(1)  # (B,)
+        flip = torch.where(big < 0, -1.0, 1.0).to(Mf.dtype)
+        Mf = torch.cat([Mf[..., :2], Mf[..., 2:] * flip[:, None, None, None]], -1)
+        St = torch.cat([St[:, :2], St[:, 2:] * flip[:, None, None]], 1)
     S = St.transpose(-1, -2)  # (B, P, r)
     W_hat = torch.einsum("bvkr,bpr->bvpk", Mf, S) + t_.unsqueeze(2)  # (B, V, P, 2)
 

@@ -265,3 +265,16 @@ def test_project_perspective_known_point() -> None:
     X = torch.tensor([[[1.0, 2.0, 3.0]]])
     uv = project_perspective(X, K, torch.eye(3), torch.tensor([0.0, 0.0, 2.0]))
     torch.testing.assert_close(uv, torch.tensor([[[50 + 100 / 5, 40 + 200 / 5]]]))
+
+
+def test_factorize_views_same_mirror_for_a_fixed_rig() -> None:
+    g = _gen(22)
+    B, V, P = 8, 3, 10
+    S = torch.randn(B, P, 3, generator=g, dtype=D)
+    R = rotation_matrix(torch.tensor([[0.0, 0.0, 0.0], [0.1, 0.9, 0.0], [-0.1, -0.7, 0.1]], dtype=D))
+    W = project_weak(S[:, None], R[None, :, :2], torch.ones(B, V, dtype=D), torch.zeros(B, V, 2, dtype=D))
+    S_est = factorize_views(W)[0]
+    flip = torch.tensor([1.0, 1.0, -1.0], dtype=D)
+    a = (procrustes(S_est, S)[0] - S).abs().amax((1, 2))
+    b = (procrustes(S_est * flip, S)[0] - S).abs().amax((1, 2))
+    assert (a < 1e-6).all() or (b < 1e-6).all()  # one mirror for every frame
