@@ -6,6 +6,7 @@ this loader refuses any global outside a short allow-list, so a hostile payload 
 
 from __future__ import annotations
 
+import _compat_pickle
 import io
 import os
 import pickle
@@ -31,6 +32,7 @@ _ALLOWED: frozenset[tuple[str, str]] = frozenset(
         ("builtins", "set"),
         ("builtins", "frozenset"),
         ("builtins", "bytearray"),
+        ("builtins", "bytes"),
         ("builtins", "complex"),
         ("builtins", "slice"),
         ("collections", "OrderedDict"),
@@ -45,6 +47,11 @@ class _RestrictedUnpickler(pickle.Unpickler):
         self._source = source
 
     def find_class(self, module: str, name: str) -> Any:
+        # Protocols 0-2 name Python 2 modules (``__builtin__``); map them as pickle does, then check.
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            module, name = _compat_pickle.NAME_MAPPING[(module, name)]
+        else:
+            module = _compat_pickle.IMPORT_MAPPING.get(module, module)
         if (module, name) in _ALLOWED:
             return super().find_class(module, name)
         raise UnsafePickleError(
@@ -53,7 +60,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
             "but only numpy arrays and builtin containers are allowed",
         )
 
-    def persistent_load(self, pid: Any) -> Any:  # pragma: no cover - defensive
+    def persistent_load(self, pid: Any) -> Any:
         raise UnsafePickleError(self._source, "refusing to load: persistent ids are not allowed")
 
 
