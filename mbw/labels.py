@@ -21,6 +21,7 @@ from __future__ import annotations
 import enum
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -109,7 +110,8 @@ class LabelSet:
         path = Path(path)
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **{k: getattr(self, k) for k in _ARRAYS})
-        write_text_atomic(path.with_suffix(".json"), json.dumps(self.meta, indent=1, default=_jsonable) + "\n")
+        meta = json.dumps(self.meta, indent=1, default=_jsonable) + "\n"
+        write_text_atomic(path.with_suffix(".json"), meta)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LabelSet:
@@ -119,11 +121,17 @@ class LabelSet:
                 arrays = {k: z[k] for k in _ARRAYS}
         except FileNotFoundError:
             raise InputError(path, "file not found") from None
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
             raise InputError(path, f"not a readable label set ({exc})") from None
         meta_path = path.with_suffix(".json")
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
-        return cls(**arrays, meta=meta)
+        try:
+            meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        except (OSError, ValueError) as exc:
+            raise InputError(meta_path, f"not a readable label-set metadata JSON ({exc})") from None
+        try:
+            return cls(**arrays, meta=meta)
+        except ValueError as exc:
+            raise InputError(path, f"inconsistent label-set arrays ({exc})") from None
 
 
 def _jsonable(x: Any) -> Any:
