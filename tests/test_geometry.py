@@ -278,3 +278,16 @@ def test_factorize_views_same_mirror_for_a_fixed_rig() -> None:
     a = (procrustes(S_est, S)[0] - S).abs().amax((1, 2))
     b = (procrustes(S_est * flip, S)[0] - S).abs().amax((1, 2))
     assert (a < 1e-6).all() or (b < 1e-6).all()  # one mirror for every frame
+
+
+def test_onp_gradcheck() -> None:
+    S, R, s, t, W = _weak_scene(B=2, P=6, seed=23)
+    W = W + torch.randn(W.shape, generator=_gen(24), dtype=D)
+    mask = torch.ones(2, 6, dtype=torch.bool)
+    mask[1, 0] = False
+
+    def f(S_: torch.Tensor) -> torch.Tensor:
+        R_, s_, t_ = onp_weak_perspective(S_, W, mask)
+        return project_weak(S_, R_, s_, t_)
+
+    assert torch.autograd.gradcheck(f, (S.clone().requires_grad_(),), eps=1e-6, atol=1e-4)
