@@ -142,7 +142,10 @@ def _stack_key(
             value = f.get(key)
             if value is None:
                 continue
-            arr = np.asarray(value, dtype=np.float64)
+            try:
+                arr = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError(files[v], f"frame {i}: '{key}' is not a numeric array") from None
             if arr.size == 0:
                 continue
             if arr.size != int(np.prod(trailing)):
@@ -217,8 +220,13 @@ def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> 
         for v, frames in enumerate(per_view):
             for i, f in enumerate(frames):
                 c = f.get(KEY_CONFIDENCE)
-                if c is not None:
-                    conf[i, v] = bool(np.asarray(c, dtype=np.float64).reshape(-1)[0] > 0.5)
+                if c is None:
+                    continue
+                try:
+                    flat = np.asarray(c, dtype=np.float64).reshape(-1)
+                except (TypeError, ValueError):
+                    raise InputError(files[v], f"frame {i}: '{KEY_CONFIDENCE}' is not a bool") from None
+                conf[i, v] = bool(flat.size and flat[0] > 0.5)
     return ZooLabels(
         view_names=[f.stem for f in files],
         frames=per_view,

@@ -153,6 +153,15 @@ def test_non_list_or_non_dict_payload(tmp_path: Path, payload: object) -> None:
     assert "CAM_1.pkl" in _message(e)
 
 
+def test_non_numeric_array(tmp_path: Path) -> None:
+    _dump(tmp_path / "CAM_1.pkl", [{"W_GT": np.zeros((2, 2)), "BBox": "abc"}])
+    with pytest.raises(InputError, match=r"CAM_1.pkl: frame 0: 'BBox' is not a numeric array"):
+        load_zoo(tmp_path)
+    _dump(tmp_path / "CAM_1.pkl", [{"W_GT": np.zeros((2, 2)), "BBox": np.zeros(3)}])
+    with pytest.raises(InputError, match=r"frame 0: 'BBox' has shape \(3,\), expected \(4,\)"):
+        load_zoo(tmp_path)
+
+
 def test_corrupt_pickle(tmp_path: Path) -> None:
     (tmp_path / "CAM_1.pkl").write_bytes(pickle.dumps([{"W_GT": np.zeros((2, 2))}])[:-20])
     with pytest.raises(InputError) as e:
