@@ -1,0 +1,258 @@
+"""A procedurally animated quadruped: its skeleton, body radii and a walking gait on a curved path.
+
+The animal lives in a z-up world (metres, ground plane ``z = 0``). Its body frame has x forward,
+y to the left and z up. Every frame it walks along a smooth, turning path; the four legs step
+with phase-shifted swing/stance cycles solved by two-link inverse kinematics, the body bobs and
+sways, the spine bends into turns, the neck and head look around and bob, and the tail swings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mbw.skeleton import Skeleton
+
+JOINT_NAMES: tuple[str, ...] = (
+    "nose", "left_ear", "right_ear", "neck", "withers", "tail_base", "tail_mid", "tail_tip",
+    "front_left_shoulder", "front_left_elbow", "front_left_paw",
+    "front_right_shoulder", "front_right_elbow", "front_right_paw",
+    "back_left_hip", "back_left_knee", "back_left_paw",
+    "back_right_hip", "back_right_knee", "back_right_paw",
+)
+J = {name: i for i, name in enumerate(JOINT_NAMES)}
+
+#: bones as (parent, child) joint indices; the order is the order of :data:`BONE_RADII`.
+BONES: tuple[tuple[int, int], ...] = (
+    (J["neck"], J["nose"]),                    # head
+    (J["neck"], J["left_ear"]),
+    (J["neck"], J["right_ear"]),
+    (J["withers"], J["neck"]),                 # neck
+    (J["withers"], J["tail_base"]),            # torso
+    (J["tail_base"], J["tail_mid"]),
+    (J["tail_mid"], J["tail_tip"]),
+    (J["withers"], J["front_left_shoulder"]),
+    (J["front_left_shoulder"], J["front_left_elbow"]),
+    (J["front_left_elbow"], J["front_left_paw"]),
+    (J["withers"], J["front_right_shoulder"]),
+    (J["front_right_shoulder"], J["front_right_elbow"]),
+    (J["front_right_elbow"], J["front_right_paw"]),
+    (J["tail_base"], J["back_left_hip"]),
+    (J["back_left_hip"], J["back_left_knee"]),
+    (J["back_left_knee"], J["back_left_paw"]),
+    (J["tail_base"], J["back_right_hip"]),
+    (J["back_right_hip"], J["back_right_knee"]),
+    (J["back_right_knee"], J["back_right_paw"]),
+)
+
+#: (B, 2) capsule radius in metres at the parent and at the child end of each bone.
+BONE_RADII: np.ndarray = np.array([
+    (0.085, 0.040), (0.030, 0.014), (0.030, 0.014), (0.100, 0.080), (0.165, 0.140),
+    (0.035, 0.026), (0.026, 0.013),
+    (0.080, 0.066), (0.062, 0.040), (0.036, 0.030),
+    (0.080, 0.066), (0.062, 0.040), (0.036, 0.030),
+    (0.095, 0.076), (0.072, 0.045), (0.036, 0.030),
+    (0.095, 0.076), (0.072, 0.045), (0.036, 0.030),
+])
+
+#: per bone: True when the bone's texture frame is referenced to the body's forward axis (legs,
+#: ears, hanging roughly vertically), False when referenced to the world's up axis.
+BONE_VERTICAL: np.ndarray = np.array([False, True, True, False, False, False, False]
+                                     + [True] * 12)
+
+LEFT_RIGHT: tuple[tuple[int, int], ...] = (
+    (J["left_ear"], J["right_ear"]),
+    (J["front_left_shoulder"], J["front_right_shoulder"]),
+    (J["front_left_elbow"], J["front_right_elbow"]),
+    (J["front_left_paw"], J["front_right_paw"]),
+    (J["back_left_hip"], J["back_right_hip"]),
+    (J["back_left_knee"], J["back_right_knee"]),
+    (J["back_left_paw"], J["back_right_paw"]),
+)
+
+# Rest pose in the body frame (x forward, y left, z up; metres; ground at z = 0).
+_REST = {
+    "nose": (0.74, 0.0, 0.66), "left_ear": (0.50, 0.065, 0.85), "right_ear": (0.50, -0.065, 0.85),
+    "neck": (0.49, 0.0, 0.72), "withers": (0.30, 0.0, 0.55), "tail_base": (-0.32, 0.0, 0.52),
+    "tail_mid": (-0.52, 0.0, 0.43), "tail_tip": (-0.70, 0.0, 0.31),
+}
+_PAW_HEIGHT = 0.03  # paw joint height above the ground during stance (the paw sphere's radius)
+#: leg -> (root joint name, (x, y, z) of the shoulder/hip, segment lengths, knee sign, phase)
+_LEGS = {
+    "front_left": ("shoulder", (0.27, 0.11, 0.40), (0.20, 0.20), -1.0, 0.25),
+    "front_right": ("shoulder", (0.27, -0.11, 0.40), (0.20, 0.20), -1.0, 0.75),
+    "back_left": ("hip", (-0.29, 0.11, 0.42), (0.22, 0.22), 1.0, 0.0),
+    "back_right": ("hip", (-0.29, -0.11, 0.42), (0.22, 0.22), 1.0, 0.5),
+}
+_KNEE = {"shoulder": "elbow", "hip": "knee"}
+
+
+def quadruped_skeleton() -> Skeleton:
+    """The 20-joint quadruped skeleton (names, bones, left/right pairs)."""
+    return Skeleton(names=JOINT_NAMES, bones=BONES, pairs=LEFT_RIGHT)
+
+
+def smooth_noise(rng: np.random.Generator, t: np.ndarray, freq: tuple[float, float],
+                 terms: int = 4) -> np.ndarray:
+    """A smooth random signal of ``t`` (seconds) with unit-ish amplitude and frequencies in
+    ``freq`` (Hz): a sum of ``terms`` sinusoids with random frequencies and phases."""
+    f = rng.uniform(freq[0], freq[1], terms)
+    ph = rng.uniform(0.0, 2.0 * np.pi, terms)
+    amp = rng.uniform(0.5, 1.0, terms)
+    out = (amp[:, None] * np.sin(2.0 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(0)
+    return out / np.sqrt((amp ** 2).sum() / 2.0)
+
+
+def _rot_z(a: np.ndarray) -> np.ndarray:
+    """(N,) angles -> (N, 3, 3) rotations about z."""
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
+                     np.stack([z, z, o], -1)], -2)
+
+
+def _rot_y(a: np.ndarray) -> np.ndarray:
+    """(N,) angles -> (N, 3, 3) rotations about y; a positive angle tips +x downwards."""
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1),
+                     np.stack([-s, z, c], -1)], -2)
+
+
+def _rot_x(a: np.ndarray) -> np.ndarray:
+    """(N,) angles -> (N, 3, 3) rotations about x."""
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1),
+                     np.stack([z, s, c], -1)], -2)
+
+
+def _apply(Rm: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N,3,3) @ (N,3) -> (N,3)."""
+    return np.einsum("nij,nj->ni", Rm, v)
+
+
+def _two_link_ik(root: np.ndarray, target: np.ndarray, lengths: tuple[float, float],
+                 sign: float) -> tuple[np.ndarray, np.ndarray]:
+    """Knee and (reachable) paw for a two-segment leg from ``root`` (N,3) towards ``target``.
+
+    The knee bends in the plane of the leg and the body's forward axis (+x): forwards for
+    ``sign = +1``, backwards for ``sign = -1``. Returns (knee (N,3), paw (N,3)).
+    """
+    l1, l2 = lengths
+    d_vec = target - root
+    d = np.linalg.norm(d_vec, axis=-1, keepdims=True)
+    u = d_vec / np.maximum(d, 1e-9)
+    d = np.clip(d, abs(l1 - l2) + 1e-3, (l1 + l2) * 0.995)
+    paw = root + u * d
+    fwd = np.broadcast_to(np.array([1.0, 0.0, 0.0]), u.shape)
+    w = fwd - (fwd * u).sum(-1, keepdims=True) * u
+    w /= np.maximum(np.linalg.norm(w, axis=-1, keepdims=True), 1e-9)
+    a = (l1 ** 2 - l2 ** 2 + d ** 2) / (2.0 * d)
+    h = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
+    return root + a * u + sign * h * w, paw
+
+
+def _walk_path(rng: np.random.Generator, t: np.ndarray, fps: float, arena: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Position (N,2), heading (N,), heading rate (N,) rad/s and speed (N,) m/s of a walk that
+    turns smoothly and is steered back towards the origin when it strays beyond ``arena``."""
+    n = len(t)
+    speed = 0.62 + 0.18 * smooth_noise(rng, t, (0.03, 0.12))
+    turn = 0.45 * smooth_noise(rng, t, (0.02, 0.10))
+    pos = np.zeros((n, 2))
+    heading = np.zeros(n)
+    rate = np.zeros(n)
+    pos[0] = rng.uniform(-0.3, 0.3, 2) * arena
+    heading[0] = rng.uniform(-np.pi, np.pi)
+    dt = 1.0 / fps
+    for i in range(n):
+        p, h = pos[i], heading[i]
+        r = float(np.linalg.norm(p))
+        err = np.angle(np.exp(1j * (np.arctan2(-p[1], -p[0]) - h)))
+        rate[i] = turn[i] + 1.2 * err * min(r / arena, 1.5) ** 2
+        if i + 1 < n:
+            heading[i + 1] = h + rate[i] * dt
+            pos[i + 1] = p + speed[i] * dt * np.array([np.cos(h), np.sin(h)])
+    return pos, heading, rate, speed
+
+
+def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
+                      arena: float = 1.1) -> np.ndarray:
+    """World joints (N, P, 3) in metres of a quadruped walking for ``frames`` frames.
+
+    Deterministic given ``rng``. The walk stays roughly within ``arena`` metres of the origin.
+    """
+    t = np.arange(frames) / fps
+    pos, heading, rate, speed = _walk_path(rng, t, fps, arena)
+    n = frames
+    # Gait: a lateral-sequence walk; frequency follows speed, stride follows frequency.
+    freq = 1.35 * np.sqrt(speed / 0.62)
+    phase = np.cumsum(freq / fps) + rng.uniform(0.0, 1.0)
+    duty = 0.62
+    stride = speed * duty / freq
+    bob = 0.012 * np.cos(4.0 * np.pi * phase)
+    body = {k: np.broadcast_to(np.asarray(v, float), (n, 3)).copy() for k, v in _REST.items()}
+    body["tail_base"][:, 2] += bob
+    body["withers"][:, 2] += bob
+
+    # Neck and head: look around, into the turn, sniff the ground now and then, bob with the gait.
+    neck_yaw = 0.22 * smooth_noise(rng, t, (0.05, 0.25)) + 0.25 * rate
+    neck_pitch = 0.18 + 0.22 * smooth_noise(rng, t, (0.03, 0.15)) + 0.03 * np.sin(4 * np.pi * phase)
+    head_yaw = 0.35 * smooth_noise(rng, t, (0.08, 0.4))
+    head_pitch = 0.15 * smooth_noise(rng, t, (0.1, 0.5)) - 0.5 * neck_pitch
+    r_neck = np.einsum("nij,njk->nik", _rot_z(neck_yaw), _rot_y(neck_pitch))
+    withers = body["withers"]
+    neck = withers + _apply(r_neck, body["neck"] - np.asarray(_REST["withers"]))
+    r_head = np.einsum("nij,njk->nik", _rot_z(neck_yaw + head_yaw),
+                       _rot_y(neck_pitch + head_pitch))
+    for name in ("nose", "left_ear", "right_ear"):
+        off = np.asarray(_REST[name]) - np.asarray(_REST["neck"])
+        body[name] = neck + _apply(r_head, np.broadcast_to(off, (n, 3)))
+    ear_twitch = 0.015 * smooth_noise(rng, t, (0.3, 1.0))
+    body["left_ear"][:, 2] += ear_twitch
+    body["right_ear"][:, 2] -= ear_twitch
+    body["neck"] = neck
+
+    # Tail: swings side to side with the gait (a travelling wave), lifts and drops slowly.
+    wag = 0.30 + 0.15 * smooth_noise(rng, t, (0.02, 0.1))
+    lift = 0.25 * smooth_noise(rng, t, (0.03, 0.2))
+    a1 = wag * np.sin(2 * np.pi * phase)
+    a2 = wag * np.sin(2 * np.pi * phase - 1.2)
+    base = body["tail_base"]
+    r1 = np.einsum("nij,njk->nik", _rot_z(a1), _rot_y(-lift))
+    mid = base + _apply(r1, np.broadcast_to(np.subtract(_REST["tail_mid"], _REST["tail_base"]), (n, 3)))
+    r2 = np.einsum("nij,njk->nik", _rot_z(a1 + a2), _rot_y(-1.3 * lift))
+    tip = mid + _apply(r2, np.broadcast_to(np.subtract(_REST["tail_tip"], _REST["tail_mid"]), (n, 3)))
+    body["tail_mid"], body["tail_tip"] = mid, tip
+
+    # Legs: stance moves the paw backwards at body speed, swing brings it forward in an arc.
+    for leg, (root_kind, root_xyz, lengths, sign, offset) in _LEGS.items():
+        root = np.broadcast_to(np.asarray(root_xyz, float), (n, 3)).copy()
+        root[:, 2] += bob
+        ph = np.mod(phase + offset, 1.0)
+        stance = ph < duty
+        s_st = ph / duty
+        s_sw = np.clip((ph - duty) / (1.0 - duty), 0.0, 1.0)
+        ease = s_sw * s_sw * (3.0 - 2.0 * s_sw)
+        x = np.where(stance, 0.5 - s_st, -0.5 + ease) * stride + root_xyz[0] + 0.02
+        z = np.where(stance, 0.0, 0.075 * np.sin(np.pi * s_sw)) + _PAW_HEIGHT
+        target = np.stack([x, np.full(n, root_xyz[1] * 1.05), z], -1)
+        knee, paw = _two_link_ik(root, target, lengths, sign)
+        body[f"{leg}_{root_kind}"] = root
+        body[f"{leg}_{_KNEE[root_kind]}"] = knee
+        body[f"{leg}_paw"] = paw
+
+    local = np.stack([body[name] for name in JOINT_NAMES], 1)  # (N, P, 3)
+    # Spine bends into the turn (plus a little lateral sway with the gait).
+    bend = 0.22 * rate + 0.04 * np.sin(2 * np.pi * phase)
+    ang = bend[:, None] * local[..., 0] / 0.3  # (N, P)
+    c, s = np.cos(ang), np.sin(ang)
+    x, y = local[..., 0], local[..., 1]
+    local = np.stack([c * x - s * y, s * x + c * y, local[..., 2]], -1)
+    # Body frame -> world: heading, a little roll and pitch with the gait.
+    roll = 0.025 * np.sin(2 * np.pi * phase) - 0.05 * rate
+    pitch = 0.015 * np.sin(4 * np.pi * phase)
+    r_body = np.einsum("nij,njk,nkl->nil", _rot_z(heading), _rot_x(roll), _rot_y(pitch))
+    world = np.einsum("nij,npj->npi", r_body, local)
+    world[..., :2] += pos[:, None, :]
+    return world
