@@ -25,6 +25,8 @@ VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg
 
 #: Frames kept per source by default.
 DEFAULT_CACHE_SIZE = 8
+#: A video whose header over-counts its decodable frames by at most this many is accepted.
+_COUNT_SLACK = 2
 
 
 class FrameSource(ABC):
@@ -152,13 +154,46 @@ class VideoSource(FrameSource):
         n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         self.fps: float = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        if n <= 0:  # the container does not say: count by decoding
+            n = self._count_frames()
         if n <= 0:
-            raise InputError(self.path, "empty view: the video has no frames (or its length is unknown)")
+            raise InputError(self.path, "empty view: the video has no frames")
         self._len = n
         first = self._read(0)  # fails early on a video that cannot be decoded at all
         self._size = (first.shape[1], first.shape[0]) if (w <= 0 or h <= 0) else (w, h)
+        self._check_end()
         if self.cache_size:
             self._cache[0] = first
+
+    def _count_frames(self) -> int:
+        cap = self._capture()
+        cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+        n = 0
+        while cap.grab():
+            n += 1
+        self._next = -1
+        return n
+
+    def _check_end(self) -> None:
+        """Decode the last frame now, so a truncated video fails before any heavy work.
+
+        Containers sometimes over-count by a frame or two; then the decodable count is used.
+        """
+        if self._len <= 1:
+            return
+        try:
+            self._read(self._len - 1)
+            return
+        except InputError:
+            pass
+        counted = self._count_frames()
+        if counted < self._len - _COUNT_SLACK or counted <= 0:
+            raise InputError(
+                self.path,
+                f"truncated or corrupt video: the header says {self._len} frames "
+                f"but only {counted} can be decoded",
+            )
+        self._len = counted
 
     def _capture(self) -> cv2.VideoCapture:
         if self._cap is None or self._pid != os.getpid():

@@ -126,10 +126,25 @@ def test_truncated_video_is_an_input_error(tmp_path: Path) -> None:
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 3])
     with pytest.raises(InputError) as e:
-        src = VideoSource(path)
-        for i in range(len(src)):
-            src[i]
+        VideoSource(path)  # fails on opening, before any frame is asked for
     assert str(path) in str(e.value) and "\n" not in str(e.value)
+    assert "truncated" in str(e.value)
+
+
+def test_damaged_video_fails_on_opening(tmp_path: Path) -> None:
+    """The header still says 40 frames, but the later ones cannot be decoded."""
+    path = tmp_path / "v.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        writer.write(rng.integers(0, 255, (H, W, 3), dtype=np.uint8))
+    writer.release()
+    data = bytearray(path.read_bytes())
+    a, b = int(len(data) * 0.5), int(len(data) * 0.9)
+    data[a:b] = bytes(b - a)
+    path.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=r"v.avi: truncated or corrupt video: the header says 40 frames"):
+        VideoSource(path)
 
 
 def test_garbage_video_is_an_input_error(tmp_path: Path) -> None:
