@@ -2,9 +2,9 @@
 
 Each frame dict may hold ``W_GT`` (P, 2; NaN rows where unlabeled), ``W_Predictions`` (P, 2;
 the older key ``W_Pred`` is read as ``W_Predictions``), ``S_Pred`` (P, 3), ``BBox`` (4,: x0, y0,
-x1, y1) and ``confidence`` (bool). Other keys (e.g. ``S_GT``) are kept untouched in
-:attr:`ZooLabels.frames`. Files are read with :mod:`mbw.io.safe_pickle` only and written
-atomically.
+x1, y1) and ``confidence`` (bool); ``S_GT`` (P, 3) where a data set has 3D ground truth. Other
+keys are kept untouched in :attr:`ZooLabels.frames`. Files are read with
+:mod:`mbw.io.safe_pickle` only and written atomically.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ KEY_W_GT = "W_GT"
 KEY_W_PRED = "W_Predictions"
 KEY_W_PRED_OLD = "W_Pred"
 KEY_S_PRED = "S_Pred"
+KEY_S_GT = "S_GT"
 KEY_BBOX = "BBox"
 KEY_CONFIDENCE = "confidence"
 
@@ -98,6 +99,7 @@ class ZooLabels:
     S_pred: np.ndarray | None = None  # (N, V, P, 3)
     bbox: np.ndarray | None = None  # (N, V, 4) x0, y0, x1, y1
     confidence: np.ndarray | None = None  # (N, V) bool
+    S_gt: np.ndarray | None = None  # (N, V, P, 3) from ``S_GT`` (real-data sets carry it)
 
     @property
     def num_frames(self) -> int:
@@ -235,6 +237,7 @@ def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> 
         S_pred=_stack_key(per_view, files, KEY_S_PRED, (p, 3), n),
         bbox=_stack_key(per_view, files, KEY_BBOX, (4,), n),
         confidence=conf,
+        S_gt=_stack_key(per_view, files, KEY_S_GT, (p, 3), n),
     )
 
 

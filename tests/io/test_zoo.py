@@ -70,6 +70,7 @@ def test_only_w_gt_leaves_others_none(tmp_path: Path) -> None:
     save_zoo(tmp_path, ["CAM_1"], make_frames(_arrays(v=1)["W_gt"]))
     z = load_zoo(tmp_path)
     assert z.W_pred is None and z.S_pred is None and z.bbox is None and z.confidence is None
+    assert z.S_gt is None
 
 
 def test_old_key_w_pred_and_lists_become_float_arrays(tmp_path: Path) -> None:
@@ -206,7 +207,8 @@ def test_real_data(name: str, views: int, frames: int, joints: int) -> None:
     assert z.W_gt.shape == (frames, views, joints, 2)
     assert z.view_names == [f"CAM_{k}" for k in range(1, views + 1)]
     assert z.manual.any(0).all()  # every view has labels
-    assert "S_GT" in z.frames[0][0]  # raw dicts kept untouched
+    assert "W_MV_Train" in z.frames[0][0]  # raw dicts kept untouched
+    assert z.S_gt is not None and z.S_gt.shape == (frames, views, joints, 3)
     if name == "Cheetah":
         assert np.isfinite(z.W_gt).all()
     else:
