@@ -57,7 +57,9 @@ def boxes_from_keypoints(W: np.ndarray) -> np.ndarray:
     return box.astype(np.float32)
 
 
-def square_box(box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE) -> tuple[np.ndarray, np.ndarray]:
+def square_box(
+    box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE
+) -> tuple[np.ndarray, np.ndarray]:
     """(..., 4) boxes -> centres (..., 2) and square sides (...,): the longer edge plus ``margin``
     of it on each side, at least ``min_side``."""
     box = np.asarray(box, np.float64)
@@ -90,7 +92,9 @@ def augment_matrix(
     flip = bool(rng.random() < flip_prob)
     to_origin = np.array([[1.0, 0, -c], [0, 1.0, -c], [0, 0, 1.0]])
     mirror = np.diag([-1.0 if flip else 1.0, 1.0, 1.0])
-    rot_scale = np.array([[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0], [0, 0, 1.0]])
+    rot_scale = np.array(
+        [[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0], [0, 0, 1.0]]
+    )
     back = np.array([[1.0, 0, c + t[0]], [0, 1.0, c + t[1]], [0, 0, 1.0]])
     return back @ rot_scale @ mirror @ to_origin, flip
 
@@ -126,8 +130,9 @@ def warp_crop(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
         # small-image pixel x_s = (x + 0.5) * ws / w - 0.5, so x = (x_s + 0.5) * w / ws - 0.5
         up = np.array([[w / ws, 0, 0.5 * w / ws - 0.5], [0, h / hs, 0.5 * h / hs - 0.5], [0, 0, 1.0]])
         A = A @ up
-    return cv2.warpAffine(image, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=(0, 0, 0))
+    return cv2.warpAffine(
+        image, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0)
+    )
 
 
 # -- dataset -----------------------------------------------------------------------------------
@@ -140,7 +145,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         samples: (M, 2) int (frame, view).
         W: (N, V, P, 2) targets in full-image pixels, NaN where missing; None for inference.
         box: (N, V, 4) x0, y0, x1, y1. A NaN box falls back to the targets' tight box, then
-            to the whole image.
+            to the whole image (without margin).
         input_size: crop side in pixels.
         heatmap_size: heatmap side in pixels.
         sigma: Gaussian sigma in heatmap pixels.
@@ -192,21 +197,23 @@ class KeypointCropDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.samples)
 
-    def crop_box(self, frame: int, view: int) -> np.ndarray:
-        """(4,) the box used for a sample (after the NaN fallbacks)."""
+    def crop_box(self, frame: int, view: int) -> tuple[np.ndarray, float]:
+        """(4,) the box used for a sample and its margin, after the NaN fallbacks (the
+        targets' tight box, then the whole image without margin)."""
         b = self.box[frame, view]
         if np.isfinite(b).all() and b[2] >= b[0] and b[3] >= b[1]:
-            return b.astype(np.float64)
+            return b.astype(np.float64), self.margin
         if self.W is not None:
             b = boxes_from_keypoints(self.W[frame, view])
             if np.isfinite(b).all():
-                return b.astype(np.float64)
+                return b.astype(np.float64), self.margin
         w, h = self.seq.image_size(view)
-        return np.array([0.0, 0.0, w - 1.0, h - 1.0])
+        return np.array([-0.5, -0.5, w - 0.5, h - 0.5]), 0.0
 
     def sample_matrix(self, frame: int, view: int) -> np.ndarray:
         """(3, 3) image -> crop for a sample without augmentation."""
-        centre, side = square_box(self.crop_box(frame, view), self.margin)
+        box, margin = self.crop_box(frame, view)
+        centre, side = square_box(box, margin)
         return crop_matrix(centre, float(side), self.input_size)
 
     def _rng(self, index: int) -> np.random.Generator:
@@ -230,7 +237,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         if self.W is not None:
             kp = apply_affine(A, self.W[frame, view])[perm]  # (P, 2) crop px
             hm_xy = crop_to_heatmap(torch.from_numpy(kp).float(), self.input_size, h)  # (P, 2)
-            inside = (torch.isfinite(hm_xy).all(-1) & (hm_xy >= -0.5).all(-1) & (hm_xy < h - 0.5).all(-1))
+            inside = torch.isfinite(hm_xy).all(-1) & (hm_xy >= -0.5).all(-1) & (hm_xy < h - 0.5).all(-1)
             hm_xy = torch.where(inside[:, None], hm_xy, torch.full_like(hm_xy, float("nan")))
             heatmap = gaussian_heatmaps(hm_xy, (h, h), self.sigma)  # (P, h, h)
             weight = inside.float()

@@ -1,0 +1,409 @@
+"""The 2D heatmap keypoint detector (HRNet, trained from scratch) and its predict helpers.
+
+:class:`KeypointDetector` is a LightningModule: HRNet features at stride 4 -> a 1x1 head with
+one heatmap per joint. Training uses Gaussian targets and an MSE loss weighted per joint
+(missing joints and joints pushed out of the crop by augmentation weigh 0), colour jitter and
+blur on the augmented crops, AdamW with warm-up and cosine decay. Validation on the held-out
+split logs ``val/loss``, ``val/pck`` (PCK@``pck_threshold`` of the keypoints' box diagonal) and
+``val/nme`` (mean error / box diagonal); :func:`detector_trainer` selects the checkpoint with
+the best ``val/pck``. Predictions are decoded to sub-pixel heatmap peaks, mapped back to
+full-image pixels, and keep the peak value as a per-joint confidence.
+
+Presets: :data:`CPU_PRESET` (the 2-core demo) and :data:`GPU_PRESET` (HRNet-W32, as in the paper).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from tqdm.auto import tqdm
+
+from mbw.datamodules.crops import CropBatch, KeypointCropDataset, PhotometricAugment
+from mbw.errors import InputError
+from mbw.models.backbones import build_backbone
+from mbw.models.heatmaps import decode_heatmaps, heatmap_to_crop
+from mbw.skeleton import Skeleton
+
+#: detector settings for the 2-core CPU demo (see docs/benchmarks.md)
+CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5)
+#: detector settings for GPU runs (HRNet-W32, 256x256 crops, 64x64 heatmaps, as in the paper)
+GPU_PRESET: dict[str, Any] = dict(backbone="hrnet_w32", input_size=256, heatmap_size=64, sigma=2.0)
+
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+
+
+class KeypointDetector(L.LightningModule):
+    """HRNet heatmap detector for ``num_joints`` keypoints.
+
+    Args:
+        num_joints: P.
+        backbone: see :func:`mbw.models.backbones.available_backbones`.
+        input_size: crop side in pixels.
+        heatmap_size: heatmap side in pixels.
+        sigma: Gaussian target sigma in heatmap pixels.
+        lr: AdamW learning rate (peak, after warm-up).
+        weight_decay: AdamW weight decay.
+        flip_pairs: left/right joint pairs, used by ``flip_test``.
+        init_weights: optional local file with initial weights (a Lightning checkpoint or a
+            state dict of this model or of its backbone); None trains from scratch.
+        joint_names: the skeleton's joint names, saved so a checkpoint can be matched to a
+            skeleton (filled in from the datamodule's skeleton at fit time when None).
+        bones: the skeleton's bones, saved for drawing.
+        flip_test: average the heatmaps of the crop and its mirror image at prediction time.
+        photometric: colour jitter and blur on crops the dataset marks as augmented.
+        pck_threshold: the validation PCK threshold, as a fraction of the box diagonal.
+        warmup_steps: linear learning-rate warm-up steps.
+    """
+
+    def __init__(
+        self,
+        num_joints: int,
+        backbone: str = "hrnet_w32",
+        input_size: int = 256,
+        heatmap_size: int = 64,
+        sigma: float = 2.0,
+        lr: float = 1e-3,
+        weight_decay: float = 1e-4,
+        flip_pairs: list[tuple[int, int]] | None = None,
+        init_weights: str | None = None,
+        joint_names: list[str] | None = None,
+        bones: list[tuple[int, int]] | None = None,
+        flip_test: bool = False,
+        photometric: bool = True,
+        pck_threshold: float = 0.1,
+        warmup_steps: int = 50,
+    ) -> None:
+        super().__init__()
+        if joint_names is not None and len(joint_names) != num_joints:
+            raise ValueError(f"{len(joint_names)} joint names for num_joints={num_joints}")
+        flip_pairs = [tuple(int(i) for i in p) for p in flip_pairs or []]
+        self.save_hyperparameters()
+        self.hparams.flip_pairs = flip_pairs
+        self.backbone = build_backbone(backbone)
+        c = self.backbone.out_channels
+        mid = max(32, c // 2)
+        self.head = nn.Sequential(
+            nn.Conv2d(c, mid, 1, bias=False),
+            nn.BatchNorm2d(mid),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid, num_joints, 1),
+        )
+        nn.init.normal_(self.head[-1].weight, std=1e-3)
+        nn.init.zeros_(self.head[-1].bias)
+        self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
+        self.photometric = PhotometricAugment() if photometric else None
+        self.to(memory_format=torch.channels_last)
+        if init_weights is not None:
+            self.load_initial_weights(init_weights)
+        self._val: list[Tensor] = []
+
+    # -- skeleton ------------------------------------------------------------------------------
+    @classmethod
+    def from_skeleton(cls, skeleton: Skeleton, **kwargs: Any) -> KeypointDetector:
+        """A detector for ``skeleton`` (joint names, bones and flip pairs saved in the hparams)."""
+        return cls(
+            num_joints=skeleton.num_joints,
+            joint_names=list(skeleton.names),
+            bones=[list(b) for b in skeleton.bones],
+            flip_pairs=[list(p) for p in skeleton.pairs],
+            **kwargs,
+        )
+
+    @property
+    def skeleton(self) -> Skeleton:
+        """The skeleton saved in the hparams (generic names when none was given)."""
+        hp = self.hparams
+        names = hp.joint_names or [f"j{i}" for i in range(hp.num_joints)]
+        return Skeleton(
+            names=tuple(names),
+            bones=tuple(map(tuple, hp.bones or [])),
+            pairs=tuple(map(tuple, hp.flip_pairs or [])),
+        )
+
+    def setup(self, stage: str) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        sk = getattr(dm, "skeleton", None)
+        if isinstance(sk, Skeleton) and self.hparams.joint_names is None:
+            if sk.num_joints != self.hparams.num_joints:
+                raise ValueError(
+                    f"the datamodule's skeleton has {sk.num_joints} joints, the detector "
+                    f"{self.hparams.num_joints}"
+                )
+            self.hparams.joint_names = list(sk.names)
+            self.hparams.bones = [list(b) for b in sk.bones]
+            if not self.hparams.flip_pairs:
+                self.hparams.flip_pairs = [tuple(p) for p in sk.pairs]
+
+    def load_initial_weights(self, path: str | os.PathLike) -> None:
+        """Load weights from a local file: a Lightning checkpoint or a (backbone) state dict."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(path, "initial weights file not found")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:
+            raise InputError(path, f"not a readable weights file ({type(exc).__name__})") from None
+        state = state.get("state_dict", state) if isinstance(state, dict) else state
+        if not isinstance(state, dict):
+            raise InputError(path, "expected a state dict")
+        own = self.state_dict()
+        candidates = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+        if not candidates:  # a bare backbone state dict
+            candidates = {
+                f"backbone.{k}": v
+                for k, v in state.items()
+                if f"backbone.{k}" in own and own[f"backbone.{k}"].shape == v.shape
+            }
+        if not candidates:
+            raise InputError(path, "no tensor in this file matches the detector's layers")
+        self.load_state_dict(candidates, strict=False)
+
+    # -- network -------------------------------------------------------------------------------
+    def forward(self, images: Tensor) -> Tensor:
+        """(B, 3, S, S) float in [0, 1] -> (B, P, h, h) heatmaps."""
+        x = ((images - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
+        hm = self.head(self.backbone(x))  # (B, P, S/4, S/4)
+        h = self.hparams.heatmap_size
+        if hm.shape[-1] != h or hm.shape[-2] != h:
+            hm = F.interpolate(hm, size=(h, h), mode="bilinear", align_corners=False)
+        return hm
+
+    def predict_crops(self, images: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, 3, S, S) -> keypoints (B, P, 2) in crop pixels and confidence (B, P)."""
+        hm = self(images).float()  # (B, P, h, h)
+        if self.hparams.flip_test:
+            perm = self.skeleton.flip_permutation()
+            hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
+            hm = 0.5 * (hm + hm_f)
+        xy, conf = decode_heatmaps(hm)
+        return heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size), conf
+
+    # -- training ------------------------------------------------------------------------------
+    @staticmethod
+    def heatmap_loss(pred: Tensor, target: Tensor, weight: Tensor) -> Tensor:
+        """Per-joint weighted MSE: pred, target (B, P, h, w), weight (B, P) -> scalar."""
+        per_joint = ((pred.float() - target) ** 2).mean((-2, -1))  # (B, P)
+        return (per_joint * weight).sum() / weight.sum().clamp_min(1.0)
+
+    def training_step(self, batch: CropBatch, batch_idx: int) -> Tensor:
+        images = batch["image"]
+        if self.photometric is not None:
+            aug = torch.as_tensor(batch["augmented"], device=images.device).bool()
+            if aug.any():
+                images = images.clone()
+                images[aug] = self.photometric(images[aug])
+        loss = self.heatmap_loss(self(images), batch["heatmap"], batch["weight"])
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=len(images))
+        return loss
+
+    def on_validation_epoch_start(self) -> None:
+        self._val = []
+
+    def validation_step(self, batch: CropBatch, batch_idx: int) -> None:
+        hm = self(batch["image"])
+        loss = self.heatmap_loss(hm, batch["heatmap"], batch["weight"])
+        self.log("val/loss", loss, on_epoch=True, batch_size=len(hm))
+        xy, _ = decode_heatmaps(hm.float())
+        pred = heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size)  # (B, P, 2)
+        gt = batch["keypoints"]  # (B, P, 2) crop px
+        mask = torch.isfinite(gt).all(-1)  # (B, P)
+        diag = _box_diagonal(gt, mask)  # (B,)
+        err = torch.linalg.norm(pred - torch.nan_to_num(gt), dim=-1) / diag[:, None]  # (B, P)
+        self._val.append(err[mask].detach().float().cpu())
+
+    def on_validation_epoch_end(self) -> None:
+        err = torch.cat(self._val) if self._val else torch.zeros(0)
+        if len(err):
+            self.log("val/pck", (err < self.hparams.pck_threshold).float().mean())
+            self.log("val/nme", err.mean())
+        self._val = []
+
+    def configure_optimizers(self) -> dict:
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        warm = min(self.hparams.warmup_steps, max(1, total // 10))
+
+        def factor(step: int) -> float:
+            if step < warm:
+                return (step + 1) / warm
+            return 0.02 + 0.98 * 0.5 * (
+                1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm)))
+            )
+
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+
+    def predict_step(self, batch: CropBatch, batch_idx: int) -> dict[str, Tensor]:
+        xy, conf = self.predict_crops(batch["image"])
+        A = batch["affine"].to(xy.dtype)  # (B, 2, 3) crop -> image
+        img = xy @ A[:, :, :2].transpose(1, 2) + A[:, None, :, 2]  # (B, P, 2)
+        return {"keypoints": img, "confidence": conf, "frame": batch["frame"], "view": batch["view"]}
+
+
+def _box_diagonal(kp: Tensor, mask: Tensor) -> Tensor:
+    """(B, P, 2), (B, P) -> (B,) diagonal of the visible keypoints' box (at least 1 px)."""
+    big = torch.finfo(kp.dtype).max
+    lo = torch.where(mask[..., None], kp, torch.full_like(kp, big)).amin(1)
+    hi = torch.where(mask[..., None], kp, torch.full_like(kp, -big)).amax(1)
+    d = torch.linalg.norm(hi - lo, dim=-1)
+    return torch.where(mask.any(1), d, torch.ones_like(d)).clamp_min(1.0)
+
+
+# -- checkpoints ----------------------------------------------------------------------------------
+def load_detector(
+    path: str | os.PathLike, skeleton: Skeleton | None = None, map_location: str | torch.device = "cpu"
+) -> KeypointDetector:
+    """Load a detector checkpoint (tensors and plain hparams only; no code runs from the file).
+
+    Raises :class:`~mbw.errors.InputError` for a missing or unreadable file, a checkpoint that
+    is not an mbw detector, or one trained on a skeleton other than ``skeleton``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "checkpoint not found")
+    if not path.is_file():
+        raise InputError(path, "expected a detector checkpoint file (.ckpt), got a folder")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:
+        raise InputError(path, f"not a readable checkpoint ({type(exc).__name__})") from None
+    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
+    if not isinstance(hp, dict) or "num_joints" not in hp or "state_dict" not in ckpt:
+        raise InputError(path, "not an mbw detector checkpoint (no detector hyperparameters)")
+    if skeleton is not None:
+        names = hp.get("joint_names")
+        if hp["num_joints"] != skeleton.num_joints:
+            raise InputError(
+                path,
+                f"checkpoint was trained on {hp['num_joints']} joints, the skeleton has "
+                f"{skeleton.num_joints}",
+            )
+        if names is not None and list(names) != list(skeleton.names):
+            raise InputError(path, f"checkpoint was trained on another skeleton (joints {', '.join(names)})")
+    hp = {**hp, "init_weights": None}
+    try:
+        model = KeypointDetector(**hp)
+        model.load_state_dict(ckpt["state_dict"])
+    except (TypeError, RuntimeError, ValueError) as exc:
+        raise InputError(
+            path, f"checkpoint does not match the detector ({str(exc).splitlines()[0]})"
+        ) from None
+    return model.eval()
+
+
+def detector_trainer(
+    max_epochs: int,
+    out_dir: str | os.PathLike,
+    accelerator: str = "auto",
+    logger: Any = False,
+    progress: bool = True,
+    **kwargs: Any,
+) -> L.Trainer:
+    """A Trainer for the detector: checkpoints to ``out_dir`` keeping the best ``val/pck``
+    (and the last), bf16 mixed precision on GPU, 32-bit on CPU."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    gpu = accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
+    ckpt = ModelCheckpoint(
+        dirpath=out_dir,
+        monitor="val/pck",
+        mode="max",
+        save_last=True,
+        filename="detector-{epoch:03d}",
+        auto_insert_metric_name=False,
+    )
+    return L.Trainer(
+        max_epochs=max_epochs,
+        accelerator=accelerator,
+        precision="bf16-mixed" if gpu else "32-true",
+        logger=logger,
+        callbacks=[ckpt, *kwargs.pop("callbacks", [])],
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        log_every_n_steps=kwargs.pop("log_every_n_steps", 10),
+        default_root_dir=str(out_dir),
+        **kwargs,
+    )
+
+
+# -- inference ----------------------------------------------------------------------------------
+@torch.inference_mode()
+def predict_keypoints(
+    model: KeypointDetector,
+    seq,
+    samples: np.ndarray,
+    box: np.ndarray,
+    batch_size: int = 32,
+    num_workers: int = 0,
+    progress: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Run the detector on (frame, view) samples of ``seq``.
+
+    Args:
+        model: a trained detector (its device is used).
+        seq: a MultiViewSequence (or anything with ``num_frames``, ``num_views``, ``frame``,
+            ``image_size``).
+        samples: (M, 2) int (frame, view).
+        box: (N, V, 4) boxes; a NaN box means the whole image.
+
+    Returns:
+        W: (N, V, P, 2) float32 full-image pixels, NaN where not predicted.
+        confidence: (N, V, P) float32 heatmap peak in [0, 1], NaN where not predicted.
+    """
+    hp = model.hparams
+    P = hp.num_joints
+    n, v = seq.num_frames, seq.num_views
+    W = np.full((n, v, P, 2), np.nan, np.float32)
+    conf = np.full((n, v, P), np.nan, np.float32)
+    samples = np.asarray(samples, np.int64).reshape(-1, 2)
+    if len(samples) == 0:
+        return W, conf
+    ds = KeypointCropDataset(
+        seq,
+        samples,
+        None,
+        box,
+        input_size=hp.input_size,
+        heatmap_size=hp.heatmap_size,
+        sigma=hp.sigma,
+        augment=False,
+        num_joints=P,
+    )
+    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=num_workers)
+    was_training = model.training
+    model.eval()
+    device = model.device
+    autocast = (
+        torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
+    )
+    try:
+        for batch in tqdm(loader, desc="detector", disable=not progress, unit="batch"):
+            batch = {k: (t.to(device) if isinstance(t, Tensor) else t) for k, t in batch.items()}
+            with autocast:
+                out = model.predict_step(batch, 0)
+            f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
+            W[f, vw] = out["keypoints"].float().cpu().numpy()
+            conf[f, vw] = out["confidence"].float().cpu().numpy()
+    finally:
+        model.train(was_training)
+    return W, conf
+
+
+def all_samples(num_frames: int, num_views: int, views: Sequence[int] | None = None) -> np.ndarray:
+    """(N * V', 2) int (frame, view) for every frame of the given views (default all)."""
+    views = list(range(num_views)) if views is None else list(views)
+    f, vw = np.meshgrid(np.arange(num_frames), np.asarray(views), indexing="ij")
+    return np.stack([f.ravel(), vw.ravel()], 1).astype(np.int64)

@@ -1,0 +1,100 @@
+"""Gaussian heatmap targets, sub-pixel peak decoding and peak confidence.
+
+Coordinates are in pixels with pixel *centres* at integers (the OpenCV convention). A heatmap
+of size ``h`` covers a crop of size ``input_size`` with stride ``s = input_size / h``; heatmap
+pixel ``j`` covers crop pixels ``[j*s, (j+1)*s)``, so ``u = (j + 0.5) * s - 0.5``.
+
+Decoding takes the argmax and refines it per axis with a parabola through the log-values of the
+peak and its two neighbours. For a Gaussian peak the log is exactly quadratic, so an encoded
+target decodes back to its sub-pixel position (up to float rounding).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+_EPS = 1e-10
+
+
+def gaussian_heatmaps(keypoints: Tensor, size: tuple[int, int], sigma: float) -> Tensor:
+    """Gaussian targets with peak 1 at each keypoint.
+
+    Args:
+        keypoints: (..., P, 2) x, y in heatmap pixels; non-finite rows give all-zero maps.
+        size: (h, w) of the heatmaps.
+        sigma: standard deviation in heatmap pixels.
+
+    Returns:
+        (..., P, h, w) float32.
+    """
+    h, w = size
+    kp = keypoints.to(torch.float32)
+    finite = torch.isfinite(kp).all(-1)  # (..., P)
+    kp = torch.where(finite[..., None], kp, torch.zeros_like(kp))
+    xs = torch.arange(w, dtype=torch.float32, device=kp.device)  # (w,)
+    ys = torch.arange(h, dtype=torch.float32, device=kp.device)  # (h,)
+    gx = torch.exp(-((xs - kp[..., 0:1]) ** 2) / (2 * sigma**2))  # (..., P, w)
+    gy = torch.exp(-((ys - kp[..., 1:2]) ** 2) / (2 * sigma**2))  # (..., P, h)
+    maps = gy[..., :, None] * gx[..., None, :]  # (..., P, h, w)
+    return maps * finite[..., None, None].to(maps.dtype)
+
+
+def _refine(left: Tensor, centre: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
+    """Sub-pixel offset in [-0.5, 0.5] of a peak from its value and its two neighbours, and the
+    log-gain of the fitted peak over ``centre`` (0 where the log-parabola does not apply)."""
+    ll, lc, lr = (torch.log(t.clamp_min(_EPS)) for t in (left, centre, right))
+    a = 0.5 * (ll + lr - 2 * lc)  # curvature of f(d) = a d^2 + b d + lc
+    b = 0.5 * (lr - ll)
+    valid = (left > _EPS) & (centre > _EPS) & (right > _EPS) & (a < -_EPS)
+    safe_a = torch.where(valid, a, torch.full_like(a, -1.0))
+    offset = (-b / (2 * safe_a)).clamp(-0.5, 0.5)
+    gain = torch.where(valid, safe_a * offset**2 + b * offset, torch.zeros_like(a))
+    quarter = 0.25 * torch.sign(right - left)  # fallback for non-positive or flat neighbours
+    return torch.where(valid, offset, quarter), gain
+
+
+def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
+    """Peak positions and peak values.
+
+    Args:
+        heatmaps: (..., P, h, w).
+
+    Returns:
+        coords: (..., P, 2) x, y in heatmap pixels (sub-pixel).
+        confidence: (..., P) the value of the fitted sub-pixel peak, clipped to [0, 1] (1 for a
+            clean target).
+    """
+    hm = heatmaps.float()
+    h, w = hm.shape[-2:]
+    flat = hm.flatten(-2)  # (..., P, h*w)
+    peak, idx = flat.max(-1)  # (..., P)
+    y = torch.div(idx, w, rounding_mode="floor")
+    x = idx - y * w
+
+    def at(dy: int, dx: int) -> Tensor:
+        yy = (y + dy).clamp(0, h - 1)
+        xx = (x + dx).clamp(0, w - 1)
+        return flat.gather(-1, (yy * w + xx)[..., None])[..., 0]
+
+    dx, gx = _refine(at(0, -1), peak, at(0, 1))
+    dy, gy = _refine(at(-1, 0), peak, at(1, 0))
+    inner_x = (x > 0) & (x < w - 1)
+    inner_y = (y > 0) & (y < h - 1)
+    dx, gx = torch.where(inner_x, dx, 0.0), torch.where(inner_x, gx, 0.0)
+    dy, gy = torch.where(inner_y, dy, 0.0), torch.where(inner_y, gy, 0.0)
+    coords = torch.stack([x.float() + dx, y.float() + dy], -1)
+    confidence = torch.where(peak > _EPS, peak * torch.exp(gx + gy), peak)
+    return coords, confidence.clamp(0.0, 1.0)
+
+
+def crop_to_heatmap(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:
+    """(..., 2) crop pixels -> heatmap pixels."""
+    s = input_size / heatmap_size
+    return (xy + 0.5) / s - 0.5
+
+
+def heatmap_to_crop(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:
+    """(..., 2) heatmap pixels -> crop pixels."""
+    s = input_size / heatmap_size
+    return (xy + 0.5) * s - 0.5

@@ -1,0 +1,246 @@
+"""Crop geometry, the crop dataset and augmentation keeping keypoints on their image content."""
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from mbw.datamodules.crops import (
+    KeypointCropDataset,
+    PhotometricAugment,
+    apply_affine,
+    augment_matrix,
+    boxes_from_keypoints,
+    crop_matrix,
+    invert_affine,
+    square_box,
+    warp_crop,
+)
+from mbw.models.heatmaps import crop_to_heatmap, decode_heatmaps
+from mbw.skeleton import Skeleton
+
+COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 0]], np.uint8)
+
+
+class FakeSequence:
+    """In-memory stand-in for a MultiViewSequence: frames[view][index] (H, W, 3) uint8."""
+
+    def __init__(self, frames: list[list[np.ndarray]]) -> None:
+        self.frames = frames
+
+    @property
+    def num_views(self) -> int:
+        return len(self.frames)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.frames[0])
+
+    @property
+    def view_names(self) -> list[str]:
+        return [f"CAM_{k + 1}" for k in range(self.num_views)]
+
+    def image_size(self, view: int) -> tuple[int, int]:
+        h, w = self.frames[view][0].shape[:2]
+        return w, h
+
+    def frame(self, view: int, index: int) -> np.ndarray:
+        return self.frames[view][index]
+
+
+def dotted_scene(n: int = 3, size: tuple[int, int] = (160, 120), radius: int = 6, seed: int = 0):
+    """Frames with one coloured dot per joint (colour j for joint j) on a grey background."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    W = np.empty((n, 1, len(COLOURS), 2), np.float32)
+    frames = []
+    yy, xx = np.mgrid[:h, :w]
+    for i in range(n):
+        img = np.full((h, w, 3), 128, np.uint8)
+        while True:  # dots well apart, so each keypoint has its own colour around it
+            pts = rng.uniform([30, 25], [w - 30, h - 25], (len(COLOURS), 2))
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(len(pts)) * 1e9
+            if d.min() > 4 * radius:
+                break
+        for j, (x, y) in enumerate(pts):
+            img[(xx - x) ** 2 + (yy - y) ** 2 <= radius**2] = COLOURS[j]
+        W[i, 0] = pts
+        frames.append(img)
+    return FakeSequence([frames]), W
+
+
+def nearest_colour(rgb: np.ndarray) -> int:
+    return int(np.argmin(((COLOURS.astype(float) - rgb) ** 2).sum(-1)))
+
+
+def test_square_box_and_crop_matrix():
+    centre, side = square_box(np.array([10.0, 20.0, 50.0, 40.0]), margin=0.25)
+    assert np.allclose(centre, [30, 30]) and np.isclose(side, 60)
+    M = crop_matrix(centre, float(side), 64)
+    # the square (centre +- side/2) lands on the crop's outer pixel edges
+    corners = apply_affine(M[:2], np.array([[0.0, 0.0], [60.0, 60.0]]))
+    assert np.allclose(corners, [[-0.5, -0.5], [63.5, 63.5]])
+    assert np.allclose(apply_affine(M[:2], centre[None]), [[31.5, 31.5]])
+    # a single point still gives a usable crop
+    _, tiny = square_box(np.array([5.0, 5.0, 5.0, 5.0]))
+    assert tiny >= 16
+
+
+def test_boxes_from_keypoints_ignores_missing_joints():
+    W = np.array([[[1.0, 2.0], [np.nan, np.nan], [5.0, -1.0]], [[np.nan, np.nan]] * 3])
+    box = boxes_from_keypoints(W)
+    assert np.allclose(box[0], [1, -1, 5, 2]) and np.isnan(box[1]).all()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.floats(0.5, 3.0), st.floats(-np.pi, np.pi), st.floats(-50, 50), st.floats(-50, 50), st.booleans())
+def test_affine_inverse_round_trip(scale, angle, tx, ty, mirror):
+    c, s = np.cos(angle) * scale, np.sin(angle) * scale
+    A = np.array([[c * (-1 if mirror else 1), -s, tx], [s * (-1 if mirror else 1), c, ty]])
+    pts = np.random.default_rng(1).uniform(-100, 100, (7, 2))
+    back = apply_affine(invert_affine(A), apply_affine(A, pts))
+    assert np.allclose(back, pts, atol=1e-9)
+    assert np.allclose(apply_affine(A, apply_affine(invert_affine(A), pts)), pts, atol=1e-9)
+
+
+def test_warp_crop_moves_pixels_like_points():
+    img = np.zeros((300, 400, 3), np.uint8)
+    img[150, 220] = 255
+    for side in (40.0, 250.0):  # upsampling and a >2x shrink (area-averaged first)
+        M = crop_matrix(np.array([210.0, 140.0]), side, 32)
+        crop = warp_crop(img, M[:2], 32).astype(float)
+        peak = np.unravel_index(crop[..., 0].argmax(), crop.shape[:2])
+        expect = apply_affine(M[:2], np.array([[220.0, 150.0]]))[0]
+        assert np.hypot(peak[1] - expect[0], peak[0] - expect[1]) <= 1.0
+
+
+def test_items_map_back_to_image_pixels():
+    seq, W = dotted_scene()
+    box = boxes_from_keypoints(W)
+    ds = KeypointCropDataset(
+        seq, np.array([[0, 0], [2, 0]]), W, box, input_size=64, heatmap_size=16, sigma=1.5
+    )
+    item = ds[1]
+    assert item["image"].shape == (3, 64, 64) and item["image"].dtype == torch.float32
+    assert item["heatmap"].shape == (4, 16, 16) and (item["weight"] == 1).all()
+    back = apply_affine(item["affine"].double().numpy(), item["keypoints"].double().numpy())
+    assert np.allclose(back, W[2, 0], atol=1e-3)
+    # the heatmap peaks are at the keypoints
+    xy, _ = decode_heatmaps(item["heatmap"])
+    assert torch.allclose(xy, crop_to_heatmap(item["keypoints"], 64, 16), atol=1e-2)
+    for j in range(4):
+        u, v = np.round(item["keypoints"][j].numpy()).astype(int)
+        assert nearest_colour(item["image"][:, v, u].numpy() * 255) == j
+    assert item["frame"] == 2 and item["view"] == 0 and not item["augmented"]
+
+
+def test_missing_joints_weigh_zero_and_nan_box_falls_back():
+    seq, W = dotted_scene(n=1)
+    W[0, 0, 2] = np.nan
+    box = np.full((1, 1, 4), np.nan, np.float32)
+    ds = KeypointCropDataset(seq, np.array([[0, 0]]), W, box, input_size=64, heatmap_size=16)
+    item = ds[0]
+    assert item["weight"].tolist() == [1, 1, 0, 1]
+    assert item["heatmap"][2].abs().max() == 0
+    # box from the finite targets: the keypoints lie well inside the crop
+    assert (item["keypoints"][[0, 1, 3]] > 5).all() and (item["keypoints"][[0, 1, 3]] < 59).all()
+    # inference without targets or boxes: the whole image
+    inf = KeypointCropDataset(
+        seq, np.array([[0, 0]]), None, box, input_size=64, heatmap_size=16, num_joints=4
+    )
+    corners = apply_affine(inf[0]["affine"].double().numpy(), np.array([[-0.5, -0.5], [63.5, 63.5]]))
+    assert np.allclose(corners[:, 0], [-0.5, 159.5]) and inf[0]["weight"].sum() == 0  # no margin
+
+
+def test_augmentation_keeps_keypoints_on_their_content_and_flip_swaps_pairs():
+    seq, W = dotted_scene(n=2)
+    box = boxes_from_keypoints(W)
+    skel = Skeleton(names=("lf", "rf", "lh", "rh"), pairs=((0, 1), (2, 3)))
+    ds = KeypointCropDataset(
+        seq,
+        np.array([[0, 0], [1, 0]]),
+        W,
+        box,
+        input_size=64,
+        heatmap_size=16,
+        augment=True,
+        skeleton=skel,
+        seed=3,
+    )
+    perm = skel.flip_permutation()
+    seen_flip = seen_plain = 0
+    for _ in range(12):
+        for i in range(2):
+            item = ds[i]
+            A = item["affine"].double().numpy()
+            flipped = np.linalg.det(A[:, :2]) < 0
+            seen_flip += flipped
+            seen_plain += not flipped
+            for j in range(4):
+                if item["weight"][j] == 0:
+                    continue
+                u, v = np.round(item["keypoints"][j].numpy()).astype(int)
+                expect = perm[j] if flipped else j
+                assert nearest_colour(item["image"][:, v, u].numpy() * 255) == expect
+            assert item["augmented"]
+    assert seen_flip and seen_plain  # both cases exercised
+    # successive draws of the same item differ (fresh augmentation every epoch)
+    assert not torch.equal(ds[0]["image"], ds[0]["image"])
+
+
+def test_no_flip_without_pairs():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        M, flipped = augment_matrix(rng, 64, flip_prob=0.0)
+        assert not flipped and np.linalg.det(M[:2, :2]) > 0
+    seq, W = dotted_scene(n=1)
+    ds = KeypointCropDataset(
+        seq,
+        np.array([[0, 0]]),
+        W,
+        boxes_from_keypoints(W),
+        input_size=64,
+        heatmap_size=16,
+        augment=True,
+        skeleton=Skeleton.generic(4),
+    )
+    assert all(np.linalg.det(ds[0]["affine"].numpy()[:, :2]) > 0 for _ in range(10))
+
+
+def test_photometric_augment_keeps_shape_and_range():
+    torch.manual_seed(0)
+    x = torch.rand(4, 3, 32, 32)
+    y = PhotometricAugment()(x)
+    assert y.shape == x.shape and y.min() >= 0 and y.max() <= 1 and not torch.equal(x, y)
+
+
+def test_works_with_a_real_sequence(tmp_path):
+    import cv2
+
+    from mbw.sequence import MultiViewSequence
+
+    seq, W = dotted_scene(n=2)
+    for v in range(1):
+        (tmp_path / f"CAM_{v + 1}").mkdir()
+        for i in range(2):
+            cv2.imwrite(str(tmp_path / f"CAM_{v + 1}" / f"{i:04d}.png"), seq.frame(v, i)[..., ::-1])
+    real = MultiViewSequence.from_folder(tmp_path)
+    ds = KeypointCropDataset(
+        real, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16
+    )
+    ref = KeypointCropDataset(
+        seq, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16
+    )
+    assert torch.allclose(ds[0]["image"], ref[0]["image"])
+
+
+@pytest.mark.parametrize("workers", [0])
+def test_collates_into_batches(workers):
+    seq, W = dotted_scene(n=3)
+    ds = KeypointCropDataset(
+        seq, np.array([[0, 0], [1, 0], [2, 0]]), W, boxes_from_keypoints(W), input_size=32, heatmap_size=8
+    )
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=workers)))
+    assert batch["image"].shape == (3, 3, 32, 32) and batch["affine"].shape == (3, 2, 3)
+    assert batch["frame"].tolist() == [0, 1, 2] and batch["augmented"].dtype == torch.bool

@@ -1,0 +1,176 @@
+"""The keypoint detector: it overfits a few crops, trains under Lightning with a held-out
+validation split, checkpoints carry the skeleton, and bad checkpoints are refused clearly."""
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+
+from mbw.datamodules.crops import KeypointCropDataset, boxes_from_keypoints
+from mbw.errors import ConfigError, InputError
+from mbw.models.detector import (
+    KeypointDetector,
+    all_samples,
+    detector_trainer,
+    load_detector,
+    predict_keypoints,
+)
+from mbw.skeleton import Skeleton
+
+COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
+SKELETON = Skeleton(names=("nose", "left_ear", "right_ear"), bones=((0, 1), (0, 2)), pairs=((1, 2),))
+TINY = dict(backbone="hrnet_tiny_w8", input_size=64, heatmap_size=16, sigma=1.0)
+
+
+class FakeSequence:
+    """In-memory stand-in for a MultiViewSequence: frames[view][index] (H, W, 3) uint8."""
+
+    def __init__(self, frames):
+        self.frames = frames
+        self.num_views, self.num_frames = len(frames), len(frames[0])
+        self.view_names = [f"CAM_{k + 1}" for k in range(self.num_views)]
+
+    def image_size(self, view):
+        h, w = self.frames[view][0].shape[:2]
+        return w, h
+
+    def frame(self, view, index):
+        return self.frames[view][index]
+
+
+def scene(n=4, views=1, size=(96, 80), seed=0):
+    """Frames with a coloured dot per joint on a noisy background; W (N, V, 3, 2)."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    yy, xx = np.mgrid[:h, :w]
+    W = np.empty((n, views, 3, 2), np.float32)
+    frames = [[] for _ in range(views)]
+    for v in range(views):
+        for i in range(n):
+            img = rng.integers(90, 160, (h, w, 3)).astype(np.uint8)
+            while True:
+                pts = rng.uniform([15, 15], [w - 15, h - 15], (3, 2))
+                if min(np.linalg.norm(pts[a] - pts[b]) for a, b in ((0, 1), (0, 2), (1, 2))) > 16:
+                    break
+            for j, (x, y) in enumerate(pts):
+                img[(xx - x) ** 2 + (yy - y) ** 2 <= 9] = COLOURS[j]
+            W[i, v] = pts
+            frames[v].append(img)
+    return FakeSequence(frames), W
+
+
+def test_overfits_a_handful_of_crops():
+    torch.manual_seed(0)
+    seq, W = scene(n=4)
+    box = boxes_from_keypoints(W)
+    samples = all_samples(4, 1)
+    ds = KeypointCropDataset(seq, samples, W, box, input_size=64, heatmap_size=16, sigma=1.0)
+    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
+    model = KeypointDetector.from_skeleton(SKELETON, photometric=False, **TINY)
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    first = None
+    for _ in range(60):
+        loss = model.heatmap_loss(model(batch["image"]), batch["heatmap"], batch["weight"])
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.05 * first
+    pred, conf = predict_keypoints(model, seq, samples, box, batch_size=4, progress=False)
+    err = np.linalg.norm(pred - W, axis=-1)  # full-image pixels
+    assert err.max() < 2.0, err
+    assert conf.shape == (4, 1, 3) and (conf > 0.5).all()
+    assert model.training  # predict_keypoints restores the mode
+
+
+def test_predict_marks_unpredicted_samples_nan_and_flip_test_runs():
+    seq, W = scene(n=3, views=2)
+    model = KeypointDetector.from_skeleton(SKELETON, flip_test=True, **TINY)
+    samples = np.array([[0, 1], [2, 0]])
+    pred, conf = predict_keypoints(model, seq, samples, np.full((3, 2, 4), np.nan), progress=False)
+    assert pred.shape == (3, 2, 3, 2) and conf.shape == (3, 2, 3)
+    done = np.zeros((3, 2), bool)
+    done[0, 1] = done[2, 0] = True
+    assert np.isfinite(pred[done]).all() and np.isnan(pred[~done]).all()
+    # the whole image is the box (no margin): predictions lie in the image's bounding square
+    assert (pred[done] >= -9).all() and (pred[done] <= 96).all()
+
+
+class DotsDataModule(L.LightningDataModule):
+    def __init__(self):
+        super().__init__()
+        self.seq, self.W = scene(n=6)
+        self.box = boxes_from_keypoints(self.W)
+        self.skeleton = SKELETON
+
+    def _loader(self, frames, augment):
+        samples = np.stack([frames, np.zeros_like(frames)], 1)
+        ds = KeypointCropDataset(
+            self.seq,
+            samples,
+            self.W,
+            self.box,
+            input_size=64,
+            heatmap_size=16,
+            sigma=1.0,
+            augment=augment,
+            skeleton=self.skeleton,
+        )
+        return torch.utils.data.DataLoader(ds, batch_size=4, shuffle=augment)
+
+    def train_dataloader(self):
+        return self._loader(np.arange(4), True)
+
+    def val_dataloader(self):
+        return self._loader(np.arange(4, 6), False)
+
+
+def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
+    torch.manual_seed(0)
+    model = KeypointDetector(num_joints=3, **TINY)  # skeleton filled in from the datamodule
+    trainer = detector_trainer(max_epochs=3, out_dir=tmp_path, progress=False)
+    dm = DotsDataModule()
+    trainer.fit(model, datamodule=dm)
+    assert {"val/pck", "val/nme", "val/loss", "train/loss_epoch"} <= set(trainer.callback_metrics)
+    best = trainer.checkpoint_callback.best_model_path
+    assert best and trainer.checkpoint_callback.monitor == "val/pck"
+    loaded = load_detector(best, skeleton=SKELETON)
+    assert loaded.hparams.joint_names == list(SKELETON.names)
+    assert [tuple(p) for p in loaded.hparams.flip_pairs] == [(1, 2)]
+    assert loaded.skeleton == SKELETON
+    # the loaded checkpoint predicts exactly what the in-memory best model predicts
+    again = load_detector(best)
+    a, _ = predict_keypoints(loaded, dm.seq, all_samples(6, 1), dm.box, progress=False)
+    b, _ = predict_keypoints(again, dm.seq, all_samples(6, 1), dm.box, progress=False)
+    assert np.allclose(a, b)
+    # initial weights from a local file
+    init = KeypointDetector.from_skeleton(SKELETON, init_weights=best, **TINY)
+    assert torch.equal(init.head[-1].weight, loaded.head[-1].weight)
+
+
+def test_bad_checkpoints_are_refused(tmp_path):
+    with pytest.raises(InputError, match="checkpoint not found"):
+        load_detector(tmp_path / "nope.ckpt")
+    junk = tmp_path / "junk.ckpt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="not a readable checkpoint"):
+        load_detector(junk)
+    other = tmp_path / "other.ckpt"
+    torch.save({"state_dict": {}, "epoch": 1}, other)
+    with pytest.raises(InputError, match="not an mbw detector checkpoint"):
+        load_detector(other)
+    model = KeypointDetector.from_skeleton(SKELETON, **TINY)
+    good = tmp_path / "good.ckpt"
+    torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, good)
+    assert load_detector(good, skeleton=SKELETON).hparams.num_joints == 3
+    with pytest.raises(InputError, match="another skeleton"):
+        load_detector(good, skeleton=Skeleton(names=("a", "b", "c")))
+    with pytest.raises(InputError, match="trained on 3 joints"):
+        load_detector(good, skeleton=Skeleton.generic(5))
+    with pytest.raises(InputError, match="initial weights file not found"):
+        KeypointDetector(num_joints=3, init_weights=str(tmp_path / "missing.pt"), **TINY)
+
+
+def test_unknown_backbone_is_a_config_error():
+    with pytest.raises(ConfigError, match="unknown detector backbone"):
+        KeypointDetector(num_joints=3, backbone="resnet_nope")
