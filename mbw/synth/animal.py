@@ -86,6 +86,10 @@ _LEGS = {
 _KNEE = {"shoulder": "elbow", "hip": "knee"}
 
 
+def _is_front(name: str) -> bool:
+    return name.startswith("front") or name in ("nose", "left_ear", "right_ear", "neck", "withers")
+
+
 def quadruped_skeleton() -> Skeleton:
     """The 20-joint quadruped skeleton (names, bones, left/right pairs)."""
     return Skeleton(names=JOINT_NAMES, bones=BONES, pairs=LEFT_RIGHT)
@@ -243,9 +247,13 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
         body[f"{leg}_paw"] = paw
 
     local = np.stack([body[name] for name in JOINT_NAMES], 1)  # (N, P, 3)
-    # Spine bends into the turn (plus a little lateral sway with the gait).
+    # Spine bends into the turn (plus a little lateral sway with the gait): the front half
+    # (head, neck, front legs) and the back half (tail, hind legs) each turn rigidly about the
+    # body centre, so bone lengths of the limbs, head and tail are kept.
     bend = 0.22 * rate + 0.04 * np.sin(2 * np.pi * phase)
-    ang = bend[:, None] * local[..., 0] / 0.3  # (N, P)
+    anchor = np.array([_REST["withers"][0] if _is_front(name) else _REST["tail_base"][0]
+                       for name in JOINT_NAMES])
+    ang = bend[:, None] * anchor[None] / 0.3  # (N, P)
     c, s = np.cos(ang), np.sin(ang)
     x, y = local[..., 0], local[..., 1]
     local = np.stack([c * x - s * y, s * x + c * y, local[..., 2]], -1)

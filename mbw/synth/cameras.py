@@ -51,7 +51,8 @@ def _lag(x: np.ndarray, fps: float, seconds: float) -> np.ndarray:
 
 def camera_azimuths(views: int, rng: np.random.Generator) -> np.ndarray:
     """(V,) azimuths in radians: a random start, then gaps of 38-82 degrees (narrower for
-    many views so that they fit around the circle)."""
+    many views so that they fit around the circle). With the +-3 degree drift of
+    :func:`handheld_cameras` neighbours stay 30-90 degrees apart."""
     hi = min(82.0, 340.0 / max(views - 1, 1))
     gaps = rng.uniform(38.0, max(hi, 38.0), max(views - 1, 0))
     return np.deg2rad(rng.uniform(0.0, 360.0) + np.concatenate([[0.0], np.cumsum(gaps)]))
@@ -86,7 +87,7 @@ def handheld_cameras(target: np.ndarray, views: int, size: tuple[int, int],
         K[v] = [[f, 0.0, width / 2.0 + rng.uniform(-0.02, 0.02) * width],
                 [0.0, f, height / 2.0 + rng.uniform(-0.02, 0.02) * height], [0.0, 0.0, 1.0]]
         # Where the person stands: slow drift in azimuth, distance and height; breathing; shake.
-        a = az[v] + np.deg2rad(4.0) * smooth_noise(rng, tt, (0.01, 0.06))
+        a = az[v] + np.deg2rad(3.0) * np.tanh(smooth_noise(rng, tt, (0.01, 0.06)))
         dist = rng.uniform(3.0, 3.5) + 0.15 * smooth_noise(rng, tt, (0.01, 0.06))
         h = rng.uniform(1.25, 1.55) + 0.05 * smooth_noise(rng, tt, (0.02, 0.1)) \
             + 0.006 * np.sin(2 * np.pi * rng.uniform(0.2, 0.3) * tt + rng.uniform(0, 6.3))

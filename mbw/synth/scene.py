@@ -34,8 +34,16 @@ from mbw.errors import ConfigError, InputError
 from mbw.skeleton import Skeleton
 from mbw.synth import animal
 from mbw.synth.cameras import handheld_cameras
-from mbw.synth.render import (BackgroundCaster, Body, Textures, joint_tolerance,
-                              joint_visibility, make_textures, project, render_capsules)
+from mbw.synth.render import (
+    BackgroundCaster,
+    Body,
+    Textures,
+    joint_tolerance,
+    joint_visibility,
+    make_textures,
+    project,
+    render_capsules,
+)
 
 #: bump when the generator's output changes, so cached scenes are regenerated.
 GENERATOR_VERSION = "synth-1"
