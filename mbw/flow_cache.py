@@ -59,7 +59,9 @@ def sequence_identity(seq: FrameSequence) -> Any:
 def cache_key(seq: FrameSequence, W_manual: np.ndarray, manual: np.ndarray, settings: dict[str, Any]) -> str:
     """Hex SHA-256 key for one propagation call."""
     h = hashlib.sha256()
-    h.update(json.dumps({"version": CACHE_VERSION, "settings": settings}, sort_keys=True, default=str).encode())
+    h.update(
+        json.dumps({"version": CACHE_VERSION, "settings": settings}, sort_keys=True, default=str).encode()
+    )
     h.update(json.dumps(sequence_identity(seq), sort_keys=True).encode())
     W = np.ascontiguousarray(np.asarray(W_manual, np.float32))
     m = np.ascontiguousarray(np.asarray(manual, bool))
@@ -105,7 +107,9 @@ class TrackCache:
     def save(self, result: TrackResult) -> Path:
         """Write ``result`` atomically; returns the entry's path."""
         self.dir.mkdir(parents=True, exist_ok=True)
-        direction = result.direction if result.direction is not None else np.zeros(result.W.shape[:3], np.int8)
+        direction = (
+            result.direction if result.direction is not None else np.zeros(result.W.shape[:3], np.int8)
+        )
         with atomic_path(self.path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(
                 f,

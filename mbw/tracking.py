@@ -5,7 +5,8 @@ next manual label (or to the last frame) and a *backward* segment runs to the fr
 previous manual label (or to frame 0). Each step ``i -> i+1`` of a segment is tracked by a
 backend (:mod:`mbw.models.flow_backends`) with a forward-backward check per joint; a joint
 whose check fails (error above ``fb_threshold`` pixels, tracker status off, or point outside the
-image) is lost for the rest of that segment (drift is never resurrected). Where a forward and a
+image, or its image patch changing between the two frames: see ``min_ncc``) is lost for the rest
+of that segment (drift is never resurrected). Where a forward and a
 backward segment both reach a frame, each joint keeps the track with the lower *accumulated*
 forward-backward error (``merge="error"``) or a distance-weighted blend (``merge="blend"``).
 
@@ -192,7 +193,9 @@ class ChainState:
         a = self.segment.start + self.segment.step * self.t
         return a, a + self.segment.step
 
-    def advance(self, new_points: np.ndarray, fb_error: np.ndarray, ok: np.ndarray, fb_threshold: float) -> None:
+    def advance(
+        self, new_points: np.ndarray, fb_error: np.ndarray, ok: np.ndarray, fb_threshold: float
+    ) -> None:
         """Apply one checked step for the alive joints (arrays are (A, ...) over alive joints)."""
         idx = np.flatnonzero(self.alive)
         new_points = np.asarray(new_points, np.float32).reshape(-1, 2)
@@ -285,7 +288,8 @@ def merge_tracks(
     else:
         df = np.broadcast_to(Dd[0][..., None], (n, v, p))
         db = np.broadcast_to(Dd[1][..., None], (n, v, p))
-        wf = np.where(both, db / np.maximum(df + db, 1e-9), 0.0)  # closer label -> larger weight
+        with np.errstate(invalid="ignore"):  # inf / inf where a direction is absent
+            wf = np.where(both, db / np.maximum(df + db, 1e-9), 0.0)  # closer label -> larger weight
         blend_w = wf[..., None] * Wd[0] + (1 - wf[..., None]) * Wd[1]
         blend_e = wf * Ed[0] + (1 - wf) * Ed[1]
         W[both], E[both], direction[both] = blend_w[both], blend_e[both], DIR_BLEND
@@ -296,7 +300,9 @@ def merge_tracks(
     return TrackResult(W=W, fb_error=E, distance=distance_to_manual(manual), direction=direction)
 
 
-def validate_labels(W_manual: np.ndarray, manual: np.ndarray, num_frames: int, num_views: int) -> tuple[np.ndarray, np.ndarray]:
+def validate_labels(
+    W_manual: np.ndarray, manual: np.ndarray, num_frames: int, num_views: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Check shapes of ``W_manual`` (N, V, P, 2) and ``manual`` (N, V); returns float32/bool copies."""
     W_manual = np.asarray(W_manual, np.float32)
     manual = np.asarray(manual, bool)
@@ -325,6 +331,7 @@ def propagate(
     batch_size: int = 8,
     progress: bool = True,
     merge: str = "error",
+    min_ncc: float | None = 0.6,
     backend_options: dict | None = None,
 ) -> TrackResult:
     """Propagate the manual labels of every view through ``seq`` with optical flow.
@@ -334,8 +341,11 @@ def propagate(
     dense flow), ``"raft"`` / ``"raft_large"`` or ``"raft_small"`` (torchvision RAFT; ``weights``
     a local ``.pth`` file, random weights when None). ``fb_threshold`` is the per-step
     forward-backward tolerance in pixels; ``max_distance`` caps how many frames a track may run
-    from its label. With ``cache_dir`` the result is stored on disk keyed by the frames'
-    identity and the settings, and a later identical call loads it instead of recomputing.
+    from its label. ``min_ncc`` also loses a joint whose image patch changes between two frames
+    (normalised cross-correlation below it: an occluder the flow follows consistently; None
+    disables). ``merge`` is ``"error"`` or ``"blend"`` (see :func:`merge_tracks`). With
+    ``cache_dir`` the result is stored on disk keyed by the frames' identity, the labels and
+    the settings, and a later identical call loads it instead of recomputing.
     """
     from mbw.flow_cache import TrackCache
     from mbw.models.flow import FlowPropagation, run_propagation
@@ -350,6 +360,7 @@ def propagate(
         weights=weights,
         max_distance=max_distance,
         backend_options=backend_options,
+        min_ncc=min_ncc,
     )
     cache = None
     if cache_dir is not None:
@@ -358,6 +369,8 @@ def propagate(
             "fb_threshold": float(fb_threshold),
             "max_distance": max_distance,
             "merge": merge,
+            "min_ncc": module.min_ncc,
+            "ncc_radius": module.ncc_radius,
         }
         cache = TrackCache(cache_dir, seq, W_manual, manual, settings)
         hit = cache.load()

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from mbw.models.flow_backends import FlowBackend, TrackRequest, build_backend
+from mbw.models.flow_backends import FlowBackend, TrackRequest, build_backend, patch_ncc
 from mbw.tracking import FrameSequence, Segment, SegmentTrack, StepResult, plan_segments, run_chains
 
 #: one work item: the segment and its starting points (P, 2) (the manual label)
@@ -53,8 +53,10 @@ class FlowPropagation(L.LightningModule):
 
     ``backend`` is ``lk`` | ``dis`` | ``raft`` | ``raft_large`` | ``raft_small``; ``weights`` a
     local RAFT file (None: random RAFT weights, or no weights for OpenCV backends);
-    ``fb_threshold`` the per-step forward-backward tolerance in pixels; ``backend_options`` extra
-    keyword arguments of the backend (e.g. ``{"win_size": 15}`` for ``lk``).
+    ``fb_threshold`` the per-step forward-backward tolerance in pixels; ``min_ncc`` the least
+    normalised cross-correlation between a joint's patches (``2 * ncc_radius + 1`` px) on
+    consecutive frames (catches occluders that the flow follows consistently; None disables);
+    ``backend_options`` extra keyword arguments of the backend (e.g. ``{"win_size": 15}``).
     """
 
     def __init__(
@@ -65,6 +67,8 @@ class FlowPropagation(L.LightningModule):
         weights: str | os.PathLike | None = None,
         max_distance: int | None = None,
         backend_options: dict[str, Any] | None = None,
+        min_ncc: float | None = 0.6,
+        ncc_radius: int = 10,
         frame_store: int = 32,
     ) -> None:
         super().__init__()
@@ -73,6 +77,8 @@ class FlowPropagation(L.LightningModule):
             raise ValueError(f"fb_threshold must be > 0 pixels, got {fb_threshold}")
         self.seq = seq
         self.fb_threshold = float(fb_threshold)
+        self.min_ncc = None if min_ncc is None else float(min_ncc)
+        self.ncc_radius = int(ncc_radius)
         self.max_distance = max_distance
         self.backend: FlowBackend = build_backend(
             backend, None if weights is None else os.fspath(weights), **(backend_options or {})
@@ -107,10 +113,28 @@ class FlowPropagation(L.LightningModule):
             TrackRequest(self.prepared(v, a), self.prepared(v, b), pts, key=(v, a, b))
             for v, a, b, pts in requests
         ]
-        return self.backend.track(batch)
+        results = self.backend.track(batch)
+        if self.min_ncc is not None:
+            for req, (new, _, ok) in zip(batch, results, strict=True):
+                idx = np.flatnonzero(ok)
+                if idx.size == 0:
+                    continue
+                score = patch_ncc(
+                    self.backend.gray(req.src),
+                    self.backend.gray(req.dst),
+                    np.asarray(req.points, np.float32)[idx],
+                    new[idx],
+                    self.ncc_radius,
+                )
+                bad = idx[score < self.min_ncc]
+                ok[bad] = False
+                new[bad] = np.nan
+        return results
 
     # -- lightning -------------------------------------------------------------------------
-    def transfer_batch_to_device(self, batch: list[WorkItem], device: torch.device, dataloader_idx: int) -> list[WorkItem]:
+    def transfer_batch_to_device(
+        self, batch: list[WorkItem], device: torch.device, dataloader_idx: int
+    ) -> list[WorkItem]:
         return batch  # numpy work items; frames move to the device inside the backend
 
     def on_predict_start(self) -> None:

@@ -94,6 +94,32 @@ def to_gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(np.ascontiguousarray(image, dtype=np.uint8), cv2.COLOR_RGB2GRAY)
 
 
+def patch_ncc(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, radius: int = 10) -> np.ndarray:
+    """(A,) normalised cross-correlation of gray patches of ``a`` at ``pa`` and ``b`` at ``pb``.
+
+    ``a``, ``b`` (H, W) uint8; ``pa``, ``pb`` (A, 2) sub-pixel centres; patches are
+    ``2 * radius + 1`` pixels square. Two flat patches score 1, one flat patch scores 0. An
+    occluder sliding over a point makes consecutive patches disagree while the forward and
+    backward flow can still agree (both follow the occluder), so this catches what the
+    forward-backward check misses.
+    """
+    size = (2 * radius + 1, 2 * radius + 1)
+    out = np.zeros(len(pa), np.float32)
+    for k, (p, q) in enumerate(zip(np.asarray(pa, np.float32), np.asarray(pb, np.float32), strict=True)):
+        if not (np.isfinite(p).all() and np.isfinite(q).all()):
+            continue
+        x = cv2.getRectSubPix(a, size, (float(p[0]), float(p[1]))).astype(np.float32)
+        y = cv2.getRectSubPix(b, size, (float(q[0]), float(q[1]))).astype(np.float32)
+        x -= x.mean()
+        y -= y.mean()
+        vx, vy = float((x * x).mean()), float((y * y).mean())
+        if vx < 1.0 and vy < 1.0:
+            out[k] = 1.0
+        elif vx >= 1.0 and vy >= 1.0:
+            out[k] = float((x * y).mean()) / np.sqrt(vx * vy)
+    return out
+
+
 class FlowBackend(abc.ABC):
     """Checked point tracking between frame pairs (see module docstring)."""
 
@@ -110,6 +136,10 @@ class FlowBackend(abc.ABC):
     def cache_settings(self) -> dict[str, Any]:
         """The settings that change results (part of the on-disk cache key)."""
         return {"name": self.name}
+
+    def gray(self, frame: Any) -> np.ndarray:
+        """(H, W) uint8 grayscale of a prepared frame (for the appearance check)."""
+        return to_gray(frame)
 
     def to(self, device: Any) -> FlowBackend:
         """Move any model to ``device`` (no-op for OpenCV backends)."""
@@ -238,6 +268,7 @@ class DenseFlowBackend(FlowBackend):
 
     def __init__(self, max_store_bytes: int = 512 * 2**20) -> None:
         self.store = FlowStore(max_store_bytes)
+        self.computed = 0  # flow pairs computed (each is two fields)
 
     @abc.abstractmethod
     def flows(self, pairs: Sequence[tuple[Any, Any]]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -249,13 +280,29 @@ class DenseFlowBackend(FlowBackend):
         """(width, height) of a prepared frame."""
 
     def track(self, requests: Sequence[TrackRequest]) -> list[StepResult]:
-        fields: list[tuple[np.ndarray, np.ndarray] | None] = [self.store.get(r.key) for r in requests]
-        missing = [i for i, f in enumerate(fields) if f is None]
-        if missing:
-            computed = self.flows([(requests[i].src, requests[i].dst) for i in missing])
-            for i, (fwd, bwd) in zip(missing, computed, strict=True):
-                fields[i] = (fwd, bwd)
-                self.store.put(requests[i].key, fwd, bwd)
+        fields: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(requests)
+        todo: dict[Hashable, int] = {}  # normalised key -> index into pairs
+        pairs: list[tuple[Any, Any]] = []
+        owner: list[int] = []  # the request each pair is computed for
+        for i, r in enumerate(requests):
+            fields[i] = self.store.get(r.key)
+            if fields[i] is not None:
+                continue
+            norm = ("request", i) if r.key is None else FlowStore._norm(r.key)[0]
+            if norm not in todo:  # the same pair twice in one call is computed once
+                todo[norm] = len(pairs)
+                pairs.append((r.src, r.dst))
+                owner.append(i)
+        computed = self.flows(pairs) if pairs else []
+        self.computed += len(pairs)
+        for j, i in enumerate(owner):
+            fields[i] = computed[j]
+            self.store.put(requests[i].key, *computed[j])
+        for i, r in enumerate(requests):
+            if fields[i] is None:
+                j = todo[FlowStore._norm(r.key)[0]]
+                fwd, bwd = computed[j]
+                fields[i] = (fwd, bwd) if requests[owner[j]].key == r.key else (bwd, fwd)
         out: list[StepResult] = []
         for r, f in zip(requests, fields, strict=True):
             assert f is not None
@@ -393,7 +440,9 @@ def load_raft(arch: str, weights: str | os.PathLike | None) -> Any:
         own = model.state_dict()
         missing = [k for k in own if k not in state]
         extra = [k for k in state if k not in own]
-        shape = [k for k in own if k in state and tuple(own[k].shape) != tuple(getattr(state[k], "shape", ()))]
+        shape = [
+            k for k in own if k in state and tuple(own[k].shape) != tuple(getattr(state[k], "shape", ()))
+        ]
         detail = f"{len(missing)} missing, {len(extra)} unexpected, {len(shape)} wrong-shape tensors"
         if not (missing or extra or shape):
             detail = str(exc).splitlines()[0]

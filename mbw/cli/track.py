@@ -1,0 +1,130 @@
+"""``mbw track``: propagate the manual labels of an MBW-Zoo folder through its video with flow.
+
+Reads ``INPUT/images/CAM_<k>/`` (or ``CAM_<k>.mp4``) and ``INPUT/annot/CAM_<k>.pkl`` (manual
+labels in ``W_GT``) and writes ``OUTPUT/annot/CAM_<k>.pkl`` with every input key untouched plus
+``W_Predictions`` (candidates for every frame, NaN where the forward-backward check failed),
+``confidence`` (True on manual frames and where every joint has a candidate) and ``BBox``
+(padded candidate boxes, smoothed over time). The input folder is never written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+from pathlib import Path
+
+import numpy as np
+
+from mbw.errors import InputError
+
+KEY_W_PRED = "W_Predictions"
+KEY_CONFIDENCE = "confidence"
+KEY_BBOX = "BBox"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--input", required=True, type=Path, help="MBW-Zoo folder with images/ and annot/")
+    parser.add_argument("--output", required=True, type=Path, help="output folder (annot/ is written there)")
+    parser.add_argument(
+        "--backend",
+        default="lk",
+        choices=["lk", "dis", "raft", "raft_large", "raft_small"],
+        help="flow backend (default: lk, OpenCV Lucas-Kanade; raft needs --weights)",
+    )
+    parser.add_argument("--weights", type=Path, default=None, help="local RAFT weights file (.pth)")
+    parser.add_argument(
+        "--fb-threshold",
+        type=float,
+        default=2.0,
+        help="forward-backward tolerance per step in pixels (default 2)",
+    )
+    parser.add_argument(
+        "--max-distance", type=int, default=None, help="stop tracks this many frames from a label"
+    )
+    parser.add_argument(
+        "--merge", choices=["error", "blend"], default="error", help="how forward and backward meet"
+    )
+    parser.add_argument("--box-pad", type=float, default=0.1, help="box padding, fraction of the larger side")
+    parser.add_argument("--box-window", type=int, default=5, help="frames in the box smoothing window")
+    parser.add_argument(
+        "--cache-dir", type=Path, default=None, help="reuse tracks cached here (default: none)"
+    )
+    parser.add_argument("--batch-size", type=int, default=8, help="segments tracked in lockstep")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    try:
+        child.resolve().relative_to(parent.resolve())
+    except ValueError:
+        return False
+    return True
+
+
+def run(args: argparse.Namespace) -> int:
+    from mbw.boxes import boxes_from_keypoints, smooth_boxes
+    from mbw.io.zoo import load_zoo, save_zoo
+    from mbw.models.flow_backends import check_weights_file
+    from mbw.sequence import MultiViewSequence, validate_labels
+    from mbw.tracking import propagate
+
+    inp, out = Path(args.input), Path(args.output)
+    if not inp.is_dir():
+        raise InputError(inp, "input folder not found")
+    if _inside(out, inp):
+        raise InputError(out, f"the output folder must not be inside the input folder {inp}")
+    if args.fb_threshold <= 0:
+        raise InputError(None, f"--fb-threshold must be > 0 pixels, got {args.fb_threshold}")
+    if args.backend.startswith("raft") and args.weights is None:
+        raise InputError(
+            None, f"--backend {args.backend} needs --weights PATH (a local RAFT .pth; nothing is downloaded)"
+        )
+    if args.weights is not None:
+        if not args.backend.startswith("raft"):
+            raise InputError(args.weights, f"--weights only applies to RAFT, not --backend {args.backend}")
+        check_weights_file(args.weights, "raft_small" if args.backend == "raft_small" else "raft_large")
+
+    annot = inp / "annot"
+    zoo = load_zoo(annot)
+    seq = MultiViewSequence.from_folder(inp / "images", view_names=zoo.view_names, num_frames=None)
+    if seq.num_frames != zoo.num_frames:
+        raise InputError(
+            inp / "images",
+            f"the videos have {seq.num_frames} frames but the annotations list {zoo.num_frames}",
+        )
+    manual = zoo.manual
+    validate_labels(seq, zoo.W_gt, manual, annot)
+
+    W_manual = np.where(manual[..., None, None], zoo.W_gt, np.nan).astype(np.float32)
+    result = propagate(
+        seq,
+        W_manual,
+        manual,
+        backend=args.backend,
+        fb_threshold=args.fb_threshold,
+        weights=None if args.weights is None else str(args.weights),
+        cache_dir=None if args.cache_dir is None else str(args.cache_dir),
+        max_distance=args.max_distance,
+        batch_size=args.batch_size,
+        progress=not args.no_progress,
+        merge=args.merge,
+    )
+    sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
+    box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)
+    valid = result.valid  # (N, V, P)
+    confidence = manual | valid.all(-1)
+
+    frames = copy.deepcopy(zoo.frames)
+    for v, view in enumerate(frames):
+        for i, f in enumerate(view):
+            f[KEY_W_PRED] = result.W[i, v].astype(np.float64)
+            f[KEY_CONFIDENCE] = bool(confidence[i, v])
+            f[KEY_BBOX] = box[i, v].astype(np.float64)
+    paths = save_zoo(out / "annot", zoo.view_names, frames)
+    n, v = manual.shape
+    print(
+        f"mbw track: {v} views x {n} frames, {int(manual.sum())} manual labels; "
+        f"{valid.mean():.1%} of joints have candidates, {confidence.mean():.1%} samples confident; "
+        f"wrote {len(paths)} files to {out / 'annot'}"
+    )
+    return 0
