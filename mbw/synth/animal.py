@@ -76,13 +76,17 @@ _REST = {
     "tail_mid": (-0.52, 0.0, 0.43), "tail_tip": (-0.70, 0.0, 0.31),
 }
 _PAW_HEIGHT = 0.03  # paw joint height above the ground during stance (the paw sphere's radius)
-#: leg -> (root joint name, (x, y, z) of the shoulder/hip, segment lengths, knee sign, phase)
+#: leg -> (root joint name, (x, y, z) of the shoulder/hip, segment lengths, knee sign,
+#: (walk phase offset, trot phase offset)). Walk: lateral sequence BL, FL, BR, FR a quarter
+#: cycle apart; trot: diagonal pairs (BL+FR, BR+FL) together.
 _LEGS = {
-    "front_left": ("shoulder", (0.27, 0.11, 0.40), (0.20, 0.20), -1.0, 0.25),
-    "front_right": ("shoulder", (0.27, -0.11, 0.40), (0.20, 0.20), -1.0, 0.75),
-    "back_left": ("hip", (-0.29, 0.11, 0.42), (0.22, 0.22), 1.0, 0.0),
-    "back_right": ("hip", (-0.29, -0.11, 0.42), (0.22, 0.22), 1.0, 0.5),
+    "front_left": ("shoulder", (0.27, 0.11, 0.40), (0.20, 0.20), -1.0, (0.25, 0.5)),
+    "front_right": ("shoulder", (0.27, -0.11, 0.40), (0.20, 0.20), -1.0, (0.75, 1.0)),
+    "back_left": ("hip", (-0.29, 0.11, 0.42), (0.22, 0.22), 1.0, (0.0, 0.0)),
+    "back_right": ("hip", (-0.29, -0.11, 0.42), (0.22, 0.22), 1.0, (0.5, 0.5)),
 }
+#: speeds (m/s) between which the walk turns into a trot
+TROT_SPEEDS = (0.72, 0.86)
 _KNEE = {"shoulder": "elbow", "hip": "knee"}
 
 
@@ -161,7 +165,7 @@ def _walk_path(rng: np.random.Generator, t: np.ndarray, fps: float, arena: float
     """Position (N,2), heading (N,), heading rate (N,) rad/s and speed (N,) m/s of a walk that
     turns smoothly and is steered back towards the origin when it strays beyond ``arena``."""
     n = len(t)
-    speed = 0.62 + 0.18 * smooth_noise(rng, t, (0.03, 0.12))
+    speed = np.clip(0.64 + 0.2 * smooth_noise(rng, t, (0.03, 0.12)), 0.3, 1.1)
     turn = 0.45 * smooth_noise(rng, t, (0.02, 0.10))
     pos = np.zeros((n, 2))
     heading = np.zeros(n)
@@ -189,10 +193,13 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     t = np.arange(frames) / fps
     pos, heading, rate, speed = _walk_path(rng, t, fps, arena)
     n = frames
-    # Gait: a lateral-sequence walk; frequency follows speed, stride follows frequency.
-    freq = 1.35 * np.sqrt(speed / 0.62)
+    # Gait: a walk that turns into a trot when the animal speeds up; frequency follows speed,
+    # the stride is what keeps a stance paw still on the ground.
+    trot = np.clip((speed - TROT_SPEEDS[0]) / (TROT_SPEEDS[1] - TROT_SPEEDS[0]), 0.0, 1.0)
+    trot = trot * trot * (3.0 - 2.0 * trot)
+    freq = 1.35 * np.sqrt(speed / 0.62) * (1.0 + 0.2 * trot)
     phase = np.cumsum(freq / fps) + rng.uniform(0.0, 1.0)
-    duty = 0.62
+    duty = 0.62 - 0.1 * trot
     stride = speed * duty / freq
     bob = 0.012 * np.cos(4.0 * np.pi * phase)
     body = {k: np.broadcast_to(np.asarray(v, float), (n, 3)).copy() for k, v in _REST.items()}
@@ -230,10 +237,10 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     body["tail_mid"], body["tail_tip"] = mid, tip
 
     # Legs: stance moves the paw backwards at body speed, swing brings it forward in an arc.
-    for leg, (root_kind, root_xyz, lengths, sign, offset) in _LEGS.items():
+    for leg, (root_kind, root_xyz, lengths, sign, (walk_off, trot_off)) in _LEGS.items():
         root = np.broadcast_to(np.asarray(root_xyz, float), (n, 3)).copy()
         root[:, 2] += bob
-        ph = np.mod(phase + offset, 1.0)
+        ph = np.mod(phase + walk_off + (trot_off - walk_off) * trot, 1.0)
         stance = ph < duty
         s_st = ph / duty
         s_sw = np.clip((ph - duty) / (1.0 - duty), 0.0, 1.0)

@@ -46,7 +46,7 @@ from mbw.synth.render import (
 )
 
 #: bump when the generator's output changes, so cached scenes are regenerated.
-GENERATOR_VERSION = "synth-1"
+GENERATOR_VERSION = "synth-2"
 FPS = 30.0
 _MARKER = "scene.json"
 
@@ -68,7 +68,7 @@ def _body(rng: np.random.Generator) -> Body:
                 forward_joints=(animal.J["tail_base"], animal.J["withers"]))
 
 
-@dataclass
+@dataclass(eq=False)
 class Scene:
     """A synthetic multi-view scene: ground truth arrays plus what is needed to render frames.
 

@@ -5,7 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbw.synth.animal import BONE_RADII, BONES, J, animate_quadruped, quadruped_skeleton
+from mbw.synth.animal import (
+    BONE_RADII,
+    BONES,
+    TROT_SPEEDS,
+    J,
+    _walk_path,
+    animate_quadruped,
+    quadruped_skeleton,
+)
 
 N = 150
 
@@ -98,3 +106,18 @@ def test_walks_a_curved_path(walk: np.ndarray) -> None:
     heading = np.unwrap(np.arctan2(fwd[:, 1], fwd[:, 0]))
     assert np.ptp(heading) > np.deg2rad(30)
     assert np.abs(mid[:, :2]).max() < 3.0  # stays in the arena
+
+
+def test_walk_turns_into_a_trot_when_fast() -> None:
+    """Diagonal legs swing together in the trot (fast) and not in the walk (slow)."""
+    n = 300
+    t = np.arange(n) / 30.0
+    # _walk_path is the first user of the generator inside animate_quadruped: same speeds
+    speed = _walk_path(np.random.default_rng(2), t, 30.0, 1.1)[3]
+    X = animate_quadruped(n, np.random.default_rng(2))
+    fast, slow = speed > TROT_SPEEDS[1], speed < TROT_SPEEDS[0]
+    assert fast.sum() > 20 and slow.sum() > 20
+    up = {k: X[:, J[f"{k}_paw"], 2] > 0.045 for k in ("front_left", "back_right")}
+    together = up["front_left"] & up["back_right"]
+    assert together[fast].mean() > 0.2
+    assert together[slow].mean() < 0.15
