@@ -200,7 +200,11 @@ class KeypointDetector(L.LightningModule):
     def training_step(self, batch: CropBatch, batch_idx: int) -> Tensor:
         images = batch["image"]
         if self.photometric is not None:
-            aug = torch.as_tensor(batch["augmented"], device=images.device).bool()
+            aug = (
+                torch.as_tensor(batch.get("augmented", False), device=images.device)
+                .bool()
+                .expand(len(images))
+            )
             if aug.any():
                 images = images.clone()
                 images[aug] = self.photometric(images[aug])
@@ -225,9 +229,11 @@ class KeypointDetector(L.LightningModule):
 
     def on_validation_epoch_end(self) -> None:
         err = torch.cat(self._val) if self._val else torch.zeros(0)
-        if len(err):
-            self.log("val/pck", (err < self.hparams.pck_threshold).float().mean())
-            self.log("val/nme", err.mean())
+        # always logged, so checkpoint selection never misses its metric (no joints: PCK 0)
+        self.log(
+            "val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0)
+        )
+        self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")))
         self._val = []
 
     def configure_optimizers(self) -> dict:
