@@ -16,6 +16,7 @@ forward-backward error (``merge="error"``) or a distance-weighted blend (``merge
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -243,17 +244,29 @@ def run_chains(
 
 
 # -- merging ---------------------------------------------------------------------------------
+def keypoint_diagonal(W: np.ndarray) -> np.ndarray:
+    """(...,) diagonal of the extent of the finite keypoints of ``W`` (..., P, 2); NaN if none."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN samples
+        lo, hi = np.nanmin(W, axis=-2), np.nanmax(W, axis=-2)
+    return np.hypot(*(hi - lo).transpose(-1, *range(lo.ndim - 1)))
+
+
 def merge_tracks(
     tracks: Sequence[SegmentTrack],
     W_manual: np.ndarray,
     manual: np.ndarray,
     merge: str = "error",
+    agree: float | None = None,
 ) -> TrackResult:
     """Combine segment tracks into one :class:`TrackResult` (see module docstring).
 
     ``merge="error"`` keeps, per joint, the direction with the lower accumulated error;
     ``merge="blend"`` averages both with weights inversely proportional to the distance (in
-    frames) from each track's label. Manual frames keep ``W_manual`` exactly.
+    frames) from each track's label. With ``agree`` (a fraction), a joint that both directions
+    reach is dropped when the two disagree by more than ``agree`` times the diagonal of the
+    sample's keypoint extent (one of them has drifted, and nothing tells which). Manual frames
+    keep ``W_manual`` exactly.
     """
     if merge not in ("error", "blend"):
         raise ValueError(f"merge must be 'error' or 'blend', got {merge!r}")
@@ -272,6 +285,14 @@ def merge_tracks(
         Ed[d, frames, s.view] = tr.error
         Dd[d, frames, s.view] = np.abs(frames - s.start)
     ok = np.isfinite(Wd).all(-1) & np.isfinite(Ed)  # (2, N, V, P)
+    if agree is not None:
+        both_ok = ok[0] & ok[1]
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # joints neither direction reached
+            scale = keypoint_diagonal(np.nanmean(Wd, axis=0))  # (N, V)
+            gap = np.linalg.norm(Wd[0] - Wd[1], axis=-1)  # (N, V, P)
+            disagree = both_ok & ~(gap <= agree * scale[..., None])
+        ok &= ~disagree[None]
     W = np.full((n, v, p, 2), np.nan, np.float32)
     E = np.full((n, v, p), np.nan, np.float32)
     direction = np.zeros((n, v, p), np.int8)
@@ -331,7 +352,9 @@ def propagate(
     batch_size: int = 8,
     progress: bool = True,
     merge: str = "error",
-    min_ncc: float | None = 0.6,
+    min_ncc: float | None = 0.8,
+    ncc_radius: int = 7,
+    agree: float | None = None,
     backend_options: dict | None = None,
 ) -> TrackResult:
     """Propagate the manual labels of every view through ``seq`` with optical flow.
@@ -361,6 +384,7 @@ def propagate(
         max_distance=max_distance,
         backend_options=backend_options,
         min_ncc=min_ncc,
+        ncc_radius=ncc_radius,
     )
     cache = None
     if cache_dir is not None:
@@ -370,6 +394,7 @@ def propagate(
             "max_distance": max_distance,
             "merge": merge,
             "min_ncc": module.min_ncc,
+            "agree": agree,
             "ncc_radius": module.ncc_radius,
         }
         cache = TrackCache(cache_dir, seq, W_manual, manual, settings)
@@ -377,7 +402,7 @@ def propagate(
         if hit is not None:
             return hit
     tracks = run_propagation(module, W_manual, manual, batch_size=batch_size, progress=progress)
-    result = merge_tracks(tracks, W_manual, manual, merge=merge)
+    result = merge_tracks(tracks, W_manual, manual, merge=merge, agree=agree)
     if cache is not None:
         cache.save(result)
     return result

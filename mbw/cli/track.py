@@ -39,6 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="forward-backward tolerance per step in pixels (default 2)",
     )
     parser.add_argument(
+        "--min-ncc",
+        type=float,
+        default=0.8,
+        help="least patch correlation between consecutive frames to keep a joint (default 0.8)",
+    )
+    parser.add_argument("--no-patch-check", action="store_true", help="forward-backward check only")
+    parser.add_argument(
         "--max-distance", type=int, default=None, help="stop tracks this many frames from a label"
     )
     parser.add_argument(
@@ -108,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         progress=not args.no_progress,
         merge=args.merge,
+        min_ncc=None if args.no_patch_check else args.min_ncc,
     )
     sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
     box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)

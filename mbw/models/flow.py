@@ -67,8 +67,8 @@ class FlowPropagation(L.LightningModule):
         weights: str | os.PathLike | None = None,
         max_distance: int | None = None,
         backend_options: dict[str, Any] | None = None,
-        min_ncc: float | None = 0.6,
-        ncc_radius: int = 10,
+        min_ncc: float | None = 0.8,
+        ncc_radius: int = 7,
         frame_store: int = 32,
     ) -> None:
         super().__init__()

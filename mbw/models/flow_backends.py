@@ -104,19 +104,25 @@ def patch_ncc(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, radi
     forward-backward check misses.
     """
     size = (2 * radius + 1, 2 * radius + 1)
+    pa = np.asarray(pa, np.float32).reshape(-1, 2)
+    pb = np.asarray(pb, np.float32).reshape(-1, 2)
     out = np.zeros(len(pa), np.float32)
-    for k, (p, q) in enumerate(zip(np.asarray(pa, np.float32), np.asarray(pb, np.float32), strict=True)):
-        if not (np.isfinite(p).all() and np.isfinite(q).all()):
-            continue
-        x = cv2.getRectSubPix(a, size, (float(p[0]), float(p[1]))).astype(np.float32)
-        y = cv2.getRectSubPix(b, size, (float(q[0]), float(q[1]))).astype(np.float32)
-        x -= x.mean()
-        y -= y.mean()
-        vx, vy = float((x * x).mean()), float((y * y).mean())
-        if vx < 1.0 and vy < 1.0:
-            out[k] = 1.0
-        elif vx >= 1.0 and vy >= 1.0:
-            out[k] = float((x * y).mean()) / np.sqrt(vx * vy)
+    ok = np.isfinite(pa).all(-1) & np.isfinite(pb).all(-1)
+    if not ok.any():
+        return out
+    idx = np.flatnonzero(ok)
+    x = np.stack([cv2.getRectSubPix(a, size, (float(pa[k, 0]), float(pa[k, 1]))) for k in idx])
+    y = np.stack([cv2.getRectSubPix(b, size, (float(pb[k, 0]), float(pb[k, 1]))) for k in idx])
+    x = x.reshape(len(idx), -1).astype(np.float32)  # (A, S)
+    y = y.reshape(len(idx), -1).astype(np.float32)
+    x -= x.mean(1, keepdims=True)
+    y -= y.mean(1, keepdims=True)
+    vx, vy = (x * x).mean(1), (y * y).mean(1)
+    flat_x, flat_y = vx < 1.0, vy < 1.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        score = (x * y).mean(1) / np.sqrt(vx * vy)
+    score = np.where(flat_x & flat_y, 1.0, np.where(flat_x | flat_y, 0.0, score))
+    out[idx] = score
     return out
 
 
@@ -154,11 +160,12 @@ class LucasKanadeBackend(FlowBackend):
 
     def __init__(
         self,
-        win_size: int = 21,
+        win_size: int = 15,
         max_level: int = 3,
         iterations: int = 30,
         epsilon: float = 0.01,
         min_eig_threshold: float = 1e-4,
+        crop: bool = True,
     ) -> None:
         if win_size < 3 or max_level < 0:
             raise ConfigError(f"lk: win_size must be >= 3 and max_level >= 0, got {win_size}, {max_level}")
@@ -167,6 +174,7 @@ class LucasKanadeBackend(FlowBackend):
         self.iterations = int(iterations)
         self.epsilon = float(epsilon)
         self.min_eig_threshold = float(min_eig_threshold)
+        self.crop = bool(crop)
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.iterations, self.epsilon)
 
     def cache_settings(self) -> dict[str, Any]:
@@ -177,6 +185,7 @@ class LucasKanadeBackend(FlowBackend):
             "iterations": self.iterations,
             "epsilon": self.epsilon,
             "min_eig_threshold": self.min_eig_threshold,
+            "crop": self.crop,
         }
 
     def prepare(self, image: np.ndarray) -> np.ndarray:
@@ -195,6 +204,28 @@ class LucasKanadeBackend(FlowBackend):
         )
         return p1.reshape(-1, 2), status.reshape(-1).astype(bool)
 
+    def _crop(
+        self, a: np.ndarray, b: np.ndarray, pts: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Both frames cut to the points' extent plus the pyramid's reach, and the offset (2,).
+
+        LK builds an image pyramid of both frames on every call; for a few joints of one animal
+        in a large frame most of it is never looked at. The margin covers the window at the
+        coarsest level; the corner is aligned to the pyramid's scale so that levels line up.
+        """
+        h, w = a.shape[:2]
+        if not self.crop:
+            return a, b, np.zeros(2, np.float32)
+        scale = 2**self.max_level
+        margin = max(self.win_size * scale, 64)
+        x0 = max(int(np.floor(pts[:, 0].min())) - margin, 0) // scale * scale
+        y0 = max(int(np.floor(pts[:, 1].min())) - margin, 0) // scale * scale
+        x1 = min(int(np.ceil(pts[:, 0].max())) + margin + 1, w)
+        y1 = min(int(np.ceil(pts[:, 1].max())) + margin + 1, h)
+        if (x1 - x0) * (y1 - y0) > 0.7 * w * h:
+            return a, b, np.zeros(2, np.float32)
+        return a[y0:y1, x0:x1], b[y0:y1, x0:x1], np.array([x0, y0], np.float32)
+
     def track(self, requests: Sequence[TrackRequest]) -> list[StepResult]:
         out: list[StepResult] = []
         for r in requests:
@@ -207,9 +238,13 @@ class LucasKanadeBackend(FlowBackend):
             start_ok = in_image(pts, w, h)
             if start_ok.any():
                 p = pts[start_ok]
-                p1, st1 = self._lk(r.src, r.dst, p)
-                st1 &= in_image(p1, w, h)
-                p0, st0 = self._lk(r.dst, r.src, np.where(st1[:, None], p1, p))
+                src, dst, off = self._crop(r.src, r.dst, p)
+                p = p - off
+                p1, st1 = self._lk(src, dst, p)
+                # inside the image (and the crop, which reaches far beyond one step's motion)
+                st1 &= in_image(p1 + off, w, h) & in_image(p1, src.shape[1], src.shape[0])
+                p0, st0 = self._lk(dst, src, np.where(st1[:, None], p1, p))
+                p, p1, p0 = p + off, p1 + off, p0 + off
                 e = np.linalg.norm(p0 - p, axis=-1).astype(np.float32)
                 good = st1 & st0
                 idx = np.flatnonzero(start_ok)

@@ -160,3 +160,16 @@ def test_build_backend_rejects_unknown_names_and_stray_weights():
         build_backend("farneback")
     with pytest.raises(ConfigError, match="takes no weights"):
         build_backend("lk", weights="x.pth")
+
+
+def test_lk_crop_around_the_points_matches_the_full_frame():
+    src = texture(360, 640, seed=8)
+    dst, A = warp(src, 1.0, (3.0, 2.0))
+    pts = np.random.default_rng(2).uniform([300, 150], [380, 220], (8, 2)).astype(np.float32)
+    full, crop = LucasKanadeBackend(crop=False), LucasKanadeBackend(crop=True)
+    assert crop._crop(src, dst, pts)[0].shape[:2] != src.shape[:2]  # the crop is used
+    ((a, ea, oka),) = full.track([TrackRequest(full.prepare(src), full.prepare(dst), pts)])
+    ((b, eb, okb),) = crop.track([TrackRequest(crop.prepare(src), crop.prepare(dst), pts)])
+    assert oka.all() and okb.all()
+    np.testing.assert_allclose(a, b, atol=0.02)
+    assert np.abs(b - apply(A, pts)).max() < 0.3
