@@ -1,0 +1,196 @@
+"""``mbw lift``: 3D keypoints and outlier flags for multi-view 2D made by any tool, with no
+calibration and no images.
+
+Input, either:
+
+* ``--input DIR``: MBW-Zoo annotations ``DIR/CAM_<k>.pkl`` where per frame ``W_GT`` holds the
+  trusted labels (NaN elsewhere) and ``W_Predictions`` the candidates (NaN where missing);
+* ``--dlc CAM_1.csv CAM_2.csv ... --trusted-frames FILE``: one DeepLabCut CSV per view and a
+  text file of trusted frame indices (0-based, separated by whitespace or commas).
+
+The shape prior is trained on the trusted labels (and, self-supervised, on the candidates),
+scores every candidate, accepts those under the calibrated threshold, and optionally retrains
+on the grown set (``--rounds``). ``--output DIR`` receives the same layout (``CAM_<k>.pkl``)
+with ``S_Pred`` (P, 3), ``W_Reprojected`` (P, 2), ``uncertainty`` (float: the worst joint's
+residual as a fraction of the box diagonal), ``confidence`` (bool: accepted, always True for
+trusted samples) and ``BBox`` (x0, y0, x1, y1 of the reprojection) added to every frame dict;
+the other keys are copied untouched. The input is only read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.zoo import KEY_W_GT, KEY_W_PRED, load_zoo, save_zoo
+from mbw.prior import PriorConfig, ShapePriorFilter
+
+KEY_W_REPROJ = "W_Reprojected"
+KEY_UNCERTAINTY = "uncertainty"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--input", type=Path, help="MBW-Zoo annotation folder (CAM_<k>.pkl)")
+    parser.add_argument("--output", type=Path, required=True, help="folder for the annotated CAM_<k>.pkl")
+    parser.add_argument(
+        "--dlc", type=Path, nargs="+", help="one DeepLabCut CSV per view (instead of --input)"
+    )
+    parser.add_argument("--trusted-frames", type=Path, help="with --dlc: text file of trusted frame indices")
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="train/score rounds; later rounds add accepted samples"
+    )
+    parser.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="fixed accept threshold (fraction of box diagonal); default: calibrated",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, default=None, help="training steps per round")
+    parser.add_argument(
+        "--save-prior", type=Path, default=None, help="write the trained prior here (torch file)"
+    )
+
+
+def _read_trusted_frames(path: Path, n: int) -> np.ndarray:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read ({exc})") from None
+    try:
+        idx = np.array([int(t) for t in text.replace(",", " ").split()], dtype=np.int64)
+    except ValueError:
+        raise InputError(
+            path, "expected integer frame indices separated by spaces, commas or newlines"
+        ) from None
+    bad = idx[(idx < 0) | (idx >= n)]
+    if bad.size:
+        raise InputError(path, f"frame index {int(bad[0])} is out of range for {n} frames")
+    return np.unique(idx)
+
+
+def _load(
+    args: argparse.Namespace,
+) -> tuple[Path | None, list[str], list[list[dict]], np.ndarray, np.ndarray, list[Path]]:
+    """-> (source dir, view names, frames, W (N,V,P,2), trusted (N,V), per-view source files)."""
+    if args.dlc:
+        from mbw.io.dlc import read_dlc_views
+
+        if args.input is not None:
+            raise InputError(args.input, "give either --input or --dlc, not both")
+        if args.trusted_frames is None:
+            raise InputError(args.dlc[0], "--dlc needs --trusted-frames FILE (the frames whose 2D you trust)")
+        W, _, _ = read_dlc_views(args.dlc)
+        idx = _read_trusted_frames(args.trusted_frames, W.shape[0])
+        trusted = np.zeros(W.shape[:2], bool)
+        trusted[idx] = True
+        trusted &= np.isfinite(W).all(-1).any(-1)
+        names = [f"CAM_{k + 1}" for k in range(W.shape[1])]
+        W_gt = np.where(trusted[:, :, None, None], W, np.nan)
+        frames = [
+            [
+                {KEY_W_GT: W_gt[i, v].astype(np.float64), KEY_W_PRED: W[i, v].astype(np.float64)}
+                for i in range(W.shape[0])
+            ]
+            for v in range(W.shape[1])
+        ]
+        return None, names, frames, W.astype(np.float32), trusted, list(args.dlc)
+    if args.input is None:
+        raise InputError(None, "give --input DIR (MBW-Zoo annotations) or --dlc CSV... --trusted-frames FILE")
+    z = load_zoo(args.input)
+    files = [args.input / f"{n}.pkl" for n in z.view_names]
+    if z.W_pred is None:
+        raise InputError(args.input, f"no frame has '{KEY_W_PRED}' (the candidates to lift)")
+    trusted = z.manual  # (N, V)
+    W = np.where(trusted[:, :, None, None], z.W_gt, z.W_pred).astype(np.float32)
+    return args.input, z.view_names, z.frames, W, trusted, files
+
+
+def _check(
+    W: np.ndarray, trusted: np.ndarray, files: list[Path], source: Path | None, cfg: PriorConfig
+) -> None:
+    present = np.isfinite(W).all(-1)  # (N, V, P)
+    for v in range(W.shape[1]):
+        if not present[:, v].any():
+            raise InputError(files[v], "every keypoint of this view is NaN (no usable 2D)")
+    n_trusted = int(trusted.any(1).sum())
+    if n_trusted < cfg.min_trusted_frames:
+        where = source if source is not None else files[0]
+        raise InputError(
+            where,
+            f"only {n_trusted} trusted frame(s); the shape prior needs at least "
+            f"{cfg.min_trusted_frames} frames with trusted 2D labels",
+        )
+
+
+def _same_or_inside(a: Path, b: Path) -> bool:
+    a, b = a.resolve(), b.resolve()
+    return a == b or b in a.parents
+
+
+def run(args: argparse.Namespace) -> int:
+    source, names, frames, W, trusted, files = _load(args)
+    out_dir: Path = args.output
+    if source is not None and _same_or_inside(out_dir, source):
+        raise InputError(out_dir, f"the output folder must not be (inside) the input folder {source}")
+    for f in files:
+        if out_dir.resolve() == Path(f).resolve().parent:
+            raise InputError(out_dir, f"the output folder must not be the folder of the input {Path(f).name}")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(out_dir, "exists and is not a folder")
+    if args.rounds < 1:
+        raise InputError(None, f"--rounds must be at least 1, got {args.rounds}")
+    cfg = PriorConfig(seed=args.seed)
+    if args.threshold is not None:
+        cfg = dataclasses.replace(cfg, threshold_value=float(args.threshold))
+    if args.max_steps is not None:
+        cfg = dataclasses.replace(cfg, max_steps=int(args.max_steps))
+    _check(W, trusted, files, source, cfg)
+
+    labeled = trusted.copy()
+    flt: ShapePriorFilter | None = None
+    result = None
+    for _ in range(args.rounds):
+        flt = ShapePriorFilter(cfg).fit(W, labeled)
+        result = flt.score(W)
+        labeled = trusted | result.accept
+    assert flt is not None and result is not None
+    confidence = result.accept | trusted
+    W_hat = result.W_hat
+    with warnings.catch_warnings():  # frames with no view give all-NaN boxes
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lo, hi = np.nanmin(W_hat, axis=2), np.nanmax(W_hat, axis=2)  # (N, V, 2)
+    box = np.concatenate([lo, hi], -1)
+    out_frames: list[list[dict]] = []
+    for v in range(len(names)):
+        view = []
+        for i, frame in enumerate(frames[v]):
+            d = dict(frame)
+            d["S_Pred"] = result.S[i].astype(np.float64)
+            d[KEY_W_REPROJ] = W_hat[i, v].astype(np.float64)
+            d[KEY_UNCERTAINTY] = (
+                float(result.score[i, v]) if np.isfinite(result.score[i, v]) else float("nan")
+            )
+            d["confidence"] = bool(confidence[i, v])
+            d["BBox"] = box[i, v].astype(np.float64)
+            view.append(d)
+        out_frames.append(view)
+    save_zoo(out_dir, names, out_frames)
+    if args.save_prior is not None:
+        flt.save(args.save_prior)
+    cand = np.isfinite(W).all(-1).any(-1) & ~trusted
+    print(
+        f"mbw lift: {W.shape[0]} frames, {W.shape[1]} views, {W.shape[2]} joints; trained on "
+        f"{int(trusted.any(1).sum())} trusted frames in {flt.train_seconds:.1f} s; accepted "
+        f"{int((result.accept & cand).sum())} of {int(cand.sum())} candidate samples "
+        f"(threshold {flt.threshold:.3f}); wrote {os.fspath(out_dir)}"
+    )
+    return 0

@@ -1,0 +1,336 @@
+"""Outlier filters for multi-view 2D keypoint candidates: the common interface, the
+calibrated threshold rule and the baselines the shape prior is measured against.
+
+Every filter scores each sample (frame, view) by the reprojection residual of its joints under
+a model, in a scale-free unit: the fraction of the sample's box diagonal (the box of the
+filter's reprojection ``W_hat`` over all joints, so a joint that jumped away does not inflate
+its own yardstick). ``fit(W, trusted)`` learns whatever the model needs and calibrates the
+accept threshold on the trusted samples; ``score(W)`` returns a :class:`FilterResult`.
+
+Baselines:
+
+* :class:`TriangulationFilter`: DLT triangulation with known cameras, reprojected.
+* :class:`TomasiKanadeFilter`: rank-3 factorisation of each frame across its views.
+* :class:`MultiViewPCAFilter`: a rank-3 affine subspace of the stacked views' coordinates of a
+  joint, fitted on the trusted frames (as Lightning Pose does; assumes static cameras).
+* :class:`LowRankFilter`: a linear non-rigid shape basis of rank 3K with a free camera per
+  sample, fitted on every sample given to ``fit`` (missing entries filled iteratively).
+"""
+
+from __future__ import annotations
+
+import abc
+import warnings
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from mbw.geometry import factorize_views, triangulate_dlt
+
+__all__ = [
+    "FilterResult",
+    "LowRankFilter",
+    "MultiViewPCAFilter",
+    "OutlierFilter",
+    "ThresholdRule",
+    "TomasiKanadeFilter",
+    "TriangulationFilter",
+    "calibrate_threshold",
+    "make_result",
+    "residual_fraction",
+    "sample_scores",
+]
+
+
+@dataclass
+class FilterResult:
+    """Scores of N frames x V views x P joints under one filter."""
+
+    W_hat: np.ndarray  # (N, V, P, 2) reprojected (denoised) 2D, pixels
+    residual: np.ndarray  # (N, V, P) residual, fraction of the sample's box diagonal, NaN where missing
+    score: np.ndarray  # (N, V) per-sample uncertainty (reduction of residual over present joints)
+    accept: np.ndarray  # (N, V) bool: score <= threshold and enough joints present
+    threshold: float  # the calibrated threshold used
+    S: np.ndarray | None = None  # (N, P, 3) 3D per frame (canonical, up to similarity)
+    code: np.ndarray | None = None  # (N, K) the prior's pooled code
+
+
+class OutlierFilter(Protocol):
+    """What the bootstrap loop needs from a filter."""
+
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> OutlierFilter: ...
+
+    def score(self, W: np.ndarray) -> FilterResult: ...
+
+
+@dataclass
+class ThresholdRule:
+    """How the accept threshold is calibrated from trusted samples' scores.
+
+    * ``mode='quantile'``: ``max(floor, factor * quantile(scores, q))``;
+    * ``mode='mad'``: ``max(floor, median + k * 1.4826 * MAD)``;
+    * ``mode='fixed'``: ``value`` (absolute, in box-diagonal units).
+
+    Scores are fractions of the box diagonal; ``floor`` keeps a handful of very well fitted
+    trusted samples from producing a threshold that rejects everything.
+    """
+
+    mode: str = "quantile"
+    q: float = 0.95
+    factor: float = 1.5
+    k: float = 3.0
+    floor: float = 0.03
+    value: float | None = None
+
+
+def calibrate_threshold(scores: np.ndarray, rule: ThresholdRule | None = None) -> float:
+    """The accept threshold from trusted scores (any shape, NaN ignored) under ``rule``."""
+    rule = rule or ThresholdRule()
+    if rule.mode == "fixed":
+        if rule.value is None:
+            raise ValueError("ThresholdRule(mode='fixed') needs a value")
+        return float(rule.value)
+    s = np.asarray(scores, np.float64).ravel()
+    s = s[np.isfinite(s)]
+    if s.size == 0:
+        return float(rule.floor)
+    if rule.mode == "quantile":
+        thr = rule.factor * float(np.quantile(s, rule.q))
+    elif rule.mode == "mad":
+        med = float(np.median(s))
+        thr = med + rule.k * 1.4826 * float(np.median(np.abs(s - med)))
+    else:
+        raise ValueError(f"unknown threshold mode {rule.mode!r} (use 'quantile', 'mad' or 'fixed')")
+    return float(max(rule.floor, thr))
+
+
+def _box_diag(W: np.ndarray) -> np.ndarray:
+    """(..., P, 2) -> (...,) box diagonal over finite joints (NaN when none)."""
+    ok = np.isfinite(W).all(-1)
+    lo = np.where(ok[..., None], W, np.inf).min(-2)
+    hi = np.where(ok[..., None], W, -np.inf).max(-2)
+    with np.errstate(invalid="ignore"):
+        d = np.linalg.norm(hi - lo, axis=-1)
+    return np.where(ok.any(-1), d, np.nan)
+
+
+def residual_fraction(W: np.ndarray, W_hat: np.ndarray) -> np.ndarray:
+    """Per-joint residual (N, V, P) as a fraction of the box diagonal of ``W_hat``
+    (of ``W`` where ``W_hat`` has no finite joint); NaN where ``W`` is missing."""
+    diag = _box_diag(W_hat)
+    diag = np.where(np.isfinite(diag) & (diag > 0), diag, _box_diag(W))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        res = np.linalg.norm(W - W_hat, axis=-1) / diag[..., None]
+    return np.where(np.isfinite(W).all(-1), res, np.nan).astype(np.float32)
+
+
+def sample_scores(residual: np.ndarray, reduce: str = "max") -> np.ndarray:
+    """(N, V, P) residuals -> (N, V) scores: 'max', 'mean' or 'qXX' (e.g. 'q90'); NaN where the
+    sample has no scored joint."""
+    r = np.asarray(residual, np.float64)
+    ok = np.isfinite(r).any(-1)
+    filled = np.where(np.isfinite(r), r, -np.inf)
+    if reduce == "max":
+        out = filled.max(-1)
+    elif reduce == "mean":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = np.nanmean(np.where(np.isfinite(r), r, np.nan), -1)
+    elif reduce.startswith("q"):
+        q = float(reduce[1:]) / 100.0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = np.nanquantile(np.where(np.isfinite(r), r, np.nan), q, axis=-1)
+    else:
+        raise ValueError(f"unknown score reduction {reduce!r} (use 'max', 'mean' or 'qXX')")
+    return np.where(ok, out, np.nan).astype(np.float32)
+
+
+def make_result(
+    W: np.ndarray,
+    W_hat: np.ndarray,
+    threshold: float,
+    reduce: str = "max",
+    min_joint_fraction: float = 0.5,
+    S: np.ndarray | None = None,
+    code: np.ndarray | None = None,
+) -> FilterResult:
+    """Build a :class:`FilterResult` from candidates ``W`` and reprojections ``W_hat``."""
+    residual = residual_fraction(W, W_hat)
+    score = sample_scores(residual, reduce)
+    present = np.isfinite(W).all(-1).mean(-1)  # (N, V)
+    accept = np.isfinite(score) & (score <= threshold) & (present >= min_joint_fraction)
+    return FilterResult(
+        W_hat=W_hat.astype(np.float32),
+        residual=residual,
+        score=score,
+        accept=accept,
+        threshold=float(threshold),
+        S=S,
+        code=code,
+    )
+
+
+def _check_w(W: np.ndarray) -> np.ndarray:
+    W = np.asarray(W, np.float32)
+    if W.ndim != 4 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, V, P, 2), got {W.shape}")
+    return W
+
+
+def _trusted_scores(result: FilterResult, trusted: np.ndarray) -> np.ndarray:
+    return result.score[np.asarray(trusted, bool)]
+
+
+class _Baseline(abc.ABC):
+    """Shared fit/score logic: subclasses implement :meth:`reproject`."""
+
+    def __init__(self, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
+        self.rule = threshold or ThresholdRule()
+        self.reduce = reduce
+        self.threshold = float(self.rule.floor)
+
+    @abc.abstractmethod
+    def reproject(self, W: np.ndarray) -> np.ndarray:
+        """The model's reprojection of candidates: (N, V, P, 2) -> (N, V, P, 2)."""
+
+    def _fit_model(self, W: np.ndarray, trusted: np.ndarray) -> None:
+        """Learn model parameters (default: nothing to learn)."""
+        return None
+
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> _Baseline:
+        W = _check_w(W)
+        trusted = np.asarray(trusted, bool)
+        self._fit_model(W, trusted)
+        res = make_result(W, self.reproject(W), np.inf, self.reduce)
+        self.threshold = calibrate_threshold(_trusted_scores(res, trusted), self.rule)
+        return self
+
+    def score(self, W: np.ndarray) -> FilterResult:
+        W = _check_w(W)
+        return make_result(W, self.reproject(W), self.threshold, self.reduce)
+
+
+class TriangulationFilter(_Baseline):
+    """Triangulate every joint from all views with known cameras ``proj`` ((N, V, 3, 4) or
+    (V, 3, 4)) by DLT and reproject it; joints seen in fewer than 2 views get NaN residual."""
+
+    def __init__(self, proj: np.ndarray, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
+        super().__init__(threshold, reduce)
+        self.proj = np.asarray(proj, np.float64)
+
+    def reproject(self, W: np.ndarray) -> np.ndarray:
+        Wt = torch.as_tensor(W, dtype=torch.float64)
+        P = torch.as_tensor(self.proj, dtype=torch.float64)
+        X = triangulate_dlt(Wt, P)  # (N, P, 3)
+        Pm = P if P.ndim == 4 else P.unsqueeze(0).expand(W.shape[0], *P.shape)
+        Xh = torch.cat([X, torch.ones_like(X[..., :1])], -1)  # (N, P, 4)
+        x = torch.einsum("nvij,npj->nvpi", Pm, Xh)  # (N, V, P, 3)
+        return (x[..., :2] / x[..., 2:3]).numpy().astype(np.float32)
+
+
+class TomasiKanadeFilter(_Baseline):
+    """Rank-3 Tomasi-Kanade factorisation of each frame across its views (needs >= 2 views)."""
+
+    def reproject(self, W: np.ndarray) -> np.ndarray:
+        _, _, _, W_hat = factorize_views(torch.as_tensor(W, dtype=torch.float64), rank=3)
+        return W_hat.numpy().astype(np.float32)
+
+
+class MultiViewPCAFilter(_Baseline):
+    """Rank-``rank`` affine subspace of the 2V stacked coordinates of each joint (Lightning
+    Pose's multi-view PCA), fitted on the joints of trusted frames seen in every view. A joint
+    is reconstructed from its present coordinates by least squares (NaN when fewer than
+    ``rank`` coordinates are present)."""
+
+    def __init__(self, rank: int = 3, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
+        super().__init__(threshold, reduce)
+        self.rank = rank
+        self.mean: np.ndarray | None = None  # (2V,)
+        self.basis: np.ndarray | None = None  # (2V, rank)
+
+    @staticmethod
+    def _stack(W: np.ndarray) -> np.ndarray:  # (N, V, P, 2) -> (N, P, 2V)
+        N, V, P, _ = W.shape
+        return W.transpose(0, 2, 1, 3).reshape(N, P, 2 * V)
+
+    def _fit_model(self, W: np.ndarray, trusted: np.ndarray) -> None:
+        X = self._stack(np.where(trusted[:, :, None, None], W, np.nan)).reshape(-1, 2 * W.shape[1])
+        X = X[np.isfinite(X).all(-1)].astype(np.float64)
+        if X.shape[0] <= self.rank:
+            raise ValueError(
+                f"multi-view PCA needs more than {self.rank} fully seen trusted joints, got {X.shape[0]}"
+            )
+        self.mean = X.mean(0)
+        _, _, vt = np.linalg.svd(X - self.mean, full_matrices=False)
+        self.basis = vt[: self.rank].T
+
+    def reproject(self, W: np.ndarray) -> np.ndarray:
+        if self.basis is None or self.mean is None:
+            raise RuntimeError("call fit() before score()")
+        N, V, P, _ = W.shape
+        X = self._stack(W).astype(np.float64)  # (N, P, 2V)
+        ok = np.isfinite(X)
+        Xc = np.where(ok, X - self.mean, 0.0)
+        A = self.basis[None, None] * ok[..., None]  # (N, P, 2V, r)
+        AtA = np.einsum("npki,npkj->npij", A, A) + 1e-9 * np.eye(self.rank)
+        coef = np.linalg.solve(AtA, np.einsum("npki,npk->npi", A, Xc)[..., None])[..., 0]
+        rec = coef @ self.basis.T + self.mean  # (N, P, 2V)
+        rec = np.where((ok.sum(-1) >= self.rank)[..., None], rec, np.nan)
+        return rec.reshape(N, P, V, 2).transpose(0, 2, 1, 3).astype(np.float32)
+
+
+class LowRankFilter(_Baseline):
+    """Linear non-rigid shape basis of rank ``rank`` (3K for K basis shapes) with a free affine
+    camera per sample, fitted on every sample given to :meth:`fit` (missing entries filled by
+    alternating SVD, ``iters`` rounds). Each sample's 2D rows are centred and scaled first; a
+    constant row absorbs the translation."""
+
+    def __init__(
+        self, rank: int = 6, iters: int = 20, threshold: ThresholdRule | None = None, reduce: str = "max"
+    ) -> None:
+        super().__init__(threshold, reduce)
+        self.rank, self.iters = rank, iters
+        self.basis: np.ndarray | None = None  # (rank + 1, P)
+
+    @staticmethod
+    def _rows(W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, V, P, 2) -> rows (M, P) of centred, scaled coordinates, with centre and scale."""
+        ok = np.isfinite(W).all(-1, keepdims=True)
+        n = np.maximum(ok.sum(-2), 1)  # (N, V, 1)
+        c = np.where(ok, W, 0).sum(-2) / n  # (N, V, 2)
+        d = np.where(ok, W - c[..., None, :], 0)
+        s = np.sqrt((d**2).sum((-1, -2)) / n[..., 0])  # (N, V)
+        s = np.where(s > 1e-9, s, 1.0)
+        X = np.where(ok, d / s[..., None, None], np.nan)  # (N, V, P, 2)
+        N, V, P, _ = W.shape
+        return X.transpose(0, 1, 3, 2).reshape(N * V * 2, P), c, s
+
+    def _fit_model(self, W: np.ndarray, trusted: np.ndarray) -> None:
+        X, _, _ = self._rows(W.astype(np.float64))
+        X = X[np.isfinite(X).any(-1)]
+        ok = np.isfinite(X)
+        Xf = np.where(ok, X, 0.0)
+        r = min(self.rank, min(X.shape) - 1)
+        for _ in range(self.iters):
+            u, sv, vt = np.linalg.svd(Xf, full_matrices=False)
+            rec = (u[:, :r] * sv[:r]) @ vt[:r]
+            Xf = np.where(ok, X, rec)
+        _, _, vt = np.linalg.svd(Xf, full_matrices=False)
+        self.basis = np.concatenate([vt[:r], np.ones((1, X.shape[1])) / np.sqrt(X.shape[1])], 0)
+
+    def reproject(self, W: np.ndarray) -> np.ndarray:
+        if self.basis is None:
+            raise RuntimeError("call fit() before score()")
+        N, V, P, _ = W.shape
+        X, c, s = self._rows(W.astype(np.float64))  # (M, P)
+        ok = np.isfinite(X)
+        B = self.basis  # (r+1, P)
+        A = ok[:, None, :] * B[None]  # (M, r+1, P)
+        AtA = A @ B.T[None] + 1e-9 * np.eye(B.shape[0])
+        coef = np.linalg.solve(AtA, (A * np.where(ok, X, 0)[:, None, :]).sum(-1)[..., None])[..., 0]
+        rec = coef @ B  # (M, P)
+        rec = rec.reshape(N, V, 2, P).transpose(0, 1, 3, 2)  # (N, V, P, 2)
+        return (rec * s[..., None, None] + c[..., None, :]).astype(np.float32)

@@ -1,0 +1,321 @@
+"""The multi-view NRSfM shape prior as a LightningModule (:class:`NRSfMPrior`).
+
+Pipeline per frame (B frames, V views, P joints):
+
+1. each view's 2D (P, 2), pixels with NaN where missing, is centred and scaled
+   (:func:`~mbw.models.nrsfm_layers.normalize_2d`);
+2. a block-sparse coding encoder (shared over views) maps it to 3x2 blocks
+   (:class:`~mbw.models.nrsfm_layers.BlockSparseEncoder`), factorised into an unrotated code
+   and a camera part (:func:`~mbw.models.nrsfm_layers.factorize_code`);
+3. the codes of the views that are present are averaged (a missing view has weight 0);
+4. a decoder gives one canonical 3D shape (P, 3) per frame;
+5. a weak-perspective OnP solve (with IRLS re-weighting of the joints) gives each view's camera
+   and the reprojection, which is mapped back to pixels.
+
+The training loss is a robust (Geman-McClure, Huber or L2) per-joint reprojection error in
+normalised units, over present joints only, weighted per sample (trusted labels 1, optional
+self-supervised candidates lower). Training-time augmentation: dropout of whole views from the
+pooling and of single joints from the encoder input (the loss still sees every present joint,
+which teaches completion), and small 2D jitter. In-plane rotation needs no augmentation: the
+encoder is exactly equivariant to camera roll (see :mod:`mbw.models.nrsfm_layers`).
+
+Inference (:meth:`NRSfMPrior.infer`) adds robust view pooling (views whose reprojection is poor
+lose weight in the pooled code, a few rounds) and optional test-time refinement of the code
+against all views with the robust loss.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import lightning as L
+import torch
+from torch import Tensor
+
+from mbw.models.nrsfm_layers import (
+    BlockSparseEncoder,
+    ShapeDecoder,
+    denormalize_2d,
+    factorize_code,
+    normalize_2d,
+    pool_views,
+    robust_onp,
+    robust_weights,
+)
+
+__all__ = ["NRSfMOutput", "NRSfMPrior", "box_diagonal", "robust_loss"]
+
+
+@dataclass
+class NRSfMOutput:
+    """Outputs of the prior for B frames, V views, P joints, code size K."""
+
+    S: Tensor  # (B, P, 3) canonical 3D (normalised units, up to similarity)
+    code: Tensor  # (B, K) pooled code
+    view_code: Tensor  # (B, V, K) per-view codes
+    R: Tensor  # (B, V, 2, 3) camera rows (orthonormal)
+    s: Tensor  # (B, V) camera scale (pixels per canonical unit)
+    t: Tensor  # (B, V, 2) camera offset (pixels)
+    W_hat: Tensor  # (B, V, P, 2) reprojection, pixels
+    w_hat: Tensor  # (B, V, P, 2) reprojection, normalised units of each sample
+    residual: Tensor  # (B, V, P) reprojection error, pixels (NaN where missing)
+    view_weight: Tensor  # (B, V) final pooling weight of each view
+
+
+def box_diagonal(W: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Diagonal of the joints' bounding box: W (..., P, 2), mask (..., P) -> (...,)."""
+    if mask is None:
+        mask = torch.isfinite(W).all(-1)
+    big = torch.finfo(W.dtype).max
+    m = mask.unsqueeze(-1)
+    lo = torch.where(m, W, torch.full_like(W, big)).amin(-2)
+    hi = torch.where(m, W, torch.full_like(W, -big)).amax(-2)
+    d = (hi - lo).norm(dim=-1)
+    return torch.where(mask.any(-1), d, torch.full_like(d, float("nan")))
+
+
+def robust_loss(err: Tensor, kind: str, c: float) -> Tensor:
+    """Per-joint robust penalty of residual norms ``err`` (...): Geman-McClure
+    ``c^2 e^2 / (c^2 + e^2)``, Huber, or ``e^2`` (``kind`` = 'gm', 'huber', 'l2')."""
+    if kind == "l2":
+        return err * err
+    if kind == "huber":
+        return torch.where(err <= c, err * err, 2 * c * err - c * c)
+    if kind == "gm":
+        c2 = c * c
+        return c2 * err * err / (c2 + err * err)
+    raise ValueError(f"unknown loss {kind!r} (use 'gm', 'huber' or 'l2')")
+
+
+class NRSfMPrior(L.LightningModule):
+    """Multi-view NRSfM shape prior trained from 2D reprojection only.
+
+    Args:
+        num_joints: P.
+        dims: encoder dictionary sizes k1..k_{n-1} (the bottleneck is appended).
+        bottleneck: size of the pooled code.
+        lr, weight_decay: AdamW settings.
+        loss, loss_scale: robust loss kind ('gm', 'huber', 'l2') and its scale (normalised
+            units: a sample's RMS joint distance from its centre is 1).
+        joint_dropout: probability of hiding a present joint from the encoder in training.
+        view_dropout: probability of hiding a view from the pooling in training (one view
+            always stays).
+        noise: std of 2D jitter added to the encoder input in training (normalised units).
+        onp_iters: IRLS rounds of the camera solve at inference (training uses the plain
+            weighted solve; the robust loss already discounts bad joints).
+        view_iters: rounds of robust view re-weighting at inference.
+        refine_steps: test-time Adam steps on the pooled code at inference (0: off).
+        trusted_loss: loss kind for trusted samples (``loss`` is used for candidates).
+        anneal_steps: the candidates' robust scale falls linearly from 5x ``loss_scale`` to
+            ``loss_scale`` over these steps (a saturated loss gives no gradient early on).
+        lr_decay_steps: cosine decay of the learning rate to 5% over these steps.
+    """
+
+    def __init__(
+        self,
+        num_joints: int,
+        dims: Sequence[int] = (96, 48, 24),
+        bottleneck: int = 8,
+        lr: float = 3e-3,
+        weight_decay: float = 1e-4,
+        loss: str = "gm",
+        loss_scale: float = 0.1,
+        joint_dropout: float = 0.1,
+        view_dropout: float = 0.3,
+        noise: float = 0.005,
+        onp_iters: int = 2,
+        view_iters: int = 2,
+        refine_steps: int = 0,
+        trusted_loss: str = "huber",
+        anneal_steps: int = 300,
+        lr_decay_steps: int = 1500,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        all_dims = [*dims, bottleneck]
+        self.encoder = BlockSparseEncoder(num_joints, all_dims)
+        self.decoder = ShapeDecoder(num_joints, all_dims)
+        self.history: list[dict[str, float]] = []
+        self._train_losses: list[float] = []
+
+    # ------------------------------------------------------------------ core
+    def encode(self, w: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+        """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K), R (B, V, 3, 2)."""
+        B, V, P, _ = w.shape
+        code, r = factorize_code(self.encoder(w.reshape(B * V, P, 2), mask.reshape(B * V, P)))
+        return code.reshape(B, V, -1), r.reshape(B, V, 3, 2)
+
+    def _cameras(
+        self, S: Tensor, w: Tensor, mask: Tensor, iters: int | None = None
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """S (B, P, 3), w (B, V, P, 2), mask (B, V, P) -> R (B,V,2,3), s (B,V), t (B,V,2), w_hat."""
+        B, V, P, _ = w.shape
+        Sv = S.unsqueeze(1).expand(B, V, P, 3).reshape(B * V, P, 3)
+        R, s, t, w_hat = robust_onp(
+            Sv,
+            w.reshape(B * V, P, 2),
+            mask.reshape(B * V, P).to(w.dtype),
+            iters=self.hparams.onp_iters if iters is None else iters,
+            c=self.hparams.loss_scale,
+            kind="gm",
+        )
+        return R.reshape(B, V, 2, 3), s.reshape(B, V), t.reshape(B, V, 2), w_hat.reshape(B, V, P, 2)
+
+    def _output(
+        self,
+        S: Tensor,
+        code: Tensor,
+        view_code: Tensor,
+        w: Tensor,
+        mask: Tensor,
+        centre: Tensor,
+        scale: Tensor,
+        W: Tensor,
+        view_weight: Tensor,
+        onp_iters: int | None = None,
+    ) -> NRSfMOutput:
+        R, s, t, w_hat = self._cameras(S, w, mask, onp_iters)
+        W_hat = denormalize_2d(w_hat, centre, scale)
+        res = (W_hat - torch.where(mask.unsqueeze(-1), W, W_hat)).norm(dim=-1)
+        res = torch.where(mask, res, torch.full_like(res, float("nan")))
+        return NRSfMOutput(
+            S=S,
+            code=code,
+            view_code=view_code,
+            R=R,
+            s=s * scale,
+            t=t * scale.unsqueeze(-1) + centre,
+            W_hat=W_hat,
+            w_hat=w_hat,
+            residual=res,
+            view_weight=view_weight,
+        )
+
+    def forward(self, W: Tensor, view_weight: Tensor | None = None) -> NRSfMOutput:
+        """One pass: W (B, V, P, 2) pixels (NaN where missing) -> :class:`NRSfMOutput`."""
+        mask = torch.isfinite(W).all(-1)  # (B, V, P)
+        w, centre, scale = normalize_2d(W, mask)
+        view_code, _ = self.encode(w, mask)
+        present = mask.any(-1).to(W.dtype)  # (B, V)
+        vw = present if view_weight is None else view_weight * present
+        code = pool_views(view_code, vw)
+        S = self.decoder(code)
+        return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
+
+    @torch.no_grad()
+    def infer(self, W: Tensor) -> NRSfMOutput:
+        """Robust inference: W (B, V, P, 2) pixels -> :class:`NRSfMOutput`.
+
+        Runs :meth:`forward`, then ``view_iters`` rounds where each view's pooling weight is
+        the Geman-McClure weight of its median normalised residual (so a grossly wrong view
+        stops pulling the shared code), then ``refine_steps`` Adam steps on the pooled code
+        minimising the robust reprojection loss over every view.
+        """
+        mask = torch.isfinite(W).all(-1)
+        w, centre, scale = normalize_2d(W, mask)
+        view_code, _ = self.encode(w, mask)
+        present = mask.any(-1).to(W.dtype)
+        vw = present
+        c = self.hparams.loss_scale
+        code = pool_views(view_code, vw)
+        for _ in range(self.hparams.view_iters):
+            S = self.decoder(code)
+            _, _, _, w_hat = self._cameras(S, w, mask)
+            err = (w_hat - w).norm(dim=-1)  # (B, V, P) normalised
+            err = torch.where(mask, err, torch.full_like(err, float("nan")))
+            med = torch.nanmedian(err, dim=-1).values.nan_to_num(0.0)  # (B, V)
+            vw = present * robust_weights(med, 2 * c, "gm").clamp_min(1e-3)
+            code = pool_views(view_code, vw)
+        if self.hparams.refine_steps > 0:
+            code = self._refine(code, w, mask, vw)
+        S = self.decoder(code)
+        return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
+
+    def _refine(self, code: Tensor, w: Tensor, mask: Tensor, vw: Tensor) -> Tensor:
+        """Test-time refinement of the pooled code (B, K) against all views (robust loss)."""
+        code0 = code.detach()
+        z = code0.clone().requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=0.02)
+        m = mask.to(w.dtype)
+        with torch.enable_grad():
+            for _ in range(self.hparams.refine_steps):
+                S = self.decoder(z)
+                _, _, _, w_hat = self._cameras(S, w, mask)
+                err = (w_hat - w).norm(dim=-1)
+                loss = (robust_loss(err, "gm", self.hparams.loss_scale) * m).sum()
+                loss = loss + 1e-3 * ((z - code0) ** 2).sum()
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+        return z.detach()
+
+    # ------------------------------------------------------------------ training
+    def _loss(self, out: NRSfMOutput, W: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
+        """Per-joint reprojection loss in normalised units, weighted per sample: the
+        ``trusted_loss`` on trusted samples, the (annealed) robust ``loss`` on the others."""
+        hp = self.hparams
+        mask = torch.isfinite(W).all(-1)
+        w, _, _ = normalize_2d(W, mask)
+        err = (out.w_hat - w).norm(dim=-1)  # (B, V, P)
+        m = mask.to(W.dtype) * weight.unsqueeze(-1)
+        frac = min(1.0, self.global_step / max(1, hp.anneal_steps))
+        c_cand = hp.loss_scale * (5.0 - 4.0 * frac)
+        rho = torch.where(
+            trusted.unsqueeze(-1),
+            robust_loss(err, hp.trusted_loss, hp.loss_scale),
+            robust_loss(err, hp.loss, c_cand),
+        )
+        return (rho * m).sum() / m.sum().clamp_min(1e-6)
+
+    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
+        hp = self.hparams
+        mask = torch.isfinite(W).all(-1)  # (B, V, P)
+        w, centre, scale = normalize_2d(W, mask)
+        # encoder input: joint dropout + jitter; loss and OnP use every present joint
+        keep = mask & (torch.rand_like(w[..., 0]) >= hp.joint_dropout)
+        keep = torch.where(keep.any(-1, keepdim=True), keep, mask)
+        w_in = (w + hp.noise * torch.randn_like(w)) * keep.unsqueeze(-1)
+        view_code, _ = self.encode(w_in, keep)
+        present = mask.any(-1)
+        vkeep = present & (torch.rand_like(weight) >= hp.view_dropout)
+        vkeep = torch.where(vkeep.any(-1, keepdim=True), vkeep, present)
+        code = pool_views(view_code, vkeep.to(W.dtype))
+        S = self.decoder(code)
+        out = self._output(S, code, view_code, w, mask, centre, scale, W, vkeep.to(W.dtype), onp_iters=0)
+        loss = self._loss(out, W, weight, trusted)
+        self.log("train_loss", loss, prog_bar=True, batch_size=W.shape[0])
+        self._train_losses.append(float(loss.detach()))
+        return loss
+
+    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        W = batch["W"]
+        out = self.infer(W)
+        diag = box_diagonal(out.W_hat)  # (B, V)
+        frac = out.residual / diag.unsqueeze(-1)
+        err = torch.nanmean(frac)
+        self.log("val_error", err, prog_bar=True, batch_size=W.shape[0])
+        return err
+
+    def on_validation_epoch_end(self) -> None:
+        if self.trainer.sanity_checking:
+            return
+        val = self.trainer.callback_metrics.get("val_error")
+        train = sum(self._train_losses) / len(self._train_losses) if self._train_losses else float("nan")
+        self._train_losses = []
+        self.history.append(
+            {
+                "epoch": int(self.current_epoch),
+                "step": int(self.global_step),
+                "train_loss": float(train),
+                "val_error": float(val) if val is not None else float("nan"),
+            }
+        )
+
+    def configure_optimizers(self) -> dict:
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=max(1, self.hparams.lr_decay_steps), eta_min=0.05 * self.hparams.lr
+        )
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

@@ -1,0 +1,401 @@
+"""Functional API of the shape prior for the bootstrap loop and ``mbw lift``.
+
+:class:`ShapePriorFilter` wraps :class:`~mbw.models.nrsfm.NRSfMPrior` and an inner
+``lightning.Trainer`` behind the :class:`~mbw.filters.OutlierFilter` interface::
+
+    flt = ShapePriorFilter(PriorConfig(seed=0)).fit(W, trusted)   # W (N, V, P, 2), trusted (N, V)
+    res = flt.score(W)                                            # FilterResult
+
+Training data: the trusted samples (weight 1; the frames are split into train and held-out
+validation frames, ``val_fraction``), plus, when ``candidate_weight > 0``, every candidate
+sample of the non-validation frames, self-supervised with the robust loss at that lower weight.
+Early stopping watches the held-out trusted frames' reprojection error, and the best weights
+are restored.
+
+Accept threshold (see :class:`~mbw.filters.ThresholdRule`): by default
+``max(threshold_floor, threshold_factor * quantile(held-out trusted scores, threshold_quantile))``
+where a score is the worst joint's residual as a fraction of the sample's box diagonal;
+``threshold_mode='mad'`` uses ``median + k * 1.4826 * MAD``; ``threshold_value`` sets a fixed
+absolute threshold instead. Nothing is min-max normalised, so a threshold means the same on
+every run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import logging
+import os
+import time
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSampler
+
+from mbw.errors import InputError
+from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, make_result
+from mbw.io.atomic import atomic_path
+from mbw.models.nrsfm import NRSfMPrior
+
+__all__ = ["PriorConfig", "ShapePriorFilter", "min_trusted_frames_needed"]
+
+
+@dataclass
+class PriorConfig:
+    """Settings of the shape prior (all typed, usable as a LightningCLI init argument).
+
+    Attributes:
+        dims: encoder/decoder dictionary sizes before the bottleneck.
+        bottleneck: size of the pooled shape code.
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        max_steps: hard cap on optimiser steps.
+        max_epochs: cap on epochs (an epoch is ``steps_per_epoch`` batches).
+        steps_per_epoch: batches between validations.
+        batch_size: frames per batch.
+        patience: validations without improvement before early stopping.
+        val_fraction: share of trusted frames held out for early stopping and calibration.
+        min_trusted_frames: fewest trusted frames accepted by :meth:`ShapePriorFilter.fit`.
+        candidate_weight: loss weight of self-supervised candidate samples (0: trusted only).
+        trusted_share: share of each batch drawn from trusted frames when candidates are used.
+        loss: robust loss of candidate samples, 'gm' (Geman-McClure), 'huber' or 'l2'.
+        trusted_loss: loss of trusted samples.
+        anneal_steps: steps over which the candidates' robust scale falls from 5x to 1x.
+        loss_scale: robust loss scale in normalised units (RMS joint radius = 1).
+        joint_dropout: training dropout of single joints from the encoder input.
+        view_dropout: training dropout of whole views from the code pooling.
+        noise: training jitter of the encoder input (normalised units).
+        onp_iters: IRLS rounds of the weak-perspective camera solve.
+        view_iters: robust view re-weighting rounds at inference.
+        refine_steps: test-time code refinement steps at inference (0: off).
+        score_reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'.
+        threshold_mode: 'quantile', 'mad' or 'fixed'.
+        threshold_quantile: quantile of held-out trusted scores (mode 'quantile').
+        threshold_factor: multiplier on that quantile (mode 'quantile').
+        threshold_mad_k: k in median + k * MAD (mode 'mad').
+        threshold_floor: lowest threshold, box-diagonal units.
+        threshold_value: fixed absolute threshold (overrides the mode when set).
+        min_joint_fraction: a sample is accepted only if at least this share of joints is present.
+        seed: seed of initialisation, splits and sampling.
+        accelerator: Lightning accelerator ('cpu', 'gpu', 'auto').
+        progress_bar: show Lightning's progress bar.
+        score_batch: frames per inference batch.
+    """
+
+    dims: tuple[int, ...] = (96, 48, 24)
+    bottleneck: int = 8
+    lr: float = 1e-2
+    weight_decay: float = 1e-4
+    max_steps: int = 1500
+    max_epochs: int = 1000
+    steps_per_epoch: int = 25
+    batch_size: int = 64
+    patience: int = 12
+    val_fraction: float = 0.25
+    min_trusted_frames: int = 3
+    candidate_weight: float = 0.3
+    trusted_share: float = 0.5
+    loss: str = "gm"
+    trusted_loss: str = "huber"
+    anneal_steps: int = 300
+    loss_scale: float = 0.1
+    joint_dropout: float = 0.1
+    view_dropout: float = 0.3
+    noise: float = 0.005
+    onp_iters: int = 2
+    view_iters: int = 2
+    refine_steps: int = 0
+    score_reduce: str = "max"
+    threshold_mode: str = "quantile"
+    threshold_quantile: float = 0.95
+    threshold_factor: float = 1.5
+    threshold_mad_k: float = 3.0
+    threshold_floor: float = 0.03
+    threshold_value: float | None = None
+    min_joint_fraction: float = 0.5
+    seed: int = 0
+    accelerator: str = "cpu"
+    progress_bar: bool = False
+    score_batch: int = 2048
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def threshold_rule(self) -> ThresholdRule:
+        if self.threshold_value is not None:
+            return ThresholdRule(mode="fixed", value=self.threshold_value, floor=self.threshold_floor)
+        return ThresholdRule(
+            mode=self.threshold_mode,
+            q=self.threshold_quantile,
+            factor=self.threshold_factor,
+            k=self.threshold_mad_k,
+            floor=self.threshold_floor,
+        )
+
+    def module_kwargs(self) -> dict[str, Any]:
+        return dict(
+            dims=tuple(self.dims),
+            bottleneck=self.bottleneck,
+            lr=self.lr,
+            weight_decay=self.weight_decay,
+            loss=self.loss,
+            loss_scale=self.loss_scale,
+            joint_dropout=self.joint_dropout,
+            view_dropout=self.view_dropout,
+            noise=self.noise,
+            onp_iters=self.onp_iters,
+            view_iters=self.view_iters,
+            refine_steps=self.refine_steps,
+            trusted_loss=self.trusted_loss,
+            anneal_steps=self.anneal_steps,
+            lr_decay_steps=self.max_steps,
+        )
+
+
+def min_trusted_frames_needed(config: PriorConfig | None = None) -> int:
+    """Fewest trusted frames :meth:`ShapePriorFilter.fit` accepts."""
+    return (config or PriorConfig()).min_trusted_frames
+
+
+class _FrameSet(Dataset):
+    """Frames of 2D candidates with a per-sample loss weight and trusted flag; indexed by a
+    list of frame indices it returns a whole batch (no per-item collation)."""
+
+    def __init__(self, W: np.ndarray, weight: np.ndarray, trusted: np.ndarray) -> None:
+        self.W = torch.as_tensor(W, dtype=torch.float32)  # (M, V, P, 2)
+        self.weight = torch.as_tensor(weight, dtype=torch.float32)  # (M, V)
+        self.trusted = torch.as_tensor(trusted, dtype=torch.bool)  # (M, V)
+
+    def __len__(self) -> int:
+        return self.W.shape[0]
+
+    def __getitem__(self, idx: list[int]) -> dict[str, torch.Tensor]:
+        i = torch.as_tensor(idx, dtype=torch.long)
+        return {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
+
+
+class _KeepBest(L.Callback):
+    """Keeps a copy of the weights with the lowest ``val_error`` and restores it at the end."""
+
+    def __init__(self) -> None:
+        self.best = float("inf")
+        self.state: dict[str, torch.Tensor] | None = None
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.sanity_checking:
+            return
+        v = trainer.callback_metrics.get("val_error")
+        if v is not None and float(v) < self.best:
+            self.best = float(v)
+            self.state = copy.deepcopy(pl_module.state_dict())
+
+    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.state is not None:
+            pl_module.load_state_dict(self.state)
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence Lightning's informational logging and data-loader warnings."""
+    loggers = [logging.getLogger(n) for n in ("lightning", "lightning.pytorch", "lightning.fabric")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", ".*does not have many workers.*")
+        warnings.filterwarnings("ignore", ".*log_every_n_steps.*")
+        warnings.filterwarnings("ignore", ".*LeafSpec.*")
+        warnings.filterwarnings("ignore", ".*GPU available but not used.*")
+        try:
+            yield
+        finally:
+            for lg, lv in zip(loggers, levels, strict=True):
+                lg.setLevel(lv)
+
+
+def _validate(W: np.ndarray, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    W = np.asarray(W, np.float32)
+    if W.ndim != 4 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, V, P, 2), got {W.shape}")
+    trusted = np.asarray(trusted, bool)
+    if trusted.shape != W.shape[:2]:
+        raise ValueError(f"trusted must be (N, V) = {W.shape[:2]}, got {trusted.shape}")
+    return W, trusted
+
+
+class ShapePriorFilter:
+    """The multi-view NRSfM prior as an :class:`~mbw.filters.OutlierFilter`.
+
+    Attributes after :meth:`fit`: ``module`` (the trained :class:`NRSfMPrior`), ``threshold``,
+    ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``,
+    ``val_scores`` (held-out trusted scores used for calibration).
+    """
+
+    def __init__(self, config: PriorConfig | None = None, logger: Any = None) -> None:
+        self.config = config or PriorConfig()
+        self.logger = logger
+        self.module: NRSfMPrior | None = None
+        self.threshold: float = float(self.config.threshold_floor)
+        self.history: list[dict[str, float]] = []
+        self.train_seconds: float = 0.0
+        self.val_scores: np.ndarray = np.zeros(0, np.float32)
+        self.num_views: int | None = None
+
+    # ------------------------------------------------------------------ training
+    def _split(self, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        frames = np.flatnonzero(trusted.any(1))
+        if frames.size < cfg.min_trusted_frames:
+            raise InputError(
+                None,
+                f"the shape prior needs at least {cfg.min_trusted_frames} trusted frames, got {frames.size}",
+            )
+        rng = np.random.default_rng(cfg.seed)
+        frames = rng.permutation(frames)
+        n_val = int(np.clip(round(cfg.val_fraction * frames.size), 1, frames.size - 1))
+        return np.sort(frames[n_val:]), np.sort(frames[:n_val])
+
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
+        """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
+        W, trusted = _validate(W, trusted)
+        cfg = self.config
+        N, V, P, _ = W.shape
+        train_f, val_f = self._split(trusted)
+        Wt = np.where(trusted[:, :, None, None], W, np.nan)
+        sets_W = [Wt[train_f]]
+        sets_w = [np.ones((train_f.size, V), np.float32)]
+        probs = [np.full(train_f.size, 1.0 / train_f.size)]
+        if cfg.candidate_weight > 0:
+            cand = np.setdiff1d(np.arange(N), val_f)
+            cand = cand[np.isfinite(W[cand]).all(-1).any((1, 2))]
+            if cand.size:
+                sets_W.append(W[cand])
+                sets_w.append(np.full((cand.size, V), cfg.candidate_weight, np.float32))
+                probs = [
+                    probs[0] * cfg.trusted_share,
+                    np.full(cand.size, (1 - cfg.trusted_share) / cand.size),
+                ]
+        flags = [np.ones((train_f.size, V), bool)] + [np.zeros_like(x, bool) for x in sets_w[1:]]
+        train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags))
+        val_set = _FrameSet(Wt[val_f], np.ones((val_f.size, V), np.float32), np.ones((val_f.size, V), bool))
+        gen = torch.Generator().manual_seed(cfg.seed)
+        sampler = WeightedRandomSampler(
+            torch.as_tensor(np.concatenate(probs)),
+            num_samples=cfg.steps_per_epoch * cfg.batch_size,
+            replacement=True,
+            generator=gen,
+        )
+        train_dl = DataLoader(
+            train_set, batch_size=None, sampler=BatchSampler(sampler, cfg.batch_size, drop_last=False)
+        )
+        val_dl = DataLoader(
+            val_set, batch_size=None, sampler=BatchSampler(range(len(val_set)), max(1, len(val_set)), False)
+        )
+        torch.manual_seed(cfg.seed)
+        self.module = NRSfMPrior(P, **cfg.module_kwargs())
+        self.num_views = V
+        keep = _KeepBest()
+        callbacks: list[L.Callback] = [
+            keep,
+            L.pytorch.callbacks.EarlyStopping(monitor="val_error", patience=cfg.patience, mode="min"),
+        ]
+        t0 = time.perf_counter()
+        with _quiet():
+            trainer = L.Trainer(
+                accelerator=cfg.accelerator,
+                devices=1,
+                max_steps=cfg.max_steps,
+                max_epochs=cfg.max_epochs,
+                enable_checkpointing=False,
+                logger=self.logger if self.logger is not None else False,
+                enable_progress_bar=cfg.progress_bar,
+                enable_model_summary=False,
+                callbacks=callbacks,
+                num_sanity_val_steps=0,
+                inference_mode=False,
+                log_every_n_steps=cfg.steps_per_epoch,
+                deterministic=False,
+            )
+            trainer.fit(self.module, train_dl, val_dl)
+        self.train_seconds = time.perf_counter() - t0
+        self.module = self.module.cpu().eval()
+        self.history = list(self.module.history)
+        val = self.score(Wt[val_f], calibrated=False)
+        self.val_scores = val.score[trusted[val_f]]
+        self.threshold = calibrate_threshold(self.val_scores, cfg.threshold_rule())
+        return self
+
+    # ------------------------------------------------------------------ scoring
+    def predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
+        """Raw outputs for ``W`` (N, V, P, 2): ``S`` (N, P, 3), ``code`` (N, K), ``W_hat``
+        (N, V, P, 2), ``R`` (N, V, 2, 3), ``s`` (N, V), ``t`` (N, V, 2), ``view_weight`` (N, V)."""
+        if self.module is None:
+            raise RuntimeError("call fit() or load() before score()")
+        W = np.asarray(W, np.float32)
+        keys = ("S", "code", "W_hat", "R", "s", "t", "view_weight")
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        self.module.eval()
+        for i in range(0, W.shape[0], self.config.score_batch):
+            out = self.module.infer(torch.as_tensor(W[i : i + self.config.score_batch]))
+            for k in keys:
+                parts[k].append(getattr(out, k).detach().cpu().numpy())
+        return {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+
+    def score(self, W: np.ndarray, calibrated: bool = True) -> FilterResult:
+        """Score every sample of ``W`` (N, V, P, 2) (see :class:`~mbw.filters.FilterResult`)."""
+        W = np.asarray(W, np.float32)
+        out = self.predict(W)
+        thr = self.threshold if calibrated else float("inf")
+        return make_result(
+            W,
+            out["W_hat"],
+            thr,
+            self.config.score_reduce,
+            self.config.min_joint_fraction,
+            S=out["S"],
+            code=out["code"],
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> None:
+        """Write weights, config and threshold to ``path`` (a torch file, atomically)."""
+        if self.module is None:
+            raise RuntimeError("nothing to save: call fit() first")
+        cfg = dataclasses.asdict(self.config)
+        cfg["dims"] = list(cfg["dims"])
+        payload = {
+            "state_dict": self.module.state_dict(),
+            "config": cfg,
+            "num_joints": self.module.hparams.num_joints,
+            "num_views": self.num_views,
+            "threshold": self.threshold,
+            "history": self.history,
+        }
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ShapePriorFilter:
+        """Read a filter written by :meth:`save` (``torch.load(weights_only=True)``)."""
+        path = Path(path)
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise InputError(path, "file not found") from None
+        except Exception as exc:
+            raise InputError(path, f"not a readable shape prior ({type(exc).__name__})") from None
+        cfg = dict(payload["config"])
+        cfg["dims"] = tuple(cfg["dims"])
+        flt = cls(PriorConfig(**cfg))
+        flt.module = NRSfMPrior(int(payload["num_joints"]), **flt.config.module_kwargs())
+        flt.module.load_state_dict(payload["state_dict"])
+        flt.module.eval()
+        flt.num_views = payload.get("num_views")
+        flt.threshold = float(payload["threshold"])
+        flt.history = list(payload.get("history", []))
+        return flt

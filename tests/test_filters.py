@@ -1,0 +1,101 @@
+"""Tests of the outlier-filter interface, the threshold rule and the baseline filters."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbw.filters import (
+    FilterResult,
+    LowRankFilter,
+    MultiViewPCAFilter,
+    ThresholdRule,
+    TomasiKanadeFilter,
+    TriangulationFilter,
+    calibrate_threshold,
+    residual_fraction,
+    sample_scores,
+)
+
+
+def scene(frames: int = 60, views: int = 3, joints: int = 16, seed: int = 0):
+    """Non-rigid shapes seen by static perspective cameras far away: W, S, proj (V, 3, 4)."""
+    rng = np.random.default_rng(seed)
+    base = rng.normal(size=(joints, 3))
+    basis = rng.normal(size=(2, joints, 3)) * 0.3
+    coef = rng.normal(size=(frames, 2))
+    S = base + np.einsum("nk,kpd->npd", coef, basis)
+    projs, Ws = [], []
+    for _ in range(views):
+        R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        R *= np.sign(np.linalg.det(R))
+        t = np.array([0.0, 0.0, 30.0])
+        K = np.array([[3000.0, 0, 320], [0, 3000.0, 240], [0, 0, 1]])
+        P = K @ np.c_[R, t]
+        x = np.c_[S.reshape(-1, 3), np.ones(frames * joints)] @ P.T
+        Ws.append((x[:, :2] / x[:, 2:]).reshape(frames, joints, 2))
+        projs.append(P)
+    W = np.stack(Ws, 1) + rng.normal(size=(frames, views, joints, 2)) * 0.3
+    return W.astype(np.float32), S, np.stack(projs)
+
+
+def test_threshold_rules() -> None:
+    s = np.array([0.01, 0.02, 0.02, 0.03, np.nan])
+    assert calibrate_threshold(
+        s, ThresholdRule(mode="quantile", q=1.0, factor=2.0, floor=0.0)
+    ) == pytest.approx(0.06)
+    assert calibrate_threshold(s, ThresholdRule(floor=0.5)) == 0.5
+    mad = calibrate_threshold(s, ThresholdRule(mode="mad", k=3.0, floor=0.0))
+    assert mad == pytest.approx(0.02 + 3 * 1.4826 * 0.005)
+    assert calibrate_threshold(s, ThresholdRule(mode="fixed", value=0.07)) == 0.07
+    assert calibrate_threshold(np.array([np.nan]), ThresholdRule(floor=0.04)) == 0.04
+    with pytest.raises(ValueError):
+        calibrate_threshold(s, ThresholdRule(mode="fixed"))
+    with pytest.raises(ValueError):
+        calibrate_threshold(s, ThresholdRule(mode="minmax"))
+
+
+def test_residual_and_scores() -> None:
+    W = np.array([[[[0.0, 0.0], [10.0, 0.0], [0.0, np.nan]]]], np.float32)  # (1, 1, 3, 2)
+    W_hat = np.array([[[[0.0, 0.0], [10.0, 1.0], [5.0, 5.0]]]], np.float32)
+    r = residual_fraction(W, W_hat)
+    assert r.shape == (1, 1, 3) and np.isnan(r[0, 0, 2])
+    assert r[0, 0, 1] == pytest.approx(1.0 / np.hypot(10, 5))
+    assert sample_scores(r, "max")[0, 0] == pytest.approx(r[0, 0, 1])
+    assert sample_scores(r, "mean")[0, 0] == pytest.approx(r[0, 0, 1] / 2)
+    assert np.isnan(sample_scores(np.full((1, 1, 3), np.nan), "q90")[0, 0])
+    with pytest.raises(ValueError):
+        sample_scores(r, "median")
+
+
+@pytest.mark.parametrize("name", ["tri", "tk", "mvpca", "lowrank"])
+def test_baseline_ranks_gross_outlier_first(name: str) -> None:
+    W, _, proj = scene()
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[:10] = True
+    flt = {
+        "tri": TriangulationFilter(proj),
+        "tk": TomasiKanadeFilter(),
+        "mvpca": MultiViewPCAFilter(rank=3),
+        "lowrank": LowRankFilter(rank=9),
+    }[name]
+    bad = W.copy()
+    rng = np.random.default_rng(1)
+    frames = np.arange(20, 60, 4)
+    diag = np.linalg.norm(W.max(2) - W.min(2), axis=-1)
+    for f in frames:
+        bad[f, 1, 2] += 0.3 * diag[f, 1] * rng.normal(size=2) / np.sqrt(2) + 0.2 * diag[f, 1]
+    bad[5, 0, 7] = np.nan
+    res = flt.fit(bad, trusted).score(bad)
+    assert isinstance(res, FilterResult)
+    assert res.W_hat.shape == W.shape and res.residual.shape == W.shape[:3]
+    assert res.score.shape == W.shape[:2] and res.accept.dtype == bool
+    assert np.isnan(res.residual[5, 0, 7])
+    clean = np.ones(W.shape[:2], bool)  # samples of frames without any corruption
+    clean[frames] = False
+    clean[:10] = False
+    # a displacement can fall partly inside a model's subspace: most, not all, must stand out
+    assert np.mean(res.score[frames, 1] > np.nanmax(res.score[clean])) >= 0.8
+    assert np.median(res.score[frames, 1]) > 3 * np.nanmedian(res.score[clean])
+    np.testing.assert_array_equal(res.accept, res.score <= res.threshold)
+    assert res.threshold >= 0.03

@@ -1,0 +1,108 @@
+"""Tests of the shape prior's functional API (:class:`mbw.prior.ShapePriorFilter`) on a tiny
+synthetic non-rigid sequence: fit quality, outlier ranking, calibration, persistence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mbw.errors import InputError
+from mbw.filters import FilterResult
+from mbw.metrics import pa_mpjpe
+from mbw.prior import PriorConfig, ShapePriorFilter
+
+
+def nonrigid_scene(
+    frames: int = 120, views: int = 2, joints: int = 10, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random linear shape basis (K=2) + static random cameras + weak projection: W, S."""
+    rng = np.random.default_rng(seed)
+    base = rng.normal(size=(joints, 3))
+    basis = rng.normal(size=(2, joints, 3)) * 0.4
+    t = np.linspace(0, 4 * np.pi, frames)
+    coef = np.stack([np.sin(0.7 * t), np.cos(1.3 * t + 1)], 1)
+    S = base + np.einsum("nk,kpd->npd", coef, basis)
+    Ws = []
+    for _ in range(views):
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        Ws.append(100 * S @ q[:2].T + 300 + rng.normal(size=2) * 20)
+    W = np.stack(Ws, 1) + rng.normal(size=(frames, views, joints, 2)) * 0.3
+    return W.astype(np.float32), S.astype(np.float32)
+
+
+CFG = PriorConfig(max_steps=400, steps_per_epoch=20, patience=100, dims=(48, 24), batch_size=48, seed=0)
+
+
+@pytest.fixture(scope="module")
+def fitted() -> tuple[ShapePriorFilter, np.ndarray, np.ndarray, np.ndarray]:
+    torch.set_num_threads(1)
+    W, S = nonrigid_scene()
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[::10] = True  # 12 frames
+    return ShapePriorFilter(CFG).fit(W, trusted), W, S, trusted
+
+
+def test_fit_recovers_3d_and_reprojects(fitted) -> None:
+    flt, W, S, _ = fitted
+    res = flt.score(W)
+    assert isinstance(res, FilterResult)
+    N, V, P, _ = W.shape
+    assert res.W_hat.shape == W.shape and res.residual.shape == (N, V, P)
+    assert res.score.shape == (N, V) and res.accept.shape == (N, V) and res.accept.dtype == bool
+    assert res.S.shape == (N, P, 3) and res.code.shape == (N, CFG.bottleneck)
+    radius = np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1).mean()
+    assert pa_mpjpe(res.S, S) / radius < 0.25
+    assert np.median(res.score) < 0.06
+    assert res.accept.mean() > 0.8
+    assert flt.history and {"epoch", "step", "train_loss", "val_error"} <= set(flt.history[0])
+    assert flt.threshold >= CFG.threshold_floor and np.isfinite(flt.threshold)
+
+
+def test_corrupted_sample_scores_above_clean_twin(fitted) -> None:
+    flt, W, _, _ = fitted
+    Wc = W.copy()
+    rng = np.random.default_rng(5)
+    frames = rng.choice(np.arange(1, W.shape[0], 10), 8, replace=False)
+    diag = np.linalg.norm(W.max(2) - W.min(2), axis=-1)  # (N, V)
+    Wc[frames, 0, 3] += 0.25 * diag[frames, 0, None]
+    clean, bad = flt.score(W), flt.score(Wc)
+    assert (bad.score[frames, 0] > clean.score[frames, 0]).all()
+    assert (bad.score[frames, 0] > 2 * np.median(clean.score)).all()
+    assert not bad.accept[frames, 0].any()
+
+
+def test_missing_joint_is_nan_residual_but_reprojected(fitted) -> None:
+    flt, W, _, _ = fitted
+    W2 = W.copy()
+    W2[3, 1, 4] = np.nan
+    res = flt.score(W2)
+    assert np.isnan(res.residual[3, 1, 4]) and np.isfinite(res.W_hat[3, 1, 4]).all()
+    assert np.isfinite(res.score[3, 1])
+
+
+def test_save_load_roundtrip(fitted, tmp_path) -> None:
+    flt, W, _, _ = fitted
+    path = tmp_path / "prior.pt"
+    flt.save(path)
+    again = ShapePriorFilter.load(path)
+    a, b = flt.score(W[:20]), again.score(W[:20])
+    np.testing.assert_allclose(a.score, b.score, atol=1e-5)
+    assert again.threshold == flt.threshold and again.config == flt.config
+
+
+def test_fixed_threshold_and_too_few_trusted() -> None:
+    W, _ = nonrigid_scene(frames=30)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[:2] = True
+    with pytest.raises(InputError, match="at least 3 trusted frames, got 2"):
+        ShapePriorFilter(CFG).fit(W, trusted)
+    with pytest.raises(ValueError):
+        ShapePriorFilter(CFG).fit(W[0], trusted)
+
+
+def test_load_rejects_garbage(tmp_path) -> None:
+    p = tmp_path / "bad.pt"
+    p.write_bytes(b"not a torch file")
+    with pytest.raises(InputError, match="bad.pt"):
+        ShapePriorFilter.load(p)
