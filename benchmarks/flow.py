@@ -71,10 +71,13 @@ def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
     diag = np.hypot(scene.box[..., 2] - scene.box[..., 0], scene.box[..., 3] - scene.box[..., 1])  # (N, V)
     manual = scene.manual
     runs: list[tuple[str, dict]] = [
-        ("lk", {}),
+        ("lk (defaults)", {}),
         ("lk, no checks", {"fb_threshold": 1e9, "min_ncc": None}),
-        ("lk, fb only", {"min_ncc": None}),
-        ("dis", {"backend": "dis"}),
+        ("lk, fb check only", {"min_ncc": None}),
+        ("lk, max_distance 15", {"max_distance": 15}),
+        ("lk, fb 0.5, ncc 0.9, max_distance 8", {"fb_threshold": 0.5, "min_ncc": 0.9, "max_distance": 8}),
+        ("lk, agree 0.05", {"agree": 0.05}),
+        ("dis (defaults)", {"backend": "dis"}),
         ("dis, no checks", {"backend": "dis", "fb_threshold": 1e9, "min_ncc": None}),
     ]
     if raft_weights:
