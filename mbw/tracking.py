@@ -106,12 +106,17 @@ def manual_frames(manual: np.ndarray, view: int) -> np.ndarray:
     return np.flatnonzero(np.asarray(manual, bool)[:, view])
 
 
-def plan_segments(manual: np.ndarray, max_distance: int | None = None) -> list[Segment]:
+def plan_segments(
+    manual: np.ndarray, max_distance: int | None = None, reach_labels: bool = False
+) -> list[Segment]:
     """All forward and backward segments for ``manual`` (N, V) bool, view by view.
 
     Forward and backward segments of the same gap are listed next to each other so that a
-    batch holds both (dense backends then reuse the flow of each frame pair).
+    batch holds both (dense backends then reuse the flow of each frame pair). With
+    ``reach_labels`` a segment between two labels runs onto the other label's frame, so that
+    its arrival can be compared with that label (see :func:`merge_tracks`, ``drift``).
     """
+    end = 0 if reach_labels else 1
     manual = np.asarray(manual, bool)
     n, v = manual.shape
     out: list[Segment] = []
@@ -125,8 +130,8 @@ def plan_segments(manual: np.ndarray, max_distance: int | None = None) -> list[S
         for a, b in zip(m[:-1], m[1:], strict=True):
             if b - a <= 1:
                 continue
-            out.append(_capped(Segment(view, int(a), int(b) - 1), max_distance))
-            out.append(_capped(Segment(view, int(b), int(a) + 1), max_distance))
+            out.append(_capped(Segment(view, int(a), int(b) - end), max_distance))
+            out.append(_capped(Segment(view, int(b), int(a) + end), max_distance))
         if m[-1] < n - 1:
             out.append(_capped(Segment(view, int(m[-1]), n - 1), max_distance))
     return [s for s in out if s.length > 0]
@@ -252,12 +257,31 @@ def keypoint_diagonal(W: np.ndarray) -> np.ndarray:
     return np.hypot(*(hi - lo).transpose(-1, *range(lo.ndim - 1)))
 
 
+def _arrival_corrected(W: np.ndarray, label: np.ndarray, drift: str | None, gate: float | None) -> np.ndarray:
+    """``W`` (L, P, 2) of a track whose last frame carries ``label`` (P, 2), drift handled."""
+    W = W.copy()
+    err = W[-1] - label  # (P, 2) arrival error, NaN where lost or unlabeled
+    known = np.isfinite(err).all(-1)
+    if gate is not None:
+        scale = keypoint_diagonal(label)
+        with np.errstate(invalid="ignore"):
+            bad = known & ~(np.linalg.norm(err, axis=-1) <= gate * scale)
+        W[:, bad] = np.nan
+        known &= ~bad
+    if drift == "linear" and len(W):
+        frac = (np.arange(1, len(W) + 1, dtype=np.float32) / len(W))[:, None, None]  # (L, 1, 1)
+        W[:, known] -= frac * err[known][None]
+    return W
+
+
 def merge_tracks(
     tracks: Sequence[SegmentTrack],
     W_manual: np.ndarray,
     manual: np.ndarray,
     merge: str = "error",
     agree: float | None = None,
+    drift: str | None = None,
+    drift_gate: float | None = None,
 ) -> TrackResult:
     """Combine segment tracks into one :class:`TrackResult` (see module docstring).
 
@@ -265,9 +289,14 @@ def merge_tracks(
     ``merge="blend"`` averages both with weights inversely proportional to the distance (in
     frames) from each track's label. With ``agree`` (a fraction), a joint that both directions
     reach is dropped when the two disagree by more than ``agree`` times the diagonal of the
-    sample's keypoint extent (one of them has drifted, and nothing tells which). Manual frames
-    keep ``W_manual`` exactly.
+    sample's keypoint extent (one of them has drifted, and nothing tells which). Tracks that
+    reach the next label (``plan_segments(..., reach_labels=True)``) measure their drift there:
+    ``drift="linear"`` subtracts the arrival error linearly in time (0 at the start label, all
+    of it at the arrival), and ``drift_gate`` (a fraction of the label's keypoint diagonal)
+    drops a joint's track whose arrival error is larger. Manual frames keep ``W_manual`` exactly.
     """
+    if drift not in (None, "linear"):
+        raise ValueError(f"drift must be None or 'linear', got {drift!r}")
     if merge not in ("error", "blend"):
         raise ValueError(f"merge must be 'error' or 'blend', got {merge!r}")
     W_manual = np.asarray(W_manual, np.float32)
@@ -281,7 +310,10 @@ def merge_tracks(
         s = tr.segment
         d = 0 if s.step > 0 else 1
         frames = s.frames()[1:]
-        Wd[d, frames, s.view] = tr.W
+        track_W = tr.W
+        if manual[s.stop, s.view] and (drift is not None or drift_gate is not None):
+            track_W = _arrival_corrected(tr.W, W_manual[s.stop, s.view], drift, drift_gate)
+        Wd[d, frames, s.view] = track_W
         Ed[d, frames, s.view] = tr.error
         Dd[d, frames, s.view] = np.abs(frames - s.start)
     ok = np.isfinite(Wd).all(-1) & np.isfinite(Ed)  # (2, N, V, P)
@@ -355,6 +387,8 @@ def propagate(
     min_ncc: float | None = 0.8,
     ncc_radius: int = 7,
     agree: float | None = None,
+    drift: str | None = "linear",
+    drift_gate: float | None = None,
     backend_options: dict | None = None,
 ) -> TrackResult:
     """Propagate the manual labels of every view through ``seq`` with optical flow.
@@ -366,7 +400,9 @@ def propagate(
     forward-backward tolerance in pixels; ``max_distance`` caps how many frames a track may run
     from its label. ``min_ncc`` also loses a joint whose image patch changes between two frames
     (normalised cross-correlation below it: an occluder the flow follows consistently; None
-    disables). ``merge`` is ``"error"`` or ``"blend"`` (see :func:`merge_tracks`). With
+    disables). ``merge`` (``"error"`` or ``"blend"``), ``agree``, ``drift`` (default
+    ``"linear"``: a track's arrival error at the next label is removed linearly along it) and
+    ``drift_gate`` are those of :func:`merge_tracks`. With
     ``cache_dir`` the result is stored on disk keyed by the frames' identity, the labels and
     the settings, and a later identical call loads it instead of recomputing.
     """
@@ -395,14 +431,21 @@ def propagate(
             "merge": merge,
             "min_ncc": module.min_ncc,
             "agree": agree,
+            "drift": drift,
+            "drift_gate": drift_gate,
             "ncc_radius": module.ncc_radius,
         }
         cache = TrackCache(cache_dir, seq, W_manual, manual, settings)
         hit = cache.load()
         if hit is not None:
             return hit
-    tracks = run_propagation(module, W_manual, manual, batch_size=batch_size, progress=progress)
-    result = merge_tracks(tracks, W_manual, manual, merge=merge, agree=agree)
+    reach = drift is not None or drift_gate is not None
+    tracks = run_propagation(
+        module, W_manual, manual, batch_size=batch_size, progress=progress, reach_labels=reach
+    )
+    result = merge_tracks(
+        tracks, W_manual, manual, merge=merge, agree=agree, drift=drift, drift_gate=drift_gate
+    )
     if cache is not None:
         cache.save(result)
     return result

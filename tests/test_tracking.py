@@ -206,3 +206,25 @@ def test_cache_hit_on_the_second_call_and_miss_on_new_settings(tmp_path, monkeyp
     W2[0, 0, 0] += 1
     with pytest.raises(AssertionError, match="recomputed"):
         propagate(seq, W2, manual, cache_dir=str(tmp_path), progress=False)
+
+
+def test_arrival_error_at_the_next_label_is_removed_linearly_or_gated():
+    n = 5
+    W_manual = np.full((n, 1, 2, 2), np.nan, np.float32)
+    manual = np.zeros((n, 1), bool)
+    manual[[0, 4], 0] = True
+    W_manual[0, 0] = [[0, 0], [50, 0]]
+    W_manual[4, 0] = [[4, 0], [54, 0]]
+    # forward track drifting +1 px/frame in y on joint 0, +10 px/frame on joint 1; reaches frame 4
+    t = np.arange(1, 5, dtype=np.float32)
+    W = np.stack([np.stack([t, t], -1), np.stack([50 + t, 10 * t], -1)], 1)  # (4, 2, 2)
+    fwd = SegmentTrack(Segment(0, 0, 4), W=W, error=np.zeros((4, 2), np.float32), step_error=np.zeros((4, 2)))
+    assert [(s.start, s.stop) for s in plan_segments(manual, reach_labels=True)] == [(0, 4), (4, 0)]
+    plain = merge_tracks([fwd], W_manual, manual)
+    np.testing.assert_allclose(plain.W[1:4, 0, 0, 1], [1, 2, 3])
+    lin = merge_tracks([fwd], W_manual, manual, drift="linear")
+    np.testing.assert_allclose(lin.W[1:4, 0, :, 1], 0, atol=1e-5)  # drift removed
+    np.testing.assert_allclose(lin.W[1:4, 0, 0, 0], [1, 2, 3])
+    np.testing.assert_array_equal(lin.W[4, 0], W_manual[4, 0])  # the label itself is kept
+    gated = merge_tracks([fwd], W_manual, manual, drift_gate=0.2)  # 20% of the 50 px label extent
+    assert gated.valid[1:4, 0, 0].all() and not gated.valid[1:4, 0, 1].any()

@@ -44,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0.8,
         help="least patch correlation between consecutive frames to keep a joint (default 0.8)",
     )
+    parser.add_argument(
+        "--drift",
+        choices=["linear", "none"],
+        default="linear",
+        help="remove each track's error at the next label linearly along it (default) or not",
+    )
     parser.add_argument("--no-patch-check", action="store_true", help="forward-backward check only")
     parser.add_argument(
         "--max-distance", type=int, default=None, help="stop tracks this many frames from a label"
@@ -116,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         merge=args.merge,
         min_ncc=None if args.no_patch_check else args.min_ncc,
+        drift=None if args.drift == "none" else args.drift,
     )
     sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
     box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)

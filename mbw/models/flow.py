@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
@@ -153,9 +154,10 @@ def run_propagation(
     manual: np.ndarray,
     batch_size: int = 8,
     progress: bool = True,
+    reach_labels: bool = False,
 ) -> list[SegmentTrack]:
     """Plan the segments of ``manual`` (N, V) and track them with ``trainer.predict``."""
-    segments = plan_segments(manual, module.max_distance)
+    segments = plan_segments(manual, module.max_distance, reach_labels=reach_labels)
     if not segments:
         return []
     # a lockstep batch touches 2 frames per segment per step; keep two steps' worth
@@ -171,15 +173,18 @@ def run_propagation(
     level = quiet.level
     quiet.setLevel(logging.WARNING)
     try:
-        trainer = L.Trainer(
-            logger=False,
-            enable_progress_bar=progress,
-            enable_checkpointing=False,
-            enable_model_summary=False,
-            accelerator="auto",
-            devices=1,
-        )
-        outputs = trainer.predict(module, loader)
+        with warnings.catch_warnings():
+            # lightning's own pytree helper warns about a torch deprecation on every predict
+            warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+            trainer = L.Trainer(
+                logger=False,
+                enable_progress_bar=progress,
+                enable_checkpointing=False,
+                enable_model_summary=False,
+                accelerator="auto",
+                devices=1,
+            )
+            outputs = trainer.predict(module, loader)
     finally:
         quiet.setLevel(level)
     return [t for batch in outputs or [] for t in batch]
