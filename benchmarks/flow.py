@@ -76,6 +76,8 @@ def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
         ("lk, fb check only", {"min_ncc": None}),
         ("lk, max_distance 15", {"max_distance": 15}),
         ("lk, fb 0.5, ncc 0.9, max_distance 8", {"fb_threshold": 0.5, "min_ncc": 0.9, "max_distance": 8}),
+        ("lk, no drift removal", {"drift": None}),
+        ("lk, drift gate 0.1", {"drift_gate": 0.1}),
         ("lk, agree 0.05", {"agree": 0.05}),
         ("dis (defaults)", {"backend": "dis"}),
         ("dis, no checks", {"backend": "dis", "fb_threshold": 1e9, "min_ncc": None}),
