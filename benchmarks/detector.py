@@ -9,13 +9,14 @@ animation, texture and camera rig) for the 100% model, training time per epoch, 
 inference throughput in crops/s (frame decode + crop + network + decode, batch 32) at the demo
 size and at 256x256. Prints a markdown table.
 
-    python benchmarks/detector.py                  # about 10-15 minutes on 2 free cores
+    python benchmarks/detector.py                  # about 10 minutes on 2 free cores
     python benchmarks/detector.py --steps 200      # shorter training (lower accuracy)
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import tempfile
 import time
 from pathlib import Path
@@ -132,7 +133,7 @@ def throughput(seq, box, cfg, skeleton, samples, repeats=1) -> tuple[float, floa
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=900, help="optimizer steps per training run")
+    ap.add_argument("--steps", type=int, default=600, help="optimizer steps per training run")
     ap.add_argument("--batch-size", type=int, default=16)
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.02, 0.1, 1.0])
     ap.add_argument("--threads", type=int, default=2)
@@ -140,6 +141,7 @@ def main() -> None:
     ap.add_argument("--skip-w32", action="store_true", help="skip the HRNet-W32 256x256 throughput row")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     size = (320, 240)
     seqA, WA, boxA, skeleton = load_scene(0, 2, 300, size, args.cache)
     seqB, WB, boxB, _ = load_scene(1, 2, 300, size, args.cache)

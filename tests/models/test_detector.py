@@ -174,3 +174,16 @@ def test_bad_checkpoints_are_refused(tmp_path):
 def test_unknown_backbone_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown detector backbone"):
         KeypointDetector(num_joints=3, backbone="resnet_nope")
+
+
+@pytest.mark.gpu
+def test_gpu_bf16_training_and_inference_with_hrnet_w32(tmp_path):
+    torch.manual_seed(0)
+    model = KeypointDetector(num_joints=3, backbone="hrnet_w32", input_size=64, heatmap_size=16, sigma=1.0)
+    trainer = detector_trainer(max_epochs=2, out_dir=tmp_path, accelerator="gpu", progress=False)
+    assert trainer.precision == "bf16-mixed"
+    dm = DotsDataModule()
+    trainer.fit(model, datamodule=dm)
+    assert np.isfinite(float(trainer.callback_metrics["train/loss_epoch"]))
+    pred, conf = predict_keypoints(model.cuda(), dm.seq, all_samples(6, 1), dm.box, progress=False)
+    assert np.isfinite(pred).all() and np.isfinite(conf).all()
