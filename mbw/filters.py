@@ -38,6 +38,8 @@ __all__ = [
     "TomasiKanadeFilter",
     "TriangulationFilter",
     "calibrate_threshold",
+    "joint_scales",
+    "standardize",
     "make_result",
     "residual_fraction",
     "sample_scores",
@@ -148,6 +150,33 @@ def sample_scores(residual: np.ndarray, reduce: str = "max") -> np.ndarray:
     return np.where(ok, out, np.nan).astype(np.float32)
 
 
+def joint_scales(residual: np.ndarray, floor: float = 0.1) -> np.ndarray:
+    """Typical residual per (view, joint): the median over samples of ``residual`` (N, V, P),
+    floored at ``floor`` times its mean -> (V, P). Models with systematic errors (weak
+    perspective on wide lenses, say) leave larger residuals on some joints in some views."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sig = np.nanmedian(np.asarray(residual, np.float64), axis=0)  # (V, P)
+    mean = np.nanmean(sig) if np.isfinite(sig).any() else 1.0
+    sig = np.where(np.isfinite(sig), sig, mean)
+    return np.maximum(sig, floor * mean).astype(np.float32)
+
+
+def standardize(residual: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """``residual`` (N, V, P) divided by ``scale`` ((V, P) or (P,)) and multiplied by its mean,
+    so it stays in box-diagonal units; unchanged when ``scale`` is None or does not fit."""
+    if scale is None:
+        return residual
+    scale = np.asarray(scale, np.float32)
+    if scale.shape != residual.shape[1:]:
+        scale = (
+            scale.reshape(-1, residual.shape[-1]).mean(0) if scale.shape[-1] == residual.shape[-1] else None
+        )
+        if scale is None:
+            return residual
+    return residual * (float(np.mean(scale)) / scale)
+
+
 def make_result(
     W: np.ndarray,
     W_hat: np.ndarray,
@@ -156,14 +185,28 @@ def make_result(
     min_joint_fraction: float = 0.5,
     S: np.ndarray | None = None,
     code: np.ndarray | None = None,
+    joint_scale: np.ndarray | None = None,
+    denoise_factor: float | None = None,
 ) -> FilterResult:
-    """Build a :class:`FilterResult` from candidates ``W`` and reprojections ``W_hat``."""
+    """Build a :class:`FilterResult` from candidates ``W`` and reprojections ``W_hat``.
+
+    ``residual`` is always the raw box-diagonal fraction. The score reduces the residual after
+    :func:`standardize` with ``joint_scale`` (when given). ``denoise_factor`` = None returns
+    the reprojection as ``W_hat``; a number ``f`` returns the candidates with only the joints
+    whose standardized residual exceeds ``f * threshold`` (and the missing ones) replaced by
+    the reprojection.
+    """
     residual = residual_fraction(W, W_hat)
-    score = sample_scores(residual, reduce)
+    std = standardize(residual, joint_scale)
+    score = sample_scores(std, reduce)
     present = np.isfinite(W).all(-1).mean(-1)  # (N, V)
     accept = np.isfinite(score) & (score <= threshold) & (present >= min_joint_fraction)
+    out = W_hat
+    if denoise_factor is not None and np.isfinite(threshold):
+        keep = np.isfinite(std) & (std <= denoise_factor * threshold)
+        out = np.where(keep[..., None], W, W_hat)
     return FilterResult(
-        W_hat=W_hat.astype(np.float32),
+        W_hat=out.astype(np.float32),
         residual=residual,
         score=score,
         accept=accept,

@@ -40,7 +40,7 @@ import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSampler
 
 from mbw.errors import InputError
-from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, make_result
+from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, joint_scales, make_result
 from mbw.io.atomic import atomic_path
 from mbw.models.nrsfm import NRSfMPrior
 
@@ -76,6 +76,14 @@ class PriorConfig:
         view_iters: robust view re-weighting rounds at inference.
         refine_steps: test-time code refinement steps at inference (0: off).
         score_reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'.
+        score_mode: reprojection used for scores and denoising: 'joint' (one 3D shape shared by
+            the frame's views), 'view' (each view lifted on its own) or 'mean' of the two.
+        standardize: divide each joint's residual by its typical value per view and joint
+            (median over the samples given to ``fit``) before the score, rescaled to
+            box-diagonal units: removes the prior's systematic errors (weak perspective).
+        denoise_factor: ``W_hat`` keeps the candidate joints whose standardized residual is at
+            most this times the threshold and replaces the others by the reprojection
+            (None: every joint is replaced by the reprojection).
         threshold_mode: 'quantile', 'mad' or 'fixed'.
         threshold_quantile: quantile of held-out trusted scores (mode 'quantile').
         threshold_factor: multiplier on that quantile (mode 'quantile').
@@ -93,18 +101,18 @@ class PriorConfig:
     bottleneck: int = 8
     lr: float = 1e-2
     weight_decay: float = 1e-4
-    max_steps: int = 1500
+    max_steps: int = 800
     max_epochs: int = 1000
     steps_per_epoch: int = 25
     batch_size: int = 64
-    patience: int = 12
+    patience: int = 20
     val_fraction: float = 0.25
     min_trusted_frames: int = 3
-    candidate_weight: float = 0.3
-    trusted_share: float = 0.5
+    candidate_weight: float = 1.0
+    trusted_share: float = 0.2
     loss: str = "gm"
     trusted_loss: str = "huber"
-    anneal_steps: int = 300
+    anneal_steps: int = 600
     loss_scale: float = 0.1
     joint_dropout: float = 0.1
     view_dropout: float = 0.3
@@ -113,9 +121,12 @@ class PriorConfig:
     view_iters: int = 2
     refine_steps: int = 0
     score_reduce: str = "max"
+    score_mode: str = "joint"
+    standardize: bool = True
+    denoise_factor: float | None = 1.0
     threshold_mode: str = "quantile"
     threshold_quantile: float = 0.95
-    threshold_factor: float = 1.5
+    threshold_factor: float = 1.0
     threshold_mad_k: float = 3.0
     threshold_floor: float = 0.03
     threshold_value: float | None = None
@@ -245,6 +256,7 @@ class ShapePriorFilter:
         self.train_seconds: float = 0.0
         self.val_scores: np.ndarray = np.zeros(0, np.float32)
         self.num_views: int | None = None
+        self.joint_scale: np.ndarray | None = None  # (V, P) typical residual per view and joint
 
     # ------------------------------------------------------------------ training
     def _split(self, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -325,6 +337,8 @@ class ShapePriorFilter:
         self.train_seconds = time.perf_counter() - t0
         self.module = self.module.cpu().eval()
         self.history = list(self.module.history)
+        fit_res = self.score(W, calibrated=False)
+        self.joint_scale = joint_scales(fit_res.residual)
         val = self.score(Wt[val_f], calibrated=False)
         self.val_scores = val.score[trusted[val_f]]
         self.threshold = calibrate_threshold(self.val_scores, cfg.threshold_rule())
@@ -344,21 +358,48 @@ class ShapePriorFilter:
             out = self.module.infer(torch.as_tensor(W[i : i + self.config.score_batch]))
             for k in keys:
                 parts[k].append(getattr(out, k).detach().cpu().numpy())
-        return {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+        out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+        out["W_hat_joint"] = out["W_hat"]
+        if self.config.score_mode != "joint":
+            N, V, P, _ = W.shape
+            single = W.reshape(N * V, 1, P, 2)
+            hats = []
+            for i in range(0, single.shape[0], self.config.score_batch):
+                o = self.module.infer(torch.as_tensor(single[i : i + self.config.score_batch]))
+                hats.append(o.W_hat.detach().cpu().numpy())
+            out["W_hat_view"] = np.concatenate(hats).reshape(N, V, P, 2)
+            if self.config.score_mode == "view":
+                out["W_hat"] = out["W_hat_view"]
+            elif self.config.score_mode == "mean":
+                out["W_hat"] = 0.5 * (out["W_hat_view"] + out["W_hat_joint"])
+            else:
+                raise ValueError(
+                    f"unknown score_mode {self.config.score_mode!r} (use 'joint', 'view', 'mean')"
+                )
+        return out
 
     def score(self, W: np.ndarray, calibrated: bool = True) -> FilterResult:
-        """Score every sample of ``W`` (N, V, P, 2) (see :class:`~mbw.filters.FilterResult`)."""
+        """Score every sample of ``W`` (N, V, P, 2) (see :class:`~mbw.filters.FilterResult`).
+
+        The score of a sample is the worst joint's residual after :func:`~mbw.filters.standardize`
+        with :attr:`joint_scale` (the typical residual per view and joint on the fit samples),
+        in box-diagonal units. ``W_hat`` is the reprojection, or with ``denoise_factor`` set the
+        candidates with only their poorly fitted (and missing) joints replaced by it.
+        """
         W = np.asarray(W, np.float32)
         out = self.predict(W)
         thr = self.threshold if calibrated else float("inf")
+        cfg = self.config
         return make_result(
             W,
             out["W_hat"],
             thr,
-            self.config.score_reduce,
-            self.config.min_joint_fraction,
+            cfg.score_reduce,
+            cfg.min_joint_fraction,
             S=out["S"],
             code=out["code"],
+            joint_scale=self.joint_scale if cfg.standardize else None,
+            denoise_factor=cfg.denoise_factor if calibrated else None,
         )
 
     # ------------------------------------------------------------------ persistence
@@ -374,6 +415,7 @@ class ShapePriorFilter:
             "num_joints": self.module.hparams.num_joints,
             "num_views": self.num_views,
             "threshold": self.threshold,
+            "joint_scale": None if self.joint_scale is None else torch.as_tensor(self.joint_scale),
             "history": self.history,
         }
         with atomic_path(path) as tmp:
@@ -397,5 +439,7 @@ class ShapePriorFilter:
         flt.module.eval()
         flt.num_views = payload.get("num_views")
         flt.threshold = float(payload["threshold"])
+        js = payload.get("joint_scale")
+        flt.joint_scale = None if js is None else js.numpy()
         flt.history = list(payload.get("history", []))
         return flt
