@@ -1,6 +1,9 @@
 """The keypoint detector: it overfits a few crops, trains under Lightning with a held-out
 validation split, checkpoints carry the skeleton, and bad checkpoints are refused clearly."""
 
+import collections
+import pathlib
+
 import lightning as L
 import numpy as np
 import pytest
@@ -163,6 +166,15 @@ def test_bad_checkpoints_are_refused(tmp_path):
     good = tmp_path / "good.ckpt"
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, good)
     assert load_detector(good, skeleton=SKELETON).hparams.num_joints == 3
+    # numpy values stored by callbacks are fine; any other global is refused before it runs
+    with_numpy = tmp_path / "numpy.ckpt"
+    ck = {"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}
+    torch.save({**ck, "callbacks": {"history": [np.float64(0.5), np.arange(3)]}}, with_numpy)
+    assert load_detector(with_numpy).hparams.num_joints == 3
+    hostile = tmp_path / "hostile.ckpt"
+    torch.save({**ck, "callbacks": {"x": collections.OrderedDict, "y": pathlib.PurePosixPath("a")}}, hostile)
+    with pytest.raises(InputError, match="refusing to load: the checkpoint references"):
+        load_detector(hostile)
     with pytest.raises(InputError, match="another skeleton"):
         load_detector(good, skeleton=Skeleton(names=("a", "b", "c")))
     with pytest.raises(InputError, match="trained on 3 joints"):
