@@ -43,6 +43,7 @@ from mbw.bootstrap.stages import (
     propagate_labels,
     score_candidates,
 )
+from mbw.errors import InputError
 from mbw.labels import LabelSet, Source
 from mbw.prior import PriorConfig
 
@@ -119,19 +120,34 @@ class BootstrapCallback(L.Callback):
 
     # -- Lightning hooks -----------------------------------------------------------------------
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        # Runs after the DataModule's setup and before the optimizers and dataloaders are made,
+        # so the detector's first epoch already sees the labeled set of iteration 0.
         if stage != "fit":
             return
         trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
         trainer.reload_dataloaders_every_n_epochs = self.epochs_per_iteration
-
-    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         dm = trainer.datamodule
-        if self.completed >= 0:
-            path = outputs.iteration_dir(self.run_dir(trainer), self.completed) / "labels.npz"
+        completed = self._completed_in_checkpoint(trainer.ckpt_path)
+        if completed is not None and completed >= 0:
+            self.completed = completed
+            path = outputs.iteration_dir(self.run_dir(trainer), completed) / "labels.npz"
             dm.set_labels(LabelSet.load(path))
-            rank_zero_info(f"mbw: resuming after iteration {self.completed} ({path})")
+            rank_zero_info(f"mbw: resuming after iteration {completed} ({path})")
             return
         self._iteration_zero(trainer, dm)
+
+    def _completed_in_checkpoint(self, ckpt_path: str | None) -> int | None:
+        """The last completed iteration saved in a Lightning checkpoint of this run."""
+        if not ckpt_path:
+            return None
+        try:
+            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a corrupt checkpoint or one holding arbitrary objects
+            raise InputError(ckpt_path, f"cannot resume from this checkpoint ({type(exc).__name__})") from None
+        for key, state in ckpt.get("callbacks", {}).items():
+            if key.startswith(type(self).__qualname__) and isinstance(state, dict):
+                return int(state.get("completed", -1))
+        return None
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.sanity_checking:

@@ -16,6 +16,7 @@ from pathlib import Path
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
+from mbw.bootstrap.callback import BootstrapCallback
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.models.detector import KeypointDetector
 
@@ -30,13 +31,15 @@ class MBWCLI(LightningCLI):
             parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
 
     def instantiate_trainer(self, **kwargs):
-        cfg = self.config_init[self.subcommand]["trainer"] if self.subcommand else self.config_init["trainer"]
+        cfg = self._get(self.config_init, "trainer", default={})
         root = Path(cfg.get("default_root_dir") or ".")
-        extra = kwargs.setdefault("callbacks", [])
+        callbacks = list(kwargs.pop("callbacks", None) or cfg.get("callbacks") or [])
+        if not any(isinstance(c, BootstrapCallback) for c in callbacks):
+            callbacks.append(BootstrapCallback())
         # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
-        extra.append(ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch{epoch:03d}",
-                                     save_last=True, save_top_k=0, every_n_epochs=1))
-        return super().instantiate_trainer(**kwargs)
+        callbacks.append(ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch{epoch:03d}",
+                                         save_last=True, save_top_k=0, every_n_epochs=1))
+        return super().instantiate_trainer(callbacks=callbacks, **kwargs)
 
 
 def main(argv: list[str]) -> int:

@@ -1,0 +1,151 @@
+"""``mbw fit`` through the real LightningCLI: every config in conf/ at a tiny size, outputs, errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbw.bootstrap.outputs import hash_tree
+from mbw.cli import main
+from mbw.io.zoo import load_zoo
+from mbw.labels import LabelSet
+
+REPO = Path(__file__).resolve().parents[2]
+CONFS = sorted(p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").rglob("*.yaml"))
+
+#: overrides that make any config tiny (seconds on a CPU)
+TINY = [
+    "--trainer.callbacks.init_args.iterations", "1",
+    "--trainer.callbacks.init_args.epochs_per_iteration", "1",
+    "--trainer.callbacks.init_args.prior.max_steps", "20",
+    "--trainer.callbacks.init_args.prior.steps_per_epoch", "10",
+    "--trainer.callbacks.init_args.report_video_frames", "8",
+    "--trainer.limit_train_batches", "2",
+    "--trainer.limit_val_batches", "1",
+    "--trainer.accelerator", "cpu",
+    "--trainer.precision", "32",
+    "--trainer.enable_progress_bar", "false",
+    "--model.init_args.backbone", "hrnet_tiny_w8",
+    "--data.init_args.input_size", "64",
+    "--data.init_args.heatmap_size", "16",
+    "--data.init_args.batch_size", "4",
+    "--data.init_args.num_workers", "0",
+]
+SCENE = dict(views=2, frames=40, size=(96, 72), seed=0, label_fraction=0.1)
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory) -> Path:
+    from mbw.synth import generate_scene, write_scene
+
+    out = tmp_path_factory.mktemp("scene") / "scene"
+    write_scene(generate_scene(**SCENE), out)
+    return out
+
+
+def _dlc_inputs(scene_dir: Path, tmp: Path) -> list[str]:
+    from mbw.io.dlc import write_dlc_csv
+
+    zoo = load_zoo(scene_dir / "annot")
+    names = [f"j{i}" for i in range(zoo.num_joints)]
+    csvs = []
+    for v, view in enumerate(zoo.view_names):
+        rows = np.nonzero(zoo.manual[:, v])[0]
+        path = tmp / f"{view}.csv"
+        write_dlc_csv(path, zoo.W_gt[rows, v], np.ones((len(rows), zoo.num_joints)), names,
+                      index=[f"labeled-data/{view}/img{r:04d}.png" for r in rows])
+        csvs.append(str(path))
+    videos = [str(scene_dir / "images" / v) for v in zoo.view_names]
+    return ["--data.init_args.videos", "[" + ",".join(videos) + "]",
+            "--data.init_args.labels", "[" + ",".join(csvs) + "]"]
+
+
+def _data_args(conf: str, scene_dir: Path, tmp: Path, cache: Path) -> list[str]:
+    if "deeplabcut" in conf:
+        return _dlc_inputs(scene_dir, tmp)
+    if "demo" in conf:
+        return ["--data.init_args.frames", str(SCENE["frames"]), "--data.init_args.width", "96",
+                "--data.init_args.height", "72", "--data.init_args.label_fraction", "0.1",
+                "--data.init_args.cache_dir", str(cache)]
+    return ["--data.init_args.root", str(scene_dir)]
+
+
+@pytest.mark.parametrize("conf", CONFS)
+def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path):
+    from mbw.models.detector import load_detector
+
+    run = tmp_path / "run"
+    before = hash_tree(scene_dir)
+    args = ["fit", "--config", str(REPO / "conf" / conf), "--trainer.default_root_dir", str(run),
+            *TINY, *_data_args(conf, scene_dir, tmp_path, tmp_path / "cache")]
+    assert main(args) == 0
+    assert hash_tree(scene_dir) == before, "an input file was modified"
+    src, out = load_zoo(scene_dir / "annot"), load_zoo(run / "labels")
+    assert out.num_views == 2 and out.num_frames == SCENE["frames"]
+    for key in ("W_Predictions", "S_Pred", "BBox", "confidence", "uncertainty"):
+        assert key in out.frames[0][0]
+    for name in out.view_names:
+        assert (run / "labels" / f"{name}.csv").is_file()
+    # manual labels: kept, accepted, and (for MBW-Zoo input) bit-identical in W_GT
+    np.testing.assert_allclose(out.W_pred[src.manual], src.W_gt[src.manual], atol=1e-4)
+    assert out.confidence[src.manual].all()
+    if "zoo" in conf:
+        for v in range(2):
+            for i in range(SCENE["frames"]):
+                assert src.frames[v][i]["W_GT"].tobytes() == out.frames[v][i]["W_GT"].tobytes()
+    last = LabelSet.load(run / "iterations" / "iter_01" / "labels.npz")
+    assert last.accepted[last.manual].all()
+    assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
+    assert (run / "frames_to_label.csv").read_text().startswith("rank,frame")
+    assert (run / "checkpoints" / "last.ckpt").is_file()
+    if conf == "zoo_cpu.yaml":
+        # --resume after a finished run: nothing to do, nothing changes
+        before = (run / "labels" / "CAM_1.pkl").read_bytes()
+        assert main([*args, "--resume"]) == 0
+        assert (run / "labels" / "CAM_1.pkl").read_bytes() == before
+
+
+def _fit_subprocess(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mbw", "fit", *args], capture_output=True, text=True,
+                          timeout=300, cwd=REPO)
+
+
+def test_missing_data_folder_is_one_line_exit_2(tmp_path):
+    r = _fit_subprocess("--config", "conf/zoo_cpu.yaml", "--data.init_args.root", str(tmp_path / "nope"),
+                        "--trainer.default_root_dir", str(tmp_path / "run"))
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert "nope" in last and "not found" in last
+
+
+def test_unknown_config_key_exit_2(tmp_path):
+    r = _fit_subprocess("--config", "conf/demo.yaml", "--trainer.callbacks.init_args.no_such_key", "1",
+                        "--trainer.default_root_dir", str(tmp_path / "run"))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert "no_such_key" in r.stderr
+
+
+def test_zero_manual_labels_exit_2(scene_dir, tmp_path):
+    import shutil
+
+    from mbw.io.zoo import read_view, write_view
+
+    bad = tmp_path / "scene"
+    shutil.copytree(scene_dir, bad)
+    for p in (bad / "annot").glob("CAM_*.pkl"):
+        frames = read_view(p)
+        for f in frames:
+            f["W_GT"] = np.full_like(f["W_GT"], np.nan)
+        write_view(p, frames)
+    r = _fit_subprocess("--config", "conf/zoo_cpu.yaml", "--data.init_args.root", str(bad),
+                        "--trainer.default_root_dir", str(tmp_path / "run"))
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    assert "manual" in r.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "run" / "iterations").exists()
