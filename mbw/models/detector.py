@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import inspect
 import math
 import os
 import warnings
@@ -325,7 +326,10 @@ def load_detector(
             )
         if names is not None and list(names) != list(skeleton.names):
             raise InputError(path, f"checkpoint was trained on another skeleton (joints {', '.join(names)})")
-    hp = {**hp, "init_weights": None}
+    # LightningCLI adds its own keys (``_class_path``, ``_instantiator``) to the saved hparams
+    accepted = inspect.signature(KeypointDetector.__init__).parameters
+    hp = {k: v for k, v in hp.items() if k in accepted and k != "self"}
+    hp["init_weights"] = None
     try:
         model = KeypointDetector(**hp)
         model.load_state_dict(ckpt["state_dict"])
