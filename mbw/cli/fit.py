@@ -11,6 +11,7 @@ and left/right pairs are linked from the DataModule's skeleton. ``--resume`` con
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 from lightning.pytorch.callbacks import ModelCheckpoint
@@ -47,13 +48,16 @@ def main(argv: list[str]) -> int:
     if "--resume" in args:
         args.remove("--resume")
         args += ["--ckpt_path", "last"]
-    MBWCLI(
-        KeypointDetector,
-        MultiViewKeypointDataModule,
-        subclass_mode_model=True,
-        subclass_mode_data=True,
-        args=["fit", *args],
-        save_config_kwargs={"overwrite": True},
-        auto_configure_optimizers=False,
-    )
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python")
+        warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)")
+        MBWCLI(
+            KeypointDetector,
+            MultiViewKeypointDataModule,
+            subclass_mode_model=True,
+            subclass_mode_data=True,
+            args=["fit", *args],
+            save_config_kwargs={"overwrite": True},
+            auto_configure_optimizers=False,
+        )
     return 0

@@ -46,13 +46,16 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         self.skeleton_file = skeleton
         self.offsets = offsets
         self.num_frames_limit = num_frames
+        self._zoo = None
+
+    def check_layout(self) -> None:
+        """Raise a one-line :class:`InputError` unless ``root`` is in the MBW-Zoo layout."""
         if not self.root.is_dir():
             raise InputError(self.root, "data folder not found")
         for sub in ("images", "annot"):
             if not (self.root / sub).is_dir():
                 raise InputError(self.root / sub, f"missing '{sub}' folder (MBW-Zoo layout: "
                                  "ROOT/images/CAM_<k>/, ROOT/annot/CAM_<k>.pkl)")
-        self._zoo = None
 
     @property
     def annot_dir(self) -> Path:
@@ -63,6 +66,7 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         if self._zoo is None:
             from mbw.io.zoo import load_zoo
 
+            self.check_layout()
             self._zoo = load_zoo(self.annot_dir)
         return self._zoo
 
@@ -70,6 +74,7 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         return str(self.annot_dir)
 
     def load_sequence(self) -> MultiViewSequence:
+        self.check_layout()
         seq = MultiViewSequence.from_folder(self.root / "images", offsets=self.offsets,
                                             num_frames=self.num_frames_limit)
         if list(seq.view_names) != list(self.zoo.view_names):
