@@ -217,22 +217,32 @@ class BootstrapCallback(L.Callback):
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
     def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
-        labels = lift(prior, labels)
+        labels, code = lift(prior, labels)
         metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior)
         metrics.update({f"time/{key}": val for key, val in timings.items()})
         metrics["time/iteration"] = seconds
         labels.meta.update({"iteration": k, "view_names": list(dm.sequence.view_names),
                             "threshold": float(getattr(prior, "threshold", float("nan")))})
-        outputs.save_iteration(self.run_dir(trainer), k, labels, metrics)
-        outputs.log_iteration(trainer, dm, labels, prior, metrics, k)
+        if trainer.is_global_zero:
+            outputs.save_iteration(self.run_dir(trainer), k, labels, metrics)
+        outputs.log_iteration(trainer, dm, labels, code, metrics, k)
         self._log(trainer, metrics, k)
         dm.set_labels(labels)
         self.completed = k
         self.history.append({"iteration": k, **{m: v for m, v in metrics.items() if isinstance(v, int | float)}})
         rank_zero_info(outputs.summary_line(k, metrics))
 
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
+        if isinstance(exception, KeyboardInterrupt):
+            rank_zero_info(
+                f"mbw: interrupted after iteration {self.completed}. Completed iterations are saved in "
+                f"{self.run_dir(trainer) / 'iterations'}; continue with the same command plus --resume "
+                f"(python -m mbw fit --config ... --trainer.default_root_dir {self.run_dir(trainer)} --resume)")
+
     def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm) -> None:
         run_dir = self.run_dir(trainer)
+        if not trainer.is_global_zero:
+            return
         outputs.write_final(run_dir, dm, dm.labels)
         outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")
         if self.report:

@@ -49,10 +49,11 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
     if thr is not None:
         m["threshold"] = float(thr)
     history = getattr(prior, "history", None)
-    if isinstance(history, dict):
-        for key, vals in history.items():
-            if len(vals):
-                m[f"prior/{key}"] = float(vals[-1])
+    if history:  # the prior's training curve: report its last entry
+        for key, val in history[-1].items():
+            if key not in ("epoch", "step") and isinstance(val, int | float):
+                m[f"prior/{key}"] = float(val)
+        m["prior/steps"] = float(history[-1].get("step", len(history)))
     if ground_truth is not None:
         m.update(evaluate_labels(labels, ground_truth))
     return m
@@ -178,7 +179,8 @@ def write_report(run_dir: Path, dm, labels: LabelSet, history: list[dict], video
         viz.write_labeled_video(frames, labels.W[idx, k], dm.skeleton, rep / f"{name}.mp4", fps=30)
 
 
-def log_iteration(trainer, dm, labels: LabelSet, prior, metrics: dict[str, Any], k: int) -> None:
+def log_iteration(trainer, dm, labels: LabelSet, code: np.ndarray | None, metrics: dict[str, Any],
+                  k: int) -> None:
     """TensorBoard images and figures for one iteration (skipped for other loggers)."""
     from mbw import viz
 
@@ -190,8 +192,7 @@ def log_iteration(trainer, dm, labels: LabelSet, prior, metrics: dict[str, Any],
             continue
         exp.add_figure("bootstrap/residual_histograms",
                        viz.plot_residual_histograms(s, metrics.get("threshold"), names), k)
-        code = getattr(prior, "last_code", None)
-        if code is not None and len(code) == labels.num_frames:
+        if code is not None and len(code) == labels.num_frames and code.shape[1] >= 2:
             exp.add_figure("bootstrap/code", viz.plot_code_scatter(code[:, :2], np.nanmax(s, 1)), k)
         finite = np.nonzero(np.isfinite(labels.S).all((-1, -2)))[0]
         if len(finite):

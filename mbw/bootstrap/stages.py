@@ -103,10 +103,10 @@ def fit_prior(prior_config, labels: LabelSet):
     return ShapePriorFilter(prior_config).fit(labels.W, labels.accepted)
 
 
-def lift(prior, labels: LabelSet) -> LabelSet:
-    """Fill ``labels.S`` (3D per frame) and ``labels.score`` from the prior, on the final labels."""
+def lift(prior, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:
+    """``labels`` with ``S`` (3D per frame) from the prior, and the prior's code per frame."""
     res = prior.score(labels.W)
     out = labels.copy()
     if res.S is not None:
         out.S = res.S.astype(np.float32)
-    return out
+    return out, res.code

@@ -5,4 +5,10 @@ from mbw.datamodules.dlc import DeepLabCutDataModule
 from mbw.datamodules.synthetic import SyntheticDataModule
 from mbw.datamodules.zoo import MBWZooDataModule
 
-__all__ = ["DeepLabCutDataModule", "GroundTruth", "MBWZooDataModule", "MultiViewKeypointDataModule", "SyntheticDataModule"]
+__all__ = [
+    "DeepLabCutDataModule",
+    "GroundTruth",
+    "MBWZooDataModule",
+    "MultiViewKeypointDataModule",
+    "SyntheticDataModule",
+]
