@@ -58,6 +58,7 @@ def main(argv: list[str]) -> int:
             subclass_mode_data=True,
             args=["fit", *args],
             save_config_kwargs={"overwrite": True},
+            trainer_defaults={"max_epochs": 1},  # BootstrapCallback sets iterations x epochs_per_iteration
             auto_configure_optimizers=False,
         )
     return 0
