@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import re
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +75,21 @@ def _inside(child: Path, parent: Path) -> bool:
     return True
 
 
+def _check_no_extra_views(images: Path, annot: Path, names: list[str]) -> None:
+    """A ``CAM_<k>`` view under ``images`` without ``annot/CAM_<k>.pkl`` is an InputError."""
+    from mbw.io.frames import VIDEO_SUFFIXES
+
+    if not images.is_dir():
+        return
+    for p in sorted(images.iterdir()):
+        name = p.name if p.is_dir() else p.stem
+        is_view = p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES
+        if is_view and re.fullmatch(r"CAM_\d+", name) and name not in names:
+            raise InputError(
+                p, f"view {name} has frames but no annotation file {annot / (name + '.pkl')}"
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     from mbw.boxes import boxes_from_keypoints, smooth_boxes
     from mbw.io.zoo import load_zoo, save_zoo
@@ -99,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
 
     annot = inp / "annot"
     zoo = load_zoo(annot)
+    _check_no_extra_views(inp / "images", annot, zoo.view_names)
     seq = MultiViewSequence.from_folder(inp / "images", view_names=zoo.view_names, num_frames=None)
     if seq.num_frames != zoo.num_frames:
         raise InputError(
