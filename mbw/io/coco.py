@@ -164,6 +164,14 @@ def read_coco(path: str | os.PathLike, category: str | int | None = None) -> Coc
         raise InputError(path, "file not found") from None
     except (OSError, ValueError) as exc:
         raise InputError(path, f"not a readable JSON file ({exc})") from None
+    try:
+        return _read_doc(path, doc, category)
+    except (TypeError, ValueError, KeyError, AttributeError, IndexError, OverflowError) as exc:
+        # a field of the wrong JSON type (null, a list where a number belongs, ...)
+        raise InputError(path, f"malformed COCO file ({type(exc).__name__}: {exc})") from None
+
+
+def _read_doc(path: Path, doc: Any, category: str | int | None) -> CocoKeypoints:
     if not isinstance(doc, dict) or not all(isinstance(doc.get(k), list) for k in ("images", "categories")):
         raise InputError(path, "not a COCO file: needs 'images' and 'categories' lists")
     cats = [c for c in doc["categories"] if isinstance(c, dict) and "keypoints" in c]
