@@ -31,7 +31,15 @@ from pathlib import Path
 
 import numpy as np
 
-from mbw.filters import LowRankFilter, MultiViewPCAFilter, TomasiKanadeFilter, TriangulationFilter
+from mbw.filters import (
+    LowRankFilter,
+    MultiViewPCAFilter,
+    TomasiKanadeFilter,
+    TriangulationFilter,
+    joint_scales,
+    sample_scores,
+    standardize,
+)
 from mbw.io.zoo import load_zoo
 from mbw.metrics import average_precision, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
@@ -168,6 +176,9 @@ def run_set(
                 r = b.fit(c.W, trusted).score(c.W)
                 s = np.where(np.isfinite(r.score), r.score, np.inf)
                 row[key] = average_precision(s[evalmask], labels)
+                if key == "AP LR9":  # the same per-(view, joint) standardization as the prior's score
+                    std = sample_scores(standardize(r.residual, joint_scales(r.residual)))
+                    row["AP LR9 std"] = average_precision(np.nan_to_num(std, nan=np.inf)[evalmask], labels)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 print(f"{name} V={views} {key}: {exc}", file=sys.stderr)
                 row[key] = float("nan")
@@ -194,6 +205,7 @@ COLUMNS = [
     "AP MVPCA",
     "AP LR6",
     "AP LR9",
+    "AP LR9 std",
     "PA clean",
     "PA corr",
     "2D before",
@@ -212,6 +224,8 @@ def table(rows: list[dict]) -> str:
         cells = []
         for k in COLUMNS:
             v = r.get(k, "")
+            if isinstance(v, np.floating):
+                v = float(v)
             if isinstance(v, float):
                 cells.append(
                     f"{v:.0f}"

@@ -6,16 +6,26 @@
     flt = ShapePriorFilter(PriorConfig(seed=0)).fit(W, trusted)   # W (N, V, P, 2), trusted (N, V)
     res = flt.score(W)                                            # FilterResult
 
-Training data: the trusted samples (weight 1; the frames are split into train and held-out
+Training data: the trusted samples (Huber loss; the frames are split into train and held-out
 validation frames, ``val_fraction``), plus, when ``candidate_weight > 0``, every candidate
-sample of the non-validation frames, self-supervised with the robust loss at that lower weight.
+sample of the non-validation frames, self-supervised with the robust (Geman-McClure) loss whose
+scale is annealed, weighted by ``candidate_weight``; ``trusted_share`` of each batch comes from
+the trusted frames. With 1-2% trusted frames the candidates are what teaches the shape space;
+the saturating loss keeps gross outliers from pulling the prior.
 Early stopping watches the held-out trusted frames' reprojection error, and the best weights
 are restored.
 
+Score of a sample: its joints' reprojection residuals (fractions of the box diagonal of the
+reprojection) are standardized per view and joint (``standardize=True``: divided by the median
+residual of that joint in that view over the samples given to ``fit``, times the mean of those
+medians, so the unit stays box-diagonal fractions; this removes the prior's systematic errors,
+e.g. weak perspective on wide-angle lenses), then reduced over the joints (``score_reduce``,
+default the worst joint).
+
 Accept threshold (see :class:`~mbw.filters.ThresholdRule`): by default
 ``max(threshold_floor, threshold_factor * quantile(held-out trusted scores, threshold_quantile))``
-where a score is the worst joint's residual as a fraction of the sample's box diagonal;
-``threshold_mode='mad'`` uses ``median + k * 1.4826 * MAD``; ``threshold_value`` sets a fixed
+= ``max(0.03, q95)`` of the scores of the held-out trusted frames, which the prior never trained
+on; ``threshold_mode='mad'`` uses ``median + k * 1.4826 * MAD``; ``threshold_value`` sets a fixed
 absolute threshold instead. Nothing is min-max normalised, so a threshold means the same on
 every run.
 """
@@ -30,7 +40,7 @@ import os
 import time
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,6 +64,8 @@ class PriorConfig:
     Attributes:
         dims: encoder/decoder dictionary sizes before the bottleneck.
         bottleneck: size of the pooled shape code.
+        code_head: 'factor' (rank-one factorisation of the bottleneck blocks) or 'gram' (MLP on
+            their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
         lr: AdamW learning rate.
         weight_decay: AdamW weight decay.
         max_steps: hard cap on optimiser steps.
@@ -99,6 +111,7 @@ class PriorConfig:
 
     dims: tuple[int, ...] = (96, 48, 24)
     bottleneck: int = 8
+    code_head: str = "gram"
     lr: float = 1e-2
     weight_decay: float = 1e-4
     max_steps: int = 800
@@ -135,7 +148,6 @@ class PriorConfig:
     accelerator: str = "cpu"
     progress_bar: bool = False
     score_batch: int = 2048
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def threshold_rule(self) -> ThresholdRule:
         if self.threshold_value is not None:
@@ -165,6 +177,7 @@ class PriorConfig:
             trusted_loss=self.trusted_loss,
             anneal_steps=self.anneal_steps,
             lr_decay_steps=self.max_steps,
+            code_head=self.code_head,
         )
 
 

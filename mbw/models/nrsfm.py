@@ -110,6 +110,10 @@ class NRSfMPrior(L.LightningModule):
         anneal_steps: the candidates' robust scale falls linearly from 5x ``loss_scale`` to
             ``loss_scale`` over these steps (a saturated loss gives no gradient early on).
         lr_decay_steps: cosine decay of the learning rate to 5% over these steps.
+        code_head: how the unrotated code is read from the bottleneck blocks: 'factor' (the
+            leading factor of the rank-one factorisation, size ``bottleneck``) or 'gram' (a
+            small MLP on the k x k Gram matrix of the blocks, which is invariant to the camera
+            side of every block and keeps what the leading factor drops).
     """
 
     def __init__(
@@ -130,11 +134,24 @@ class NRSfMPrior(L.LightningModule):
         trusted_loss: str = "huber",
         anneal_steps: int = 300,
         lr_decay_steps: int = 1500,
+        code_head: str = "gram",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
         all_dims = [*dims, bottleneck]
-        self.encoder = BlockSparseEncoder(num_joints, all_dims)
+        if code_head not in ("factor", "gram"):
+            raise ValueError(f"unknown code_head {code_head!r} (use 'factor' or 'gram')")
+        self.encoder = BlockSparseEncoder(num_joints, all_dims if code_head == "factor" else list(dims))
+        k = int(dims[-1])
+        self.gram_head = (
+            torch.nn.Sequential(
+                torch.nn.Linear(k * k, 4 * bottleneck),
+                torch.nn.ReLU(),
+                torch.nn.Linear(4 * bottleneck, bottleneck),
+            )
+            if code_head == "gram"
+            else None
+        )
         self.decoder = ShapeDecoder(num_joints, all_dims)
         self.history: list[dict[str, float]] = []
         self._train_losses: list[float] = []
@@ -143,7 +160,11 @@ class NRSfMPrior(L.LightningModule):
     def encode(self, w: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K), R (B, V, 3, 2)."""
         B, V, P, _ = w.shape
-        code, r = factorize_code(self.encoder(w.reshape(B * V, P, 2), mask.reshape(B * V, P)))
+        psi = self.encoder(w.reshape(B * V, P, 2), mask.reshape(B * V, P))  # (BV, k, 3, 2)
+        code, r = factorize_code(psi)
+        if self.gram_head is not None:
+            M = psi.reshape(B * V, psi.shape[1], 6)
+            code = self.gram_head((M @ M.transpose(-1, -2)).reshape(B * V, -1))  # (BV, K)
         return code.reshape(B, V, -1), r.reshape(B, V, 3, 2)
 
     def _cameras(

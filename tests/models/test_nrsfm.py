@@ -35,10 +35,10 @@ def _views(frames: int = 8, views: int = 2, joints: int = 9, seed: int = 0) -> t
     return torch.tensor(W, dtype=torch.float32)
 
 
-@pytest.fixture(scope="module")
-def model() -> NRSfMPrior:
+@pytest.fixture(scope="module", params=["gram", "factor"])
+def model(request) -> NRSfMPrior:
     torch.manual_seed(0)
-    m = NRSfMPrior(9, dims=(16, 12), bottleneck=6)
+    m = NRSfMPrior(9, dims=(16, 12), bottleneck=6, code_head=request.param)
     return m.eval()
 
 
