@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from mbw.errors import InputError
-from mbw.io.atomic import atomic_path, write_text_atomic
+from mbw.io.atomic import atomic_paths
 
 
 class Source(enum.IntEnum):
@@ -106,12 +106,14 @@ class LabelSet:
 
     # -- persistence -------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
-        """Write ``path`` (``.npz``) and ``path.json`` atomically."""
+        """Write ``path`` (``.npz``) and ``path.json`` atomically, together."""
         path = Path(path)
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez_compressed(f, **{k: getattr(self, k) for k in _ARRAYS})
         meta = json.dumps(self.meta, indent=1, default=_jsonable) + "\n"
-        write_text_atomic(path.with_suffix(".json"), meta)
+        # both renamed into place only once both are written (a full disk keeps the old pair)
+        with atomic_paths([path, path.with_suffix(".json")]) as (tmp, tmp_meta):
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, **{k: getattr(self, k) for k in _ARRAYS})
+            tmp_meta.write_text(meta, encoding="utf-8")
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LabelSet:

@@ -1,7 +1,8 @@
 """The ``mbw`` command line: ``fit`` through LightningCLI, the other subcommands through argparse.
 
 Every subcommand module in this package exposes ``add_arguments(parser)`` and ``run(args) -> int``.
-A :class:`~mbw.errors.MbwError` anywhere becomes one line on stderr and exit code 2.
+A :class:`~mbw.errors.MbwError` anywhere becomes one line on stderr and exit code 2, and so does
+an ``OSError`` while writing outputs (``mbw: error: cannot write FILE: No space left on device``).
 """
 
 from __future__ import annotations
@@ -63,6 +64,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
     except MbwError as exc:
         return _fail(str(exc))
+    except OSError as exc:  # reading problems are InputErrors, so this is an output failing
+        where = f" {exc.filename}" if exc.filename else ""
+        return _fail(f"cannot write{where}: {exc.strerror or exc}")
     except KeyboardInterrupt:
         print("mbw: interrupted", file=sys.stderr)
         return 130

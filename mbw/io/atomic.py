@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 
@@ -14,7 +14,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
 
     On any exception the temporary file is removed and ``path`` is left as it was, so a
-    reader never sees a half-written file. ``suffix`` defaults to the target's suffix (some
+    reader never sees a half-written file; an ``OSError`` with an errno but no file name (a
+    full disk) gets ``path`` as its ``filename``. ``suffix`` defaults to the target's suffix (some
     writers, e.g. ``np.savez``, look at it).
     """
     path = Path(path)
@@ -30,9 +31,46 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
         with open(tmp_path, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename in (None, tmp):  # ENOSPC
+            exc.filename = os.fspath(path)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_paths(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
+    """Several files written together: yield one temporary path beside each target; only when
+    the block succeeds are all of them flushed to disk and then renamed onto their targets.
+
+    On any exception every temporary file is removed and every target is left as it was (a
+    full disk while writing the third file keeps the previous first and second too). An
+    ``OSError`` with an errno but no file name gets the target (or the targets' folder) as its
+    ``filename``.
+    """
+    targets = [Path(p) for p in paths]
+    tmps: list[Path] = []
+    try:
+        for path in targets:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix + ".tmp", dir=path.parent)
+            os.close(fd)
+            tmps.append(Path(tmp))
+        yield list(tmps)
+        for tmp_path in tmps:
+            with open(tmp_path, "rb+") as f:
+                os.fsync(f.fileno())
+        for tmp_path, path in zip(tmps, targets, strict=True):
+            os.replace(tmp_path, path)
+    except BaseException as exc:
+        for tmp_path in tmps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp_path.unlink()
+        named = isinstance(exc, OSError) and exc.errno is not None
+        if named and targets and (exc.filename is None or Path(exc.filename) in tmps):
+            folders = {p.parent for p in targets}
+            exc.filename = os.fspath(targets[0] if len(targets) == 1 or len(folders) > 1 else targets[0].parent)
         raise
 
 

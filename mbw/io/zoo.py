@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mbw.errors import InputError
-from mbw.io.atomic import atomic_path
+from mbw.io.atomic import atomic_path, atomic_paths
 from mbw.io.safe_pickle import safe_load
 from mbw.skeleton import Skeleton
 
@@ -76,11 +76,16 @@ def read_view(path: str | os.PathLike) -> list[dict]:
 
 def write_view(path: str | os.PathLike, frames: Sequence[dict]) -> None:
     """Write one view's frame dicts to ``path`` atomically (pickle protocol 4)."""
+    with atomic_path(path) as tmp:
+        _dump_view(tmp, frames)
+
+
+def _dump_view(path: Path, frames: Sequence[dict]) -> None:
     frames = list(frames)
     for i, f in enumerate(frames):
         if not isinstance(f, dict):
             raise TypeError(f"frame {i} is a {type(f).__name__}, expected a dict")
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+    with open(path, "wb") as fh:
         pickle.dump(frames, fh, protocol=4)
 
 
@@ -276,7 +281,11 @@ def make_frames(
 def save_zoo(
     out_dir: str | os.PathLike, view_names: Sequence[str], frames: Sequence[Sequence[dict]]
 ) -> list[Path]:
-    """Write ``out_dir/<view_name>.pkl`` for every view atomically; returns the paths."""
+    """Write ``out_dir/<view_name>.pkl`` for every view atomically; returns the paths.
+
+    All views are written to temporary files first and renamed into place only when every
+    one was written, so a failure (a full disk) leaves the previous set of files as it was.
+    """
     if len(view_names) != len(frames):
         raise ValueError(f"{len(view_names)} view names for {len(frames)} views of frames")
     counts = {len(f) for f in frames}
@@ -284,9 +293,8 @@ def save_zoo(
         raise ValueError(f"views have different frame counts: {sorted(counts)}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name, view in zip(view_names, frames, strict=True):
-        path = out_dir / f"{name}.pkl"
-        write_view(path, view)
-        paths.append(path)
+    paths = [out_dir / f"{name}.pkl" for name in view_names]
+    with atomic_paths(paths) as tmps:
+        for tmp, view in zip(tmps, frames, strict=True):
+            _dump_view(tmp, view)
     return paths
