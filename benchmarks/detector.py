@@ -97,9 +97,7 @@ def train_fraction(fraction, seqA, WA, boxA, skeleton, cfg, steps, batch_size, s
     t = time.perf_counter()
     trainer.fit(model, tr, va)
     train_s = time.perf_counter() - t
-    best = load_detector(
-        trainer.checkpoint_callback.best_model_path or trainer.checkpoint_callback.last_model_path
-    )
+    best = load_detector(trainer.checkpoint_callback.best_model_path or trainer.checkpoint_callback.last_model_path)
     unlabeled = all_samples(n, v)[~np.isin(all_samples(n, v)[:, 0], frames)]
     return dict(
         model=best,
@@ -135,6 +133,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=600, help="optimizer steps per training run")
     ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=CPU_PRESET["lr"], help="peak learning rate (AdamW, warm-up + cosine)")
     ap.add_argument("--fractions", type=float, nargs="+", default=[0.02, 0.1, 1.0])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cache", default=None, help="scene cache folder (default: mbw's)")
@@ -146,7 +145,8 @@ def main() -> None:
     seqA, WA, boxA, skeleton = load_scene(0, 2, 300, size, args.cache)
     seqB, WB, boxB, _ = load_scene(1, 2, 300, size, args.cache)
     cfg = dict(CPU_PRESET)
-    print(f"detector: {cfg}; {args.steps} steps of batch {args.batch_size}; torch threads {args.threads}\n")
+    train_cfg = dict(cfg, lr=args.lr)
+    print(f"detector: {train_cfg}; {args.steps} steps of batch {args.batch_size}; torch threads {args.threads}\n")
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -163,8 +163,10 @@ def main() -> None:
                 seed=i,
                 out_dir=Path(tmp) / f"f{i}",
             )
-            WpA, _ = predict_keypoints(r["model"], seqA, r["unlabeled"], boxA, progress=False)
-            pckA, aucA = evaluate(WpA, WA, r["unlabeled"])
+            pckA = aucA = float("nan")  # 100% labeled leaves no unlabeled frame in A
+            if len(r["unlabeled"]):
+                WpA, _ = predict_keypoints(r["model"], seqA, r["unlabeled"], boxA, progress=False)
+                pckA, aucA = evaluate(WpA, WA, r["unlabeled"])
             pckB = aucB = float("nan")
             if frac >= 1.0 or i == len(args.fractions) - 1:
                 sB = all_samples(300, 2)
@@ -182,12 +184,15 @@ def main() -> None:
         "| unlabeled A: PCK@0.1 | unlabeled A: PCK AUC | scene B: PCK@0.1 | scene B: PCK AUC |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
+
+    def fmt(x: float) -> str:
+        return "-" if np.isnan(x) else f"{x:.3f}"
+
     for frac, r, pckA, aucA, pckB, aucB in rows:
-        fb = "-" if np.isnan(pckB) else f"{pckB:.3f}"
-        ab = "-" if np.isnan(aucB) else f"{aucB:.3f}"
         print(
             f"| {frac:.0%} ({r['frames']}) | {r['train_samples']} | {r['steps']} | {r['train_s']:.0f} s "
-            f"| {r['s_per_epoch']:.1f} | {r['crops_per_s']:.0f} | {pckA:.3f} | {aucA:.3f} | {fb} | {ab} |"
+            f"| {r['s_per_epoch']:.1f} | {r['crops_per_s']:.0f} | {fmt(pckA)} | {fmt(aucA)} "
+            f"| {fmt(pckB)} | {fmt(aucB)} |"
         )
 
     samples = all_samples(300, 2)[:256]
@@ -201,10 +206,7 @@ def main() -> None:
     print("|---|---|---|")
     for name, c in configs:
         e2e, net = throughput(seqA, boxA, c, skeleton, samples if "w32" not in name else samples[:64])
-        print(
-            f"| {name}: {c['backbone']} {c['input_size']}px -> {c['heatmap_size']}px "
-            f"| {e2e:.0f} | {net:.0f} |"
-        )
+        print(f"| {name}: {c['backbone']} {c['input_size']}px -> {c['heatmap_size']}px | {e2e:.0f} | {net:.0f} |")
 
 
 if __name__ == "__main__":

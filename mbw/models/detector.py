@@ -38,7 +38,7 @@ from mbw.models.heatmaps import decode_heatmaps, heatmap_to_crop
 from mbw.skeleton import Skeleton
 
 #: detector settings for the 2-core CPU demo (see docs/benchmarks.md)
-CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5)
+CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5, lr=2e-3)
 #: detector settings for GPU runs (HRNet-W32, 256x256 crops, 64x64 heatmaps, as in the paper)
 GPU_PRESET: dict[str, Any] = dict(backbone="hrnet_w32", input_size=256, heatmap_size=64, sigma=2.0)
 
@@ -141,8 +141,7 @@ class KeypointDetector(L.LightningModule):
         if isinstance(sk, Skeleton) and self.hparams.joint_names is None:
             if sk.num_joints != self.hparams.num_joints:
                 raise ValueError(
-                    f"the datamodule's skeleton has {sk.num_joints} joints, the detector "
-                    f"{self.hparams.num_joints}"
+                    f"the datamodule's skeleton has {sk.num_joints} joints, the detector {self.hparams.num_joints}"
                 )
             self.hparams.joint_names = list(sk.names)
             self.hparams.bones = [list(b) for b in sk.bones]
@@ -205,11 +204,7 @@ class KeypointDetector(L.LightningModule):
     def training_step(self, batch: CropBatch, batch_idx: int) -> Tensor:
         images = batch["image"]
         if self.photometric is not None:
-            aug = (
-                torch.as_tensor(batch.get("augmented", False), device=images.device)
-                .bool()
-                .expand(len(images))
-            )
+            aug = torch.as_tensor(batch.get("augmented", False), device=images.device).bool().expand(len(images))
             if aug.any():
                 images = images.clone()
                 images[aug] = self.photometric(images[aug])
@@ -235,9 +230,7 @@ class KeypointDetector(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         err = torch.cat(self._val) if self._val else torch.zeros(0)
         # always logged, so checkpoint selection never misses its metric (no joints: PCK 0)
-        self.log(
-            "val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0)
-        )
+        self.log("val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0))
         self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")))
         self._val = []
 
@@ -249,9 +242,7 @@ class KeypointDetector(L.LightningModule):
         def factor(step: int) -> float:
             if step < warm:
                 return (step + 1) / warm
-            return 0.02 + 0.98 * 0.5 * (
-                1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm)))
-            )
+            return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
 
         sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
@@ -321,8 +312,7 @@ def load_detector(
         if hp["num_joints"] != skeleton.num_joints:
             raise InputError(
                 path,
-                f"checkpoint was trained on {hp['num_joints']} joints, the skeleton has "
-                f"{skeleton.num_joints}",
+                f"checkpoint was trained on {hp['num_joints']} joints, the skeleton has {skeleton.num_joints}",
             )
         if names is not None and list(names) != list(skeleton.names):
             raise InputError(path, f"checkpoint was trained on another skeleton (joints {', '.join(names)})")
@@ -334,9 +324,7 @@ def load_detector(
         model = KeypointDetector(**hp)
         model.load_state_dict(ckpt["state_dict"])
     except (TypeError, RuntimeError, ValueError) as exc:
-        raise InputError(
-            path, f"checkpoint does not match the detector ({str(exc).splitlines()[0]})"
-        ) from None
+        raise InputError(path, f"checkpoint does not match the detector ({str(exc).splitlines()[0]})") from None
     return model.eval()
 
 
@@ -423,9 +411,7 @@ def predict_keypoints(
     was_training = model.training
     model.eval()
     device = model.device
-    autocast = (
-        torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
-    )
+    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
     try:
         for batch in tqdm(loader, desc="detector", disable=not progress, unit="batch"):
             batch = {k: (t.to(device) if isinstance(t, Tensor) else t) for k, t in batch.items()}
