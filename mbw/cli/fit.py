@@ -39,7 +39,8 @@ class MBWCLI(LightningCLI):
             callbacks.append(BootstrapCallback())
         # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
         callbacks.append(ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch{epoch:03d}",
-                                         save_last=True, save_top_k=0, every_n_epochs=1))
+                                         save_last=True, save_top_k=0, every_n_epochs=1,
+                                         save_on_train_epoch_end=True))
         return super().instantiate_trainer(callbacks=callbacks, **kwargs)
 
 
