@@ -58,11 +58,12 @@ def corrupt(
     jitter_px: tuple[float, float] = (1.0, 2.0),
     outlier_fraction: float = 0.05,
     protect: np.ndarray | None = None,
+    jitter_protected: bool = True,
 ) -> Corruption:
     """Corrupt ``fraction`` of the present samples of ``W`` (N, V, P, 2) (see module doc).
 
-    ``protect`` (N, V) bool marks samples left exactly clean (no jitter, no corruption), e.g.
-    the trusted labels.
+    ``protect`` (N, V) bool marks samples that are never corrupted, e.g. the trusted labels
+    (they still get the jitter, as clicked labels do, unless ``jitter_protected`` is False).
     """
     if regime not in ("gross", "subtle", "none"):
         raise ValueError(f"unknown regime {regime!r}")
@@ -76,7 +77,8 @@ def corrupt(
     out = W.copy()
     sigma = rng.uniform(*jitter_px, size=(N, V, 1, 1)) / np.sqrt(2)
     out = out + rng.normal(size=W.shape) * sigma
-    out[protect] = W[protect]
+    if not jitter_protected:
+        out[protect] = W[protect]
     corrupted = np.zeros((N, V), bool)
     if regime != "none":
         cand = np.argwhere(present & ~protect & (ok.sum(-1) >= 3))

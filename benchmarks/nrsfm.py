@@ -174,11 +174,11 @@ def run_set(
         for key, b in baselines.items():
             try:
                 r = b.fit(c.W, trusted).score(c.W)
-                s = np.where(np.isfinite(r.score), r.score, np.inf)
+                s = np.where(np.isfinite(r.score), r.score, 1e6)  # an unscorable sample ranks as an outlier
                 row[key] = average_precision(s[evalmask], labels)
                 if key == "AP LR9":  # the same per-(view, joint) standardization as the prior's score
                     std = sample_scores(standardize(r.residual, joint_scales(r.residual)))
-                    row["AP LR9 std"] = average_precision(np.nan_to_num(std, nan=np.inf)[evalmask], labels)
+                    row["AP LR9 std"] = average_precision(np.nan_to_num(std, nan=1e6)[evalmask], labels)
             except (ValueError, np.linalg.LinAlgError) as exc:
                 print(f"{name} V={views} {key}: {exc}", file=sys.stderr)
                 row[key] = float("nan")

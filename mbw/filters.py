@@ -81,7 +81,7 @@ class ThresholdRule:
 
     mode: str = "quantile"
     q: float = 0.95
-    factor: float = 1.5
+    factor: float = 1.0
     k: float = 3.0
     floor: float = 0.03
     value: float | None = None

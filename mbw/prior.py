@@ -107,6 +107,8 @@ class PriorConfig:
         accelerator: Lightning accelerator ('cpu', 'gpu', 'auto').
         progress_bar: show Lightning's progress bar.
         score_batch: frames per inference batch.
+        num_threads: torch intra-op threads while training and scoring (None: torch's default).
+            The network is tiny, so one thread is fastest on CPU; more threads only contend.
     """
 
     dims: tuple[int, ...] = (96, 48, 24)
@@ -148,6 +150,7 @@ class PriorConfig:
     accelerator: str = "cpu"
     progress_bar: bool = False
     score_batch: int = 2048
+    num_threads: int | None = 1
 
     def threshold_rule(self) -> ThresholdRule:
         if self.threshold_value is not None:
@@ -224,6 +227,20 @@ class _KeepBest(L.Callback):
 
 
 @contextlib.contextmanager
+def _threads(n: int | None) -> Iterator[None]:
+    """Run with ``n`` intra-op torch threads (None: leave as is), restoring the old value."""
+    if n is None:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+@contextlib.contextmanager
 def _quiet() -> Iterator[None]:
     """Silence Lightning's informational logging and data-loader warnings."""
     loggers = [logging.getLogger(n) for n in ("lightning", "lightning.pytorch", "lightning.fabric")]
@@ -287,6 +304,10 @@ class ShapePriorFilter:
 
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
+        with _threads(self.config.num_threads if self.config.accelerator == "cpu" else None):
+            return self._fit(W, trusted)
+
+    def _fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         W, trusted = _validate(W, trusted)
         cfg = self.config
         N, V, P, _ = W.shape
@@ -363,7 +384,11 @@ class ShapePriorFilter:
         (N, V, P, 2), ``R`` (N, V, 2, 3), ``s`` (N, V), ``t`` (N, V, 2), ``view_weight`` (N, V)."""
         if self.module is None:
             raise RuntimeError("call fit() or load() before score()")
-        W = np.asarray(W, np.float32)
+        with _threads(self.config.num_threads):
+            return self._predict(np.asarray(W, np.float32))
+
+    def _predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
+        assert self.module is not None
         keys = ("S", "code", "W_hat", "R", "s", "t", "view_weight")
         parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         self.module.eval()

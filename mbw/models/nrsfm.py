@@ -6,7 +6,11 @@ Pipeline per frame (B frames, V views, P joints):
    (:func:`~mbw.models.nrsfm_layers.normalize_2d`);
 2. a block-sparse coding encoder (shared over views) maps it to 3x2 blocks
    (:class:`~mbw.models.nrsfm_layers.BlockSparseEncoder`), factorised into an unrotated code
-   and a camera part (:func:`~mbw.models.nrsfm_layers.factorize_code`);
+   and a camera part (:func:`~mbw.models.nrsfm_layers.factorize_code`); with the default
+   ``code_head='gram'`` the code is read by a small MLP from the Gram matrix of the blocks
+   instead of being their leading factor (the Gram matrix is equally invariant to the camera
+   and keeps the information the rank-one factor drops; on the real benchmark sets it fits and
+   ranks outliers better);
 3. the codes of the views that are present are averaged (a missing view has weight 0);
 4. a decoder gives one canonical 3D shape (P, 3) per frame;
 5. a weak-perspective OnP solve (with IRLS re-weighting of the joints) gives each view's camera
