@@ -35,6 +35,7 @@ class Completed:
     rc: int
     stdout: str
     stderr: str
+    signalled: bool = False  # a trigger's signal was sent (run_preloaded with triggers)
 
     def __iter__(self):  # (rc, stdout, stderr) unpacking
         return iter((self.rc, self.stdout, self.stderr))
@@ -80,16 +81,22 @@ def run_many(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
 
 
 def run_preloaded(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
-                  timeout: float = DEFAULT_TIMEOUT, cwd: str | os.PathLike | None = None) -> list[Completed]:
+                  timeout: float = DEFAULT_TIMEOUT, cwd: str | os.PathLike | None = None,
+                  env: dict[str, str] | None = None,
+                  triggers: Sequence[tuple[str | os.PathLike, int] | None] | None = None) -> list[Completed]:
     """Run several ``mbw`` commands as children forked from one preloaded interpreter
-    (``preloaded.py``: the imports are paid once); results in job order."""
+    (``preloaded.py``: the imports are paid once); results in job order. ``triggers[k]`` =
+    (file, signal) sends job k that signal as soon as the file exists."""
     with tempfile.TemporaryDirectory(prefix="mbw-preloaded-") as tmp:
         spec = [{"argv": [os.fspath(a) for a in args], "stdout": f"{tmp}/{k}.out",
                  "stderr": f"{tmp}/{k}.err", "cwd": os.fspath(cwd or REPO)}
                 for k, args in enumerate(jobs)]
+        for job, trig in zip(spec, triggers or [None] * len(spec), strict=True):
+            if trig is not None:
+                job["trigger"], job["signal"] = os.fspath(trig[0]), int(trig[1])
         request = json.dumps({"jobs": spec, "workers": workers, "timeout": timeout})
         p = subprocess.run([sys.executable, str(Path(__file__).with_name("preloaded.py"))], input=request,
-                           capture_output=True, text=True, env=mbw_env(),
+                           capture_output=True, text=True, env=mbw_env(env),
                            timeout=timeout * (1 + len(spec) / max(1, workers)) + 120)
         assert p.returncode == 0, f"preloaded runner failed:\n{p.stderr[-4000:]}"
         status = json.loads(p.stdout)
@@ -98,7 +105,7 @@ def run_preloaded(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
             args = " ".join(job["argv"])
             assert not st["timed_out"], f"timed out after {timeout:.0f} s: mbw {args}"
             out.append(Completed(st["rc"], Path(job["stdout"]).read_text(errors="replace"),
-                                 Path(job["stderr"]).read_text(errors="replace")))
+                                 Path(job["stderr"]).read_text(errors="replace"), st["signalled"]))
         return out
 
 

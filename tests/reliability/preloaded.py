@@ -8,9 +8,12 @@ as ``python -m mbw`` would (``sys.exit(main(argv))``: an uncaught exception prin
 traceback and exits 1), with stdout/stderr going to files. Each child is a real process with
 its own exit code; the parent only waits.
 
+A job may name a ``trigger`` file and a ``signal``: the moment the file exists the child gets
+that signal (SIGKILL or SIGINT at a chosen point of a run); ``signalled`` then says so.
+
 Usage (stdin: a JSON object ``{"jobs": [{"argv": [...], "stdout": FILE, "stderr": FILE,
-"cwd": DIR}, ...], "workers": 2, "timeout": 240}``; stdout: a JSON list of ``{"rc": int,
-"timed_out": bool}`` in job order)::
+"cwd": DIR[, "trigger": FILE, "signal": 9]}, ...], "workers": 2, "timeout": 240}``; stdout: a
+JSON list of ``{"rc": int, "timed_out": bool, "signalled": bool}`` in job order)::
 
     python tests/reliability/preloaded.py < jobs.json
 """
@@ -69,6 +72,7 @@ def run_jobs(jobs: list[dict[str, Any]], workers: int, timeout: float) -> list[d
     """Run ``jobs`` in forked children, at most ``workers`` at a time."""
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     running: dict[int, tuple[int, float]] = {}  # pid -> (job index, start time)
+    signalled: set[int] = set()  # job indices whose trigger fired
     todo = list(range(len(jobs)))
     while todo or running:
         while todo and len(running) < workers:
@@ -78,6 +82,11 @@ def run_jobs(jobs: list[dict[str, Any]], workers: int, timeout: float) -> list[d
             if pid == 0:
                 _child(jobs[i])
             running[pid] = (i, time.monotonic())
+        for p, (i, _) in running.items():
+            trigger = jobs[i].get("trigger")
+            if trigger and i not in signalled and os.path.exists(trigger):
+                os.kill(p, int(jobs[i].get("signal", signal.SIGKILL)))
+                signalled.add(i)
         pid, status = os.waitpid(-1, os.WNOHANG)
         if pid == 0:
             now = time.monotonic()
@@ -86,12 +95,12 @@ def run_jobs(jobs: list[dict[str, Any]], workers: int, timeout: float) -> list[d
                     os.kill(p, signal.SIGKILL)
                     os.waitpid(p, 0)
                     del running[p]
-                    results[i] = {"rc": -9, "timed_out": True}
-            time.sleep(0.02)
+                    results[i] = {"rc": -9, "timed_out": True, "signalled": i in signalled}
+            time.sleep(0.005)
             continue
         i, _ = running.pop(pid)
         rc = os.waitstatus_to_exitcode(status)
-        results[i] = {"rc": rc, "timed_out": False}
+        results[i] = {"rc": rc, "timed_out": False, "signalled": i in signalled}
     return [r for r in results if r is not None]
 
 

@@ -1,0 +1,224 @@
+"""Killing ``mbw fit`` and resuming it: SIGKILL at several points of a tiny run (during
+iteration 0's prior and flow, right after iteration 0 is saved, when the first Lightning
+checkpoint appears, while the final outputs are written), then ``--resume``: the run finishes,
+its final labels load, no file of the run directory is truncated or corrupt, and the result is
+compared with an uninterrupted run of the same seed. SIGINT (Ctrl-C) stops cleanly with a
+message saying how to resume.
+
+All runs are real processes on the demo config shrunk to a 2-view, 24-frame, 96x72 scene (15%
+of frames labeled: the prior needs 3 trusted frames, 10% gives 2), two at a time, forked from
+one preloaded interpreter (``preloaded.py``; it sends the signal the moment the trigger file
+appears); one more uninterrupted run through a plain ``python -m mbw fit`` checks that the
+forked children compute exactly what the real entry point does.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from mbw.io.dlc import read_dlc_csv
+from mbw.io.safe_pickle import safe_load
+from mbw.io.zoo import load_zoo
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+
+TINY = [
+    "--data.init_args.frames", "24", "--data.init_args.width", "96", "--data.init_args.height", "72",
+    "--data.init_args.label_fraction", "0.15",
+    "--trainer.callbacks.init_args.iterations", "2",
+    "--trainer.callbacks.init_args.epochs_per_iteration", "1",
+    "--trainer.limit_train_batches", "2", "--trainer.limit_val_batches", "1",
+    "--trainer.callbacks.init_args.prior.max_steps", "40",
+    "--trainer.callbacks.init_args.report", "false",
+    "--trainer.enable_progress_bar", "false",
+    "--data.init_args.input_size", "64", "--data.init_args.heatmap_size", "16",
+    "--data.init_args.batch_size", "4", "--data.init_args.num_workers", "0",
+]
+
+#: kill point -> the file whose appearance triggers the signal (relative to the run directory)
+KILL_POINTS = {
+    "during_iteration_0": "lightning_logs",  # the logger is up; prior and flow of iteration 0 run
+    "after_iteration_0": "iterations/iter_00/labels.npz",  # detector training of iteration 1
+    "after_iteration_1": "iterations/iter_01/labels.npz",  # detector training of iteration 2
+    "writing_outputs": "labels/CAM_1.pkl",  # the final outputs are being written
+    "first_checkpoint": "checkpoints/last.ckpt",
+}
+
+TIMEOUT = 300.0
+
+
+@dataclass
+class Outcome:
+    """One interrupted run: the signal's effect, the files it left, and the resume."""
+
+    run: Path
+    signalled: bool
+    rc_signalled: int
+    stderr_signalled: str
+    corrupt_after_kill: list[str] = field(default_factory=list)
+    files_after_kill: list[str] = field(default_factory=list)
+    rc: int | None = None  # of the resume
+    stderr: str = ""
+
+
+def fit_args(run: Path, cache: Path, *extra: str) -> list[str]:
+    return ["fit", "--config", str(REPO / "conf" / "demo.yaml"), *TINY, "--trainer.default_root_dir", str(run),
+            "--data.init_args.cache_dir", str(cache), *extra]
+
+
+def corrupt_files(run: Path) -> list[str]:
+    """Every file of ``run`` that does not load (``path: error``); atomic-write temporaries
+    (``.name.*.tmp``) and TensorBoard event logs are not outputs and are skipped."""
+    bad = []
+    for p in sorted(run.rglob("*")):
+        if not p.is_file() or p.name.endswith(".tmp") or p.name.startswith("events.out.tfevents"):
+            continue
+        try:
+            if p.suffix == ".npz":
+                with np.load(p, allow_pickle=False) as z:
+                    for k in z.files:
+                        z[k]
+            elif p.suffix == ".pkl":
+                safe_load(p)
+            elif p.suffix == ".json":
+                json.loads(p.read_text())
+            elif p.suffix == ".ckpt":
+                torch.load(p, map_location="cpu", weights_only=False)
+            elif p.suffix == ".yaml":
+                yaml.compose(p.read_text())  # Lightning tags python tuples: parse, do not construct
+            elif p.suffix == ".csv" and p.parent.name == "labels":
+                read_dlc_csv(p)
+            elif p.suffix == ".csv":
+                p.read_text().splitlines()[0]
+        except Exception as exc:  # noqa: BLE001 - any failure to load is the finding
+            bad.append(f"{p.relative_to(run)}: {type(exc).__name__}: {exc}")
+    return bad
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, mbw) -> dict:
+    """An uninterrupted run (forked from the preloaded interpreter, and once more as a plain
+    ``python -m mbw fit``), one SIGKILL + ``--resume`` per kill point, one SIGINT + resume."""
+    from mbw.synth import ensure_scene
+
+    tmp = tmp_path_factory.mktemp("kill")
+    cache = tmp / "cache"
+    # the scene every run reads, cached once (what the DataModule would do on the first run)
+    ensure_scene(cache, views=2, frames=24, size=(96, 72), seed=0, label_fraction=0.15, progress=False)
+    env = {"MBW_CACHE": str(cache)}
+    names = [*KILL_POINTS, "sigint"]
+    signals = [(tmp / n / KILL_POINTS[n], signal.SIGKILL) for n in KILL_POINTS]
+    signals.append((tmp / "sigint" / KILL_POINTS["after_iteration_0"], signal.SIGINT))
+    first = mbw.run_preloaded([fit_args(tmp / "reference", cache)] + [fit_args(tmp / n, cache) for n in names],
+                              env=env, triggers=[None, *signals], timeout=TIMEOUT)
+    outcomes = {}
+    for n, r in zip(names, first[1:], strict=True):
+        o = Outcome(run=tmp / n, signalled=r.signalled, rc_signalled=r.rc, stderr_signalled=r.stderr)
+        if o.run.exists():
+            o.corrupt_after_kill = corrupt_files(o.run)
+            o.files_after_kill = sorted(p.relative_to(o.run).as_posix() for p in o.run.rglob("*")
+                                        if p.is_file() and "lightning_logs" not in p.parts)
+        outcomes[n] = o
+    with ThreadPoolExecutor(max_workers=1) as pool:  # the plain entry point beside the resumes
+        real = pool.submit(mbw.run, fit_args(tmp / "reference_real", cache), TIMEOUT, env)
+        resumed = mbw.run_preloaded([fit_args(tmp / n, cache, "--resume") for n in names], env=env,
+                                    timeout=TIMEOUT)
+        real_result = real.result()
+    for n, r in zip(names, resumed, strict=True):
+        outcomes[n].rc, outcomes[n].stderr = r.rc, r.stderr
+    return {"reference": (tmp / "reference", first[0]), "reference_real": (tmp / "reference_real", real_result),
+            **outcomes}
+
+
+def _final(run: Path):
+    return load_zoo(run / "labels")
+
+
+def _difference(a: Path, b: Path) -> tuple[float, float]:
+    """(max |W_Predictions a - b| in pixels, share of samples with the same confidence)."""
+    z, zr = _final(a), _final(b)
+    both = np.isfinite(z.W_pred).all(-1) & np.isfinite(zr.W_pred).all(-1)
+    err = np.abs(z.W_pred - zr.W_pred)[both]
+    return float(err.max(initial=0.0)), float((z.confidence == zr.confidence).mean())
+
+
+def test_reference_run_finishes(runs) -> None:
+    for key in ("reference", "reference_real"):
+        run, r = runs[key]
+        assert r.rc == 0, r.stderr[-3000:]
+        assert corrupt_files(run) == []
+        z = _final(run)
+        assert z.num_views == 2 and z.num_frames == 24 and z.W_pred is not None
+    # a child forked from the preloaded interpreter computes what `python -m mbw fit` does
+    assert _difference(runs["reference"][0], runs["reference_real"][0]) == (0.0, 1.0)
+
+
+@pytest.mark.parametrize("point", list(KILL_POINTS))
+def test_sigkill_then_resume_finishes_intact(runs, point: str) -> None:
+    out = runs[point]
+    assert out.signalled, f"the run ended before {KILL_POINTS[point]} appeared"
+    assert out.rc_signalled == -signal.SIGKILL
+    assert out.corrupt_after_kill == [], "a file was left truncated or corrupt by the kill"
+    assert out.rc == 0, f"--resume failed:\n{out.stderr[-3000:]}"
+    assert "Traceback" not in out.stderr
+    assert corrupt_files(out.run) == []
+    z, zr = _final(out.run), _final(runs["reference"][0])
+    assert z.view_names == zr.view_names and z.W_pred.shape == zr.W_pred.shape
+    # manual labels are the input's, bit for bit, whatever happened in between
+    assert np.array_equal(z.W_gt, zr.W_gt, equal_nan=True)
+
+
+#: Open bugs (reported to the lead), found by the tests below. (1) mbw/cli/fit.py: the
+#: ModelCheckpoint has save_top_k=0, and Lightning writes ``last.ckpt`` only after a top-k save,
+#: so no checkpoint exists until the run has finished. (2) mbw/bootstrap/callback.py ``setup``
+#: reads ``trainer.ckpt_path``, which Lightning sets only after the setup hooks, so ``--resume``
+#: never resumes (iteration 0 is recomputed). (3) The detector's training draws from the global
+#: RNG, whose state depends on whether flow was computed or read from the run's flow cache, so a
+#: restart that finds the cache of the killed run trains another detector.
+RESUME_BUGS = {
+    "after_iteration_0": "bug 3: restart reuses the flow cache, the RNG state differs",
+    "after_iteration_1": "bugs 1-3: no checkpoint mid-run; the restart reuses the flow cache",
+    "writing_outputs": "bugs 1-3: no checkpoint mid-run; the restart reuses the flow cache",
+}
+
+
+@pytest.mark.parametrize("point", [
+    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=f"open: {RESUME_BUGS[p]} (remove when fixed)"))
+    if p in RESUME_BUGS else p for p in KILL_POINTS])
+def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
+    """Tolerance: none found necessary; where resume works the result is bit-identical."""
+    out = runs[point]
+    assert out.rc == 0
+    worst, agree = _difference(out.run, runs["reference"][0])
+    print(f"{point}: max |dW| {worst:.4f} px, confidence agreement {agree:.3f}")
+    assert agree == 1.0 and worst <= 1e-3
+
+
+@pytest.mark.xfail(strict=True, reason="open: bugs 1-2 (no mid-run last.ckpt; setup never sees the ckpt path)")
+def test_resume_continues_after_the_last_completed_iteration(runs) -> None:
+    out = runs["after_iteration_1"]
+    assert any("resuming after iteration" in ln for ln in out.stderr.splitlines()), out.stderr[-2000:]
+
+
+def test_sigint_stops_cleanly_and_says_how_to_resume(runs) -> None:
+    out = runs["sigint"]
+    assert out.signalled
+    assert "Traceback" not in out.stderr_signalled, out.stderr_signalled[-3000:]
+    assert out.rc_signalled not in (0, -signal.SIGINT), "Ctrl-C must stop the run with an error status"
+    last = [ln for ln in out.stderr_signalled.splitlines() if ln.strip()]
+    print(f"SIGINT: exit status {out.rc_signalled}; last lines {last[-3:]}")
+    assert any("--resume" in ln for ln in last[-5:]), out.stderr_signalled[-3000:]
+    assert out.corrupt_after_kill == []
+    assert out.rc == 0, out.stderr[-3000:]
+    assert corrupt_files(out.run) == []
