@@ -14,7 +14,9 @@ subtle regimes, all over 1-2 px jitter). Reported per row:
   from clean (jitter-only) candidates and from the corrupted ones, as % of the ground-truth
   shape's mean joint distance from its centroid;
 * the mean 2D joint error (% of box diagonal) of the accepted non-trusted samples before and
-  after denoising (replacing them by the prior's reprojection), and the accepted fraction;
+  after denoising (``FilterResult.W_hat``: joints whose standardized residual exceeds the
+  threshold, and missing joints, replaced by the reprojection) and of the full reprojection
+  (``2D reproj``), the accepted fraction and the precision (inlier share) of the accepted;
 * the prior's training time and the process' peak resident memory.
 
 Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth] [--views 2 3]
@@ -161,6 +163,8 @@ def run_set(
         m = acc[..., None] & np.isfinite(before)
         row["2D before"] = 100 * float(before[m].mean()) if m.any() else float("nan")
         row["2D after"] = 100 * float(after[m].mean()) if m.any() else float("nan")
+        reproj = np.linalg.norm(flt.predict(c.W)["W_hat"] - W, axis=-1) / diag
+        row["2D reproj"] = 100 * float(reproj[m].mean()) if m.any() else float("nan")
         row["accepted"] = float(acc[evalmask].mean())
         row["acc precision"] = float((~c.outlier[acc]).mean()) if acc.any() else float("nan")
         row["threshold"] = flt.threshold
@@ -210,6 +214,7 @@ COLUMNS = [
     "PA corr",
     "2D before",
     "2D after",
+    "2D reproj",
     "accepted",
     "acc precision",
     "threshold",
@@ -233,7 +238,7 @@ def table(rows: list[dict]) -> str:
                     else f"{v:.1f}"
                     if k in ("train_s", "PA clean", "PA corr")
                     else f"{v:.2f}"
-                    if k in ("2D before", "2D after")
+                    if k in ("2D before", "2D after", "2D reproj")
                     else f"{v:.3f}"
                 )
             else:
