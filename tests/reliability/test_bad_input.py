@@ -332,6 +332,10 @@ def build_cases(tmp: Path, scene: Path, lift_in: Path) -> dict[str, Case]:
     add("fit_missing_data", ["fit", "--config", REPO / "conf" / "zoo_cpu.yaml", "--data.init_args.root",
         tmp / "no_such_data", "--trainer.default_root_dir", o], [REPO / "conf"], tmp / "no_such_data",
         "not found", output=o)
+    o = out / "fit_too_few_manual_frames"  # the tiny scene has 2 manual frames; the prior needs 3
+    add("fit_too_few_manual_frames", ["fit", "--config", REPO / "conf" / "zoo_cpu.yaml", "--data.init_args.root",
+        scene, "--trainer.default_root_dir", o, "--trainer.enable_progress_bar", "false"], [scene, REPO / "conf"],
+        scene / "annot", "at least 3", output=o)
     return cases
 
 
@@ -363,7 +367,7 @@ CASE_NAMES = [
     "evaluate_joint_count", "evaluate_truncated_labels", "evaluate_gt_without_W", "evaluate_no_iterations",
     "evaluate_missing_run",
     "synth_nonempty_out", "synth_out_is_file", "synth_bad_size",
-    "fit_unknown_key", "fit_wrong_type", "fit_missing_data",
+    "fit_unknown_key", "fit_wrong_type", "fit_missing_data", "fit_too_few_manual_frames",
 ]
 
 
@@ -372,10 +376,12 @@ def test_every_case_is_listed(tmp_path, scene_dir, lift_dir) -> None:
 
 
 #: Known open bugs (reported): LightningCLI's own parser errors print a usage dump whose last
-#: line names the key but not the config file (``fit_wrong_type``: not even the problem).
+#: line names the key but not the config file; too few manual frames for the prior is caught
+#: in iteration 0 with no file named, after the logger has created ``lightning_logs/``.
 OPEN = {
     "fit_unknown_key": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
     "fit_wrong_type": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
+    "fit_too_few_manual_frames": "the prior's InputError(None, ...) names no file, and lightning_logs/ is left",
 }
 
 
