@@ -348,7 +348,10 @@ class ShapePriorFilter:
         keep = _KeepBest()
         callbacks: list[L.Callback] = [
             keep,
-            L.pytorch.callbacks.EarlyStopping(monitor="val_error", patience=cfg.patience, mode="min"),
+            # checked after each validation: a run shorter than an epoch has no val_error yet
+            L.pytorch.callbacks.EarlyStopping(
+                monitor="val_error", patience=cfg.patience, mode="min", check_on_train_epoch_end=False
+            ),
         ]
         t0 = time.perf_counter()
         with _quiet():
@@ -381,7 +384,9 @@ class ShapePriorFilter:
     # ------------------------------------------------------------------ scoring
     def predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
         """Raw outputs for ``W`` (N, V, P, 2): ``S`` (N, P, 3), ``code`` (N, K), ``W_hat``
-        (N, V, P, 2), ``R`` (N, V, 2, 3), ``s`` (N, V), ``t`` (N, V, 2), ``view_weight`` (N, V)."""
+        (N, V, P, 2) (the reprojection), ``R`` (N, V, 2, 3), ``s`` (N, V), ``t`` (N, V, 2),
+        ``view_weight`` (N, V). Views without any joint are NaN in ``W_hat``, ``R``, ``s``,
+        ``t``; frames without any view are NaN in ``S`` and ``code``."""
         if self.module is None:
             raise RuntimeError("call fit() or load() before score()")
         with _threads(self.config.num_threads):
@@ -397,6 +402,12 @@ class ShapePriorFilter:
             for k in keys:
                 parts[k].append(getattr(out, k).detach().cpu().numpy())
         out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+        view_ok = np.isfinite(W).all(-1).any(-1)  # (N, V): a view without joints has no camera
+        frame_ok = view_ok.any(1)
+        for k in ("W_hat", "R", "s", "t"):
+            out[k][~view_ok] = np.nan
+        for k in ("S", "code"):
+            out[k][~frame_ok] = np.nan
         out["W_hat_joint"] = out["W_hat"]
         if self.config.score_mode != "joint":
             N, V, P, _ = W.shape
@@ -406,6 +417,7 @@ class ShapePriorFilter:
                 o = self.module.infer(torch.as_tensor(single[i : i + self.config.score_batch]))
                 hats.append(o.W_hat.detach().cpu().numpy())
             out["W_hat_view"] = np.concatenate(hats).reshape(N, V, P, 2)
+            out["W_hat_view"][~view_ok] = np.nan
             if self.config.score_mode == "view":
                 out["W_hat"] = out["W_hat_view"]
             elif self.config.score_mode == "mean":

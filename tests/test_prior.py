@@ -106,3 +106,14 @@ def test_load_rejects_garbage(tmp_path) -> None:
     p.write_bytes(b"not a torch file")
     with pytest.raises(InputError, match="bad.pt"):
         ShapePriorFilter.load(p)
+
+
+def test_absent_view_and_empty_frame_are_nan(fitted) -> None:
+    flt, W, _, _ = fitted
+    W2 = W.copy()
+    W2[5] = np.nan
+    W2[6, 1] = np.nan
+    res = flt.score(W2)
+    assert np.isnan(res.S[5]).all() and np.isnan(res.code[5]).all() and np.isnan(res.W_hat[5]).all()
+    assert np.isnan(res.W_hat[6, 1]).all() and np.isnan(res.score[6, 1]) and not res.accept[6, 1]
+    assert np.isfinite(res.S[6]).all() and np.isfinite(res.score[6, 0])
