@@ -336,6 +336,31 @@ def build_cases(tmp: Path, scene: Path, lift_in: Path) -> dict[str, Case]:
     add("fit_too_few_manual_frames", ["fit", "--config", REPO / "conf" / "zoo_cpu.yaml", "--data.init_args.root",
         scene, "--trainer.default_root_dir", o, "--trainer.enable_progress_bar", "false"], [scene, REPO / "conf"],
         scene / "annot", "at least 3", output=o)
+
+    # --resume on a run directory whose last.ckpt is truncated or hostile
+    rich = _copy(scene, tmp / "f_scene_4_manual")
+    W = np.load(scene / "ground_truth.npz")["W"]  # (N, V, P, 2)
+    for v, cam in enumerate(("CAM_1", "CAM_2")):
+        def more(fr: list[dict], v: int = v) -> list[dict]:
+            for i in (7, 19):
+                w = W[i, v].astype(np.float64)
+                inside = ((w >= 0) & (w <= (95, 71))).all(-1)
+                fr[i] = {**fr[i], "W_GT": np.where(inside[:, None], w, np.nan)}
+            return fr
+        _edit_view(rich / "annot" / f"{cam}.pkl", more)
+    tiny = ["--trainer.callbacks.init_args.iterations", "1", "--trainer.callbacks.init_args.epochs_per_iteration",
+            "1", "--trainer.callbacks.init_args.prior.max_steps", "20", "--trainer.limit_train_batches", "1",
+            "--trainer.limit_val_batches", "1", "--trainer.enable_progress_bar", "false"]
+    for name in ("fit_resume_truncated_checkpoint", "fit_resume_unsafe_checkpoint"):
+        run = tmp / name
+        last = run / "checkpoints" / "last.ckpt"
+        marker = tmp / f"PWNED_{name}"
+        _ckpt(last, other, payload=marker if "unsafe" in name else None)
+        if "truncated" in name:
+            last.write_bytes(last.read_bytes()[:5000])
+        add(name, ["fit", "--config", REPO / "conf" / "zoo_cpu.yaml", "--data.init_args.root", rich,
+                   "--trainer.default_root_dir", run, *tiny, "--resume"], [rich, run / "checkpoints"], last,
+            "checkpoint", marker=marker, partial_ok=True)
     return cases
 
 
@@ -368,6 +393,7 @@ CASE_NAMES = [
     "evaluate_missing_run",
     "synth_nonempty_out", "synth_out_is_file", "synth_bad_size",
     "fit_unknown_key", "fit_wrong_type", "fit_missing_data", "fit_too_few_manual_frames",
+    "fit_resume_truncated_checkpoint", "fit_resume_unsafe_checkpoint",
 ]
 
 
@@ -382,6 +408,10 @@ OPEN = {
     "fit_unknown_key": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
     "fit_wrong_type": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
     "fit_too_few_manual_frames": "the prior's InputError(None, ...) names no file, and lightning_logs/ is left",
+    "fit_resume_truncated_checkpoint": "mbw/bootstrap/callback.py setup never sees trainer.ckpt_path (None "
+    "until after setup), so Lightning's own torch.load tracebacks (exit 1)",
+    "fit_resume_unsafe_checkpoint": "as fit_resume_truncated_checkpoint (the payload does not run: "
+    "torch's weights_only default refuses it, with a traceback)",
 }
 
 
@@ -424,3 +454,10 @@ def test_real_entry_point_agrees(name: str, results, mbw) -> None:
     assert (real.rc, real.last_line) == (r.rc, r.last_line)
     if case.marker is not None:
         assert not case.marker.exists()
+
+
+def test_no_hostile_payload_ran(results) -> None:
+    """Whatever else a case got wrong (open bugs included), no payload may ever have run."""
+    markers = [c.marker for c, _, _ in results.values() if c.marker is not None]
+    assert len(markers) == 5
+    assert [m for m in markers if m.exists()] == []
