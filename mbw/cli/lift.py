@@ -144,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
     for f in files:
         if out_dir.resolve() == Path(f).resolve().parent:
             raise InputError(out_dir, f"the output folder must not be the folder of the input {Path(f).name}")
+    if args.save_prior is not None and source is not None and _same_or_inside(args.save_prior, source):
+        raise InputError(args.save_prior, f"must not be written into the input folder {source}")
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(out_dir, "exists and is not a folder")
     if args.rounds < 1:

@@ -151,3 +151,11 @@ def test_missing_arguments(tmp_path: Path, capsys, argv: list[str], monkeypatch)
     assert main(["lift", *argv]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_save_prior_not_into_input(tmp_path: Path, capsys) -> None:
+    d = _write(tmp_path, _scene(), [0, 10, 20, 30])
+    before = _hashes(d)
+    argv = ["lift", "--input", str(d), "--output", str(tmp_path / "o"), "--save-prior", str(d / "p.pt")]
+    _fails(capsys, argv, tmp_path / "o", "must not be written into the input folder")
+    assert _hashes(d) == before
