@@ -44,6 +44,7 @@ from mbw.bootstrap.stages import (
     score_candidates,
 )
 from mbw.errors import InputError
+from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
 from mbw.prior import PriorConfig
 
@@ -93,6 +94,7 @@ class BootstrapCallback(L.Callback):
         self.report = report
         self.report_video_frames = report_video_frames
         self.completed = -1  # last completed iteration
+        self.resume_from: str | None = None  # set by the CLI for --resume
         self.history: list[dict[str, Any]] = []
         self._best_val: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
@@ -127,7 +129,7 @@ class BootstrapCallback(L.Callback):
         trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
         trainer.reload_dataloaders_every_n_epochs = self.epochs_per_iteration
         dm = trainer.datamodule
-        completed = self._completed_in_checkpoint(trainer.ckpt_path)
+        completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)
         if completed is not None and completed >= 0:
             self.completed = completed
             path = outputs.iteration_dir(self.run_dir(trainer), completed) / "labels.npz"
@@ -141,8 +143,10 @@ class BootstrapCallback(L.Callback):
         if not ckpt_path:
             return None
         try:
-            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # a corrupt checkpoint or one holding arbitrary objects
+            ckpt = load_checkpoint(Path(ckpt_path))
+        except InputError:
+            raise
+        except Exception as exc:  # a corrupt or truncated checkpoint
             raise InputError(ckpt_path, f"cannot resume from this checkpoint ({type(exc).__name__})") from None
         for key, state in ckpt.get("callbacks", {}).items():
             if key.startswith(type(self).__qualname__) and isinstance(state, dict):

@@ -11,6 +11,7 @@ and left/right pairs are linked from the DataModule's skeleton. ``--resume`` con
 
 from __future__ import annotations
 
+import sys
 import warnings
 from pathlib import Path
 
@@ -42,6 +43,25 @@ class MBWCLI(LightningCLI):
                                          save_last=True, save_top_k=0, every_n_epochs=1,
                                          save_on_train_epoch_end=True))
         return super().instantiate_trainer(callbacks=callbacks, **kwargs)
+
+
+    def before_fit(self) -> None:
+        """Resolve ``--ckpt_path last`` ourselves and hand the path to the bootstrap callback.
+
+        The callback needs it in ``setup`` (before Lightning restores callback states) to know
+        which iteration the run had completed; with no ``last.ckpt`` yet, the run starts afresh.
+        """
+        cfg = self.config_init[self.subcommand]
+        ckpt = cfg.get("ckpt_path")
+        if ckpt == "last":
+            path = Path(self.trainer.default_root_dir) / "checkpoints" / "last.ckpt"
+            ckpt = str(path) if path.is_file() else None
+            if ckpt is None:
+                print(f"mbw: nothing to resume in {path.parent}; starting a new run", file=sys.stderr)
+            cfg["ckpt_path"] = ckpt
+        for cb in self.trainer.callbacks:
+            if isinstance(cb, BootstrapCallback):
+                cb.resume_from = ckpt
 
 
 def main(argv: list[str]) -> int:

@@ -15,11 +15,9 @@ Presets: :data:`CPU_PRESET` (the 2-core demo) and :data:`GPU_PRESET` (HRNet-W32,
 from __future__ import annotations
 
 import contextlib
-import importlib
 import inspect
 import math
 import os
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,7 @@ from tqdm.auto import tqdm
 
 from mbw.datamodules.crops import CropBatch, KeypointCropDataset, PhotometricAugment
 from mbw.errors import InputError
+from mbw.io.checkpoint import load_checkpoint
 from mbw.models.backbones import build_backbone
 from mbw.models.heatmaps import decode_heatmaps, heatmap_to_crop
 from mbw.skeleton import Skeleton
@@ -154,7 +153,7 @@ class KeypointDetector(L.LightningModule):
         if not path.is_file():
             raise InputError(path, "initial weights file not found")
         try:
-            state = _torch_load(path)
+            state = load_checkpoint(path)
         except InputError:
             raise
         except Exception as exc:
@@ -264,27 +263,6 @@ def _box_diagonal(kp: Tensor, mask: Tensor) -> Tensor:
 
 
 # -- checkpoints ----------------------------------------------------------------------------------
-def _torch_load(path: Path, map_location: str | torch.device = "cpu") -> Any:
-    """``torch.load(weights_only=True)`` that also admits numpy arrays and scalars (callbacks
-    may store them) and refuses any other global with an InputError naming it."""
-    try:
-        names = torch.serialization.get_unsafe_globals_in_checkpoint(path)
-    except Exception:  # not a zip checkpoint: torch.load below reports it
-        names = []
-    extra = []
-    for name in names:
-        module, _, attr = name.rpartition(".")
-        if module != "numpy" and not module.startswith("numpy."):
-            raise InputError(path, f"refusing to load: the checkpoint references {name}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # numpy.core is a deprecated alias of numpy._core
-            extra.append(getattr(importlib.import_module(module), attr))
-    if extra:  # dtype classes are only named while unpickling a numpy dtype
-        extra += [getattr(np.dtypes, n) for n in dir(np.dtypes) if n.endswith("DType")]
-    with torch.serialization.safe_globals(extra):
-        return torch.load(path, map_location=map_location, weights_only=True)
-
-
 def load_detector(
     path: str | os.PathLike, skeleton: Skeleton | None = None, map_location: str | torch.device = "cpu"
 ) -> KeypointDetector:
@@ -299,7 +277,7 @@ def load_detector(
     if not path.is_file():
         raise InputError(path, "expected a detector checkpoint file (.ckpt), got a folder")
     try:
-        ckpt = _torch_load(path, map_location)
+        ckpt = load_checkpoint(path, map_location)
     except InputError:
         raise
     except Exception as exc:
