@@ -9,7 +9,7 @@ animation, texture and camera rig) for the 100% model, training time per epoch, 
 inference throughput in crops/s (frame decode + crop + network + decode, batch 32) at the demo
 size and at 256x256. Prints a markdown table.
 
-    python benchmarks/detector.py                  # about 10 minutes on 2 free cores
+    python benchmarks/detector.py --threads 1 --skip-w32   # about 13 minutes on a busy 2-core CPU
     python benchmarks/detector.py --steps 200      # shorter training (lower accuracy)
 """
 
