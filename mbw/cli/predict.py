@@ -26,19 +26,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--video", nargs="+", type=Path, metavar="FILE", help="video files, one per view")
     src.add_argument("--frames", nargs="+", type=Path, metavar="DIR", help="folders of images, one per view")
     parser.add_argument("--output", required=True, type=Path, help="output folder")
-    parser.add_argument(
-        "--labeled-video", action="store_true", help="also write an mp4 per view with keypoints"
-    )
-    parser.add_argument(
-        "--box", default=None, metavar="X0,Y0,X1,Y1", help="crop box in pixels for every frame"
-    )
+    parser.add_argument("--labeled-video", action="store_true", help="also write an mp4 per view with keypoints")
+    parser.add_argument("--box", default=None, metavar="X0,Y0,X1,Y1", help="crop box in pixels for every frame")
     parser.add_argument("--skeleton", type=Path, default=None, help="skeleton.json the checkpoint must match")
     parser.add_argument("--min-confidence", type=float, default=0.5, help="mean peak for confidence=True")
     parser.add_argument("--batch-size", type=int, default=32, help="crops per forward pass")
     parser.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"], help="where to run")
-    parser.add_argument(
-        "--fps", type=float, default=None, help="labeled-video frame rate (default: input's or 30)"
-    )
+    parser.add_argument("--fps", type=float, default=None, help="labeled-video frame rate (default: input's or 30)")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
@@ -102,13 +96,9 @@ def run(args: argparse.Namespace) -> int:
         boxes = np.full((n, 1, 4), np.nan, np.float32)
         if box is not None:
             boxes[:] = box
-        W, conf = predict_keypoints(
-            model, seq, all_samples(n, 1), boxes, batch_size=args.batch_size, progress=progress
-        )
+        W, conf = predict_keypoints(model, seq, all_samples(n, 1), boxes, batch_size=args.batch_size, progress=progress)
         W, conf = W[:, 0], conf[:, 0]  # (N, P, 2), (N, P)
-        used_box = np.broadcast_to(
-            box if box is not None else np.array([0, 0, w - 1, h - 1], np.float32), (n, 4)
-        )
+        used_box = np.broadcast_to(box if box is not None else np.array([0, 0, w - 1, h - 1], np.float32), (n, 4))
         if isinstance(src, ImageFolderSource):
             index: list[str | int] = [f.name for f in src.files[:n]]
         else:
@@ -127,14 +117,10 @@ def run(args: argparse.Namespace) -> int:
             from mbw.viz import write_labeled_video
 
             fps = args.fps or (src.fps if isinstance(src, VideoSource) and src.fps > 0 else 30.0)
-            write_labeled_video(
-                (seq.frame(0, i) for i in range(n)), W, skeleton, out / f"{name}_labeled.mp4", fps=fps
-            )
+            write_labeled_video((seq.frame(0, i) for i in range(n)), W, skeleton, out / f"{name}_labeled.mp4", fps=fps)
         print(f"{name}: {path} -> {n} frames, mean confidence {np.nanmean(conf):.2f}")
     from mbw.io.atomic import write_text_atomic
 
     views = {name: str(p) for name, p in zip(names, inputs, strict=True)}
-    write_text_atomic(
-        out / "views.json", json.dumps({"views": views, "ckpt": str(args.ckpt)}, indent=1) + "\n"
-    )
+    write_text_atomic(out / "views.json", json.dumps({"views": views, "ckpt": str(args.ckpt)}, indent=1) + "\n")
     return 0

@@ -57,9 +57,7 @@ def boxes_from_keypoints(W: np.ndarray) -> np.ndarray:
     return box.astype(np.float32)
 
 
-def square_box(
-    box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE
-) -> tuple[np.ndarray, np.ndarray]:
+def square_box(box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE) -> tuple[np.ndarray, np.ndarray]:
     """(..., 4) boxes -> centres (..., 2) and square sides (...,): the longer edge plus ``margin``
     of it on each side, at least ``min_side``."""
     box = np.asarray(box, np.float64)
@@ -92,9 +90,7 @@ def augment_matrix(
     flip = bool(rng.random() < flip_prob)
     to_origin = np.array([[1.0, 0, -c], [0, 1.0, -c], [0, 0, 1.0]])
     mirror = np.diag([-1.0 if flip else 1.0, 1.0, 1.0])
-    rot_scale = np.array(
-        [[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0], [0, 0, 1.0]]
-    )
+    rot_scale = np.array([[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0], [0, 0, 1.0]])
     back = np.array([[1.0, 0, c + t[0]], [0, 1.0, c + t[1]], [0, 0, 1.0]])
     return back @ rot_scale @ mirror @ to_origin, flip
 

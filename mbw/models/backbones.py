@@ -63,9 +63,7 @@ class HRNetBackbone(nn.Module):
         elif name in timm.list_models("hrnet*"):
             base, overrides = name, {}
         else:
-            raise ConfigError(
-                f"unknown detector backbone {name!r}; choose one of {', '.join(available_backbones())}"
-            )
+            raise ConfigError(f"unknown detector backbone {name!r}; choose one of {', '.join(available_backbones())}")
         self.name = name
         self.body = timm.create_model(
             base,
@@ -80,9 +78,7 @@ class HRNetBackbone(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         feats = self.body(x)  # 4 x (B, C_i, H/2^(i+2), W/2^(i+2))
         size = feats[0].shape[-2:]
-        ups = [feats[0]] + [
-            F.interpolate(f, size=size, mode="bilinear", align_corners=False) for f in feats[1:]
-        ]
+        ups = [feats[0]] + [F.interpolate(f, size=size, mode="bilinear", align_corners=False) for f in feats[1:]]
         return torch.cat(ups, 1)  # (B, sum C_i, H/4, W/4)
 
 

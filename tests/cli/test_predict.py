@@ -152,9 +152,7 @@ def test_not_a_checkpoint(tmp_path, video, capsys):
 
 @pytest.mark.parametrize("box", ["1,2,3", "5,5,1,9", "a,b,c,d"])
 def test_bad_box(tmp_path, ckpt, video, box, capsys):
-    rc = main(
-        ["predict", "--ckpt", str(ckpt), "--video", str(video), "--output", str(tmp_path / "o"), "--box", box]
-    )
+    rc = main(["predict", "--ckpt", str(ckpt), "--video", str(video), "--output", str(tmp_path / "o"), "--box", box])
     assert rc == 2 and "--box must be" in capsys.readouterr().err
 
 

@@ -118,9 +118,7 @@ def test_warp_crop_moves_pixels_like_points():
 def test_items_map_back_to_image_pixels():
     seq, W = dotted_scene()
     box = boxes_from_keypoints(W)
-    ds = KeypointCropDataset(
-        seq, np.array([[0, 0], [2, 0]]), W, box, input_size=64, heatmap_size=16, sigma=1.5
-    )
+    ds = KeypointCropDataset(seq, np.array([[0, 0], [2, 0]]), W, box, input_size=64, heatmap_size=16, sigma=1.5)
     item = ds[1]
     assert item["image"].shape == (3, 64, 64) and item["image"].dtype == torch.float32
     assert item["heatmap"].shape == (4, 16, 16) and (item["weight"] == 1).all()
@@ -146,9 +144,7 @@ def test_missing_joints_weigh_zero_and_nan_box_falls_back():
     # box from the finite targets: the keypoints lie well inside the crop
     assert (item["keypoints"][[0, 1, 3]] > 5).all() and (item["keypoints"][[0, 1, 3]] < 59).all()
     # inference without targets or boxes: the whole image
-    inf = KeypointCropDataset(
-        seq, np.array([[0, 0]]), None, box, input_size=64, heatmap_size=16, num_joints=4
-    )
+    inf = KeypointCropDataset(seq, np.array([[0, 0]]), None, box, input_size=64, heatmap_size=16, num_joints=4)
     corners = apply_affine(inf[0]["affine"].double().numpy(), np.array([[-0.5, -0.5], [63.5, 63.5]]))
     assert np.allclose(corners[:, 0], [-0.5, 159.5]) and inf[0]["weight"].sum() == 0  # no margin
 
@@ -226,12 +222,8 @@ def test_works_with_a_real_sequence(tmp_path):
         for i in range(2):
             cv2.imwrite(str(tmp_path / f"CAM_{v + 1}" / f"{i:04d}.png"), seq.frame(v, i)[..., ::-1])
     real = MultiViewSequence.from_folder(tmp_path)
-    ds = KeypointCropDataset(
-        real, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16
-    )
-    ref = KeypointCropDataset(
-        seq, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16
-    )
+    ds = KeypointCropDataset(real, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16)
+    ref = KeypointCropDataset(seq, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16)
     assert torch.allclose(ds[0]["image"], ref[0]["image"])
 
 
