@@ -12,9 +12,10 @@ trainer:
     - class_path: mbw.bootstrap.BootstrapCallback
       init_args:
         iterations: 2
-        epochs_per_iteration: 6
+        epochs_per_iteration: 3
         prior:
           seed: 0
+          max_steps: 800
         flow:
           backend: lk
           fb_threshold: 2.0
@@ -38,3 +39,4 @@ data:
     heatmap_size: 32
     sigma: 1.5
     batch_size: 16
+    samples_per_epoch: 3200

@@ -12,7 +12,7 @@ trainer:
     - class_path: mbw.bootstrap.BootstrapCallback
       init_args:
         iterations: 3
-        epochs_per_iteration: 40
+        epochs_per_iteration: 10
         flow:
           backend: lk
         predict_batch_size: 128
@@ -30,3 +30,4 @@ data:
     sigma: 2.0
     batch_size: 32
     num_workers: 4
+    samples_per_epoch: 16000

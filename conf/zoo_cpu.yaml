@@ -11,7 +11,9 @@ trainer:
     - class_path: mbw.bootstrap.BootstrapCallback
       init_args:
         iterations: 2
-        epochs_per_iteration: 6
+        epochs_per_iteration: 3
+        prior:
+          max_steps: 800
         flow:
           backend: lk
 model:
@@ -27,3 +29,4 @@ data:
     heatmap_size: 32
     sigma: 1.5
     batch_size: 16
+    samples_per_epoch: 3200

@@ -37,7 +37,7 @@ from mbw.bootstrap.stages import (
     BoxConfig,
     FlowConfig,
     compute_boxes,
-    fit_prior,
+    fit_filter,
     lift,
     predict_detector,
     propagate_labels,
@@ -62,6 +62,9 @@ class BootstrapCallback(L.Callback):
         boxes: box padding and smoothing.
         keep_previous: also score the previous iteration's labels as candidates, so a sample the
             detector gets wrong keeps its earlier (still consistent) label.
+        filter: the outlier filter: ``prior`` (the MV-NRSfM shape prior, the method) or a baseline
+            for comparison: ``tomasi_kanade``, ``triangulation`` (known cameras: synthetic scenes
+            only) or ``none``.
         predict_batch_size: detector inference batch size.
         report: write ``report/`` (PNGs and a short labeled video per view) at the end.
         report_video_frames: frames in each report video.
@@ -76,6 +79,7 @@ class BootstrapCallback(L.Callback):
         select: SelectConfig | None = None,
         boxes: BoxConfig | None = None,
         keep_previous: bool = False,
+        filter: str = "prior",
         predict_batch_size: int = 64,
         report: bool = True,
         report_video_frames: int = 120,
@@ -90,6 +94,7 @@ class BootstrapCallback(L.Callback):
         self.select_config = select or SelectConfig()
         self.box_config = boxes or BoxConfig()
         self.keep_previous = keep_previous
+        self.filter = filter
         self.predict_batch_size = predict_batch_size
         self.report = report
         self.report_video_frames = report_video_frames
@@ -186,11 +191,12 @@ class BootstrapCallback(L.Callback):
         run_dir = self.run_dir(trainer)
         timings: dict[str, float] = {}
         manual_labels = dm.labels
-        prior = fit_prior(self.prior_config, manual_labels)
-        timings["prior"] = time.perf_counter() - t0
-        t1 = time.perf_counter()
         W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer))
-        timings["flow"] = time.perf_counter() - t1
+        timings["flow"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
+        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth)
+        timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW)
         labels = select_labels(manual_labels, [cand], self.select_config)
         labels.box = self._boxes(dm, labels, W_flow, self.box_config.pad)
@@ -205,7 +211,8 @@ class BootstrapCallback(L.Callback):
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        prior = fit_prior(self.prior_config, prev)
+        W_train = np.where(prev.accepted[..., None, None], prev.W, W_det)
+        prior = fit_filter(self.filter, self.prior_config, W_train, prev.accepted, dm.ground_truth)
         timings["prior"] = time.perf_counter() - t1
         cands = [score_candidates(prior, W_det, Source.DETECTOR)[0]]
         if self.keep_previous:

@@ -96,11 +96,54 @@ def predict_detector(model, dm, box: np.ndarray, batch_size: int, progress: bool
     return W
 
 
-def fit_prior(prior_config, labels: LabelSet):
-    """A :class:`~mbw.prior.ShapePriorFilter` trained on the accepted samples of ``labels``."""
+FILTERS = ("prior", "tomasi_kanade", "triangulation", "none")
+
+
+class PassThroughFilter:
+    """No filter: every candidate with enough joints is accepted as it is (a baseline)."""
+
+    threshold = float("inf")
+
+    def __init__(self, min_joint_fraction: float = 0.5) -> None:
+        self.min_joint_fraction = min_joint_fraction
+
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> PassThroughFilter:
+        return self
+
+    def score(self, W: np.ndarray):
+        from mbw.filters import FilterResult
+
+        present = np.isfinite(W).all(-1)
+        residual = np.where(present, 0.0, np.nan).astype(np.float32)
+        score = np.where(present.any(-1), 0.0, np.nan).astype(np.float32)
+        accept = present.mean(-1) >= self.min_joint_fraction
+        return FilterResult(W_hat=W.copy(), residual=residual, score=score, accept=accept,
+                            threshold=self.threshold, S=None, code=None)
+
+
+def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, ground_truth=None):
+    """An outlier filter trained on ``W`` (N, V, P, 2) whose ``trusted`` (N, V) samples are labels.
+
+    ``name`` is ``prior`` (the MV-NRSfM shape prior: untrusted candidates in ``W`` join its
+    training, with a robust loss and a lower weight) or a baseline: ``tomasi_kanade``,
+    ``triangulation`` (needs ground-truth cameras, synthetic scenes only) or ``none``.
+    """
+    from mbw.errors import ConfigError
+    from mbw.filters import TomasiKanadeFilter, TriangulationFilter
     from mbw.prior import ShapePriorFilter
 
-    return ShapePriorFilter(prior_config).fit(labels.W, labels.accepted)
+    if name == "prior":
+        return ShapePriorFilter(prior_config).fit(W, trusted)
+    if name == "tomasi_kanade":
+        return TomasiKanadeFilter(prior_config.threshold_rule()).fit(W, trusted)
+    if name == "triangulation":
+        proj = getattr(ground_truth, "proj", None)
+        if proj is None:
+            raise ConfigError("filter 'triangulation' needs known cameras (a synthetic scene's ground truth)")
+        return TriangulationFilter(proj, prior_config.threshold_rule()).fit(W, trusted)
+    if name == "none":
+        return PassThroughFilter(prior_config.min_joint_fraction)
+    raise ConfigError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 
 def lift(prior, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import lightning as L
 import numpy as np
-from torch.utils.data import DataLoader
+import torch
+from torch.utils.data import DataLoader, RandomSampler
 
 from mbw.labels import LabelSet
 from mbw.sequence import MultiViewSequence
@@ -29,6 +30,7 @@ class GroundTruth:
     W: np.ndarray  # (N, V, P, 2) pixels
     S: np.ndarray | None = None  # (N, P, 3)
     visible: np.ndarray | None = None  # (N, V, P) bool
+    proj: np.ndarray | None = None  # (N, V, 3, 4) camera projection matrices, when known
 
 
 class MultiViewKeypointDataModule(L.LightningDataModule):
@@ -47,7 +49,10 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         val_fraction: fraction of labeled frames held out for detector model selection
             (chosen by a hash of the frame index, so a frame stays in its split across iterations).
         augment: augment detector training crops.
-        seed: seed for augmentation.
+        samples_per_epoch: detector training crops per epoch, drawn with replacement from the
+            labeled set (None: one pass over it). With 1-2% of frames labeled the labeled set can be
+            a dozen crops, so a fixed budget keeps an epoch a useful number of optimizer steps.
+        seed: seed for augmentation and sampling.
     """
 
     def __init__(
@@ -60,6 +65,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         num_workers: int = 0,
         val_fraction: float = 0.15,
         augment: bool = True,
+        samples_per_epoch: int | None = None,
         seed: int = 0,
     ) -> None:
         super().__init__()
@@ -71,7 +77,9 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.val_fraction = val_fraction
         self.augment = augment
+        self.samples_per_epoch = samples_per_epoch
         self.seed = seed
+        self._epoch_draws = 0
         self.sequence: MultiViewSequence | None = None
         self.W_manual: np.ndarray | None = None
         self.manual: np.ndarray | None = None
@@ -190,7 +198,15 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.labeled_samples("train"), self.augment, shuffle=True)
+        samples = self.labeled_samples("train")
+        if not self.samples_per_epoch:
+            return self._loader(samples, self.augment, shuffle=True)
+        self._epoch_draws += 1  # a new draw each time the loader is rebuilt (each iteration)
+        gen = torch.Generator().manual_seed(self.seed * 1000 + self._epoch_draws)
+        sampler = RandomSampler(range(len(samples)), replacement=True, num_samples=self.samples_per_epoch,
+                                generator=gen)
+        return DataLoader(self.crop_dataset(samples, self.augment), batch_size=self.batch_size,
+                          sampler=sampler, num_workers=self.num_workers, drop_last=False)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.labeled_samples("val"), False, shuffle=False)

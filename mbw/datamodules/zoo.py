@@ -109,4 +109,8 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
             W = z["W"][:n]
             S = z["S"][:n] if "S" in z else None
             vis = z["visible"][:n] if "visible" in z else None
-        return GroundTruth(W=W, S=S, visible=vis)
+            proj = None
+            if all(k in z for k in ("K", "R", "t")):
+                K, R, t = z["K"], z["R"][:n], z["t"][:n]  # (V,3,3), (N,V,3,3), (N,V,3)
+                proj = np.einsum("vij,nvjk->nvik", K, np.concatenate([R, t[..., None]], -1))
+        return GroundTruth(W=W, S=S, visible=vis, proj=proj)
