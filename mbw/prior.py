@@ -116,11 +116,11 @@ class PriorConfig:
     code_head: str = "gram"
     lr: float = 1e-2
     weight_decay: float = 1e-4
-    max_steps: int = 800
+    max_steps: int = 1500
     max_epochs: int = 1000
     steps_per_epoch: int = 25
     batch_size: int = 64
-    patience: int = 20
+    patience: int = 40
     val_fraction: float = 0.25
     min_trusted_frames: int = 3
     candidate_weight: float = 1.0
