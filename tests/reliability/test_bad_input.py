@@ -408,10 +408,6 @@ OPEN = {
     "fit_unknown_key": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
     "fit_wrong_type": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
     "fit_too_few_manual_frames": "the prior's InputError(None, ...) names no file, and lightning_logs/ is left",
-    "fit_resume_truncated_checkpoint": "mbw/bootstrap/callback.py setup never sees trainer.ckpt_path (None "
-    "until after setup), so Lightning's own torch.load tracebacks (exit 1)",
-    "fit_resume_unsafe_checkpoint": "as fit_resume_truncated_checkpoint (the payload does not run: "
-    "torch's weights_only default refuses it, with a traceback)",
 }
 
 

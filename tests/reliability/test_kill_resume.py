@@ -179,23 +179,7 @@ def test_sigkill_then_resume_finishes_intact(runs, point: str) -> None:
     assert np.array_equal(z.W_gt, zr.W_gt, equal_nan=True)
 
 
-#: Open bugs (reported to the lead), found by the tests below. (1) mbw/cli/fit.py: the
-#: ModelCheckpoint has save_top_k=0, and Lightning writes ``last.ckpt`` only after a top-k save,
-#: so no checkpoint exists until the run has finished. (2) mbw/bootstrap/callback.py ``setup``
-#: reads ``trainer.ckpt_path``, which Lightning sets only after the setup hooks, so ``--resume``
-#: never resumes (iteration 0 is recomputed). (3) The detector's training draws from the global
-#: RNG, whose state depends on whether flow was computed or read from the run's flow cache, so a
-#: restart that finds the cache of the killed run trains another detector.
-RESUME_BUGS = {
-    "after_iteration_0": "bug 3: restart reuses the flow cache, the RNG state differs",
-    "after_iteration_1": "bugs 1-3: no checkpoint mid-run; the restart reuses the flow cache",
-    "writing_outputs": "bugs 1-3: no checkpoint mid-run; the restart reuses the flow cache",
-}
-
-
-@pytest.mark.parametrize("point", [
-    pytest.param(p, marks=pytest.mark.xfail(strict=True, reason=f"open: {RESUME_BUGS[p]} (remove when fixed)"))
-    if p in RESUME_BUGS else p for p in KILL_POINTS])
+@pytest.mark.parametrize("point", list(KILL_POINTS))
 def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
     """Tolerance: none found necessary; where resume works the result is bit-identical."""
     out = runs[point]
@@ -205,7 +189,9 @@ def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
     assert agree == 1.0 and worst <= 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="open: bugs 1-2 (no mid-run last.ckpt; setup never sees the ckpt path)")
+@pytest.mark.xfail(strict=True, reason="open bug (reported): mbw/cli/fit.py's ModelCheckpoint has save_top_k=0, "
+                   "and Lightning saves last.ckpt only after a top-k save, so no checkpoint exists until the run "
+                   "has finished and a killed run restarts from iteration 0 (remove this mark when fixed)")
 def test_resume_continues_after_the_last_completed_iteration(runs) -> None:
     out = runs["after_iteration_1"]
     assert any("resuming after iteration" in ln for ln in out.stderr.splitlines()), out.stderr[-2000:]
