@@ -19,7 +19,7 @@ report) and the grid, so the whole benchmark fits a shared 2-core CPU in well un
 A failed run is kept as a row with its exit code and the last error line of its log.
 
 Usage: ``python benchmarks/pipeline.py [--quick] [--only filters|views|scaling]
-[--out-dir DIR] [--threads 1] [--timeout 1800]``. Prints markdown tables.
+[--filters prior none] [--out-dir DIR] [--threads 1] [--timeout 1800]``. Prints markdown tables.
 """
 
 from __future__ import annotations
@@ -225,9 +225,9 @@ def table_scaling(results: list[Result]) -> str:
     return "\n".join(rows)
 
 
-def grid(group: str, quick: bool) -> list[Spec]:
+def grid(group: str, filters: list[str]) -> list[Spec]:
     if group == "filters":
-        return [Spec(f"filters_{f}", filter=f) for f in FILTERS]
+        return [Spec(f"filters_{f}", filter=f) for f in filters]
     if group == "views":
         combos = [(2, 0.01), (2, 0.02), (3, 0.01), (3, 0.02)]
         return [Spec(f"views_{v}v_{round(100 * lf)}pct", views=v, label_fraction=lf) for v, lf in combos]
@@ -241,6 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="small runs: see quick_overrides()")
     p.add_argument("--only", choices=("filters", "views", "scaling"), action="append",
                    help="run only these groups (repeatable; default all)")
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS),
+                   help="filters compared in the filters group (default all)")
     p.add_argument("--out-dir", type=Path, default=Path("runs/bench_pipeline"),
                    help="run directories and logs go here (must not hold earlier runs)")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
@@ -260,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     tables = []
     for group in groups:
-        results = [run(s) for s in grid(group, args.quick)]
+        results = [run(s) for s in grid(group, args.filters)]
         render = {"filters": table_filters, "views": table_views, "scaling": table_scaling}[group]
         tables.append(f"### {group}\n\n{render(results)}\n")
         print(tables[-1], flush=True)
