@@ -134,6 +134,7 @@ class BootstrapCallback(L.Callback):
         trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
         trainer.reload_dataloaders_every_n_epochs = self.epochs_per_iteration
         dm = trainer.datamodule
+        self.check_inputs(dm)
         completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)
         if completed is not None and completed >= 0:
             self.completed = completed
@@ -142,6 +143,19 @@ class BootstrapCallback(L.Callback):
             rank_zero_info(f"mbw: resuming after iteration {completed} ({path})")
             return
         self._iteration_zero(trainer, dm)
+
+    def check_inputs(self, dm) -> None:
+        """Enough manually labeled frames for the prior, or one line naming the labels."""
+        from mbw.prior import min_trusted_frames_needed
+
+        dm.setup("fit")  # loads and validates frames and labels (idempotent)
+        if self.filter != "prior":
+            return
+        need = min_trusted_frames_needed(self.prior_config)
+        have = int(dm.manual.any(1).sum())
+        if have < need:
+            raise InputError(dm.label_source(), f"{have} frames have manual labels, the shape prior needs at "
+                             f"least {need}: label {need - have} more frame(s)")
 
     def _completed_in_checkpoint(self, ckpt_path: str | None) -> int | None:
         """The last completed iteration saved in a Lightning checkpoint of this run."""

@@ -11,15 +11,18 @@ and left/right pairs are linked from the DataModule's skeleton. ``--resume`` con
 
 from __future__ import annotations
 
+import re
 import sys
 import warnings
 from pathlib import Path
 
+from jsonargparse import ArgumentError
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
 from mbw.bootstrap.callback import BootstrapCallback
 from mbw.datamodules.base import MultiViewKeypointDataModule
+from mbw.errors import ConfigError
 from mbw.models.detector import KeypointDetector
 
 
@@ -27,9 +30,15 @@ class MBWCLI(LightningCLI):
     """LightningCLI with the skeleton linked into the detector and a resumable checkpoint."""
 
     def add_arguments_to_parser(self, parser) -> None:
-        for src, dst in (("num_joints", "num_joints"), ("flip_pairs", "flip_pairs"),
-                         ("joint_names", "joint_names"), ("bones", "bones"), ("input_size", "input_size"),
-                         ("heatmap_size", "heatmap_size"), ("sigma", "sigma")):
+        for src, dst in (
+            ("num_joints", "num_joints"),
+            ("flip_pairs", "flip_pairs"),
+            ("joint_names", "joint_names"),
+            ("bones", "bones"),
+            ("input_size", "input_size"),
+            ("heatmap_size", "heatmap_size"),
+            ("sigma", "sigma"),
+        ):
             parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
 
     def instantiate_trainer(self, **kwargs):
@@ -39,11 +48,17 @@ class MBWCLI(LightningCLI):
         if not any(isinstance(c, BootstrapCallback) for c in callbacks):
             callbacks.append(BootstrapCallback())
         # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
-        callbacks.append(ModelCheckpoint(dirpath=root / "checkpoints", filename="epoch{epoch:03d}",
-                                         save_last=True, save_top_k=0, every_n_epochs=1,
-                                         save_on_train_epoch_end=True))
+        callbacks.append(
+            ModelCheckpoint(
+                dirpath=root / "checkpoints",
+                filename="epoch{epoch:03d}",
+                save_last=True,
+                save_top_k=1,
+                every_n_epochs=1,
+                save_on_train_epoch_end=True,
+            )
+        )
         return super().instantiate_trainer(callbacks=callbacks, **kwargs)
-
 
     def before_fit(self) -> None:
         """Resolve ``--ckpt_path last`` ourselves and hand the path to the bootstrap callback.
@@ -61,6 +76,7 @@ class MBWCLI(LightningCLI):
             cfg["ckpt_path"] = ckpt
         for cb in self.trainer.callbacks:
             if isinstance(cb, BootstrapCallback):
+                cb.check_inputs(self.datamodule)  # bad input fails here, before anything is written
                 cb.resume_from = ckpt
 
 
@@ -72,14 +88,38 @@ def main(argv: list[str]) -> int:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python")
         warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)")
-        MBWCLI(
-            KeypointDetector,
-            MultiViewKeypointDataModule,
-            subclass_mode_model=True,
-            subclass_mode_data=True,
-            args=["fit", *args],
-            save_config_kwargs={"overwrite": True},
-            trainer_defaults={"max_epochs": 1},  # BootstrapCallback sets iterations x epochs_per_iteration
-            auto_configure_optimizers=False,
-        )
+        try:
+            _run_cli(args)
+        except ArgumentError as exc:  # jsonargparse: unknown key, wrong type, missing value
+            where = _config_file(args)
+            msg = _condense(" ".join(str(exc).split()))
+            raise ConfigError(f"{where}: {msg}" if where else msg) from None
     return 0
+
+
+def _condense(msg: str) -> str:
+    """The informative part of a jsonargparse error about a class in a union (callbacks, data)."""
+    pattern = r'Parser key "([^"]+)":.*?Problem with given class_path \'([^\']+)\': (.*?)(?: - Problem| - Expected|$)'
+    m = re.match(pattern, msg)
+    return f"{m.group(1)} ({m.group(2)}): {m.group(3)}" if m else msg
+
+
+def _config_file(args: list[str]) -> str | None:
+    """The config file(s) named on the command line, for error messages."""
+    files = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--config"]
+    files += [a.split("=", 1)[1] for a in args if a.startswith("--config=")]
+    return ", ".join(files) or None
+
+
+def _run_cli(args: list[str]) -> None:
+    MBWCLI(
+        KeypointDetector,
+        MultiViewKeypointDataModule,
+        subclass_mode_model=True,
+        subclass_mode_data=True,
+        args=["fit", *args],
+        save_config_kwargs={"overwrite": True},
+        trainer_defaults={"max_epochs": 1},  # BootstrapCallback sets iterations x epochs_per_iteration
+        auto_configure_optimizers=False,
+        parser_kwargs={"exit_on_error": False, "fit": {"exit_on_error": False}},
+    )

@@ -404,11 +404,7 @@ def test_every_case_is_listed(tmp_path, scene_dir, lift_dir) -> None:
 #: Known open bugs (reported): LightningCLI's own parser errors print a usage dump whose last
 #: line names the key but not the config file; too few manual frames for the prior is caught
 #: in iteration 0 with no file named, after the logger has created ``lightning_logs/``.
-OPEN = {
-    "fit_unknown_key": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
-    "fit_wrong_type": "mbw/cli/fit.py: jsonargparse's error does not name the config file",
-    "fit_too_few_manual_frames": "the prior's InputError(None, ...) names no file, and lightning_logs/ is left",
-}
+OPEN: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(
