@@ -21,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Corruption", "box_diag", "corrupt"]
+from mbw.metrics import box_diagonal
+
+__all__ = ["Corruption", "box_diagonal", "corrupt"]
 
 
 @dataclass
@@ -32,16 +34,6 @@ class Corruption:
     corrupted: np.ndarray  # (N, V) bool: a corruption was applied
     outlier: np.ndarray  # (N, V) bool: worst joint off by more than outlier_fraction
     error: np.ndarray  # (N, V, P) joint error as a fraction of the clean box diagonal
-
-
-def box_diag(W: np.ndarray) -> np.ndarray:
-    """(..., P, 2) -> (...,) box diagonal over finite joints (NaN when none)."""
-    ok = np.isfinite(W).all(-1)
-    lo = np.where(ok[..., None], W, np.inf).min(-2)
-    hi = np.where(ok[..., None], W, -np.inf).max(-2)
-    with np.errstate(invalid="ignore"):
-        d = np.linalg.norm(hi - lo, axis=-1)
-    return np.where(ok.any(-1), d, np.nan)
 
 
 def _direction(rng: np.random.Generator) -> np.ndarray:
@@ -73,7 +65,7 @@ def corrupt(
     ok = np.isfinite(W).all(-1)  # (N, V, P)
     present = ok.any(-1)
     protect = np.zeros((N, V), bool) if protect is None else np.asarray(protect, bool)
-    diag = box_diag(W)  # (N, V)
+    diag = box_diagonal(W)  # (N, V)
     out = W.copy()
     sigma = rng.uniform(*jitter_px, size=(N, V, 1, 1)) / np.sqrt(2)
     out = out + rng.normal(size=W.shape) * sigma

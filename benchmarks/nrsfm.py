@@ -47,9 +47,9 @@ from mbw.metrics import average_precision, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
 
 try:  # run as a script (python benchmarks/nrsfm.py) or as a module (python -m benchmarks.nrsfm)
-    from corrupt import box_diag, corrupt
+    from corrupt import box_diagonal, corrupt
 except ImportError:
-    from benchmarks.corrupt import box_diag, corrupt
+    from benchmarks.corrupt import box_diagonal, corrupt
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "multiview-keypoints"
@@ -157,7 +157,7 @@ def run_set(
         row["PA clean"] = pa_clean
         row["PA corr"] = 100 * pa_mpjpe(res.S, S) / radius
         acc = res.accept & evalmask
-        diag = box_diag(W)[..., None]
+        diag = box_diagonal(W)[..., None]
         before = np.linalg.norm(c.W - W, axis=-1) / diag
         after = np.linalg.norm(res.W_hat - W, axis=-1) / diag
         m = acc[..., None] & np.isfinite(before)

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from mbw.geometry import factorize_views, triangulate_dlt
+from mbw.metrics import box_diagonal
 
 __all__ = [
     "FilterResult",
@@ -108,21 +109,11 @@ def calibrate_threshold(scores: np.ndarray, rule: ThresholdRule | None = None) -
     return float(max(rule.floor, thr))
 
 
-def _box_diag(W: np.ndarray) -> np.ndarray:
-    """(..., P, 2) -> (...,) box diagonal over finite joints (NaN when none)."""
-    ok = np.isfinite(W).all(-1)
-    lo = np.where(ok[..., None], W, np.inf).min(-2)
-    hi = np.where(ok[..., None], W, -np.inf).max(-2)
-    with np.errstate(invalid="ignore"):
-        d = np.linalg.norm(hi - lo, axis=-1)
-    return np.where(ok.any(-1), d, np.nan)
-
-
 def residual_fraction(W: np.ndarray, W_hat: np.ndarray) -> np.ndarray:
     """Per-joint residual (N, V, P) as a fraction of the box diagonal of ``W_hat``
     (of ``W`` where ``W_hat`` has no finite joint); NaN where ``W`` is missing."""
-    diag = _box_diag(W_hat)
-    diag = np.where(np.isfinite(diag) & (diag > 0), diag, _box_diag(W))
+    diag = box_diagonal(W_hat)
+    diag = np.where(np.isfinite(diag) & (diag > 0), diag, box_diagonal(W))
     with np.errstate(invalid="ignore", divide="ignore"):
         res = np.linalg.norm(W - W_hat, axis=-1) / diag[..., None]
     return np.where(np.isfinite(W).all(-1), res, np.nan).astype(np.float32)
