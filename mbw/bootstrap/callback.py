@@ -99,7 +99,8 @@ class BootstrapCallback(L.Callback):
         self.report = report
         self.report_video_frames = report_video_frames
         self.completed = -1  # last completed iteration
-        self.resume_from: str | None = None  # set by the CLI for --resume
+        self.resume = False  # set by the CLI for --resume
+        self.resume_from: str | None = None  # the checkpoint it resumes from, if there is one
         self.history: list[dict[str, Any]] = []
         self._best_val: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
@@ -132,10 +133,13 @@ class BootstrapCallback(L.Callback):
         if stage != "fit":
             return
         trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
-        trainer.reload_dataloaders_every_n_epochs = self.epochs_per_iteration
+        trainer.reload_dataloaders_every_n_epochs = 1  # fresh, epoch-seeded crops every epoch
         dm = trainer.datamodule
         self.check_inputs(dm)
         completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)
+        if completed is None and (outputs.iteration_dir(self.run_dir(trainer), 0) / "labels.npz").is_file() \
+                and self.resume:
+            completed = 0  # killed before the first checkpoint: iteration 0 (flow, prior) is on disk
         if completed is not None and completed >= 0:
             self.completed = completed
             path = outputs.iteration_dir(self.run_dir(trainer), completed) / "labels.npz"
@@ -171,6 +175,11 @@ class BootstrapCallback(L.Callback):
             if key.startswith(type(self).__qualname__) and isinstance(state, dict):
                 return int(state.get("completed", -1))
         return None
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # reseed per epoch: a run resumed from last.ckpt then draws the same augmentations as an
+        # uninterrupted one (Lightning checkpoints do not hold the RNG state)
+        torch.manual_seed(self.prior_config.seed * 100_003 + trainer.current_epoch)
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.sanity_checking:

@@ -68,6 +68,7 @@ class MBWCLI(LightningCLI):
         """
         cfg = self.config_init[self.subcommand]
         ckpt = cfg.get("ckpt_path")
+        resume = ckpt is not None
         if ckpt == "last":
             path = Path(self.trainer.default_root_dir) / "checkpoints" / "last.ckpt"
             ckpt = str(path) if path.is_file() else None
@@ -77,7 +78,7 @@ class MBWCLI(LightningCLI):
         for cb in self.trainer.callbacks:
             if isinstance(cb, BootstrapCallback):
                 cb.check_inputs(self.datamodule)  # bad input fails here, before anything is written
-                cb.resume_from = ckpt
+                cb.resume_from, cb.resume = ckpt, resume
 
 
 def main(argv: list[str]) -> int:

@@ -185,10 +185,12 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
     def crop_dataset(self, samples: np.ndarray, augment: bool, with_targets: bool = True):
         from mbw.datamodules.crops import KeypointCropDataset
 
+        # augmentation keyed by the epoch: a run resumed from a checkpoint draws the same crops
+        epoch = self.trainer.current_epoch if self.trainer is not None else 0
         return KeypointCropDataset(
             self.sequence, samples, self.labels.W if with_targets else None, self.labels.box,
             input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,
-            augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed,
+            augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed * 100_003 + int(epoch),
         )
 
     def _loader(self, samples: np.ndarray, augment: bool, shuffle: bool) -> DataLoader:
@@ -201,8 +203,10 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         samples = self.labeled_samples("train")
         if not self.samples_per_epoch:
             return self._loader(samples, self.augment, shuffle=True)
-        self._epoch_draws += 1  # a new draw each time the loader is rebuilt (each iteration)
-        gen = torch.Generator().manual_seed(self.seed * 1000 + self._epoch_draws)
+        # a new draw each time the loader is rebuilt, keyed by the epoch so a resumed run draws the same
+        epoch = self.trainer.current_epoch if self.trainer is not None else self._epoch_draws
+        self._epoch_draws += 1
+        gen = torch.Generator().manual_seed(self.seed * 100_003 + int(epoch))
         sampler = RandomSampler(range(len(samples)), replacement=True, num_samples=self.samples_per_epoch,
                                 generator=gen)
         return DataLoader(self.crop_dataset(samples, self.augment), batch_size=self.batch_size,

@@ -189,9 +189,6 @@ def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
     assert agree == 1.0 and worst <= 1e-3
 
 
-@pytest.mark.xfail(strict=True, reason="open bug (reported): mbw/cli/fit.py's ModelCheckpoint has save_top_k=0, "
-                   "and Lightning saves last.ckpt only after a top-k save, so no checkpoint exists until the run "
-                   "has finished and a killed run restarts from iteration 0 (remove this mark when fixed)")
 def test_resume_continues_after_the_last_completed_iteration(runs) -> None:
     out = runs["after_iteration_1"]
     assert any("resuming after iteration" in ln for ln in out.stderr.splitlines()), out.stderr[-2000:]
