@@ -23,6 +23,8 @@ class FlowConfig:
         fb_threshold: forward-backward consistency threshold, pixels.
         weights: RAFT weights file (a local path); unused by the OpenCV backends.
         max_distance: do not track further than this many frames from a manual label.
+        min_ncc: patch check: drop a joint whose image patch correlates below this between
+            consecutive frames (None: off).
         cache: cache tracks under the run directory, so a resumed run does not recompute them.
     """
 
@@ -30,6 +32,7 @@ class FlowConfig:
     fb_threshold: float = 2.0
     weights: str | None = None
     max_distance: int | None = None
+    min_ncc: float | None = 0.8
     cache: bool = True
 
 
@@ -55,7 +58,7 @@ def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bo
     result = propagate(
         dm.sequence, dm.W_manual, dm.manual, backend=config.backend, fb_threshold=config.fb_threshold,
         weights=config.weights, cache_dir=cache_dir if config.cache else None,
-        max_distance=config.max_distance, progress=progress,
+        max_distance=config.max_distance, min_ncc=config.min_ncc, progress=progress,
     )
     return result.W
 
