@@ -16,9 +16,11 @@ trainer:
         prior:
           seed: 0
           max_steps: 800
-        flow:
+        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
           backend: lk
-          fb_threshold: 2.0
+          fb_threshold: 0.5
+          min_ncc: 0.9
+          max_distance: 8
         select:
           revoke: true
 model:

@@ -13,8 +13,11 @@ trainer:
       init_args:
         iterations: 3
         epochs_per_iteration: 10
-        flow:
+        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
           backend: lk
+          fb_threshold: 0.5
+          min_ncc: 0.9
+          max_distance: 8
         predict_batch_size: 128
 model:
   class_path: mbw.models.detector.KeypointDetector

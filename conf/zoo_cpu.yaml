@@ -14,8 +14,11 @@ trainer:
         epochs_per_iteration: 3
         prior:
           max_steps: 800
-        flow:
+        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
           backend: lk
+          fb_threshold: 0.5
+          min_ncc: 0.9
+          max_distance: 8
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
