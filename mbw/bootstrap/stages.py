@@ -70,22 +70,35 @@ def score_candidates(prior, W: np.ndarray, source: Source) -> tuple[Candidate, o
                      accept=res.accept), res
 
 
-def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int) -> np.ndarray:
-    """(N, V, 4) boxes around ``W`` per sample, smoothed over time, gaps filled, clipped.
+def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int,
+                  grow: float = 1.3) -> np.ndarray:
+    """(N, V, 4) boxes around ``W`` per sample, smoothed over time, clipped to the image.
 
-    Samples with no keypoints anywhere near them in time get the whole image.
+    Frames without keypoints get a box interpolated in time between the nearest known boxes
+    (held constant beyond the first and last), enlarged by ``grow`` since the animal may have moved;
+    a view with no keypoints at all gets the whole image.
     """
     from mbw.boxes import boxes_from_keypoints, smooth_boxes
 
     n, v = W.shape[:2]
     box = np.full((n, v, 4), np.nan, np.float32)
+    idx = np.arange(n)
     for k in range(v):
+        w, h = image_sizes[k]
         b = boxes_from_keypoints(W[:, k], image_sizes[k], pad=pad)
         if smooth > 1:
             b = smooth_boxes(b, window=smooth)
-        w, h = image_sizes[k]
-        missing = ~np.isfinite(b).all(-1)
-        b[missing] = (0, 0, w, h)
+        known = np.isfinite(b).all(-1)
+        if not known.any():
+            b[:] = (0, 0, w, h)
+        elif not known.all():
+            for c in range(4):
+                b[~known, c] = np.interp(idx[~known], idx[known], b[known, c])
+            centre = 0.5 * (b[~known, :2] + b[~known, 2:])
+            half = 0.5 * grow * (b[~known, 2:] - b[~known, :2])
+            b[~known] = np.concatenate([centre - half, centre + half], -1)
+            b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0, w)
+            b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0, h)
         box[:, k] = b
     return box
 
