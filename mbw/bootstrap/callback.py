@@ -245,9 +245,11 @@ class BootstrapCallback(L.Callback):
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
         self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0)
 
-    def _boxes(self, dm, labels: LabelSet, fallback: np.ndarray, pad: float) -> np.ndarray:
+    def _boxes(self, dm, labels: LabelSet, candidates: np.ndarray, pad: float) -> np.ndarray:
+        """Boxes from the labels where accepted, else from this iteration's (rejected) candidates,
+        which are mostly in the right place even when a joint or two is off."""
         sizes = [dm.sequence.image_size(v) for v in range(dm.sequence.num_views)]
-        W = np.where(labels.accepted[..., None, None], labels.W, np.nan)
+        W = np.where(labels.accepted[..., None, None], labels.W, candidates)
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
     def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
