@@ -234,8 +234,11 @@ class BootstrapCallback(L.Callback):
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
         t1 = time.perf_counter()
-        W_train = np.where(prev.accepted[..., None, None], prev.W, W_det)
-        prior = fit_filter(self.filter, self.prior_config, W_train, prev.accepted, dm.ground_truth)
+        # The prior trusts (and calibrates its threshold on) the manual labels only: calibrating on
+        # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
+        # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
+        W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_det)
+        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth)
         timings["prior"] = time.perf_counter() - t1
         cands = [score_candidates(prior, W_det, Source.DETECTOR)[0]]
         if self.keep_previous:
