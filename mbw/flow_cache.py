@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mbw.io.atomic import atomic_path
+from mbw.io.frames import ArraySource
 from mbw.tracking import FrameSequence, TrackResult
 
 #: bump when the cached arrays' meaning changes
@@ -30,30 +31,36 @@ def _file_id(path: Path) -> list[Any]:
     return [str(path.resolve()), st.st_size, st.st_mtime_ns]
 
 
+def _pixel_digest(seq: FrameSequence, view: int, n: int) -> str:
+    h = hashlib.sha256()
+    for i in range(n):
+        f = np.ascontiguousarray(seq.frame(view, i))
+        h.update(str(f.shape).encode())
+        h.update(f.tobytes())
+    return h.hexdigest()
+
+
 def sequence_identity(seq: FrameSequence) -> Any:
-    """A JSON-able description of exactly the frames ``seq`` reads (see module docstring)."""
+    """A JSON-able description of exactly the frames ``seq`` reads (see module docstring).
+
+    Image folders and videos are named by their files (path, size, mtime); frames held in memory
+    (no sources, or an :class:`~mbw.io.frames.ArraySource`) by a hash of their pixels.
+    """
     n = seq.num_frames
     sources = getattr(seq, "sources", None)
+    if sources is None:
+        return {"frames": n, "pixels": [_pixel_digest(seq, v, n) for v in range(seq.num_views)]}
     offsets = list(getattr(seq, "offsets", [0] * seq.num_views))
-    if sources is not None:
-        views = []
-        for src, off in zip(sources, offsets, strict=True):
-            files = getattr(src, "files", None)
-            if files is not None:
-                views.append({"files": [_file_id(Path(f)) for f in files[off : off + n]]})
-            else:
-                views.append({"video": _file_id(Path(src.path)), "offset": off, "frames": n})
-        return {"frames": n, "views": views}
-    # in-memory sequences: hash the pixels
-    digests = []
-    for v in range(seq.num_views):
-        h = hashlib.sha256()
-        for i in range(n):
-            f = np.ascontiguousarray(seq.frame(v, i))
-            h.update(str(f.shape).encode())
-            h.update(f.tobytes())
-        digests.append(h.hexdigest())
-    return {"frames": n, "pixels": digests}
+    views = []
+    for v, (src, off) in enumerate(zip(sources, offsets, strict=True)):
+        files = getattr(src, "files", None)
+        if files is not None:
+            views.append({"files": [_file_id(Path(f)) for f in files[off : off + n]]})
+        elif isinstance(src, ArraySource):
+            views.append({"pixels": _pixel_digest(seq, v, n)})
+        else:
+            views.append({"video": _file_id(Path(src.path)), "offset": off, "frames": n})
+    return {"frames": n, "views": views}
 
 
 def cache_key(seq: FrameSequence, W_manual: np.ndarray, manual: np.ndarray, settings: dict[str, Any]) -> str:

@@ -174,3 +174,11 @@ def test_validate_labels_view_count(seq: MultiViewSequence) -> None:
     W, manual = _labels()
     with pytest.raises(InputError, match="labels have 1 views but the video has 2"):
         validate_labels(seq, W[:, :1], manual[:, :1], "labels.pkl")
+
+
+def test_from_arrays_serves_frames_already_in_memory():
+    frames = [[np.full((4, 6, 3), i + 10 * v, np.uint8) for i in range(3)] for v in range(2)]
+    seq = MultiViewSequence.from_arrays(frames)
+    assert (seq.num_views, seq.num_frames, seq.image_size(1)) == (2, 3, (6, 4))
+    assert seq.view_names == ["CAM_1", "CAM_2"]
+    assert seq.frame(1, 2)[0, 0, 0] == 12

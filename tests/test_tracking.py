@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import mbw.models.flow as flow_module
+from mbw.sequence import MultiViewSequence
 from mbw.tracking import (
     DIR_BACKWARD,
     DIR_BLEND,
@@ -20,30 +21,6 @@ from mbw.tracking import (
     propagate,
     run_chains,
 )
-
-
-class TinySequence:
-    """In-memory stand-in for MultiViewSequence: frames[v][i] (H, W, 3) uint8 RGB."""
-
-    def __init__(self, frames: list[list[np.ndarray]]) -> None:
-        self.frames = frames
-        self.reads = 0
-
-    @property
-    def num_views(self) -> int:
-        return len(self.frames)
-
-    @property
-    def num_frames(self) -> int:
-        return len(self.frames[0])
-
-    def frame(self, view: int, index: int) -> np.ndarray:
-        self.reads += 1
-        return self.frames[view][index]
-
-    def image_size(self, view: int) -> tuple[int, int]:
-        h, w = self.frames[view][0].shape[:2]
-        return w, h
 
 
 def shifted_sequence(n: int = 16, h: int = 96, w: int = 128, velocity=(1.5, 0.75), seed: int = 0):
@@ -164,7 +141,7 @@ def test_propagation_from_two_labels_meets_in_the_middle():
     manual = np.zeros((n, 1), bool)
     manual[[0, n - 1], 0] = True
     W_manual[0, 0], W_manual[n - 1, 0] = gt[0], gt[n - 1] + 0.25  # labels need not agree with the flow
-    r = propagate(TinySequence([frames]), W_manual, manual, progress=False)
+    r = propagate(MultiViewSequence.from_arrays([frames]), W_manual, manual, progress=False)
     assert r.W.shape == (n, 1, 6, 2) and r.fb_error.shape == (n, 1, 6) and r.distance.shape == (n, 1)
     assert r.valid.all()
     np.testing.assert_array_equal(r.W[[0, n - 1], 0], W_manual[[0, n - 1], 0])  # labels kept exactly
@@ -179,7 +156,8 @@ def test_propagation_from_two_labels_meets_in_the_middle():
 def test_propagate_checks_label_shapes():
     frames, _ = shifted_sequence(4)
     with pytest.raises(ValueError, match="sequence has"):
-        propagate(TinySequence([frames]), np.zeros((5, 1, 2, 2)), np.zeros((5, 1), bool), progress=False)
+        seq = MultiViewSequence.from_arrays([frames])
+        propagate(seq, np.zeros((5, 1, 2, 2)), np.zeros((5, 1), bool), progress=False)
 
 
 def test_cache_hit_on_the_second_call_and_miss_on_new_settings(tmp_path, monkeypatch):
@@ -189,7 +167,7 @@ def test_cache_hit_on_the_second_call_and_miss_on_new_settings(tmp_path, monkeyp
     manual = np.zeros((n, 1), bool)
     manual[0, 0] = True
     W_manual[0, 0] = [[40, 40], [60, 50], [80, 30]]
-    seq = TinySequence([frames])
+    seq = MultiViewSequence.from_arrays([frames])
     first = propagate(seq, W_manual, manual, cache_dir=str(tmp_path), progress=False)
     assert len(list(tmp_path.glob("tracks-*.npz"))) == 1
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from abc import ABC, abstractmethod
 from collections import OrderedDict
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +76,28 @@ class FrameSource(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({str(self.path)!r}, frames={len(self)})"
+
+
+class ArraySource(FrameSource):
+    """Frames already in memory (a list of (H, W, 3) uint8 RGB arrays of one size): for tests,
+    notebooks and frames produced by another program. Nothing is copied or cached."""
+
+    def __init__(self, frames: Sequence[np.ndarray], name: str = "<memory>") -> None:
+        super().__init__(name, cache_size=0)
+        self.frames = list(frames)
+        if not self.frames:
+            raise ValueError("an ArraySource needs at least one frame")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        h, w = self.frames[0].shape[:2]
+        return w, h
+
+    def _read(self, index: int) -> np.ndarray:
+        return self.frames[index]
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:

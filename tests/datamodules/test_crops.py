@@ -18,35 +18,12 @@ from mbw.datamodules.crops import (
     warp_crop,
 )
 from mbw.models.heatmaps import crop_to_heatmap, decode_heatmaps
+from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 0]], np.uint8)
 
 
-class FakeSequence:
-    """In-memory stand-in for a MultiViewSequence: frames[view][index] (H, W, 3) uint8."""
-
-    def __init__(self, frames: list[list[np.ndarray]]) -> None:
-        self.frames = frames
-
-    @property
-    def num_views(self) -> int:
-        return len(self.frames)
-
-    @property
-    def num_frames(self) -> int:
-        return len(self.frames[0])
-
-    @property
-    def view_names(self) -> list[str]:
-        return [f"CAM_{k + 1}" for k in range(self.num_views)]
-
-    def image_size(self, view: int) -> tuple[int, int]:
-        h, w = self.frames[view][0].shape[:2]
-        return w, h
-
-    def frame(self, view: int, index: int) -> np.ndarray:
-        return self.frames[view][index]
 
 
 def dotted_scene(n: int = 3, size: tuple[int, int] = (160, 120), radius: int = 6, seed: int = 0):
@@ -67,7 +44,7 @@ def dotted_scene(n: int = 3, size: tuple[int, int] = (160, 120), radius: int = 6
             img[(xx - x) ** 2 + (yy - y) ** 2 <= radius**2] = COLOURS[j]
         W[i, 0] = pts
         frames.append(img)
-    return FakeSequence([frames]), W
+    return MultiViewSequence.from_arrays([frames]), W
 
 
 def nearest_colour(rgb: np.ndarray) -> int:
@@ -213,8 +190,6 @@ def test_photometric_augment_keeps_shape_and_range():
 
 def test_works_with_a_real_sequence(tmp_path):
     import cv2
-
-    from mbw.sequence import MultiViewSequence
 
     seq, W = dotted_scene(n=2)
     for v in range(1):

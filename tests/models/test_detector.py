@@ -18,6 +18,7 @@ from mbw.models.detector import (
     load_detector,
     predict_keypoints,
 )
+from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
@@ -25,20 +26,6 @@ SKELETON = Skeleton(names=("nose", "left_ear", "right_ear"), bones=((0, 1), (0, 
 TINY = dict(backbone="hrnet_tiny_w8", input_size=64, heatmap_size=16, sigma=1.0)
 
 
-class FakeSequence:
-    """In-memory stand-in for a MultiViewSequence: frames[view][index] (H, W, 3) uint8."""
-
-    def __init__(self, frames):
-        self.frames = frames
-        self.num_views, self.num_frames = len(frames), len(frames[0])
-        self.view_names = [f"CAM_{k + 1}" for k in range(self.num_views)]
-
-    def image_size(self, view):
-        h, w = self.frames[view][0].shape[:2]
-        return w, h
-
-    def frame(self, view, index):
-        return self.frames[view][index]
 
 
 def scene(n=4, views=1, size=(96, 80), seed=0):
@@ -59,7 +46,7 @@ def scene(n=4, views=1, size=(96, 80), seed=0):
                 img[(xx - x) ** 2 + (yy - y) ** 2 <= 9] = COLOURS[j]
             W[i, v] = pts
             frames[v].append(img)
-    return FakeSequence(frames), W
+    return MultiViewSequence.from_arrays(frames), W
 
 
 def test_overfits_a_handful_of_crops():

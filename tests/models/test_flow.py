@@ -7,29 +7,8 @@ import numpy as np
 import pytest
 
 from mbw.models.flow import FlowPropagation, run_propagation
+from mbw.sequence import MultiViewSequence
 from mbw.tracking import Segment, plan_segments
-
-
-class TinySequence:
-    """In-memory stand-in for MultiViewSequence: frames[v][i] (H, W, 3) uint8 RGB."""
-
-    def __init__(self, frames: list[list[np.ndarray]]) -> None:
-        self.frames = frames
-
-    @property
-    def num_views(self) -> int:
-        return len(self.frames)
-
-    @property
-    def num_frames(self) -> int:
-        return len(self.frames[0])
-
-    def frame(self, view: int, index: int) -> np.ndarray:
-        return self.frames[view][index]
-
-    def image_size(self, view: int) -> tuple[int, int]:
-        h, w = self.frames[view][0].shape[:2]
-        return w, h
 
 
 def texture(h: int, w: int, seed: int, sigma: float = 1.5) -> np.ndarray:
@@ -57,7 +36,7 @@ def occluder_sequence(seed: int, n: int = 24, h: int = 96, w: int = 160) -> list
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_point_driven_into_occlusion_is_lost_and_others_are_kept(backend, seed):
     frames = occluder_sequence(seed)
-    module = FlowPropagation(TinySequence([frames]), backend=backend)
+    module = FlowPropagation(MultiViewSequence.from_arrays([frames]), backend=backend)
     pts = np.array([[60.0, 48], [30, 15]], np.float32)  # joint 0 gets covered near frame 12
     (tr,) = module.predict_step([(Segment(0, 0, len(frames) - 1), pts)])
     truth = 60 + np.arange(1, len(frames))
@@ -70,7 +49,7 @@ def test_point_driven_into_occlusion_is_lost_and_others_are_kept(backend, seed):
 
 def test_lockstep_batch_equals_one_segment_at_a_time():
     frames = [occluder_sequence(5)[:10], occluder_sequence(6)[:10]]
-    seq = TinySequence(frames)
+    seq = MultiViewSequence.from_arrays(frames)
     items = [
         (Segment(0, 0, 9), np.array([[30.0, 15], [100, 80]], np.float32)),
         (Segment(1, 9, 2), np.array([[40.0, 20]], np.float32)),
@@ -90,7 +69,7 @@ def test_trainer_predict_runs_every_segment_and_dense_flow_is_shared():
     manual[[0, 11], 0] = True
     W_manual = np.full((12, 1, 1, 2), np.nan, np.float32)
     W_manual[0, 0], W_manual[11, 0] = [[30, 15]], [[41, 15]]
-    module = FlowPropagation(TinySequence([frames]), backend="dis")
+    module = FlowPropagation(MultiViewSequence.from_arrays([frames]), backend="dis")
     tracks = run_propagation(module, W_manual, manual, batch_size=2, progress=False)
     assert [t.segment for t in tracks] == plan_segments(manual)
     # forward and backward segments of the gap share each pair's flow
