@@ -17,7 +17,6 @@ Every file is written atomically.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
@@ -207,15 +206,3 @@ def log_iteration(trainer, dm, labels: LabelSet, code: np.ndarray | None, metric
                 img = viz.draw_keypoints(dm.sequence.frame(v, i), labels.W[i, v], dm.skeleton,
                                          accepted=tag == "accepted")
                 exp.add_image(f"bootstrap/{names[v]}/{tag}", img, k, dataformats="HWC")
-
-
-def hash_tree(root: str | os.PathLike) -> dict[str, str]:
-    """SHA-256 of every file under ``root`` (used to prove inputs are never modified)."""
-    import hashlib
-
-    out = {}
-    for dirpath, _dirs, files in os.walk(root):
-        for f in sorted(files):
-            p = Path(dirpath) / f
-            out[str(p.relative_to(root))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return out

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mbw.bootstrap.outputs import hash_tree
 from mbw.cli import main
 from mbw.io.zoo import load_zoo
 from mbw.labels import LabelSet
@@ -75,15 +74,15 @@ def _data_args(conf: str, scene_dir: Path, tmp: Path, cache: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("conf", CONFS)
-def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path):
+def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
     from mbw.models.detector import load_detector
 
     run = tmp_path / "run"
-    before = hash_tree(scene_dir)
+    before = tree_hash(scene_dir)
     args = ["fit", "--config", str(REPO / "conf" / conf), "--trainer.default_root_dir", str(run),
             *TINY, *_data_args(conf, scene_dir, tmp_path, tmp_path / "cache")]
     assert main(args) == 0
-    assert hash_tree(scene_dir) == before, "an input file was modified"
+    assert tree_hash(scene_dir) == before, "an input file was modified"
     src, out = load_zoo(scene_dir / "annot"), load_zoo(run / "labels")
     assert out.num_views == 2 and out.num_frames == SCENE["frames"]
     for key in ("W_Predictions", "S_Pred", "BBox", "confidence", "uncertainty"):
