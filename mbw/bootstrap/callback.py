@@ -107,11 +107,17 @@ class BootstrapCallback(L.Callback):
 
     # -- state in Lightning checkpoints ----------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        return {"completed": self.completed, "history": self.history}
+        # the best detector weights of the iteration in progress travel too, so a run resumed
+        # from a mid-iteration checkpoint restores the same weights at the iteration's end
+        return {"completed": self.completed, "history": self.history, "best_val": self._best_val,
+                "best_state": self._best_state}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.completed = int(state_dict.get("completed", -1))
         self.history = list(state_dict.get("history", []))
+        self._best_val = float(state_dict.get("best_val", float("inf")))
+        best = state_dict.get("best_state")
+        self._best_state = dict(best) if isinstance(best, dict) else None
 
     # -- helpers -----------------------------------------------------------------------------
     def run_dir(self, trainer: L.Trainer) -> Path:
@@ -176,10 +182,12 @@ class BootstrapCallback(L.Callback):
                 return int(state.get("completed", -1))
         return None
 
-    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        # reseed per epoch: a run resumed from last.ckpt then draws the same augmentations as an
-        # uninterrupted one (Lightning checkpoints do not hold the RNG state)
-        torch.manual_seed(self.prior_config.seed * 100_003 + trainer.current_epoch)
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any,
+                             batch_idx: int) -> None:
+        # reseed per batch: a run resumed from last.ckpt then draws the same augmentations as an
+        # uninterrupted one (Lightning checkpoints do not hold the RNG state, and what consumes
+        # random numbers between an epoch's start and its first batch differs after a resume)
+        torch.manual_seed(self.prior_config.seed * 1_000_003 + trainer.current_epoch * 100_003 + batch_idx)
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.sanity_checking:
@@ -191,7 +199,7 @@ class BootstrapCallback(L.Callback):
         val = float(metrics[key])
         if val < self._best_val:
             self._best_val = val
-            self._best_state = {k: v.detach().clone() for k, v in pl_module.state_dict().items()}
+            self._best_state = {k: v.detach().cpu().clone() for k, v in pl_module.state_dict().items()}
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         epoch = trainer.current_epoch + 1

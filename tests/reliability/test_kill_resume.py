@@ -179,18 +179,9 @@ def test_sigkill_then_resume_finishes_intact(runs, point: str) -> None:
     assert np.array_equal(z.W_gt, zr.W_gt, equal_nan=True)
 
 
-#: resumed from a last.ckpt saved inside the final iteration: not bit-exact yet (on this tiny scene
-#: 2% of the confidence flags and a few joints, up to 70 px, differ from the uninterrupted run)
-INEXACT = {"writing_outputs", "first_checkpoint"}
-
-
-@pytest.mark.parametrize(
-    "point",
-    [pytest.param(p, marks=pytest.mark.xfail(reason="resume from a mid-run last.ckpt is not bit-exact"))
-     if p in INEXACT else p for p in KILL_POINTS],
-)
+@pytest.mark.parametrize("point", list(KILL_POINTS))
 def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
-    """Resumed from iteration files (or after a checkpointed iteration): bit-identical labels."""
+    """Resumed from iteration files or from a mid-run ``last.ckpt``: bit-identical labels."""
     out = runs[point]
     assert out.rc == 0
     worst, agree = _difference(out.run, runs["reference"][0])
