@@ -22,8 +22,9 @@ trainer:
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
-    backbone: hrnet_tiny_w8
-    lr: 0.002
+    backbone: hrnet_tiny_w16
+    lr: 0.005
+    flip_test: true
 data:
   class_path: mbw.datamodules.MBWZooDataModule
   init_args:

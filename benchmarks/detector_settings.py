@@ -1,0 +1,145 @@
+"""Which detector settings make the best first bootstrap iteration on the demo scene.
+
+Trains the detector the way iteration 1 of ``mbw fit`` sees it: on the labeled set of a finished
+demo run's iteration 0 (the manual labels plus the flow tracks the prior accepted, with their
+boxes), then predicts every sample of the scene and scores the predictions against the ground
+truth (PCK AUC over thresholds 0-0.2, PCK@0.05 and PCK@0.1, box-diagonal normalised; ``AUC
+unlabeled`` leaves the training samples out). Each setting is one line of ``--settings``, a
+comma-separated list of ``key=value`` overrides of the baseline (``hrnet_tiny_w8``, 3 epochs of
+3200 crops, lr 2e-3, sigma 1.5, 128 px crops, 32 px heatmaps). Two label variants isolate the
+flow tracks' share of the error: ``labels=gt_same`` (the ground truth at the same samples) and
+``labels=gt_spread`` (the ground truth on as many frames spread evenly over the video; every
+variant keeps iteration 0's boxes).
+
+    python -m mbw fit --config conf/demo.yaml --trainer.default_root_dir /tmp/demo   # once
+    python benchmarks/detector_settings.py --run /tmp/demo \\
+        --settings "" "labels=gt_same" "backbone=hrnet_tiny_w16" "backbone=hrnet_tiny_w16,lr=5e-3"
+
+Prints a markdown table; each setting takes 1.5-5 minutes on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import tempfile
+import time
+import warnings
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+import torch
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One detector training run (the baseline is the demo's detector before this study)."""
+
+    backbone: str = "hrnet_tiny_w8"
+    epochs: int = 3
+    samples_per_epoch: int = 3200
+    lr: float = 2e-3
+    sigma: float = 1.5
+    input_size: int = 128
+    heatmap_size: int = 32
+    batch_size: int = 16
+    flip_test: bool = False
+    labels: str = "flow"  # flow | gt_same | gt_spread
+
+    @classmethod
+    def parse(cls, text: str) -> Setting:
+        s = cls()
+        types = {f.name: f.type for f in fields(cls)}
+        for item in filter(None, (t.strip() for t in text.split(","))):
+            key, _, value = item.partition("=")
+            if key not in types:
+                raise SystemExit(f"unknown setting {key!r}; choose from {', '.join(types)}")
+            kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
+                str(types[key]), str)
+            s = replace(s, **{key: kind(value)})
+        return s
+
+
+def training_labels(run: str, W_gt: np.ndarray, mode: str):
+    """The labeled set of the run's iteration 0, or a ground-truth variant of it."""
+    from mbw.labels import LabelSet
+
+    labels = LabelSet.load(f"{run}/iterations/iter_00/labels.npz")
+    if mode == "gt_same":
+        labels.W = np.where(labels.accepted[..., None, None], W_gt, np.nan).astype(np.float32)
+    elif mode == "gt_spread":
+        frames = np.linspace(0, len(W_gt) - 1, int(labels.accepted.sum()) // labels.num_views).round().astype(int)
+        acc = np.zeros_like(labels.accepted)
+        acc[frames] = True
+        labels.accepted = acc
+        labels.W = np.where(acc[..., None, None], W_gt, np.nan).astype(np.float32)
+    elif mode != "flow":
+        raise SystemExit(f"labels must be flow, gt_same or gt_spread, not {mode!r}")
+    return labels
+
+
+def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
+    from mbw.datamodules import SyntheticDataModule
+    from mbw.metrics import box_diagonal, pck, pck_auc
+    from mbw.models.detector import KeypointDetector, detector_trainer, predict_keypoints
+
+    torch.manual_seed(0)
+    dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=s.sigma,
+                             batch_size=s.batch_size, samples_per_epoch=s.samples_per_epoch)
+    dm.setup("fit")
+    gt = dm.ground_truth
+    W_gt = np.asarray(gt.W, np.float32)
+    diag = box_diagonal(W_gt.astype(np.float64))
+    labels = training_labels(run, W_gt, s.labels)
+    dm.set_labels(labels)
+    model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
+                                           heatmap_size=s.heatmap_size, sigma=s.sigma, lr=s.lr,
+                                           flip_test=s.flip_test)
+    out = tempfile.mkdtemp(prefix="mbw-detector-settings-")
+    trainer = detector_trainer(s.epochs, out, accelerator="cpu", progress=False, reload_dataloaders_every_n_epochs=1)
+    t0 = time.perf_counter()
+    trainer.fit(model, datamodule=dm)
+    seconds = time.perf_counter() - t0
+    best = trainer.checkpoint_callback.best_model_path
+    if best:
+        model = KeypointDetector.load_from_checkpoint(best)
+    W, _ = predict_keypoints(model, dm.sequence, dm.all_samples(), labels.box, progress=False)
+    unl = ~labels.accepted
+    return {
+        "train samples": int(labels.accepted.sum()),
+        "train s": seconds,
+        "PCK AUC": pck_auc(W, W_gt, diag),
+        "PCK@0.05": pck(W, W_gt, diag, 0.05),
+        "PCK@0.1": pck(W, W_gt, diag, 0.1),
+        "AUC unlabeled": pck_auc(W[unl], W_gt[unl], diag[unl]),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", required=True, help="a finished demo run directory (its iterations/iter_00)")
+    p.add_argument("--settings", nargs="+", default=[""], help="comma-separated key=value overrides per run")
+    p.add_argument("--cache", default=None, help="scene cache (default $MBW_CACHE)")
+    p.add_argument("--threads", type=int, default=2)
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore")
+    logging.getLogger("lightning.pytorch").setLevel(logging.ERROR)
+    base = asdict(Setting())
+    rows = []
+    for text in args.settings:
+        s = Setting.parse(text)
+        changed = ", ".join(f"{k}={v}" for k, v in asdict(s).items() if v != base[k]) or "baseline"
+        res = run_setting(s, args.run, args.cache)
+        rows.append((changed, res))
+        print(f"{changed}: " + ", ".join(f"{k} {v:.4g}" for k, v in res.items()), flush=True)
+    keys = list(rows[0][1])
+    print("\n| setting | " + " | ".join(keys) + " |")
+    print("|---" * (len(keys) + 1) + "|")
+    for name, res in rows:
+        print(f"| {name} | " + " | ".join(f"{res[k]:.0f}" if k in ("train samples", "train s") else f"{res[k]:.3f}"
+                                         for k in keys) + " |")
+
+
+if __name__ == "__main__":
+    main()
