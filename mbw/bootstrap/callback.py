@@ -265,6 +265,8 @@ class BootstrapCallback(L.Callback):
 
     def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
         labels, code = lift(prior, labels)
+        if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
+            labels = trainer.strategy.broadcast(labels, src=0)
         metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior)
         metrics.update({f"time/{key}": val for key, val in timings.items()})
         metrics["time/iteration"] = seconds
@@ -288,10 +290,11 @@ class BootstrapCallback(L.Callback):
 
     def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm) -> None:
         run_dir = self.run_dir(trainer)
+        if trainer.is_global_zero:
+            outputs.write_final(run_dir, dm, dm.labels)
+        outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")  # every rank: a collective under DDP
         if not trainer.is_global_zero:
             return
-        outputs.write_final(run_dir, dm, dm.labels)
-        outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")
         if self.report:
             outputs.write_report(run_dir, dm, dm.labels, self.history, self.report_video_frames)
         rank_zero_info(outputs.summary_table(self.history))

@@ -129,7 +129,11 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
 
 
 def save_checkpoint(trainer, path: Path) -> None:
-    """``trainer.save_checkpoint`` to a temporary name, then rename."""
+    """``trainer.save_checkpoint`` to a temporary name, then rename. Call it on every rank: it is
+    a collective under DDP (only rank 0 writes, the others join its barrier)."""
+    if not trainer.is_global_zero:
+        trainer.save_checkpoint(str(path))
+        return
     with atomic_path(path) as tmp:
         trainer.save_checkpoint(str(tmp))
 

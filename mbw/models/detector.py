@@ -217,7 +217,7 @@ class KeypointDetector(L.LightningModule):
     def validation_step(self, batch: CropBatch, batch_idx: int) -> None:
         hm = self(batch["image"])
         loss = self.heatmap_loss(hm, batch["heatmap"], batch["weight"])
-        self.log("val/loss", loss, on_epoch=True, batch_size=len(hm))
+        self.log("val/loss", loss, on_epoch=True, batch_size=len(hm), sync_dist=True)
         xy, _ = decode_heatmaps(hm.float())
         pred = heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size)  # (B, P, 2)
         gt = batch["keypoints"]  # (B, P, 2) crop px
@@ -229,8 +229,10 @@ class KeypointDetector(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         err = torch.cat(self._val) if self._val else torch.zeros(0)
         # always logged, so checkpoint selection never misses its metric (no joints: PCK 0)
-        self.log("val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0))
-        self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")))
+        # synced over DDP ranks, so every rank restores the same best weights
+        self.log("val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0),
+                 sync_dist=True)
+        self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")), sync_dist=True)
         self._val = []
 
     def configure_optimizers(self) -> dict:

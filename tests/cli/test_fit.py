@@ -148,3 +148,36 @@ def test_zero_manual_labels_exit_2(scene_dir, tmp_path):
     assert "Traceback" not in r.stderr
     assert "manual" in r.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "run" / "iterations").exists()
+
+
+def test_ddp_on_two_cpu_processes_finishes_with_one_consistent_result(scene_dir, tmp_path):
+    """``--trainer.devices 2 --trainer.strategy ddp`` (gloo on CPU): both ranks go through every
+    iteration, rank 0 writes, and the run exits (a checkpoint saved by rank 0 alone used to leave
+    it waiting on the other rank forever)."""
+    import os
+    import signal
+
+    from mbw.models.detector import load_detector
+
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "mbw", "fit", "--config", "conf/zoo_cpu.yaml", "--trainer.default_root_dir",
+            str(run), *TINY, "--trainer.callbacks.init_args.iterations", "2", "--trainer.callbacks.init_args.report",
+            "false", "--data.init_args.root", str(scene_dir), "--trainer.devices", "2", "--trainer.strategy", "ddp"]
+    proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    try:
+        _, stderr = proc.communicate(timeout=240)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)  # the launcher and the rank it started
+        proc.communicate()
+        pytest.fail("the DDP run did not exit within 240 s")
+    assert proc.returncode == 0, stderr[-3000:]
+    assert "Traceback" not in stderr
+    out = load_zoo(run / "labels")
+    src = load_zoo(scene_dir / "annot")
+    assert out.num_frames == SCENE["frames"] and out.num_views == 2
+    np.testing.assert_allclose(out.W_pred[src.manual], src.W_gt[src.manual], atol=1e-4)
+    assert sorted(p.name for p in (run / "iterations").iterdir()) == ["iter_00", "iter_01", "iter_02"]
+    final = LabelSet.load(run / "iterations" / "iter_02" / "labels.npz")
+    assert np.array_equal(final.accepted, out.confidence)
+    assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
