@@ -9,8 +9,17 @@ from __future__ import annotations
 import os
 
 
+def one_line(text: str) -> str:
+    """``text`` with line breaks, tabs and other control characters escaped (``\\n``), so that
+    an exception message quoted inside ours (from a corrupt file, say) cannot break the line."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
 class MbwError(Exception):
     """An error the user can fix; its message is shown as a single line."""
+
+    def __init__(self, message: object = "") -> None:
+        super().__init__(one_line(str(message)))
 
 
 class InputError(MbwError):
@@ -20,6 +29,9 @@ class InputError(MbwError):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
         super().__init__(problem if path is None else f"{self.path}: {problem}")
+
+    def __reduce__(self):  # picklable (e.g. across processes) despite the two-argument __init__
+        return type(self), (self.path, self.problem)
 
 
 class UnsafePickleError(InputError):
