@@ -31,6 +31,7 @@ from tqdm.auto import tqdm
 
 from mbw.datamodules.crops import CropBatch, KeypointCropDataset, PhotometricAugment
 from mbw.errors import InputError
+from mbw.geometry import box_diagonal
 from mbw.io.checkpoint import load_checkpoint
 from mbw.models.backbones import build_backbone
 from mbw.models.heatmaps import decode_heatmaps, heatmap_to_crop
@@ -222,7 +223,7 @@ class KeypointDetector(L.LightningModule):
         pred = heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size)  # (B, P, 2)
         gt = batch["keypoints"]  # (B, P, 2) crop px
         mask = torch.isfinite(gt).all(-1)  # (B, P)
-        diag = _box_diagonal(gt, mask)  # (B,)
+        diag = box_diagonal(gt, mask).nan_to_num(1.0).clamp_min(1.0)  # (B,) at least 1 px
         err = torch.linalg.norm(pred - torch.nan_to_num(gt), dim=-1) / diag[:, None]  # (B, P)
         self._val.append(err[mask].detach().float().cpu())
 
@@ -253,15 +254,6 @@ class KeypointDetector(L.LightningModule):
         A = batch["affine"].to(xy.dtype)  # (B, 2, 3) crop -> image
         img = xy @ A[:, :, :2].transpose(1, 2) + A[:, None, :, 2]  # (B, P, 2)
         return {"keypoints": img, "confidence": conf, "frame": batch["frame"], "view": batch["view"]}
-
-
-def _box_diagonal(kp: Tensor, mask: Tensor) -> Tensor:
-    """(B, P, 2), (B, P) -> (B,) diagonal of the visible keypoints' box (at least 1 px)."""
-    big = torch.finfo(kp.dtype).max
-    lo = torch.where(mask[..., None], kp, torch.full_like(kp, big)).amin(1)
-    hi = torch.where(mask[..., None], kp, torch.full_like(kp, -big)).amax(1)
-    d = torch.linalg.norm(hi - lo, dim=-1)
-    return torch.where(mask.any(1), d, torch.ones_like(d)).clamp_min(1.0)
 
 
 # -- checkpoints ----------------------------------------------------------------------------------

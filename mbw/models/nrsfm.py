@@ -37,6 +37,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
+from mbw.geometry import box_diagonal
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     ShapeDecoder,
@@ -48,7 +49,7 @@ from mbw.models.nrsfm_layers import (
     robust_weights,
 )
 
-__all__ = ["NRSfMOutput", "NRSfMPrior", "box_diagonal", "robust_loss"]
+__all__ = ["NRSfMOutput", "NRSfMPrior", "robust_loss"]
 
 
 @dataclass
@@ -65,18 +66,6 @@ class NRSfMOutput:
     w_hat: Tensor  # (B, V, P, 2) reprojection, normalised units of each sample
     residual: Tensor  # (B, V, P) reprojection error, pixels (NaN where missing)
     view_weight: Tensor  # (B, V) final pooling weight of each view
-
-
-def box_diagonal(W: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Diagonal of the joints' bounding box: W (..., P, 2), mask (..., P) -> (...,)."""
-    if mask is None:
-        mask = torch.isfinite(W).all(-1)
-    big = torch.finfo(W.dtype).max
-    m = mask.unsqueeze(-1)
-    lo = torch.where(m, W, torch.full_like(W, big)).amin(-2)
-    hi = torch.where(m, W, torch.full_like(W, -big)).amax(-2)
-    d = (hi - lo).norm(dim=-1)
-    return torch.where(mask.any(-1), d, torch.full_like(d, float("nan")))
 
 
 def robust_loss(err: Tensor, kind: str, c: float) -> Tensor:

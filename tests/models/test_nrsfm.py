@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from mbw.models.nrsfm import NRSfMPrior, box_diagonal, robust_loss
+from mbw.models.nrsfm import NRSfMPrior, robust_loss
 from mbw.models.nrsfm_layers import (
     denormalize_2d,
     factorize_code,
@@ -135,9 +135,7 @@ def test_robust_onp_ignores_one_jumped_joint() -> None:
     assert (w_hat0 - w)[0, good].norm(dim=-1).max() > 0.1
 
 
-def test_box_diagonal_and_losses() -> None:
-    W = torch.tensor([[[0.0, 0.0], [3.0, 4.0], [float("nan"), 0.0]]])
-    assert torch.allclose(box_diagonal(W), torch.tensor([5.0]))
+def test_robust_losses() -> None:
     e = torch.tensor([0.0, 0.05, 10.0])
     gm = robust_loss(e, "gm", 0.1)
     assert gm[2] < 0.011 and gm[0] == 0
