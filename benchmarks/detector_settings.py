@@ -8,8 +8,15 @@ unlabeled`` leaves the training samples out). Each setting is one line of ``--se
 comma-separated list of ``key=value`` overrides of the baseline (``hrnet_tiny_w8``, 3 epochs of
 3200 crops, lr 2e-3, sigma 1.5, 128 px crops, 32 px heatmaps). Two label variants isolate the
 flow tracks' share of the error: ``labels=gt_same`` (the ground truth at the same samples) and
-``labels=gt_spread`` (the ground truth on as many frames spread evenly over the video; every
-variant keeps iteration 0's boxes).
+``labels=gt_spread`` (the ground truth on as many frames spread evenly over the video), and
+``labels=gt_all`` gives the ceiling of the detector at a training budget (the ground truth on every
+sample, as if a perfect filter had accepted them all; ``AUC unlabeled`` is then undefined); every
+variant keeps the iteration's boxes. ``iteration=K`` trains on the labeled set of the run's
+iteration K instead of 0 (what iteration K+1 of ``mbw fit`` trains on, here from scratch). Two
+variants ask whether masking single joints of pseudo-labels would help: ``drop_residual=T``
+drops (marks missing, so the loss ignores them) every joint of an accepted pseudo-label whose
+residual under the run's prior is above T (a box-diagonal fraction, what the method could do);
+``labels=mask_true`` drops those whose true error is above 5% (an oracle: the most it could buy).
 
     python -m mbw fit --config conf/demo.yaml --trainer.default_root_dir /tmp/demo   # once
     python benchmarks/detector_settings.py --run /tmp/demo \\
@@ -44,7 +51,9 @@ class Setting:
     heatmap_size: int = 32
     batch_size: int = 16
     flip_test: bool = False
-    labels: str = "flow"  # flow | gt_same | gt_spread
+    labels: str = "flow"  # flow (the run's labels) | gt_same | gt_spread | gt_all | mask_true
+    iteration: int = 0
+    drop_residual: float = float("inf")
 
     @classmethod
     def parse(cls, text: str) -> Setting:
@@ -60,11 +69,17 @@ class Setting:
         return s
 
 
-def training_labels(run: str, W_gt: np.ndarray, mode: str):
-    """The labeled set of the run's iteration 0, or a ground-truth variant of it."""
+def training_labels(run: str, W_gt: np.ndarray, s: Setting):
+    """The labeled set of the run's iteration ``s.iteration``, or a variant of it."""
     from mbw.labels import LabelSet
+    from mbw.metrics import box_diagonal
 
-    labels = LabelSet.load(f"{run}/iterations/iter_00/labels.npz")
+    labels = LabelSet.load(f"{run}/iterations/iter_{s.iteration:02d}/labels.npz")
+    mode = s.labels
+    pseudo = (labels.accepted & ~labels.manual)[..., None]  # (N, V, 1)
+    if np.isfinite(s.drop_residual):
+        drop = pseudo & (np.nan_to_num(labels.score, nan=0.0) > s.drop_residual)
+        labels.W = np.where(drop[..., None], np.nan, labels.W).astype(np.float32)
     if mode == "gt_same":
         labels.W = np.where(labels.accepted[..., None, None], W_gt, np.nan).astype(np.float32)
     elif mode == "gt_spread":
@@ -73,8 +88,14 @@ def training_labels(run: str, W_gt: np.ndarray, mode: str):
         acc[frames] = True
         labels.accepted = acc
         labels.W = np.where(acc[..., None, None], W_gt, np.nan).astype(np.float32)
+    elif mode == "gt_all":  # the ceiling: a perfect filter that accepted every sample
+        labels.accepted = np.ones_like(labels.accepted)
+        labels.W = W_gt.astype(np.float32)
+    elif mode == "mask_true":
+        err = np.linalg.norm(labels.W - W_gt, axis=-1) / box_diagonal(W_gt.astype(np.float64))[..., None]
+        labels.W = np.where((pseudo & (err > 0.05))[..., None], np.nan, labels.W).astype(np.float32)
     elif mode != "flow":
-        raise SystemExit(f"labels must be flow, gt_same or gt_spread, not {mode!r}")
+        raise SystemExit(f"labels must be flow, gt_same, gt_spread, gt_all or mask_true, not {mode!r}")
     return labels
 
 
@@ -90,7 +111,7 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     gt = dm.ground_truth
     W_gt = np.asarray(gt.W, np.float32)
     diag = box_diagonal(W_gt.astype(np.float64))
-    labels = training_labels(run, W_gt, s.labels)
+    labels = training_labels(run, W_gt, s)
     dm.set_labels(labels)
     model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
                                            heatmap_size=s.heatmap_size, sigma=s.sigma, lr=s.lr,
@@ -111,13 +132,13 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
         "PCK AUC": pck_auc(W, W_gt, diag),
         "PCK@0.05": pck(W, W_gt, diag, 0.05),
         "PCK@0.1": pck(W, W_gt, diag, 0.1),
-        "AUC unlabeled": pck_auc(W[unl], W_gt[unl], diag[unl]),
+        "AUC unlabeled": pck_auc(W[unl], W_gt[unl], diag[unl]) if unl.any() else float("nan"),
     }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--run", required=True, help="a finished demo run directory (its iterations/iter_00)")
+    p.add_argument("--run", required=True, help="a finished demo run directory (its iterations/iter_XX)")
     p.add_argument("--settings", nargs="+", default=[""], help="comma-separated key=value overrides per run")
     p.add_argument("--cache", default=None, help="scene cache (default $MBW_CACHE)")
     p.add_argument("--threads", type=int, default=2)
