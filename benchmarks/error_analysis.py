@@ -14,9 +14,13 @@ skeleton, and prints, all normalised by the true box diagonal:
   if smoothing does not help, the errors are correlated over time, not jitter;
 * with ``--prior``: a shape prior fitted as the run fits it (manual labels trusted, the labels as
   candidates) and PCK AUC when its reprojection replaces every joint, or only the joints whose
-  residual is above a threshold.
+  residual is above a threshold;
+* with ``--confidence``: the run's final detector (``RUN/detector.ckpt``) predicts every sample
+  again, and how well its per-joint heatmap confidence flags its own joints that are more than
+  5% off (precision and recall of dropping the least confident, and average precision), against
+  the run's per-joint prior residual flagging such joints in the iteration's accepted pseudo-labels.
 
-    python benchmarks/error_analysis.py --run /tmp/demo --prior \\
+    python benchmarks/error_analysis.py --run /tmp/demo --prior --confidence \\
         --scene $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1
 """
 
@@ -45,10 +49,12 @@ def main() -> None:
     p.add_argument("--iteration", type=int, default=None, help="default: the last one")
     p.add_argument("--prior", action="store_true", help="also fit a prior and try its reprojection")
     p.add_argument("--prior-steps", type=int, default=800)
+    p.add_argument("--confidence", action="store_true",
+                   help="also rate the final detector's confidence as a flag of wrong joints")
     args = p.parse_args()
 
     from mbw.labels import LabelSet
-    from mbw.metrics import box_diagonal, pck, pck_auc
+    from mbw.metrics import average_precision, box_diagonal, pck, pck_auc
     from mbw.skeleton import Skeleton
 
     its = sorted((args.run / "iterations").glob("iter_*"))
@@ -113,6 +119,35 @@ def main() -> None:
         for t in (0.02, 0.05, 0.08, 0.12):
             X = np.where(((res.residual > t) & ~manual[..., None])[..., None], R, W)
             print(f"| joints with residual > {t} | {pck_auc(X, W_gt, diag):.4f} | {pck(X, W_gt, diag, 0.05):.4f} |")
+
+    if args.confidence:
+        from mbw.datamodules import MBWZooDataModule
+        from mbw.models.detector import load_detector, predict_keypoints
+
+        dm = MBWZooDataModule(root=root)
+        dm.setup("fit")
+        model = load_detector(args.run / "detector.ckpt", dm.skeleton)
+        Wd, conf = predict_keypoints(model, dm.sequence, dm.all_samples(), labels.box, progress=False)
+        conf = conf.reshape(err.shape)
+        bad = np.linalg.norm(Wd - W_gt, axis=-1) / diag[..., None] > 0.05
+        print(f"\nfinal detector: {bad.mean():.3f} of its joints more than 5% off")
+        print("\n| dropped | share of joints | wrong among dropped | wrong ones found |\n|---|---|---|---|")
+        for q in (0.05, 0.1, 0.2, 0.3):
+            drop = conf < np.quantile(conf, q)
+            print(f"| lowest {q:.0%} confidence | {drop.mean():.3f} | {bad[drop].mean():.3f} | "
+                  f"{drop[bad].mean():.3f} |")
+        pseudo = labels.accepted & ~labels.manual  # (N, V): what the next detector trains on
+        res = np.nan_to_num(labels.score, nan=0.0)[pseudo]
+        bad_labels = (err > 0.05)[pseudo]
+        for t in (0.03, 0.05):
+            drop = res > t
+            print(f"| accepted pseudo-labels' prior residual > {t} | {drop.mean():.3f} | "
+                  f"{bad_labels[drop].mean():.3f} | {drop[bad_labels].mean():.3f} |")
+        print("\n| flag of joints more than 5% off | average precision | share of such joints |\n|---|---|---|")
+        print(f"| detector confidence (low first) | {average_precision(-conf.ravel(), bad.ravel()):.3f} | "
+              f"{bad.mean():.3f} |")
+        ap = average_precision(res, bad_labels)
+        print(f"| accepted pseudo-labels' prior residual (high first) | {ap:.3f} | {bad_labels.mean():.3f} |")
 
 
 if __name__ == "__main__":
