@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
+from mbw import interrupts
 from mbw.bootstrap import outputs
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
@@ -187,6 +188,7 @@ class BootstrapCallback(L.Callback):
         # reseed per batch: a run resumed from last.ckpt then draws the same augmentations as an
         # uninterrupted one (Lightning checkpoints do not hold the RNG state, and what consumes
         # random numbers between an epoch's start and its first batch differs after a resume)
+        interrupts.check()
         torch.manual_seed(self.prior_config.seed * 1_000_003 + trainer.current_epoch * 100_003 + batch_idx)
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -202,6 +204,7 @@ class BootstrapCallback(L.Callback):
             self._best_state = {k: v.detach().cpu().clone() for k, v in pl_module.state_dict().items()}
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        interrupts.check()
         epoch = trainer.current_epoch + 1
         if epoch % self.epochs_per_iteration:
             return
@@ -222,8 +225,10 @@ class BootstrapCallback(L.Callback):
         run_dir = self.run_dir(trainer)
         timings: dict[str, float] = {}
         manual_labels = dm.labels
+        interrupts.check()
         W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer))
         timings["flow"] = time.perf_counter() - t0
+        interrupts.check()
         t1 = time.perf_counter()
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth)
@@ -241,6 +246,7 @@ class BootstrapCallback(L.Callback):
         W_det = predict_detector(pl_module, dm, prev.box, self.predict_batch_size, self._progress(trainer))
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
+        interrupts.check()
         t1 = time.perf_counter()
         # The prior trusts (and calibrates its threshold on) the manual labels only: calibrating on
         # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
@@ -264,6 +270,7 @@ class BootstrapCallback(L.Callback):
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
     def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
+        interrupts.check()
         labels, code = lift(prior, labels)
         if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
             labels = trainer.strategy.broadcast(labels, src=0)
@@ -281,15 +288,9 @@ class BootstrapCallback(L.Callback):
         self.history.append({"iteration": k, **{m: v for m, v in metrics.items() if isinstance(v, int | float)}})
         rank_zero_info(outputs.summary_line(k, metrics))
 
-    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException) -> None:
-        if isinstance(exception, KeyboardInterrupt):
-            rank_zero_info(
-                f"mbw: interrupted after iteration {self.completed}. Completed iterations are saved in "
-                f"{self.run_dir(trainer) / 'iterations'}; continue with the same command plus --resume "
-                f"(python -m mbw fit --config ... --trainer.default_root_dir {self.run_dir(trainer)} --resume)")
-
     def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm) -> None:
         run_dir = self.run_dir(trainer)
+        interrupts.check()
         if trainer.is_global_zero:
             outputs.write_final(run_dir, dm, dm.labels)
         outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")  # every rank: a collective under DDP

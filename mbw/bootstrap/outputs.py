@@ -33,6 +33,16 @@ def iteration_dir(run_dir: Path, k: int) -> Path:
     return Path(run_dir) / "iterations" / f"iter_{k:02d}"
 
 
+def completed_iterations(run_dir: Path) -> list[int]:
+    """The iterations whose labels are saved under ``run_dir``, in order."""
+    found = []
+    for d in (Path(run_dir) / "iterations").glob("iter_*"):
+        suffix = d.name[len("iter_"):]
+        if suffix.isdigit() and (d / "labels.npz").is_file():
+            found.append(int(suffix))
+    return sorted(found)
+
+
 def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
     """Scalars describing one iteration's labeled set (and its accuracy, with ground truth)."""
     m: dict[str, Any] = {}

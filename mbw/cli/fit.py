@@ -16,13 +16,16 @@ import sys
 import warnings
 from pathlib import Path
 
+import yaml
 from jsonargparse import ArgumentError
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
+from mbw.bootstrap import outputs
 from mbw.bootstrap.callback import BootstrapCallback
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import ConfigError
+from mbw.interrupts import CtrlC
 from mbw.models.detector import KeypointDetector
 
 
@@ -86,7 +89,7 @@ def main(argv: list[str]) -> int:
     if "--resume" in args:
         args.remove("--resume")
         args += ["--ckpt_path", "last"]
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), CtrlC() as ctrl_c:
         warnings.filterwarnings("ignore", message=".*args parameter is intended to run from within Python")
         warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)")
         try:
@@ -95,7 +98,43 @@ def main(argv: list[str]) -> int:
             where = _config_file(args)
             msg = _condense(" ".join(str(exc).split()))
             raise ConfigError(f"{where}: {msg}" if where else msg) from None
+        except (KeyboardInterrupt, SystemExit):
+            # Lightning turns Ctrl-C into sys.exit(1), also in the nested prior/flow Trainers
+            if not ctrl_c.requested:
+                raise
+        if ctrl_c.requested:  # wherever it landed, even where something swallowed it
+            print(_interrupted_message(args), file=sys.stderr)
+            return 1
     return 0
+
+
+def _interrupted_message(args: list[str]) -> str:
+    """What Ctrl-C left and how to continue, from the run directory named by the command line."""
+    run = _run_dir(args)
+    done = outputs.completed_iterations(run) if run is not None else []
+    where = run if run is not None else Path("RUN")
+    saved = (f"iterations 0-{done[-1]} are saved in {where / 'iterations'}" if done
+             else "no iteration had completed")
+    cmd = " ".join(["python -m mbw fit", *(a for a in args if a not in ("--ckpt_path", "last")), "--resume"])
+    return f"mbw: interrupted: {saved}; continue with the same command plus --resume: {cmd}"
+
+
+def _run_dir(args: list[str]) -> Path | None:
+    """``--trainer.default_root_dir`` from the command line, else from the config file(s)."""
+    for i, a in enumerate(args):
+        if a == "--trainer.default_root_dir" and i + 1 < len(args):
+            return Path(args[i + 1])
+        if a.startswith("--trainer.default_root_dir="):
+            return Path(a.split("=", 1)[1])
+    found = None
+    for name in (_config_file(args) or "").split(", "):
+        try:
+            cfg = yaml.safe_load(Path(name).read_text()) if name else None
+        except (OSError, yaml.YAMLError):
+            continue
+        root = (cfg or {}).get("trainer", {}).get("default_root_dir") if isinstance(cfg, dict) else None
+        found = Path(root) if root else found
+    return found
 
 
 def _condense(msg: str) -> str:

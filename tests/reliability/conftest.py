@@ -83,10 +83,13 @@ def run_many(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
 def run_preloaded(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
                   timeout: float = DEFAULT_TIMEOUT, cwd: str | os.PathLike | None = None,
                   env: dict[str, str] | None = None,
-                  triggers: Sequence[tuple[str | os.PathLike, int] | None] | None = None) -> list[Completed]:
+                  triggers: Sequence[tuple[str | os.PathLike, int] | None] | None = None,
+                  interrupts: Sequence[dict | None] | None = None) -> list[Completed]:
     """Run several ``mbw`` commands as children forked from one preloaded interpreter
     (``preloaded.py``: the imports are paid once); results in job order. ``triggers[k]`` =
-    (file, signal) sends job k that signal as soon as the file exists."""
+    (file, signal) sends job k that signal as soon as the file exists; ``interrupts[k]`` =
+    ``{"interrupt_at": "module:function", "swallow": bool}`` makes job k press Ctrl-C on itself
+    at the first call of that function."""
     with tempfile.TemporaryDirectory(prefix="mbw-preloaded-") as tmp:
         spec = [{"argv": [os.fspath(a) for a in args], "stdout": f"{tmp}/{k}.out",
                  "stderr": f"{tmp}/{k}.err", "cwd": os.fspath(cwd or REPO)}
@@ -94,6 +97,9 @@ def run_preloaded(jobs: Sequence[Sequence[str | os.PathLike]], workers: int = 2,
         for job, trig in zip(spec, triggers or [None] * len(spec), strict=True):
             if trig is not None:
                 job["trigger"], job["signal"] = os.fspath(trig[0]), int(trig[1])
+        for job, intr in zip(spec, interrupts or [None] * len(spec), strict=True):
+            if intr is not None:
+                job.update(intr)
         request = json.dumps({"jobs": spec, "workers": workers, "timeout": timeout})
         p = subprocess.run([sys.executable, str(Path(__file__).with_name("preloaded.py"))], input=request,
                            capture_output=True, text=True, env=mbw_env(env),

@@ -9,7 +9,10 @@ traceback and exits 1), with stdout/stderr going to files. Each child is a real 
 its own exit code; the parent only waits.
 
 A job may name a ``trigger`` file and a ``signal``: the moment the file exists the child gets
-that signal (SIGKILL or SIGINT at a chosen point of a run); ``signalled`` then says so.
+that signal (SIGKILL or SIGINT at a chosen point of a run); ``signalled`` then says so. Or it may
+name ``interrupt_at`` (``"module:Class.method"`` or ``"module:function"``): the child sends itself
+SIGINT on the first call of that function, so Ctrl-C lands exactly there; with ``"swallow": true``
+the function catches the ``KeyboardInterrupt`` and goes on, as a finaliser (``__del__``) would.
 
 Usage (stdin: a JSON object ``{"jobs": [{"argv": [...], "stdout": FILE, "stderr": FILE,
 "cwd": DIR[, "trigger": FILE, "signal": 9]}, ...], "workers": 2, "timeout": 240}``; stdout: a
@@ -43,6 +46,8 @@ def _child(job: dict[str, Any]) -> None:
         sys.stdout = open(1, "w", buffering=1, closefd=False)  # noqa: SIM115
         sys.stderr = open(2, "w", buffering=1, closefd=False)  # noqa: SIM115
         sys.argv = ["mbw", *job["argv"]]
+        if job.get("interrupt_at"):
+            _interrupt_at(job["interrupt_at"], bool(job.get("swallow")), job["stdout"] + ".fired")
         from mbw.cli import main
 
         try:
@@ -66,6 +71,35 @@ def _child(job: dict[str, Any]) -> None:
             except Exception:  # noqa: BLE001 - nothing left to report to
                 pass
         os._exit(rc & 0xFF)
+
+
+def _interrupt_at(target: str, swallow: bool, marker: str) -> None:
+    """Make the first call of ``target`` send this process SIGINT (see the module docstring) and
+    create ``marker``, so the parent knows the interrupt happened where it was asked for."""
+    import importlib
+
+    module, _, path = target.partition(":")
+    owner: Any = importlib.import_module(module)
+    *parents, name = path.split(".")
+    for p in parents:
+        owner = getattr(owner, p)
+    original = getattr(owner, name)
+    fired = False
+
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        nonlocal fired
+        if not fired:
+            fired = True
+            open(marker, "w").close()
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler runs here, at the next bytecode
+            except KeyboardInterrupt:
+                if not swallow:
+                    raise
+        return original(*args, **kwargs)
+
+    setattr(owner, name, wrapper)
 
 
 def run_jobs(jobs: list[dict[str, Any]], workers: int, timeout: float) -> list[dict[str, Any]]:
@@ -100,7 +134,8 @@ def run_jobs(jobs: list[dict[str, Any]], workers: int, timeout: float) -> list[d
             continue
         i, _ = running.pop(pid)
         rc = os.waitstatus_to_exitcode(status)
-        results[i] = {"rc": rc, "timed_out": False, "signalled": i in signalled}
+        fired = os.path.exists(jobs[i]["stdout"] + ".fired")
+        results[i] = {"rc": rc, "timed_out": False, "signalled": i in signalled or fired}
     return [r for r in results if r is not None]
 
 

@@ -2,8 +2,7 @@
 iteration 0's prior and flow, right after iteration 0 is saved, when the first Lightning
 checkpoint appears, while the final outputs are written), then ``--resume``: the run finishes,
 its final labels load, no file of the run directory is truncated or corrupt, and the result is
-compared with an uninterrupted run of the same seed. SIGINT (Ctrl-C) stops cleanly with a
-message saying how to resume.
+compared with an uninterrupted run of the same seed. Ctrl-C is tested in ``test_ctrl_c.py``.
 
 All runs are real processes on the demo config shrunk to a 2-view, 24-frame, 96x72 scene (15%
 of frames labeled: the prior needs 3 trusted frames, 10% gives 2), two at a time, forked from
@@ -14,7 +13,6 @@ forked children compute exactly what the real entry point does.
 
 from __future__ import annotations
 
-import json
 import signal
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -22,41 +20,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-import yaml
 
-from mbw.io.dlc import read_dlc_csv
-from mbw.io.safe_pickle import safe_load
 from mbw.io.zoo import load_zoo
+from tests.reliability.tiny_run import KILL_POINTS, TIMEOUT, corrupt_files, fit_args
 
 pytestmark = pytest.mark.slow
-
-REPO = Path(__file__).resolve().parents[2]
-
-TINY = [
-    "--data.init_args.frames", "24", "--data.init_args.width", "96", "--data.init_args.height", "72",
-    "--data.init_args.label_fraction", "0.15",
-    "--trainer.callbacks.init_args.iterations", "2",
-    "--trainer.callbacks.init_args.epochs_per_iteration", "1",
-    "--trainer.limit_train_batches", "2", "--trainer.limit_val_batches", "1",
-    "--trainer.callbacks.init_args.prior.max_steps", "40",
-    "--trainer.callbacks.init_args.report", "false",
-    "--trainer.enable_progress_bar", "false",
-    "--data.init_args.input_size", "64", "--data.init_args.heatmap_size", "16",
-    "--data.init_args.batch_size", "4", "--data.init_args.num_workers", "0",
-]
-
-#: kill point -> the file whose appearance triggers the signal (relative to the run directory)
-KILL_POINTS = {
-    "during_iteration_0": "lightning_logs",  # the logger is up; prior and flow of iteration 0 run
-    "after_iteration_0": "iterations/iter_00/labels.npz",  # detector training of iteration 1
-    "after_iteration_1": "iterations/iter_01/labels.npz",  # detector training of iteration 2
-    "writing_outputs": "labels/CAM_1.pkl",  # the final outputs are being written
-    "first_checkpoint": "checkpoints/last.ckpt",
-}
-
-TIMEOUT = 300.0
-
 
 @dataclass
 class Outcome:
@@ -72,44 +40,10 @@ class Outcome:
     stderr: str = ""
 
 
-def fit_args(run: Path, cache: Path, *extra: str) -> list[str]:
-    return ["fit", "--config", str(REPO / "conf" / "demo.yaml"), *TINY, "--trainer.default_root_dir", str(run),
-            "--data.init_args.cache_dir", str(cache), *extra]
-
-
-def corrupt_files(run: Path) -> list[str]:
-    """Every file of ``run`` that does not load (``path: error``); atomic-write temporaries
-    (``.name.*.tmp``) and TensorBoard event logs are not outputs and are skipped."""
-    bad = []
-    for p in sorted(run.rglob("*")):
-        if not p.is_file() or p.name.endswith(".tmp") or p.name.startswith("events.out.tfevents"):
-            continue
-        try:
-            if p.suffix == ".npz":
-                with np.load(p, allow_pickle=False) as z:
-                    for k in z.files:
-                        z[k]
-            elif p.suffix == ".pkl":
-                safe_load(p)
-            elif p.suffix == ".json":
-                json.loads(p.read_text())
-            elif p.suffix == ".ckpt":
-                torch.load(p, map_location="cpu", weights_only=False)
-            elif p.suffix == ".yaml":
-                yaml.compose(p.read_text())  # Lightning tags python tuples: parse, do not construct
-            elif p.suffix == ".csv" and p.parent.name == "labels":
-                read_dlc_csv(p)
-            elif p.suffix == ".csv":
-                p.read_text().splitlines()[0]
-        except Exception as exc:  # noqa: BLE001 - any failure to load is the finding
-            bad.append(f"{p.relative_to(run)}: {type(exc).__name__}: {exc}")
-    return bad
-
-
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, mbw) -> dict:
     """An uninterrupted run (forked from the preloaded interpreter, and once more as a plain
-    ``python -m mbw fit``), one SIGKILL + ``--resume`` per kill point, one SIGINT + resume."""
+    ``python -m mbw fit``), one SIGKILL + ``--resume`` per kill point."""
     from mbw.synth import ensure_scene
 
     tmp = tmp_path_factory.mktemp("kill")
@@ -117,9 +51,8 @@ def runs(tmp_path_factory, mbw) -> dict:
     # the scene every run reads, cached once (what the DataModule would do on the first run)
     ensure_scene(cache, views=2, frames=24, size=(96, 72), seed=0, label_fraction=0.15, progress=False)
     env = {"MBW_CACHE": str(cache)}
-    names = [*KILL_POINTS, "sigint"]
+    names = list(KILL_POINTS)
     signals = [(tmp / n / KILL_POINTS[n], signal.SIGKILL) for n in KILL_POINTS]
-    signals.append((tmp / "sigint" / KILL_POINTS["after_iteration_0"], signal.SIGINT))
     first = mbw.run_preloaded([fit_args(tmp / "reference", cache)] + [fit_args(tmp / n, cache) for n in names],
                               env=env, triggers=[None, *signals], timeout=TIMEOUT)
     outcomes = {}
@@ -192,16 +125,3 @@ def test_resumed_result_equals_uninterrupted(runs, point: str) -> None:
 def test_resume_continues_after_the_last_completed_iteration(runs) -> None:
     out = runs["after_iteration_1"]
     assert any("resuming after iteration" in ln for ln in out.stderr.splitlines()), out.stderr[-2000:]
-
-
-def test_sigint_stops_cleanly_and_says_how_to_resume(runs) -> None:
-    out = runs["sigint"]
-    assert out.signalled
-    assert "Traceback" not in out.stderr_signalled, out.stderr_signalled[-3000:]
-    assert out.rc_signalled not in (0, -signal.SIGINT), "Ctrl-C must stop the run with an error status"
-    last = [ln for ln in out.stderr_signalled.splitlines() if ln.strip()]
-    print(f"SIGINT: exit status {out.rc_signalled}; last lines {last[-3:]}")
-    assert any("--resume" in ln for ln in last[-5:]), out.stderr_signalled[-3000:]
-    assert out.corrupt_after_kill == []
-    assert out.rc == 0, out.stderr[-3000:]
-    assert corrupt_files(out.run) == []
