@@ -106,10 +106,11 @@ def main() -> None:
             print(f"| moving {how}, {window} frames | {auc:.4f} | {p05:.4f} |")
 
     if args.prior:
-        from mbw.prior import PriorConfig, ShapePriorFilter
+        from mbw.prior import PriorConfig, PriorScoringConfig, PriorTrainingConfig, ShapePriorFilter
 
         manual = labels.manual
-        flt = ShapePriorFilter(PriorConfig(seed=0, max_steps=args.prior_steps, denoise_factor=None))
+        flt = ShapePriorFilter(PriorConfig(seed=0, training=PriorTrainingConfig(max_steps=args.prior_steps),
+                                           scoring=PriorScoringConfig(denoise_factor=None)))
         res = flt.fit(W.astype(np.float32), manual).score(W.astype(np.float32))
         print(f"\nprior fitted (manual labels trusted, threshold {flt.threshold:.3f})")
         print("\n| replaced by the reprojection | PCK AUC | PCK@0.05 |\n|---|---|---|")

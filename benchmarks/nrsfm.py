@@ -258,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     cfg = PriorConfig(seed=args.seed)
     if args.max_steps is not None:
-        cfg.max_steps = args.max_steps
+        cfg.training.max_steps = args.max_steps
     rows, notes = [], []
     for name in args.sets:
         for v in args.views:

@@ -13,7 +13,8 @@ trainer:
         iterations: 2
         epochs_per_iteration: 3
         prior:
-          max_steps: 800
+          training:
+            max_steps: 800
         flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
           backend: lk
           fb_threshold: 0.5

@@ -6,28 +6,27 @@
     flt = ShapePriorFilter(PriorConfig(seed=0)).fit(W, trusted)   # W (N, V, P, 2), trusted (N, V)
     res = flt.score(W)                                            # FilterResult
 
-Training data: the trusted samples (Huber loss; the frames are split into train and held-out
-validation frames, ``val_fraction``), plus, when ``candidate_weight > 0``, every candidate
-sample of the non-validation frames, self-supervised with the robust (Geman-McClure) loss whose
-scale is annealed, weighted by ``candidate_weight``; ``trusted_share`` of each batch comes from
-the trusted frames. With 1-2% trusted frames the candidates are what teaches the shape space;
-the saturating loss keeps gross outliers from pulling the prior.
-Early stopping watches the held-out trusted frames' reprojection error, and the best weights
-are restored.
+Training data (settings in :class:`PriorTrainingConfig`): the trusted samples (Huber loss; the
+frames are split into train and held-out validation frames, ``val_fraction``), plus, when
+``candidate_weight > 0``, every candidate sample of the non-validation frames, self-supervised
+with the robust (Geman-McClure) loss whose scale is annealed, weighted by ``candidate_weight``;
+``trusted_share`` of each batch comes from the trusted frames. With 1-2% trusted frames the
+candidates are what teaches the shape space; the saturating loss keeps gross outliers from
+pulling the prior. Early stopping watches the held-out trusted frames' reprojection error, and
+the best weights are restored.
 
-Score of a sample: its joints' reprojection residuals (fractions of the box diagonal of the
-reprojection) are standardized per view and joint (``standardize=True``: divided by the median
-residual of that joint in that view over the samples given to ``fit``, times the mean of those
-medians, so the unit stays box-diagonal fractions; this removes the prior's systematic errors,
-e.g. weak perspective on wide-angle lenses), then reduced over the joints (``score_reduce``,
-default the worst joint).
+Score of a sample (:class:`PriorScoringConfig`): its joints' reprojection residuals (fractions of
+the box diagonal of the reprojection) are standardized per view and joint (``standardize=True``:
+divided by the median residual of that joint in that view over the samples given to ``fit``,
+times the mean of those medians, so the unit stays box-diagonal fractions; this removes the
+prior's systematic errors, e.g. weak perspective on wide-angle lenses), then reduced over the
+joints (``reduce``, default the worst joint).
 
-Accept threshold (see :class:`~mbw.filters.ThresholdRule`): by default
-``max(threshold_floor, threshold_factor * quantile(held-out trusted scores, threshold_quantile))``
-= ``max(0.03, q95)`` of the scores of the held-out trusted frames, which the prior never trained
-on; ``threshold_mode='mad'`` uses ``median + k * 1.4826 * MAD``; ``threshold_value`` sets a fixed
-absolute threshold instead. Nothing is min-max normalised, so a threshold means the same on
-every run.
+Accept threshold (``PriorConfig.threshold``, a :class:`~mbw.filters.ThresholdRule`): by default
+``max(floor, factor * quantile(held-out trusted scores, q))`` = ``max(0.03, q95)`` of the scores
+of the held-out trusted frames, which the prior never trained on; ``mode='mad'`` uses
+``median + k * 1.4826 * MAD``; ``mode='fixed'`` with ``value`` sets an absolute threshold.
+Nothing is min-max normalised, so a threshold means the same on every run.
 """
 
 from __future__ import annotations
@@ -40,7 +39,7 @@ import os
 import time
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -54,21 +53,42 @@ from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, joint_
 from mbw.io.atomic import atomic_path
 from mbw.models.nrsfm import NRSfMPrior
 
-__all__ = ["PriorConfig", "ShapePriorFilter", "min_trusted_frames_needed"]
+__all__ = [
+    "PriorConfig", "PriorModelConfig", "PriorRuntimeConfig", "PriorScoringConfig", "PriorTrainingConfig",
+    "ShapePriorFilter", "min_trusted_frames_needed",
+]
 
 
 @dataclass
-class PriorConfig:
-    """Settings of the shape prior (all typed, usable as a LightningCLI init argument).
+class PriorModelConfig:
+    """The network of :class:`~mbw.models.nrsfm.NRSfMPrior`.
 
     Attributes:
         dims: encoder/decoder dictionary sizes before the bottleneck.
         bottleneck: size of the pooled shape code.
         code_head: 'factor' (rank-one factorisation of the bottleneck blocks) or 'gram' (MLP on
             their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
+        onp_iters: IRLS rounds of the weak-perspective camera solve.
+        view_iters: robust view re-weighting rounds at inference.
+        refine_steps: test-time code refinement steps at inference (0: off).
+    """
+
+    dims: tuple[int, ...] = (96, 48, 24)
+    bottleneck: int = 8
+    code_head: str = "gram"
+    onp_iters: int = 2
+    view_iters: int = 2
+    refine_steps: int = 0
+
+
+@dataclass
+class PriorTrainingConfig:
+    """How the prior is trained on the labels (and, robustly, on the candidates).
+
+    Attributes:
         lr: AdamW learning rate.
         weight_decay: AdamW weight decay.
-        max_steps: hard cap on optimiser steps.
+        max_steps: hard cap on optimiser steps (also the length of the learning-rate decay).
         max_epochs: cap on epochs (an epoch is ``steps_per_epoch`` batches).
         steps_per_epoch: batches between validations.
         batch_size: frames per batch.
@@ -84,36 +104,8 @@ class PriorConfig:
         joint_dropout: training dropout of single joints from the encoder input.
         view_dropout: training dropout of whole views from the code pooling.
         noise: training jitter of the encoder input (normalised units).
-        onp_iters: IRLS rounds of the weak-perspective camera solve.
-        view_iters: robust view re-weighting rounds at inference.
-        refine_steps: test-time code refinement steps at inference (0: off).
-        score_reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'.
-        score_mode: reprojection used for scores and denoising: 'joint' (one 3D shape shared by
-            the frame's views), 'view' (each view lifted on its own) or 'mean' of the two.
-        standardize: divide each joint's residual by its typical value per view and joint
-            (median over the samples given to ``fit``) before the score, rescaled to
-            box-diagonal units: removes the prior's systematic errors (weak perspective).
-        denoise_factor: ``W_hat`` keeps the candidate joints whose standardized residual is at
-            most this times the threshold and replaces the others by the reprojection
-            (None: every joint is replaced by the reprojection).
-        threshold_mode: 'quantile', 'mad' or 'fixed'.
-        threshold_quantile: quantile of held-out trusted scores (mode 'quantile').
-        threshold_factor: multiplier on that quantile (mode 'quantile').
-        threshold_mad_k: k in median + k * MAD (mode 'mad').
-        threshold_floor: lowest threshold, box-diagonal units.
-        threshold_value: fixed absolute threshold (overrides the mode when set).
-        min_joint_fraction: a sample is accepted only if at least this share of joints is present.
-        seed: seed of initialisation, splits and sampling.
-        accelerator: Lightning accelerator ('cpu', 'gpu', 'auto').
-        progress_bar: show Lightning's progress bar.
-        score_batch: frames per inference batch.
-        num_threads: torch intra-op threads while training and scoring (None: torch's default).
-            The network is tiny, so one thread is fastest on CPU; more threads only contend.
     """
 
-    dims: tuple[int, ...] = (96, 48, 24)
-    bottleneck: int = 8
-    code_head: str = "gram"
     lr: float = 1e-2
     weight_decay: float = 1e-4
     max_steps: int = 1500
@@ -132,61 +124,103 @@ class PriorConfig:
     joint_dropout: float = 0.1
     view_dropout: float = 0.3
     noise: float = 0.005
-    onp_iters: int = 2
-    view_iters: int = 2
-    refine_steps: int = 0
-    score_reduce: str = "max"
-    score_mode: str = "joint"
+
+
+@dataclass
+class PriorScoringConfig:
+    """How a sample's score, acceptance and denoised joints come from its reprojection.
+
+    Attributes:
+        reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'.
+        mode: reprojection used for scores and denoising: 'joint' (one 3D shape shared by the
+            frame's views), 'view' (each view lifted on its own) or 'mean' of the two.
+        standardize: divide each joint's residual by its typical value per view and joint
+            (median over the samples given to ``fit``) before the score, rescaled to
+            box-diagonal units: removes the prior's systematic errors (weak perspective).
+        denoise_factor: ``W_hat`` keeps the candidate joints whose standardized residual is at
+            most this times the threshold and replaces the others by the reprojection
+            (None: every joint is replaced by the reprojection).
+        min_joint_fraction: a sample is accepted only if at least this share of joints is present.
+    """
+
+    reduce: str = "max"
+    mode: str = "joint"
     standardize: bool = True
     denoise_factor: float | None = 1.0
-    threshold_mode: str = "quantile"
-    threshold_quantile: float = 0.95
-    threshold_factor: float = 1.0
-    threshold_mad_k: float = 3.0
-    threshold_floor: float = 0.03
-    threshold_value: float | None = None
     min_joint_fraction: float = 0.5
-    seed: int = 0
+
+
+@dataclass
+class PriorRuntimeConfig:
+    """Where and how the prior runs (no effect on results on a CPU).
+
+    Attributes:
+        accelerator: Lightning accelerator ('cpu', 'gpu', 'auto'); the bootstrap loop passes
+            the outer trainer's.
+        progress_bar: show Lightning's progress bar.
+        score_batch: frames per inference batch.
+        num_threads: torch intra-op threads while training and scoring on a CPU (None: torch's
+            default). The network is tiny, so one thread is fastest; more threads only contend.
+    """
+
     accelerator: str = "cpu"
     progress_bar: bool = False
     score_batch: int = 2048
     num_threads: int | None = 1
 
-    def threshold_rule(self) -> ThresholdRule:
-        if self.threshold_value is not None:
-            return ThresholdRule(mode="fixed", value=self.threshold_value, floor=self.threshold_floor)
-        return ThresholdRule(
-            mode=self.threshold_mode,
-            q=self.threshold_quantile,
-            factor=self.threshold_factor,
-            k=self.threshold_mad_k,
-            floor=self.threshold_floor,
-        )
+
+@dataclass
+class PriorConfig:
+    """Settings of the shape prior, in parts (all typed, usable as a LightningCLI argument:
+    ``--bootstrap.prior.training.max_steps 300``).
+
+    Attributes:
+        seed: seed of initialisation, splits and sampling.
+        model: the network (:class:`PriorModelConfig`).
+        training: training (:class:`PriorTrainingConfig`).
+        scoring: scores, acceptance and denoising (:class:`PriorScoringConfig`).
+        threshold: how the accept threshold is calibrated (:class:`~mbw.filters.ThresholdRule`).
+        runtime: accelerator, threads, batch sizes (:class:`PriorRuntimeConfig`).
+    """
+
+    seed: int = 0
+    model: PriorModelConfig = field(default_factory=PriorModelConfig)
+    training: PriorTrainingConfig = field(default_factory=PriorTrainingConfig)
+    scoring: PriorScoringConfig = field(default_factory=PriorScoringConfig)
+    threshold: ThresholdRule = field(default_factory=ThresholdRule)
+    runtime: PriorRuntimeConfig = field(default_factory=PriorRuntimeConfig)
 
     def module_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`~mbw.models.nrsfm.NRSfMPrior` (besides ``num_joints``)."""
+        m, t = self.model, self.training
         return dict(
-            dims=tuple(self.dims),
-            bottleneck=self.bottleneck,
-            lr=self.lr,
-            weight_decay=self.weight_decay,
-            loss=self.loss,
-            loss_scale=self.loss_scale,
-            joint_dropout=self.joint_dropout,
-            view_dropout=self.view_dropout,
-            noise=self.noise,
-            onp_iters=self.onp_iters,
-            view_iters=self.view_iters,
-            refine_steps=self.refine_steps,
-            trusted_loss=self.trusted_loss,
-            anneal_steps=self.anneal_steps,
-            lr_decay_steps=self.max_steps,
-            code_head=self.code_head,
+            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, onp_iters=m.onp_iters,
+            view_iters=m.view_iters, refine_steps=m.refine_steps, lr=t.lr, weight_decay=t.weight_decay,
+            loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
+            noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
         )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (for saving; :meth:`from_dict` inverts it)."""
+        d = dataclasses.asdict(self)
+        d["model"]["dims"] = list(d["model"]["dims"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PriorConfig:
+        parts = {"model": PriorModelConfig, "training": PriorTrainingConfig, "scoring": PriorScoringConfig,
+                 "threshold": ThresholdRule, "runtime": PriorRuntimeConfig}
+        unknown = set(d) - set(parts) - {"seed"}
+        if unknown:
+            raise ValueError(f"unknown prior settings {sorted(unknown)}")
+        kw: dict[str, Any] = {name: part(**d.get(name, {})) for name, part in parts.items()}
+        kw["model"].dims = tuple(kw["model"].dims)
+        return cls(seed=int(d.get("seed", 0)), **kw)
 
 
 def min_trusted_frames_needed(config: PriorConfig | None = None) -> int:
     """Fewest trusted frames :meth:`ShapePriorFilter.fit` accepts."""
-    return (config or PriorConfig()).min_trusted_frames
+    return (config or PriorConfig()).training.min_trusted_frames
 
 
 class _FrameSet(Dataset):
@@ -281,7 +315,7 @@ class ShapePriorFilter:
         self.config = config or PriorConfig()
         self.logger = logger
         self.module: NRSfMPrior | None = None
-        self.threshold: float = float(self.config.threshold_floor)
+        self.threshold: float = float(self.config.threshold.floor)
         self.history: list[dict[str, float]] = []
         self.train_seconds: float = 0.0
         self.val_scores: np.ndarray = np.zeros(0, np.float32)
@@ -290,26 +324,27 @@ class ShapePriorFilter:
 
     # ------------------------------------------------------------------ training
     def _split(self, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        cfg = self.config
+        cfg = self.config.training
         frames = np.flatnonzero(trusted.any(1))
         if frames.size < cfg.min_trusted_frames:
             raise InputError(
                 None,
                 f"the shape prior needs at least {cfg.min_trusted_frames} trusted frames, got {frames.size}",
             )
-        rng = np.random.default_rng(cfg.seed)
+        rng = np.random.default_rng(self.config.seed)
         frames = rng.permutation(frames)
         n_val = int(np.clip(round(cfg.val_fraction * frames.size), 1, frames.size - 1))
         return np.sort(frames[n_val:]), np.sort(frames[:n_val])
 
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
-        with _threads(self.config.num_threads if self.config.accelerator == "cpu" else None):
+        rt = self.config.runtime
+        with _threads(rt.num_threads if rt.accelerator == "cpu" else None):
             return self._fit(W, trusted)
 
     def _fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         W, trusted = _validate(W, trusted)
-        cfg = self.config
+        cfg, rt, seed = self.config.training, self.config.runtime, self.config.seed
         N, V, P, _ = W.shape
         train_f, val_f = self._split(trusted)
         Wt = np.where(trusted[:, :, None, None], W, np.nan)
@@ -329,7 +364,7 @@ class ShapePriorFilter:
         flags = [np.ones((train_f.size, V), bool)] + [np.zeros_like(x, bool) for x in sets_w[1:]]
         train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags))
         val_set = _FrameSet(Wt[val_f], np.ones((val_f.size, V), np.float32), np.ones((val_f.size, V), bool))
-        gen = torch.Generator().manual_seed(cfg.seed)
+        gen = torch.Generator().manual_seed(seed)
         sampler = WeightedRandomSampler(
             torch.as_tensor(np.concatenate(probs)),
             num_samples=cfg.steps_per_epoch * cfg.batch_size,
@@ -342,8 +377,8 @@ class ShapePriorFilter:
         val_dl = DataLoader(
             val_set, batch_size=None, sampler=BatchSampler(range(len(val_set)), max(1, len(val_set)), False)
         )
-        torch.manual_seed(cfg.seed)
-        self.module = NRSfMPrior(P, **cfg.module_kwargs())
+        torch.manual_seed(seed)
+        self.module = NRSfMPrior(P, **self.config.module_kwargs())
         self.num_views = V
         keep = _KeepBest()
         callbacks: list[L.Callback] = [
@@ -356,13 +391,13 @@ class ShapePriorFilter:
         t0 = time.perf_counter()
         with _quiet():
             trainer = L.Trainer(
-                accelerator=cfg.accelerator,
+                accelerator=rt.accelerator,
                 devices=1,
                 max_steps=cfg.max_steps,
                 max_epochs=cfg.max_epochs,
                 enable_checkpointing=False,
                 logger=self.logger if self.logger is not None else False,
-                enable_progress_bar=cfg.progress_bar,
+                enable_progress_bar=rt.progress_bar,
                 enable_model_summary=False,
                 callbacks=callbacks,
                 num_sanity_val_steps=0,
@@ -378,7 +413,7 @@ class ShapePriorFilter:
         self.joint_scale = joint_scales(fit_res.residual)
         val = self.score(Wt[val_f], calibrated=False)
         self.val_scores = val.score[trusted[val_f]]
-        self.threshold = calibrate_threshold(self.val_scores, cfg.threshold_rule())
+        self.threshold = calibrate_threshold(self.val_scores, self.config.threshold)
         return self
 
     # ------------------------------------------------------------------ scoring
@@ -389,7 +424,7 @@ class ShapePriorFilter:
         ``t``; frames without any view are NaN in ``S`` and ``code``."""
         if self.module is None:
             raise RuntimeError("call fit() or load() before score()")
-        with _threads(self.config.num_threads):
+        with _threads(self.config.runtime.num_threads):
             return self._predict(np.asarray(W, np.float32))
 
     def _predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
@@ -397,8 +432,8 @@ class ShapePriorFilter:
         keys = ("S", "code", "W_hat", "R", "s", "t", "view_weight")
         parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         self.module.eval()
-        for i in range(0, W.shape[0], self.config.score_batch):
-            out = self.module.infer(torch.as_tensor(W[i : i + self.config.score_batch]))
+        for i in range(0, W.shape[0], self.config.runtime.score_batch):
+            out = self.module.infer(torch.as_tensor(W[i : i + self.config.runtime.score_batch]))
             for k in keys:
                 parts[k].append(getattr(out, k).detach().cpu().numpy())
         out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
@@ -409,22 +444,22 @@ class ShapePriorFilter:
         for k in ("S", "code"):
             out[k][~frame_ok] = np.nan
         out["W_hat_joint"] = out["W_hat"]
-        if self.config.score_mode != "joint":
+        if self.config.scoring.mode != "joint":
             N, V, P, _ = W.shape
             single = W.reshape(N * V, 1, P, 2)
             hats = []
-            for i in range(0, single.shape[0], self.config.score_batch):
-                o = self.module.infer(torch.as_tensor(single[i : i + self.config.score_batch]))
+            for i in range(0, single.shape[0], self.config.runtime.score_batch):
+                o = self.module.infer(torch.as_tensor(single[i : i + self.config.runtime.score_batch]))
                 hats.append(o.W_hat.detach().cpu().numpy())
             out["W_hat_view"] = np.concatenate(hats).reshape(N, V, P, 2)
             out["W_hat_view"][~view_ok] = np.nan
-            if self.config.score_mode == "view":
+            if self.config.scoring.mode == "view":
                 out["W_hat"] = out["W_hat_view"]
-            elif self.config.score_mode == "mean":
+            elif self.config.scoring.mode == "mean":
                 out["W_hat"] = 0.5 * (out["W_hat_view"] + out["W_hat_joint"])
             else:
                 raise ValueError(
-                    f"unknown score_mode {self.config.score_mode!r} (use 'joint', 'view', 'mean')"
+                    f"unknown scoring.mode {self.config.scoring.mode!r} (use 'joint', 'view', 'mean')"
                 )
         return out
 
@@ -439,12 +474,12 @@ class ShapePriorFilter:
         W = np.asarray(W, np.float32)
         out = self.predict(W)
         thr = self.threshold if calibrated else float("inf")
-        cfg = self.config
+        cfg = self.config.scoring
         return make_result(
             W,
             out["W_hat"],
             thr,
-            cfg.score_reduce,
+            cfg.reduce,
             cfg.min_joint_fraction,
             S=out["S"],
             code=out["code"],
@@ -457,11 +492,9 @@ class ShapePriorFilter:
         """Write weights, config and threshold to ``path`` (a torch file, atomically)."""
         if self.module is None:
             raise RuntimeError("nothing to save: call fit() first")
-        cfg = dataclasses.asdict(self.config)
-        cfg["dims"] = list(cfg["dims"])
         payload = {
             "state_dict": self.module.state_dict(),
-            "config": cfg,
+            "config": self.config.to_dict(),
             "num_joints": self.module.hparams.num_joints,
             "num_views": self.num_views,
             "threshold": self.threshold,
@@ -481,9 +514,12 @@ class ShapePriorFilter:
             raise InputError(path, "file not found") from None
         except Exception as exc:
             raise InputError(path, f"not a readable shape prior ({type(exc).__name__})") from None
-        cfg = dict(payload["config"])
-        cfg["dims"] = tuple(cfg["dims"])
-        flt = cls(PriorConfig(**cfg))
+        try:
+            config = PriorConfig.from_dict(dict(payload["config"]))
+        except (TypeError, ValueError) as exc:
+            raise InputError(path, f"shape prior settings not understood ({exc}); written by another mbw version? "
+                             "Fit it again") from None
+        flt = cls(config)
         flt.module = NRSfMPrior(int(payload["num_joints"]), **flt.config.module_kwargs())
         flt.module.load_state_dict(payload["state_dict"])
         flt.module.eval()

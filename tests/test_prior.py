@@ -10,7 +10,7 @@ import torch
 from mbw.errors import InputError
 from mbw.filters import FilterResult
 from mbw.metrics import pa_mpjpe
-from mbw.prior import PriorConfig, ShapePriorFilter
+from mbw.prior import PriorConfig, PriorModelConfig, PriorTrainingConfig, ShapePriorFilter
 
 
 def nonrigid_scene(
@@ -31,7 +31,8 @@ def nonrigid_scene(
     return W.astype(np.float32), S.astype(np.float32)
 
 
-CFG = PriorConfig(max_steps=400, steps_per_epoch=20, patience=100, dims=(48, 24), batch_size=48, seed=0)
+CFG = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24)),
+                  training=PriorTrainingConfig(max_steps=400, steps_per_epoch=20, patience=100, batch_size=48))
 
 
 @pytest.fixture(scope="module")
@@ -50,13 +51,13 @@ def test_fit_recovers_3d_and_reprojects(fitted) -> None:
     N, V, P, _ = W.shape
     assert res.W_hat.shape == W.shape and res.residual.shape == (N, V, P)
     assert res.score.shape == (N, V) and res.accept.shape == (N, V) and res.accept.dtype == bool
-    assert res.S.shape == (N, P, 3) and res.code.shape == (N, CFG.bottleneck)
+    assert res.S.shape == (N, P, 3) and res.code.shape == (N, CFG.model.bottleneck)
     radius = np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1).mean()
     assert pa_mpjpe(res.S, S) / radius < 0.25
     assert np.median(res.score) < 0.06
     assert res.accept.mean() > 0.8
     assert flt.history and {"epoch", "step", "train_loss", "val_error"} <= set(flt.history[0])
-    assert flt.threshold >= CFG.threshold_floor and np.isfinite(flt.threshold)
+    assert flt.threshold >= CFG.threshold.floor and np.isfinite(flt.threshold)
 
 
 def test_corrupted_sample_scores_above_clean_twin(fitted) -> None:
@@ -117,3 +118,24 @@ def test_absent_view_and_empty_frame_are_nan(fitted) -> None:
     assert np.isnan(res.S[5]).all() and np.isnan(res.code[5]).all() and np.isnan(res.W_hat[5]).all()
     assert np.isnan(res.W_hat[6, 1]).all() and np.isnan(res.score[6, 1]) and not res.accept[6, 1]
     assert np.isfinite(res.S[6]).all() and np.isfinite(res.score[6, 0])
+
+
+def test_config_defaults_agree_with_the_module() -> None:
+    """One set of defaults: NRSfMPrior built without arguments is the prior PriorConfig() trains."""
+    import inspect
+
+    from mbw.models.nrsfm import NRSfMPrior
+
+    defaults = {k: p.default for k, p in inspect.signature(NRSfMPrior.__init__).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    kwargs = PriorConfig().module_kwargs()
+    assert set(kwargs) == set(defaults)
+    for key, value in kwargs.items():
+        assert tuple(defaults[key]) == value if key == "dims" else defaults[key] == value, key
+
+
+def test_config_round_trips_through_a_dict_and_rejects_unknown_parts() -> None:
+    d = CFG.to_dict()
+    assert PriorConfig.from_dict(d) == CFG
+    with pytest.raises(ValueError, match="max_steps"):
+        PriorConfig.from_dict({"max_steps": 10})  # the flat layout of older versions

@@ -151,14 +151,14 @@ def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, grou
     if name == "prior":
         return ShapePriorFilter(prior_config).fit(W, trusted)
     if name == "tomasi_kanade":
-        return TomasiKanadeFilter(prior_config.threshold_rule()).fit(W, trusted)
+        return TomasiKanadeFilter(prior_config.threshold).fit(W, trusted)
     if name == "triangulation":
         proj = getattr(ground_truth, "proj", None)
         if proj is None:
             raise ConfigError("filter 'triangulation' needs known cameras (a synthetic scene's ground truth)")
-        return TriangulationFilter(proj, prior_config.threshold_rule()).fit(W, trusted)
+        return TriangulationFilter(proj, prior_config.threshold).fit(W, trusted)
     if name == "none":
-        return PassThroughFilter(prior_config.min_joint_fraction)
+        return PassThroughFilter(prior_config.scoring.min_joint_fraction)
     raise ConfigError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 

@@ -20,7 +20,6 @@ the other keys are copied untouched. The input is only read.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import warnings
 from pathlib import Path
@@ -28,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.filters import ThresholdRule
 from mbw.io.zoo import KEY_W_GT, KEY_W_PRED, load_zoo, save_zoo
 from mbw.prior import PriorConfig, ShapePriorFilter
 
@@ -122,12 +122,12 @@ def _check(
         if not present[:, v].any():
             raise InputError(files[v], "every keypoint of this view is NaN (no usable 2D)")
     n_trusted = int(trusted.any(1).sum())
-    if n_trusted < cfg.min_trusted_frames:
+    if n_trusted < cfg.training.min_trusted_frames:
         where = source if source is not None else files[0]
         raise InputError(
             where,
             f"only {n_trusted} trusted frame(s); the shape prior needs at least "
-            f"{cfg.min_trusted_frames} frames with trusted 2D labels",
+            f"{cfg.training.min_trusted_frames} frames with trusted 2D labels",
         )
 
 
@@ -152,9 +152,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(None, f"--rounds must be at least 1, got {args.rounds}")
     cfg = PriorConfig(seed=args.seed)
     if args.threshold is not None:
-        cfg = dataclasses.replace(cfg, threshold_value=float(args.threshold))
+        cfg.threshold = ThresholdRule(mode="fixed", value=float(args.threshold), floor=cfg.threshold.floor)
     if args.max_steps is not None:
-        cfg = dataclasses.replace(cfg, max_steps=int(args.max_steps))
+        cfg.training.max_steps = int(args.max_steps)
     _check(W, trusted, files, source, cfg)
 
     labeled = trusted.copy()

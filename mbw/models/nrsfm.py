@@ -114,7 +114,7 @@ class NRSfMPrior(L.LightningModule):
         num_joints: int,
         dims: Sequence[int] = (96, 48, 24),
         bottleneck: int = 8,
-        lr: float = 3e-3,
+        lr: float = 1e-2,
         weight_decay: float = 1e-4,
         loss: str = "gm",
         loss_scale: float = 0.1,
@@ -125,7 +125,7 @@ class NRSfMPrior(L.LightningModule):
         view_iters: int = 2,
         refine_steps: int = 0,
         trusted_loss: str = "huber",
-        anneal_steps: int = 300,
+        anneal_steps: int = 600,
         lr_decay_steps: int = 1500,
         code_head: str = "gram",
     ) -> None:
