@@ -25,10 +25,10 @@ import time
 import cv2
 import numpy as np
 
-from mbw.models.flow import FlowPropagation
+from mbw.models.flow import FlowPropagation, propagate
 from mbw.models.flow_backends import TrackRequest, build_backend
 from mbw.synth import generate_scene
-from mbw.tracking import propagate
+from mbw.tracking import FlowConfig
 
 BINS = [(1, 5), (6, 10), (11, 20), (21, 40), (41, 80), (81, 10_000)]
 
@@ -95,7 +95,7 @@ def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
     ]
     for name, kw in runs:
         t = time.perf_counter()
-        r = propagate(seq, scene.W_manual, manual, progress=False, **kw)
+        r = propagate(seq, scene.W_manual, manual, FlowConfig(**kw), progress=False)
         dt = time.perf_counter() - t
         err = np.linalg.norm(r.W - gt, axis=-1)  # (N, V, P)
         rel = err / diag[..., None]

@@ -10,8 +10,9 @@ of that segment (drift is never resurrected). Where a forward and a
 backward segment both reach a frame, each joint keeps the track with the lower *accumulated*
 forward-backward error (``merge="error"``) or a distance-weighted blend (``merge="blend"``).
 
-:func:`propagate` is the entry point the bootstrap loop calls; it runs the
-:class:`mbw.models.flow.FlowPropagation` LightningModule through ``trainer.predict``.
+Nothing here imports the rest of mbw: :func:`mbw.models.flow.propagate` is the entry point the
+bootstrap loop and ``mbw track`` call; it runs the :class:`mbw.models.flow.FlowPropagation`
+LightningModule through ``trainer.predict`` and merges its tracks with :func:`merge_tracks`.
 """
 
 from __future__ import annotations
@@ -39,6 +40,45 @@ class FrameSequence(Protocol):
     def frame(self, view: int, index: int) -> np.ndarray: ...
 
     def image_size(self, view: int) -> tuple[int, int]: ...
+
+
+@dataclass
+class FlowConfig:
+    """Label propagation by optical flow (``mbw fit``'s iteration 0 and ``mbw track``).
+
+    Args:
+        backend: ``lk`` (OpenCV pyramidal Lucas-Kanade, the default), ``dis`` (OpenCV DIS dense
+            flow), ``raft`` / ``raft_large`` or ``raft_small`` (torchvision RAFT).
+        weights: RAFT weights file (a local path; nothing is downloaded); unused by OpenCV.
+        fb_threshold: per-step forward-backward tolerance, pixels.
+        min_ncc: patch check: lose a joint whose image patch correlates below this between
+            consecutive frames (an occluder the flow follows consistently; None: off).
+        ncc_radius: half-size of that patch, pixels.
+        max_distance: do not track further than this many frames from a manual label.
+        merge: where forward and backward tracks meet: ``error`` (the lower accumulated
+            forward-backward error) or ``blend`` (distance-weighted).
+        agree: drop a joint that both directions reach when the two tracks disagree by more
+            than this fraction of the keypoint diagonal (None: off).
+        drift: ``linear`` removes a track's arrival error at the next label linearly along it;
+            None keeps tracks as they are.
+        drift_gate: drop a track whose arrival error exceeds this fraction of the keypoint
+            diagonal (None: off).
+        batch_size: segments tracked in lockstep.
+        cache: cache tracks (under the run directory in ``fit``), so a rerun does not recompute them.
+    """
+
+    backend: str = "lk"
+    weights: str | None = None
+    fb_threshold: float = 2.0
+    min_ncc: float | None = 0.8
+    ncc_radius: int = 7
+    max_distance: int | None = None
+    merge: str = "error"
+    agree: float | None = None
+    drift: str | None = "linear"
+    drift_gate: float | None = None
+    batch_size: int = 8
+    cache: bool = True
 
 
 @dataclass
@@ -351,101 +391,3 @@ def merge_tracks(
     E[manual] = np.where(np.isfinite(W_manual[manual]).all(-1), 0.0, np.nan)
     direction[manual] = np.where(np.isfinite(W_manual[manual]).all(-1), DIR_MANUAL, DIR_NONE)
     return TrackResult(W=W, fb_error=E, distance=distance_to_manual(manual), direction=direction)
-
-
-def validate_labels(
-    W_manual: np.ndarray, manual: np.ndarray, num_frames: int, num_views: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Check shapes of ``W_manual`` (N, V, P, 2) and ``manual`` (N, V); returns float32/bool copies."""
-    W_manual = np.asarray(W_manual, np.float32)
-    manual = np.asarray(manual, bool)
-    if W_manual.ndim != 4 or W_manual.shape[-1] != 2:
-        raise ValueError(f"W_manual must be (N, V, P, 2), got {W_manual.shape}")
-    if W_manual.shape[:2] != (num_frames, num_views):
-        raise ValueError(
-            f"W_manual covers {W_manual.shape[:2]} (frames, views) but the sequence has "
-            f"{(num_frames, num_views)}"
-        )
-    if manual.shape != W_manual.shape[:2]:
-        raise ValueError(f"manual must be (N, V) = {W_manual.shape[:2]}, got {manual.shape}")
-    return W_manual, manual
-
-
-def propagate(
-    seq: FrameSequence,
-    W_manual: np.ndarray,
-    manual: np.ndarray,
-    *,
-    backend: str = "lk",
-    fb_threshold: float = 2.0,
-    weights: str | None = None,
-    cache_dir: str | None = None,
-    max_distance: int | None = None,
-    batch_size: int = 8,
-    progress: bool = True,
-    merge: str = "error",
-    min_ncc: float | None = 0.8,
-    ncc_radius: int = 7,
-    agree: float | None = None,
-    drift: str | None = "linear",
-    drift_gate: float | None = None,
-    backend_options: dict | None = None,
-) -> TrackResult:
-    """Propagate the manual labels of every view through ``seq`` with optical flow.
-
-    ``W_manual`` (N, V, P, 2) holds the labels on the frames where ``manual`` (N, V) is True.
-    ``backend`` is ``"lk"`` (OpenCV pyramidal Lucas-Kanade, default), ``"dis"`` (OpenCV DIS
-    dense flow), ``"raft"`` / ``"raft_large"`` or ``"raft_small"`` (torchvision RAFT; ``weights``
-    a local ``.pth`` file, random weights when None). ``fb_threshold`` is the per-step
-    forward-backward tolerance in pixels; ``max_distance`` caps how many frames a track may run
-    from its label. ``min_ncc`` also loses a joint whose image patch changes between two frames
-    (normalised cross-correlation below it: an occluder the flow follows consistently; None
-    disables). ``merge`` (``"error"`` or ``"blend"``), ``agree``, ``drift`` (default
-    ``"linear"``: a track's arrival error at the next label is removed linearly along it) and
-    ``drift_gate`` are those of :func:`merge_tracks`. With
-    ``cache_dir`` the result is stored on disk keyed by the frames' identity, the labels and
-    the settings, and a later identical call loads it instead of recomputing.
-    """
-    from mbw.flow_cache import TrackCache
-    from mbw.models.flow import FlowPropagation, run_propagation
-
-    W_manual, manual = validate_labels(W_manual, manual, seq.num_frames, seq.num_views)
-    if merge not in ("error", "blend"):
-        raise ValueError(f"merge must be 'error' or 'blend', got {merge!r}")
-    module = FlowPropagation(
-        seq,
-        backend=backend,
-        fb_threshold=fb_threshold,
-        weights=weights,
-        max_distance=max_distance,
-        backend_options=backend_options,
-        min_ncc=min_ncc,
-        ncc_radius=ncc_radius,
-    )
-    cache = None
-    if cache_dir is not None:
-        settings = {
-            "backend": module.backend.cache_settings(),
-            "fb_threshold": float(fb_threshold),
-            "max_distance": max_distance,
-            "merge": merge,
-            "min_ncc": module.min_ncc,
-            "agree": agree,
-            "drift": drift,
-            "drift_gate": drift_gate,
-            "ncc_radius": module.ncc_radius,
-        }
-        cache = TrackCache(cache_dir, seq, W_manual, manual, settings)
-        hit = cache.load()
-        if hit is not None:
-            return hit
-    reach = drift is not None or drift_gate is not None
-    tracks = run_propagation(
-        module, W_manual, manual, batch_size=batch_size, progress=progress, reach_labels=reach
-    )
-    result = merge_tracks(
-        tracks, W_manual, manual, merge=merge, agree=agree, drift=drift, drift_gate=drift_gate
-    )
-    if cache is not None:
-        cache.save(result)
-    return result

@@ -1,13 +1,9 @@
-"""Propagation logic: segment planning, chained checked tracking, merging, propagate() and its cache."""
+"""Propagation logic (pure numpy): segment planning, chained checked tracking, merging."""
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
-import pytest
 
-import mbw.models.flow as flow_module
-from mbw.sequence import MultiViewSequence
 from mbw.tracking import (
     DIR_BACKWARD,
     DIR_BLEND,
@@ -18,22 +14,8 @@ from mbw.tracking import (
     distance_to_manual,
     merge_tracks,
     plan_segments,
-    propagate,
     run_chains,
 )
-
-
-def shifted_sequence(n: int = 16, h: int = 96, w: int = 128, velocity=(1.5, 0.75), seed: int = 0):
-    """Frames of a textured image translating by ``velocity`` px/frame and the translation per frame."""
-    rng = np.random.default_rng(seed)
-    tex = cv2.GaussianBlur(rng.random((h + 80, w + 80, 3)).astype(np.float32), (0, 0), 1.5)
-    tex = ((tex - tex.min()) / np.ptp(tex) * 255).astype(np.uint8)
-    shifts = np.array([[velocity[0] * i, velocity[1] * i] for i in range(n)], np.float32)
-    frames = []
-    for dx, dy in shifts:
-        A = np.float32([[1, 0, dx - 40], [0, 1, dy - 40]])
-        frames.append(cv2.warpAffine(tex, A, (w, h), flags=cv2.INTER_CUBIC))
-    return frames, shifts
 
 
 def test_plan_segments_covers_gaps_in_both_directions():
@@ -129,61 +111,6 @@ def test_merge_drops_joints_where_the_two_directions_disagree():
     r = merge_tracks([fwd, bwd], W_manual, manual, agree=0.05)  # 5% of a ~100 px extent
     assert r.valid[1, 0].tolist() == [False, True]  # 30 px apart: dropped
     assert r.valid[2, 0].tolist() == [True, True]  # 1 px apart: kept
-
-
-def test_propagation_from_two_labels_meets_in_the_middle():
-    n = 16
-    frames, shifts = shifted_sequence(n)
-    rng = np.random.default_rng(1)
-    p0 = rng.uniform([30, 25], [90, 60], (6, 2)).astype(np.float32)
-    gt = p0[None] + shifts[:, None]  # (N, P, 2)
-    W_manual = np.full((n, 1, 6, 2), np.nan, np.float32)
-    manual = np.zeros((n, 1), bool)
-    manual[[0, n - 1], 0] = True
-    W_manual[0, 0], W_manual[n - 1, 0] = gt[0], gt[n - 1] + 0.25  # labels need not agree with the flow
-    r = propagate(MultiViewSequence.from_arrays([frames]), W_manual, manual, progress=False)
-    assert r.W.shape == (n, 1, 6, 2) and r.fb_error.shape == (n, 1, 6) and r.distance.shape == (n, 1)
-    assert r.valid.all()
-    np.testing.assert_array_equal(r.W[[0, n - 1], 0], W_manual[[0, n - 1], 0])  # labels kept exactly
-    assert np.abs(r.W[:, 0] - gt).max() < 0.6
-    assert r.distance[:, 0].tolist() == [min(i, n - 1 - i) for i in range(n)]
-    d = r.direction[1:-1, 0]
-    assert (d == DIR_FORWARD).any() and (d == DIR_BACKWARD).any()
-    # near each label its own track has accumulated less error, so it is mostly the one kept
-    assert (d[:3] == DIR_FORWARD).mean() > 0.5 and (d[-3:] == DIR_BACKWARD).mean() > 0.5
-
-
-def test_propagate_checks_label_shapes():
-    frames, _ = shifted_sequence(4)
-    with pytest.raises(ValueError, match="sequence has"):
-        seq = MultiViewSequence.from_arrays([frames])
-        propagate(seq, np.zeros((5, 1, 2, 2)), np.zeros((5, 1), bool), progress=False)
-
-
-def test_cache_hit_on_the_second_call_and_miss_on_new_settings(tmp_path, monkeypatch):
-    n = 8
-    frames, shifts = shifted_sequence(n)
-    W_manual = np.full((n, 1, 3, 2), np.nan, np.float32)
-    manual = np.zeros((n, 1), bool)
-    manual[0, 0] = True
-    W_manual[0, 0] = [[40, 40], [60, 50], [80, 30]]
-    seq = MultiViewSequence.from_arrays([frames])
-    first = propagate(seq, W_manual, manual, cache_dir=str(tmp_path), progress=False)
-    assert len(list(tmp_path.glob("tracks-*.npz"))) == 1
-
-    def boom(*args, **kwargs):
-        raise AssertionError("recomputed despite a cached result")
-
-    monkeypatch.setattr(flow_module, "run_propagation", boom)
-    second = propagate(seq, W_manual, manual, cache_dir=str(tmp_path), progress=False)
-    np.testing.assert_array_equal(first.W, second.W)
-    np.testing.assert_array_equal(first.fb_error, second.fb_error)
-    with pytest.raises(AssertionError, match="recomputed"):
-        propagate(seq, W_manual, manual, cache_dir=str(tmp_path), fb_threshold=1.0, progress=False)
-    W2 = W_manual.copy()
-    W2[0, 0, 0] += 1
-    with pytest.raises(AssertionError, match="recomputed"):
-        propagate(seq, W2, manual, cache_dir=str(tmp_path), progress=False)
 
 
 def test_arrival_error_at_the_next_label_is_removed_linearly_or_gated():

@@ -36,7 +36,6 @@ from mbw.bootstrap import outputs
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
     BoxConfig,
-    FlowConfig,
     compute_boxes,
     fit_filter,
     lift,
@@ -48,6 +47,7 @@ from mbw.errors import InputError
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
 from mbw.prior import PriorConfig
+from mbw.tracking import FlowConfig
 
 
 class BootstrapCallback(L.Callback):
@@ -226,7 +226,8 @@ class BootstrapCallback(L.Callback):
         timings: dict[str, float] = {}
         manual_labels = dm.labels
         interrupts.check()
-        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer))
+        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer),
+                                  accelerator=trainer.strategy.root_device.type)
         timings["flow"] = time.perf_counter() - t0
         interrupts.check()
         t1 = time.perf_counter()

@@ -12,28 +12,7 @@ import numpy as np
 
 from mbw.bootstrap.select import Candidate
 from mbw.labels import LabelSet, Source
-
-
-@dataclass
-class FlowConfig:
-    """Label propagation by optical flow (iteration 0).
-
-    Args:
-        backend: ``lk`` (OpenCV pyramidal Lucas-Kanade, the default), ``dis`` or ``raft``.
-        fb_threshold: forward-backward consistency threshold, pixels.
-        weights: RAFT weights file (a local path); unused by the OpenCV backends.
-        max_distance: do not track further than this many frames from a manual label.
-        min_ncc: patch check: drop a joint whose image patch correlates below this between
-            consecutive frames (None: off).
-        cache: cache tracks under the run directory, so a resumed run does not recompute them.
-    """
-
-    backend: str = "lk"
-    fb_threshold: float = 2.0
-    weights: str | None = None
-    max_distance: int | None = None
-    min_ncc: float | None = 0.8
-    cache: bool = True
+from mbw.tracking import FlowConfig
 
 
 @dataclass
@@ -51,16 +30,13 @@ class BoxConfig:
     smooth: int = 5
 
 
-def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bool = True) -> np.ndarray:
+def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bool = True,
+                     accelerator: str = "auto") -> np.ndarray:
     """(N, V, P, 2) flow candidates from the manual labels of ``dm``."""
-    from mbw.tracking import propagate
+    from mbw.models.flow import propagate
 
-    result = propagate(
-        dm.sequence, dm.W_manual, dm.manual, backend=config.backend, fb_threshold=config.fb_threshold,
-        weights=config.weights, cache_dir=cache_dir if config.cache else None,
-        max_distance=config.max_distance, min_ncc=config.min_ncc, progress=progress,
-    )
-    return result.W
+    return propagate(dm.sequence, dm.W_manual, dm.manual, config, cache_dir=cache_dir, progress=progress,
+                     accelerator=accelerator).W
 
 
 def score_candidates(prior, W: np.ndarray, source: Source) -> tuple[Candidate, object]:

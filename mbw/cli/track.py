@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.tracking import FlowConfig
 
 KEY_W_PRED = "W_Predictions"
 KEY_CONFIDENCE = "confidence"
@@ -26,45 +27,55 @@ KEY_BBOX = "BBox"
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--input", required=True, type=Path, help="MBW-Zoo folder with images/ and annot/")
     parser.add_argument("--output", required=True, type=Path, help="output folder (annot/ is written there)")
+    d = FlowConfig()
     parser.add_argument(
         "--backend",
-        default="lk",
+        default=d.backend,
         choices=["lk", "dis", "raft", "raft_large", "raft_small"],
         help="flow backend (default: lk, OpenCV Lucas-Kanade; raft needs --weights)",
     )
     parser.add_argument("--weights", type=Path, default=None, help="local RAFT weights file (.pth)")
-    parser.add_argument(
-        "--fb-threshold",
-        type=float,
-        default=2.0,
-        help="forward-backward tolerance per step in pixels (default 2)",
-    )
-    parser.add_argument(
-        "--min-ncc",
-        type=float,
-        default=0.8,
-        help="least patch correlation between consecutive frames to keep a joint (default 0.8)",
-    )
+    parser.add_argument("--fb-threshold", type=float, default=d.fb_threshold,
+                        help=f"forward-backward tolerance per step in pixels (default {d.fb_threshold:g})")
+    parser.add_argument("--min-ncc", type=float, default=d.min_ncc,
+                        help=f"least patch correlation of consecutive frames to keep a joint (default {d.min_ncc})")
+    parser.add_argument("--no-patch-check", action="store_true", help="forward-backward check only")
+    parser.add_argument("--ncc-radius", type=int, default=d.ncc_radius,
+                        help=f"half-size of the patch compared, pixels (default {d.ncc_radius})")
+    parser.add_argument("--max-distance", type=int, default=d.max_distance,
+                        help="stop tracks this many frames from a label")
+    parser.add_argument("--merge", choices=["error", "blend"], default=d.merge, help="how forward and backward meet")
+    parser.add_argument("--agree", type=float, default=d.agree,
+                        help="drop joints whose forward and backward tracks disagree by more than this fraction "
+                        "of the keypoint diagonal (default: off)")
     parser.add_argument(
         "--drift",
         choices=["linear", "none"],
-        default="linear",
+        default=d.drift or "none",
         help="remove each track's error at the next label linearly along it (default) or not",
     )
-    parser.add_argument("--no-patch-check", action="store_true", help="forward-backward check only")
-    parser.add_argument(
-        "--max-distance", type=int, default=None, help="stop tracks this many frames from a label"
-    )
-    parser.add_argument(
-        "--merge", choices=["error", "blend"], default="error", help="how forward and backward meet"
-    )
+    parser.add_argument("--drift-gate", type=float, default=d.drift_gate,
+                        help="drop tracks arriving at the next label further than this fraction of the keypoint "
+                        "diagonal (default: off)")
+    parser.add_argument("--batch-size", type=int, default=d.batch_size, help="segments tracked in lockstep")
     parser.add_argument("--box-pad", type=float, default=0.1, help="box padding, fraction of the larger side")
     parser.add_argument("--box-window", type=int, default=5, help="frames in the box smoothing window")
     parser.add_argument(
         "--cache-dir", type=Path, default=None, help="reuse tracks cached here (default: none)"
     )
-    parser.add_argument("--batch-size", type=int, default=8, help="segments tracked in lockstep")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def flow_config(args: argparse.Namespace) -> FlowConfig:
+    """The :class:`~mbw.models.flow.FlowConfig` the command line asks for (``fit`` reads the same
+    settings from ``bootstrap.flow``)."""
+    return FlowConfig(
+        backend=args.backend, weights=None if args.weights is None else str(args.weights),
+        fb_threshold=args.fb_threshold, min_ncc=None if args.no_patch_check else args.min_ncc,
+        ncc_radius=args.ncc_radius, max_distance=args.max_distance, merge=args.merge, agree=args.agree,
+        drift=None if args.drift == "none" else args.drift, drift_gate=args.drift_gate,
+        batch_size=args.batch_size, cache=args.cache_dir is not None,
+    )
 
 
 def _inside(child: Path, parent: Path) -> bool:
@@ -93,9 +104,9 @@ def _check_no_extra_views(images: Path, annot: Path, names: list[str]) -> None:
 def run(args: argparse.Namespace) -> int:
     from mbw.boxes import boxes_from_keypoints, smooth_boxes
     from mbw.io.zoo import load_zoo, save_zoo
+    from mbw.models.flow import propagate
     from mbw.models.flow_backends import check_weights_file
     from mbw.sequence import MultiViewSequence, validate_labels
-    from mbw.tracking import propagate
 
     inp, out = Path(args.input), Path(args.output)
     if not inp.is_dir():
@@ -126,21 +137,8 @@ def run(args: argparse.Namespace) -> int:
     validate_labels(seq, zoo.W_gt, manual, annot)
 
     W_manual = np.where(manual[..., None, None], zoo.W_gt, np.nan).astype(np.float32)
-    result = propagate(
-        seq,
-        W_manual,
-        manual,
-        backend=args.backend,
-        fb_threshold=args.fb_threshold,
-        weights=None if args.weights is None else str(args.weights),
-        cache_dir=None if args.cache_dir is None else str(args.cache_dir),
-        max_distance=args.max_distance,
-        batch_size=args.batch_size,
-        progress=not args.no_progress,
-        merge=args.merge,
-        min_ncc=None if args.no_patch_check else args.min_ncc,
-        drift=None if args.drift == "none" else args.drift,
-    )
+    result = propagate(seq, W_manual, manual, flow_config(args), cache_dir=args.cache_dir,
+                       progress=not args.no_progress)
     sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
     box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)
     valid = result.valid  # (N, V, P)

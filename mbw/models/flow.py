@@ -6,6 +6,9 @@ step the backend tracks every segment's alive joints one frame further, with the
 check, so a batched backend (RAFT on GPU) sees several frame pairs at once. Frames are decoded
 from the sequence on demand and kept prepared in a small LRU store. The merge of the forward and
 backward tracks is pure numpy (:func:`mbw.tracking.merge_tracks`).
+
+:func:`propagate` runs the whole stage from a :class:`~mbw.tracking.FlowConfig`; the bootstrap loop (``mbw fit``,
+``bootstrap.flow``) and ``mbw track`` share that config, so every setting is reachable from both.
 """
 
 from __future__ import annotations
@@ -22,8 +25,19 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from mbw.flow_cache import TrackCache
 from mbw.models.flow_backends import FlowBackend, TrackRequest, build_backend, patch_ncc
-from mbw.tracking import FrameSequence, Segment, SegmentTrack, StepResult, plan_segments, run_chains
+from mbw.tracking import (
+    FlowConfig,
+    FrameSequence,
+    Segment,
+    SegmentTrack,
+    StepResult,
+    TrackResult,
+    merge_tracks,
+    plan_segments,
+    run_chains,
+)
 
 #: one work item: the segment and its starting points (P, 2) (the manual label)
 WorkItem = tuple[Segment, np.ndarray]
@@ -155,8 +169,10 @@ def run_propagation(
     batch_size: int = 8,
     progress: bool = True,
     reach_labels: bool = False,
+    accelerator: str = "auto",
 ) -> list[SegmentTrack]:
-    """Plan the segments of ``manual`` (N, V) and track them with ``trainer.predict``."""
+    """Plan the segments of ``manual`` (N, V) and track them with ``trainer.predict`` on
+    ``accelerator`` (the bootstrap loop passes its own trainer's)."""
     segments = plan_segments(manual, module.max_distance, reach_labels=reach_labels)
     if not segments:
         return []
@@ -181,10 +197,70 @@ def run_propagation(
                 enable_progress_bar=progress,
                 enable_checkpointing=False,
                 enable_model_summary=False,
-                accelerator="auto",
+                accelerator=accelerator,
                 devices=1,
             )
             outputs = trainer.predict(module, loader)
     finally:
         quiet.setLevel(level)
     return [t for batch in outputs or [] for t in batch]
+
+
+def propagate(
+    seq: FrameSequence,
+    W_manual: np.ndarray,
+    manual: np.ndarray,
+    config: FlowConfig | None = None,
+    *,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+    accelerator: str = "auto",
+    backend_options: dict | None = None,
+) -> TrackResult:
+    """Propagate the manual labels of every view through ``seq`` with optical flow.
+
+    ``W_manual`` (N, V, P, 2) holds the labels on the frames where ``manual`` (N, V) is True;
+    ``config`` says how (:class:`FlowConfig`). With ``cache_dir`` (and ``config.cache``) the result
+    is stored on disk keyed by the frames' identity, the labels and the settings, and a later
+    identical call loads it instead of recomputing. ``backend_options`` are extra keyword
+    arguments of the backend (e.g. ``{"win_size": 15}``).
+    """
+    cfg = config or FlowConfig()
+    W_manual, manual = np.asarray(W_manual, np.float32), np.asarray(manual, bool)
+    if W_manual.ndim != 4 or W_manual.shape[-1] != 2 or W_manual.shape[:2] != (seq.num_frames, seq.num_views):
+        raise ValueError(f"W_manual must be (frames, views, P, 2) = ({seq.num_frames}, {seq.num_views}, P, 2), "
+                         f"got {W_manual.shape}")
+    if manual.shape != W_manual.shape[:2]:
+        raise ValueError(f"manual must be (N, V) = {W_manual.shape[:2]}, got {manual.shape}")
+    if cfg.merge not in ("error", "blend"):
+        raise ValueError(f"merge must be 'error' or 'blend', got {cfg.merge!r}")
+    module = FlowPropagation(
+        seq, backend=cfg.backend, fb_threshold=cfg.fb_threshold, weights=cfg.weights,
+        max_distance=cfg.max_distance, backend_options=backend_options, min_ncc=cfg.min_ncc,
+        ncc_radius=cfg.ncc_radius,
+    )
+    cache = None
+    if cache_dir is not None and cfg.cache:
+        settings = {
+            "backend": module.backend.cache_settings(),
+            "fb_threshold": float(cfg.fb_threshold),
+            "max_distance": cfg.max_distance,
+            "merge": cfg.merge,
+            "min_ncc": module.min_ncc,
+            "agree": cfg.agree,
+            "drift": cfg.drift,
+            "drift_gate": cfg.drift_gate,
+            "ncc_radius": module.ncc_radius,
+        }
+        cache = TrackCache(os.fspath(cache_dir), seq, W_manual, manual, settings)
+        hit = cache.load()
+        if hit is not None:
+            return hit
+    reach = cfg.drift is not None or cfg.drift_gate is not None
+    tracks = run_propagation(module, W_manual, manual, batch_size=cfg.batch_size, progress=progress,
+                             reach_labels=reach, accelerator=accelerator)
+    result = merge_tracks(tracks, W_manual, manual, merge=cfg.merge, agree=cfg.agree, drift=cfg.drift,
+                          drift_gate=cfg.drift_gate)
+    if cache is not None:
+        cache.save(result)
+    return result
