@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-CB = "--trainer.callbacks.init_args."
+CB = "--bootstrap."
 DATA = "--data.init_args."
 FILTERS = ("prior", "tomasi_kanade", "triangulation", "none")
 
@@ -79,7 +79,7 @@ def quick_overrides() -> list[str]:
     return [
         f"{CB}iterations", "2",
         f"{CB}epochs_per_iteration", "2",
-        f"{CB}prior.max_steps", "400",
+        f"{CB}prior.training.max_steps", "400",
         f"{CB}report", "false",
         f"{DATA}samples_per_epoch", "1000",
     ]

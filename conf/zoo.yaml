@@ -8,17 +8,15 @@ trainer:
   devices: 1
   precision: bf16-mixed
   log_every_n_steps: 20
-  callbacks:
-    - class_path: mbw.bootstrap.BootstrapCallback
-      init_args:
-        iterations: 3
-        epochs_per_iteration: 10
-        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
-          backend: lk
-          fb_threshold: 0.5
-          min_ncc: 0.9
-          max_distance: 8
-        predict_batch_size: 128
+bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
+  iterations: 3
+  epochs_per_iteration: 10
+  flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
+    backend: lk
+    fb_threshold: 0.5
+    min_ncc: 0.9
+    max_distance: 8
+  predict_batch_size: 128
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

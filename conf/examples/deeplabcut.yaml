@@ -8,11 +8,9 @@ trainer:
   accelerator: auto
   devices: 1
   num_sanity_val_steps: 0
-  callbacks:
-    - class_path: mbw.bootstrap.BootstrapCallback
-      init_args:
-        iterations: 2
-        epochs_per_iteration: 6
+bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
+  iterations: 2
+  epochs_per_iteration: 6
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

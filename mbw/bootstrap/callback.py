@@ -43,7 +43,7 @@ from mbw.bootstrap.stages import (
     propagate_labels,
     score_candidates,
 )
-from mbw.errors import InputError
+from mbw.errors import ConfigError, InputError
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
 from mbw.prior import PriorConfig
@@ -106,6 +106,32 @@ class BootstrapCallback(L.Callback):
         self._best_val: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
 
+    # -- what the loop needs of the trainer ---------------------------------------------------
+    @staticmethod
+    def max_epochs_for(iterations: int, epochs_per_iteration: int) -> int:
+        """The trainer's ``max_epochs``: ``iterations x epochs_per_iteration`` (iteration 0,
+        the flow iteration, trains no detector; with ``iterations=0`` one round still runs)."""
+        return max(1, int(iterations)) * int(epochs_per_iteration)
+
+    @staticmethod
+    def reload_every(epochs_per_iteration: int) -> int:
+        """The trainer's ``reload_dataloaders_every_n_epochs``: 1, so every epoch's crops are
+        drawn afresh (epoch-seeded) from the labeled set of the latest iteration."""
+        return 1
+
+    def trainer_kwargs(self) -> dict[str, int]:
+        """What ``L.Trainer(...)`` needs for this loop (``mbw fit`` links them from the config)."""
+        return {"max_epochs": self.max_epochs_for(self.iterations, self.epochs_per_iteration),
+                "reload_dataloaders_every_n_epochs": self.reload_every(self.epochs_per_iteration)}
+
+    def _check_trainer(self, trainer: L.Trainer) -> None:
+        want = self.trainer_kwargs()
+        have = {"max_epochs": trainer.max_epochs,
+                "reload_dataloaders_every_n_epochs": trainer.reload_dataloaders_every_n_epochs}
+        if have != want:
+            raise ConfigError(f"the bootstrap loop needs Trainer({', '.join(f'{k}={v}' for k, v in want.items())}), "
+                              f"got {have}: pass BootstrapCallback.trainer_kwargs() to the Trainer")
+
     # -- state in Lightning checkpoints ----------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         # the best detector weights of the iteration in progress travel too, so a run resumed
@@ -139,8 +165,7 @@ class BootstrapCallback(L.Callback):
         # so the detector's first epoch already sees the labeled set of iteration 0.
         if stage != "fit":
             return
-        trainer.fit_loop.max_epochs = max(1, self.iterations) * self.epochs_per_iteration
-        trainer.reload_dataloaders_every_n_epochs = 1  # fresh, epoch-seeded crops every epoch
+        self._check_trainer(trainer)
         dm = trainer.datamodule
         self.check_inputs(dm)
         completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)

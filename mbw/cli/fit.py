@@ -4,9 +4,11 @@
 
 The model is the detector (any :class:`~mbw.models.detector.KeypointDetector` subclass), the
 data any :class:`~mbw.datamodules.MultiViewKeypointDataModule` subclass, and the loop itself is
-the :class:`~mbw.bootstrap.BootstrapCallback` in ``trainer.callbacks``. The detector's joint count
-and left/right pairs are linked from the DataModule's skeleton. ``--resume`` continues the run in
-``default_root_dir`` after its last completed iteration (it is ``--ckpt_path last``).
+the :class:`~mbw.bootstrap.BootstrapCallback`, configured in its own top-level ``bootstrap:``
+section; the trainer's ``max_epochs`` and dataloader reload are derived from it. The detector's
+joint count, names, bones and left/right pairs are linked from the DataModule's skeleton.
+``--resume`` continues the run in ``default_root_dir`` after its last completed iteration (it is
+``--ckpt_path last``).
 """
 
 from __future__ import annotations
@@ -30,9 +32,19 @@ from mbw.models.detector import KeypointDetector
 
 
 class MBWCLI(LightningCLI):
-    """LightningCLI with the skeleton linked into the detector and a resumable checkpoint."""
+    """LightningCLI with the bootstrap loop as its own section, the skeleton linked into the
+    detector, and a resumable checkpoint."""
 
     def add_arguments_to_parser(self, parser) -> None:
+        # the loop is always there: its own top-level section (``--bootstrap.prior.training.max_steps``)
+        parser.add_lightning_class_args(BootstrapCallback, "bootstrap")
+        # what the loop needs of the trainer is derived here, in one place, not set by hand:
+        # iterations x epochs, and fresh (epoch-seeded) crops of the current labeled set every epoch
+        parser.link_arguments(("bootstrap.iterations", "bootstrap.epochs_per_iteration"), "trainer.max_epochs",
+                              compute_fn=BootstrapCallback.max_epochs_for, apply_on="parse")
+        parser.link_arguments("bootstrap.epochs_per_iteration", "trainer.reload_dataloaders_every_n_epochs",
+                              compute_fn=BootstrapCallback.reload_every, apply_on="parse")
+        # the skeleton reaches the detector by this one route
         for src, dst in (
             ("num_joints", "num_joints"),
             ("flip_pairs", "flip_pairs"),
@@ -47,9 +59,10 @@ class MBWCLI(LightningCLI):
     def instantiate_trainer(self, **kwargs):
         cfg = self._get(self.config_init, "trainer", default={})
         root = Path(cfg.get("default_root_dir") or ".")
-        callbacks = list(kwargs.pop("callbacks", None) or cfg.get("callbacks") or [])
-        if not any(isinstance(c, BootstrapCallback) for c in callbacks):
-            callbacks.append(BootstrapCallback())
+        callbacks = list(kwargs.pop("callbacks", None) or [])
+        if any(isinstance(c, BootstrapCallback) for c in cfg.get("callbacks") or []):
+            raise ConfigError("the bootstrap loop is configured in the top-level 'bootstrap:' section, "
+                              "not in trainer.callbacks")
         # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
         callbacks.append(
             ModelCheckpoint(
@@ -78,10 +91,9 @@ class MBWCLI(LightningCLI):
             if ckpt is None:
                 print(f"mbw: nothing to resume in {path.parent}; starting a new run", file=sys.stderr)
             cfg["ckpt_path"] = ckpt
-        for cb in self.trainer.callbacks:
-            if isinstance(cb, BootstrapCallback):
-                cb.check_inputs(self.datamodule)  # bad input fails here, before anything is written
-                cb.resume_from, cb.resume = ckpt, resume
+        loop = self._get(self.config_init, "bootstrap")
+        loop.check_inputs(self.datamodule)  # bad input fails here, before anything is written
+        loop.resume_from, loop.resume = ckpt, resume
 
 
 def main(argv: list[str]) -> int:
@@ -138,7 +150,11 @@ def _run_dir(args: list[str]) -> Path | None:
 
 
 def _condense(msg: str) -> str:
-    """The informative part of a jsonargparse error about a class in a union (callbacks, data)."""
+    """The informative part of a jsonargparse error about a class in a union (callbacks, data), or
+    about a key that is derived from others (a link target)."""
+    link = re.search(r"argument \w+\(([^)]*)\) --> ([\w.]+)", msg)
+    if link:
+        return f"{link.group(2)} is derived from {link.group(1)}: set those instead"
     pattern = r'Parser key "([^"]+)":.*?Problem with given class_path \'([^\']+)\': (.*?)(?: - Problem| - Expected|$)'
     m = re.match(pattern, msg)
     return f"{m.group(1)} ({m.group(2)}): {m.group(3)}" if m else msg
@@ -159,7 +175,6 @@ def _run_cli(args: list[str]) -> None:
         subclass_mode_data=True,
         args=["fit", *args],
         save_config_kwargs={"overwrite": True},
-        trainer_defaults={"max_epochs": 1},  # BootstrapCallback sets iterations x epochs_per_iteration
         auto_configure_optimizers=False,
         parser_kwargs={"exit_on_error": False, "fit": {"exit_on_error": False}},
     )

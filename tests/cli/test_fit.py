@@ -18,11 +18,11 @@ CONFS = sorted(p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").
 
 #: overrides that make any config tiny (seconds on a CPU)
 TINY = [
-    "--trainer.callbacks.init_args.iterations", "1",
-    "--trainer.callbacks.init_args.epochs_per_iteration", "1",
-    "--trainer.callbacks.init_args.prior.max_steps", "20",
-    "--trainer.callbacks.init_args.prior.steps_per_epoch", "10",
-    "--trainer.callbacks.init_args.report_video_frames", "8",
+    "--bootstrap.iterations", "1",
+    "--bootstrap.epochs_per_iteration", "1",
+    "--bootstrap.prior.training.max_steps", "20",
+    "--bootstrap.prior.training.steps_per_epoch", "10",
+    "--bootstrap.report_video_frames", "8",
     "--trainer.limit_train_batches", "2",
     "--trainer.limit_val_batches", "1",
     "--trainer.accelerator", "cpu",
@@ -123,7 +123,7 @@ def test_missing_data_folder_is_one_line_exit_2(tmp_path):
 
 
 def test_unknown_config_key_exit_2(tmp_path):
-    r = _fit_subprocess("--config", "conf/demo.yaml", "--trainer.callbacks.init_args.no_such_key", "1",
+    r = _fit_subprocess("--config", "conf/demo.yaml", "--bootstrap.no_such_key", "1",
                         "--trainer.default_root_dir", str(tmp_path / "run"))
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
@@ -161,7 +161,7 @@ def test_ddp_on_two_cpu_processes_finishes_with_one_consistent_result(scene_dir,
 
     run = tmp_path / "run"
     args = [sys.executable, "-m", "mbw", "fit", "--config", "conf/zoo_cpu.yaml", "--trainer.default_root_dir",
-            str(run), *TINY, "--trainer.callbacks.init_args.iterations", "2", "--trainer.callbacks.init_args.report",
+            str(run), *TINY, "--bootstrap.iterations", "2", "--bootstrap.report",
             "false", "--data.init_args.root", str(scene_dir), "--trainer.devices", "2", "--trainer.strategy", "ddp"]
     proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
@@ -181,3 +181,27 @@ def test_ddp_on_two_cpu_processes_finishes_with_one_consistent_result(scene_dir,
     final = LabelSet.load(run / "iterations" / "iter_02" / "labels.npz")
     assert np.array_equal(final.accepted, out.confidence)
     assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
+
+
+def test_the_loop_is_a_top_level_section_and_derives_the_epochs(capsys):
+    """``--print_config`` shows ``bootstrap:``; ``max_epochs`` follows from it and cannot be set apart."""
+    import yaml
+
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), "--bootstrap.iterations", "3",
+              "--bootstrap.prior.training.max_steps", "300", "--print_config"])
+    assert exc.value.code in (0, None)
+    cfg = yaml.safe_load(capsys.readouterr().out)
+    assert cfg["bootstrap"]["iterations"] == 3 and cfg["bootstrap"]["prior"]["training"]["max_steps"] == 300
+    assert cfg["bootstrap"]["flow"]["merge"] == "error"  # every flow setting is in the section
+    assert cfg["trainer"]["callbacks"] is None
+    assert "max_epochs" not in cfg["trainer"]  # derived, not a setting
+
+
+def test_setting_a_derived_trainer_key_is_one_line_exit_2(tmp_path, capsys):
+    rc = main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), "--trainer.max_epochs", "5",
+               "--trainer.default_root_dir", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert "trainer.max_epochs is derived from bootstrap.iterations, bootstrap.epochs_per_iteration" in err[0]
+    assert not (tmp_path / "run").exists()
