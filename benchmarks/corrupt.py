@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mbw.metrics import box_diagonal
+from mbw.boxes import box_diagonal
 
 __all__ = ["Corruption", "box_diagonal", "corrupt"]
 

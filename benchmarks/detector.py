@@ -24,19 +24,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mbw.boxes import box_diagonal
 from mbw.datamodules.crops import KeypointCropDataset
-from mbw.metrics import box_diagonal, pck, pck_auc
-from mbw.models.detector import (
-    CPU_PRESET,
-    GPU_PRESET,
-    KeypointDetector,
-    all_samples,
-    detector_trainer,
-    load_detector,
-    predict_keypoints,
-)
-from mbw.sequence import MultiViewSequence
+from mbw.inference import predict_keypoints
+from mbw.metrics import pck, pck_auc
+from mbw.models.detector import KeypointDetector, load_detector
+from mbw.sequence import MultiViewSequence, all_samples
 from mbw.skeleton import Skeleton
+
+try:  # run as a script (python benchmarks/detector.py) or as a module (python -m benchmarks.detector)
+    from detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
+except ImportError:
+    from benchmarks.detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
 from mbw.synth import ensure_scene, read_ground_truth
 
 

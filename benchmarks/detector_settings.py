@@ -71,8 +71,8 @@ class Setting:
 
 def training_labels(run: str, W_gt: np.ndarray, s: Setting):
     """The labeled set of the run's iteration ``s.iteration``, or a variant of it."""
+    from mbw.boxes import box_diagonal
     from mbw.labels import LabelSet
-    from mbw.metrics import box_diagonal
 
     labels = LabelSet.load(f"{run}/iterations/iter_{s.iteration:02d}/labels.npz")
     mode = s.labels
@@ -100,9 +100,17 @@ def training_labels(run: str, W_gt: np.ndarray, s: Setting):
 
 
 def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
+    from mbw.boxes import box_diagonal
     from mbw.datamodules import SyntheticDataModule
-    from mbw.metrics import box_diagonal, pck, pck_auc
-    from mbw.models.detector import KeypointDetector, detector_trainer, predict_keypoints
+    from mbw.metrics import pck, pck_auc
+    try:  # run as a script or as a module
+        from detector_training import detector_trainer
+    except ImportError:
+        from benchmarks.detector_training import detector_trainer
+
+    from mbw.inference import predict_keypoints
+    from mbw.models.detector import KeypointDetector
+    from mbw.sequence import all_samples
 
     torch.manual_seed(0)
     dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=s.sigma,
@@ -124,7 +132,8 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     best = trainer.checkpoint_callback.best_model_path
     if best:
         model = KeypointDetector.load_from_checkpoint(best)
-    W, _ = predict_keypoints(model, dm.sequence, dm.all_samples(), labels.box, progress=False)
+    seq = dm.sequence
+    W, _ = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), labels.box, progress=False)
     unl = ~labels.accepted
     return {
         "train samples": int(labels.accepted.sum()),

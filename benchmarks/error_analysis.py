@@ -53,8 +53,9 @@ def main() -> None:
                    help="also rate the final detector's confidence as a flag of wrong joints")
     args = p.parse_args()
 
+    from mbw.boxes import box_diagonal
     from mbw.labels import LabelSet
-    from mbw.metrics import average_precision, box_diagonal, pck, pck_auc
+    from mbw.metrics import average_precision, pck, pck_auc
     from mbw.skeleton import Skeleton
 
     its = sorted((args.run / "iterations").glob("iter_*"))
@@ -123,12 +124,15 @@ def main() -> None:
 
     if args.confidence:
         from mbw.datamodules import MBWZooDataModule
-        from mbw.models.detector import load_detector, predict_keypoints
+        from mbw.inference import predict_keypoints
+        from mbw.models.detector import load_detector
+        from mbw.sequence import all_samples
 
         dm = MBWZooDataModule(root=root)
         dm.setup("fit")
         model = load_detector(args.run / "detector.ckpt", dm.skeleton)
-        Wd, conf = predict_keypoints(model, dm.sequence, dm.all_samples(), labels.box, progress=False)
+        seq = dm.sequence
+        Wd, conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), labels.box, progress=False)
         conf = conf.reshape(err.shape)
         bad = np.linalg.norm(Wd - W_gt, axis=-1) / diag[..., None] > 0.05
         print(f"\nfinal detector: {bad.mean():.3f} of its joints more than 5% off")

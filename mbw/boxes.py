@@ -5,12 +5,16 @@ box is the keypoints' extent grown by ``pad`` times its larger side on every sid
 appendix pads the candidate boxes so that a detector crop keeps the whole animal); from denoised
 detections it is recomputed with ``pad=0``. Boxes are clipped to the image and never smaller
 than ``min_size`` pixels per side (a single joint still gives a box).
+
+The one home of boxes from keypoints: :func:`tight_boxes` (the extent of the present joints),
+:func:`boxes_from_keypoints` (padded and clipped), :func:`box_diagonal` (the normaliser of every
+error in box-diagonal units, for numpy arrays and torch tensors alike).
 """
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -28,6 +32,36 @@ def _sizes(image_size: tuple[int, int] | Sequence | np.ndarray, lead: tuple[int,
             f"image_size must be (width, height) or one per view (V, 2); got shape {sz.shape} "
             f"for keypoints with leading shape {lead}"
         ) from None
+
+
+def tight_boxes(W: Any, mask: Any = None) -> Any:
+    """Boxes (..., 4) x0, y0, x1, y1 around the present joints of ``W`` (..., P, 2); NaN where no
+    joint is present. ``mask`` (..., P) says which joints are present (default: finite ones).
+    numpy in, float64 numpy out; a torch tensor in, a tensor of its dtype out (differentiable)."""
+    torch_in = type(W).__module__.startswith("torch")
+    if torch_in:
+        import torch as xp
+
+        fill = xp.finfo(W.dtype).max  # not inf: keeps gradients finite
+    else:
+        xp, W, fill = np, np.asarray(W, np.float64), np.inf  # type: ignore[assignment]
+    if mask is None:
+        mask = xp.isfinite(W).all(-1)
+    m = mask[..., None]
+    lo = xp.amin(xp.where(m, W, fill), -2)  # (..., 2)
+    hi = xp.amax(xp.where(m, W, -fill), -2)
+    box = xp.concatenate([lo, hi], -1)
+    return xp.where(mask.any(-1)[..., None], box, float("nan"))
+
+
+def box_diagonal(W: Any, mask: Any = None) -> Any:
+    """Diagonal of the tight box around the present joints: W (..., P, 2) -> (...); NaN where no
+    joint is present, 0 for a single joint. numpy (float64) or torch (differentiable) alike."""
+    box = tight_boxes(W, mask)
+    d = box[..., 2:] - box[..., :2]
+    if type(W).__module__.startswith("torch"):
+        return d.norm(dim=-1)
+    return np.sqrt((d**2).sum(-1))
 
 
 def boxes_from_keypoints(
@@ -48,13 +82,9 @@ def boxes_from_keypoints(
         raise ValueError(f"W must be (..., P, 2), got {W.shape}")
     lead = W.shape[:-2]
     sizes = _sizes(image_size, lead)
-    ok = np.isfinite(W).all(-1)  # (..., P)
-    any_ok = ok.any(-1)
-    big = np.where(ok[..., None], W, np.nan)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN samples
-        lo = np.nanmin(big, axis=-2)  # (..., 2)
-        hi = np.nanmax(big, axis=-2)
+    tight = tight_boxes(W)
+    any_ok = np.isfinite(tight).all(-1)
+    lo, hi = tight[..., :2], tight[..., 2:]
     extent = np.max(hi - lo, axis=-1, keepdims=True)  # (..., 1)
     lo = lo - pad * extent
     hi = hi + pad * extent

@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from mbw.boxes import box_diagonal
 from mbw.labels import LabelSet
-from mbw.metrics import box_diagonal, pa_mpjpe, pck, pck_auc
+from mbw.metrics import pa_mpjpe, pck, pck_auc
 
 
 def sample_errors(W: np.ndarray, W_gt: np.ndarray) -> np.ndarray:

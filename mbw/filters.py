@@ -27,8 +27,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from mbw.boxes import box_diagonal
 from mbw.geometry import factorize_views, triangulate_dlt
-from mbw.metrics import box_diagonal
 
 __all__ = [
     "FilterResult",

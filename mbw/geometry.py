@@ -22,7 +22,6 @@ import torch
 from torch import Tensor
 
 __all__ = [
-    "box_diagonal",
     "complete_rotation",
     "factorize_views",
     "nearest_orthonormal_rows",
@@ -56,19 +55,6 @@ def _zero_missing(x: Tensor, w: Tensor) -> Tensor:
 def _masked_mean(x: Tensor, w: Tensor, eps: float) -> Tensor:
     """Weighted mean over joints: x (..., P, D), w (..., P) -> (..., D)."""
     return (x * w.unsqueeze(-1)).sum(-2) / (w.sum(-1, keepdim=True) + eps)
-
-
-def box_diagonal(W: Tensor, mask: Tensor | None = None) -> Tensor:
-    """Diagonal of the present joints' bounding box: W (..., P, 2), mask (..., P) -> (...,);
-    NaN where no joint is present (the torch twin of :func:`mbw.metrics.box_diagonal`)."""
-    if mask is None:
-        mask = torch.isfinite(W).all(-1)
-    big = torch.finfo(W.dtype).max
-    m = mask.unsqueeze(-1)
-    lo = torch.where(m, W, torch.full_like(W, big)).amin(-2)
-    hi = torch.where(m, W, torch.full_like(W, -big)).amax(-2)
-    d = (hi - lo).norm(dim=-1)
-    return torch.where(mask.any(-1), d, torch.full_like(d, float("nan")))
 
 
 def rotation_matrix(axis_angle: Tensor) -> Tensor:

@@ -23,7 +23,6 @@ __all__ = [
     "average_precision",
     "best_mirror",
     "bone_length",
-    "box_diagonal",
     "mpjpe",
     "pa_mpjpe",
     "pck",
@@ -43,19 +42,6 @@ def _mask(x: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- normalisers
-
-
-def box_diagonal(W: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """Diagonal of the tight box around the present joints: W (..., P, 2) -> (...).
-
-    NaN where no joint is present (a single joint gives 0).
-    """
-    W = np.asarray(W, dtype=np.float64)
-    m = _mask(W, mask)[..., None]  # (..., P, 1)
-    lo = np.where(m, W, np.inf).min(-2)  # (..., 2)
-    hi = np.where(m, W, -np.inf).max(-2)
-    diag = np.sqrt(((hi - lo) ** 2).sum(-1))
-    return np.where(m.any((-1, -2)), diag, np.nan)
 
 
 def bone_length(X: np.ndarray, bone: tuple[int, int]) -> np.ndarray:

@@ -234,3 +234,10 @@ def validate_labels(
     if not manual_labeled.all():
         j = int(np.flatnonzero(~manual_labeled)[0])
         raise InputError(path, f"view {names[j]} has no manual labels (every view needs at least one)")
+
+
+def all_samples(num_frames: int, num_views: int, views: Sequence[int] | None = None) -> np.ndarray:
+    """(N * V', 2) int (frame, view) for every frame of the given views (default all)."""
+    views = list(range(num_views)) if views is None else list(views)
+    f, vw = np.meshgrid(np.arange(num_frames), np.asarray(views), indexing="ij")
+    return np.stack([f.ravel(), vw.ravel()], 1).astype(np.int64)

@@ -24,6 +24,8 @@ from typing import Protocol
 
 import numpy as np
 
+from mbw.boxes import box_diagonal
+
 #: values of :attr:`TrackResult.direction`
 DIR_NONE, DIR_FORWARD, DIR_BACKWARD, DIR_BLEND, DIR_MANUAL = 0, 1, 2, 3, 4
 
@@ -289,21 +291,13 @@ def run_chains(
 
 
 # -- merging ---------------------------------------------------------------------------------
-def keypoint_diagonal(W: np.ndarray) -> np.ndarray:
-    """(...,) diagonal of the extent of the finite keypoints of ``W`` (..., P, 2); NaN if none."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN samples
-        lo, hi = np.nanmin(W, axis=-2), np.nanmax(W, axis=-2)
-    return np.hypot(*(hi - lo).transpose(-1, *range(lo.ndim - 1)))
-
-
 def _arrival_corrected(W: np.ndarray, label: np.ndarray, drift: str | None, gate: float | None) -> np.ndarray:
     """``W`` (L, P, 2) of a track whose last frame carries ``label`` (P, 2), drift handled."""
     W = W.copy()
     err = W[-1] - label  # (P, 2) arrival error, NaN where lost or unlabeled
     known = np.isfinite(err).all(-1)
     if gate is not None:
-        scale = keypoint_diagonal(label)
+        scale = box_diagonal(label)
         with np.errstate(invalid="ignore"):
             bad = known & ~(np.linalg.norm(err, axis=-1) <= gate * scale)
         W[:, bad] = np.nan
@@ -361,7 +355,7 @@ def merge_tracks(
         both_ok = ok[0] & ok[1]
         with np.errstate(invalid="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # joints neither direction reached
-            scale = keypoint_diagonal(np.nanmean(Wd, axis=0))  # (N, V)
+            scale = box_diagonal(np.nanmean(Wd, axis=0))  # (N, V)
             gap = np.linalg.norm(Wd[0] - Wd[1], axis=-1)  # (N, V, P)
             disagree = both_ok & ~(gap <= agree * scale[..., None])
         ok &= ~disagree[None]

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+import torch
 
-from mbw.boxes import boxes_from_keypoints, smooth_boxes
+from mbw.boxes import box_diagonal, boxes_from_keypoints, smooth_boxes, tight_boxes
 
 
 def test_padding_is_a_fraction_of_the_larger_side_on_every_side():
@@ -48,3 +51,34 @@ def test_smoothing_reduces_jitter_keeps_constants_and_fills_short_gaps():
     const = np.tile([[1.0, 2, 3, 4]], (7, 1))
     np.testing.assert_allclose(smooth_boxes(const, window=3), const)
     np.testing.assert_allclose(smooth_boxes(noisy, window=1, max_gap=0)[ok], noisy[ok], rtol=1e-6)
+
+
+def test_tight_boxes_ignore_missing_joints():
+    W = np.array([[[1.0, 2.0], [np.nan, np.nan], [5.0, -1.0]], [[np.nan, np.nan]] * 3])
+    box = tight_boxes(W)
+    assert np.allclose(box[0], [1, -1, 5, 2]) and np.isnan(box[1]).all()
+
+
+def test_box_diagonal_masks_missing_joints_and_empty_samples() -> None:
+    W = torch.tensor([[[0.0, 0.0], [3.0, 4.0], [float("nan"), 0.0]],
+                      [[1.0, 1.0], [100.0, 100.0], [2.0, 1.0]]])
+    assert torch.allclose(box_diagonal(W), torch.tensor([5.0, 99.0 * math.sqrt(2)]))
+    mask = torch.tensor([[True, True, False], [True, False, True]])
+    assert torch.allclose(box_diagonal(W, mask), torch.tensor([5.0, 1.0]))
+    assert torch.isnan(box_diagonal(W, torch.zeros(2, 3, dtype=torch.bool))).all()
+
+
+def test_box_diagonal_is_the_same_for_numpy_and_torch_and_differentiable() -> None:
+    rng = np.random.default_rng(0)
+    W = rng.normal(size=(5, 2, 6, 2)) * 30
+    W[0, 1] = np.nan  # a sample without joints
+    W[1, 0, 2:] = np.nan  # a sample with two
+    W[2, 1, 1:] = np.nan  # a single joint: diagonal 0
+    d_np = box_diagonal(W)
+    Wt = torch.tensor(W, dtype=torch.float64, requires_grad=True)
+    d_t = box_diagonal(Wt)
+    np.testing.assert_allclose(d_t.detach().numpy(), d_np, equal_nan=True)
+    assert np.isnan(d_np[0, 1]) and d_np[2, 1] == 0
+    torch.nansum(d_t).backward()
+    assert torch.isfinite(Wt.grad).all()
+    np.testing.assert_allclose(tight_boxes(Wt).detach().numpy(), tight_boxes(W), equal_nan=True)

@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from mbw.geometry import (
-    box_diagonal,
     complete_rotation,
     factorize_views,
     nearest_orthonormal_rows,
@@ -292,12 +291,3 @@ def test_onp_gradcheck() -> None:
         return project_weak(S_, R_, s_, t_)
 
     assert torch.autograd.gradcheck(f, (S.clone().requires_grad_(),), eps=1e-6, atol=1e-4)
-
-
-def test_box_diagonal_masks_missing_joints_and_empty_samples() -> None:
-    W = torch.tensor([[[0.0, 0.0], [3.0, 4.0], [float("nan"), 0.0]],
-                      [[1.0, 1.0], [100.0, 100.0], [2.0, 1.0]]])
-    assert torch.allclose(box_diagonal(W), torch.tensor([5.0, 99.0 * math.sqrt(2)]))
-    mask = torch.tensor([[True, True, False], [True, False, True]])
-    assert torch.allclose(box_diagonal(W, mask), torch.tensor([5.0, 1.0]))
-    assert torch.isnan(box_diagonal(W, torch.zeros(2, 3, dtype=torch.bool))).all()

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from mbw.boxes import box_diagonal
 from mbw.metrics import (
     accepted_precision_recall,
     average_precision,
     best_mirror,
     bone_length,
-    box_diagonal,
     mpjpe,
     pa_mpjpe,
     pck,

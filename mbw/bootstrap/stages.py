@@ -81,9 +81,11 @@ def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float,
 
 def predict_detector(model, dm, box: np.ndarray, batch_size: int, progress: bool = True) -> np.ndarray:
     """(N, V, P, 2) detector predictions on every sample of ``dm``."""
-    from mbw.models.detector import predict_keypoints
+    from mbw.inference import predict_keypoints
+    from mbw.sequence import all_samples
 
-    W, _conf = predict_keypoints(model, dm.sequence, dm.all_samples(), box, batch_size=batch_size,
+    seq = dm.sequence
+    W, _conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, batch_size=batch_size,
                                  progress=progress)
     return W
 

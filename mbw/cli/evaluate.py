@@ -14,11 +14,12 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from mbw.boxes import box_diagonal
 from mbw.errors import InputError
 from mbw.evaluation import evaluate_labels
 from mbw.io.atomic import write_text_atomic
 from mbw.labels import LabelSet
-from mbw.metrics import box_diagonal, pck
+from mbw.metrics import pck
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import warnings
 from pathlib import Path
 
 import numpy as np
 
+from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.filters import ThresholdRule
 from mbw.io.zoo import KEY_W_GT, KEY_W_PRED, load_zoo, save_zoo
@@ -167,10 +167,7 @@ def run(args: argparse.Namespace) -> int:
     assert flt is not None and result is not None
     confidence = result.accept | trusted
     W_hat = result.W_hat
-    with warnings.catch_warnings():  # frames with no view give all-NaN boxes
-        warnings.simplefilter("ignore", RuntimeWarning)
-        lo, hi = np.nanmin(W_hat, axis=2), np.nanmax(W_hat, axis=2)  # (N, V, 2)
-    box = np.concatenate([lo, hi], -1)
+    box = tight_boxes(W_hat)  # (N, V, 4); NaN for samples with no joint
     out_frames: list[list[dict]] = []
     for v in range(len(names)):
         view = []

@@ -60,11 +60,12 @@ def _inside(child: Path, parent: Path) -> bool:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from mbw.inference import predict_keypoints
     from mbw.io.dlc import write_dlc_csv
     from mbw.io.frames import ImageFolderSource, VideoSource, open_source
     from mbw.io.zoo import make_frames, write_view
-    from mbw.models.detector import all_samples, load_detector, predict_keypoints
-    from mbw.sequence import MultiViewSequence
+    from mbw.models.detector import load_detector
+    from mbw.sequence import MultiViewSequence, all_samples
     from mbw.skeleton import Skeleton
 
     inputs = [Path(p) for p in (args.video or args.frames)]

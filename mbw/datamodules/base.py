@@ -176,12 +176,6 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
             val = samples[:, 0] == samples[0, 0]
         return samples[val] if split == "val" else samples[~val]
 
-    def all_samples(self) -> np.ndarray:
-        """(N*V, 2) int (frame, view) of every sample."""
-        n, v = np.meshgrid(np.arange(self.sequence.num_frames), np.arange(self.sequence.num_views),
-                           indexing="ij")
-        return np.stack([n.ravel(), v.ravel()], 1).astype(np.int64)
-
     def crop_dataset(self, samples: np.ndarray, augment: bool, with_targets: bool = True):
         from mbw.datamodules.crops import KeypointCropDataset
 

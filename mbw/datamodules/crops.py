@@ -1,137 +1,35 @@
-"""Detector crops: box geometry, affine maps both ways, the crop dataset and its augmentation.
+"""The detector's crop dataset: one square crop per (frame, view) sample, with its heatmap targets.
 
-A sample's box (x0, y0, x1, y1, full-image pixels) is squared and widened by a margin, then
-mapped onto an ``input_size`` square crop by an affine map ``A`` (image -> crop). Training
-augmentation (scale, rotation, shift, left/right flip) is a second affine map in crop
-coordinates that is *folded into* ``A`` before the one resampling, so the crop shows real image
-content at its borders and keypoints move with exactly the matrix the pixels move with. A flip
-also permutes the joints with :meth:`~mbw.skeleton.Skeleton.flip_permutation` (a left paw seen
-mirrored is a right paw). Photometric augmentation (colour jitter, blur) is done on the batch by
-:class:`PhotometricAugment` (kornia), which the detector applies to augmented samples.
-
-All coordinates use pixel centres at integers (OpenCV's convention).
+The geometry (squared boxes, affine maps, resampling) and the batch type live in
+:mod:`mbw.codecs.crops`, the heatmap encoding in :mod:`mbw.codecs.heatmaps`. Training
+augmentation (scale, rotation, shift, left/right flip) is folded into the crop's affine map, so
+the crop shows real image content at its borders; a flip also permutes the joints with
+:meth:`~mbw.skeleton.Skeleton.flip_permutation` (a left paw seen mirrored is a right paw).
+Photometric augmentation (colour jitter, blur) is done on the batch by the detector
+(:class:`mbw.models.augment.PhotometricAugment`).
 """
 
 from __future__ import annotations
 
-import math
-from typing import TypedDict
-
-import cv2
-import kornia.augmentation as KA
 import numpy as np
 import torch
-from torch import Tensor, nn
 
-from mbw.models.heatmaps import crop_to_heatmap, gaussian_heatmaps
+from mbw.boxes import tight_boxes
+from mbw.codecs.crops import (
+    CropBatch,
+    apply_affine,
+    augment_matrix,
+    crop_matrix,
+    invert_affine,
+    square_box,
+    warp_crop,
+)
+from mbw.codecs.heatmaps import crop_to_heatmap, gaussian_heatmaps
 from mbw.skeleton import Skeleton
 
-#: the smallest square side (image pixels) a crop may have
-MIN_SIDE = 16.0
+__all__ = ["CropBatch", "KeypointCropDataset"]
 
 
-class CropBatch(TypedDict):
-    """One crop (a batch of them after collation adds a leading B axis)."""
-
-    image: Tensor  # (3, S, S) float in [0, 1]
-    heatmap: Tensor  # (P, h, h) float; zeros for inference
-    weight: Tensor  # (P,) float: 1 where the joint is a target inside the crop, else 0
-    keypoints: Tensor  # (P, 2) crop pixels; NaN where missing
-    affine: Tensor  # (2, 3) crop -> image
-    frame: int
-    view: int
-    augmented: bool  # photometric augmentation applies to this crop
-
-
-# -- geometry ------------------------------------------------------------------------------------
-def boxes_from_keypoints(W: np.ndarray) -> np.ndarray:
-    """(..., P, 2) keypoints -> (..., 4) tight boxes x0, y0, x1, y1; NaN where no joint is finite."""
-    W = np.asarray(W, np.float64)
-    finite = np.isfinite(W).all(-1, keepdims=True)  # (..., P, 1)
-    any_ = finite.any(-2)[..., 0]
-    with np.errstate(invalid="ignore"):
-        lo = np.where(finite, W, np.inf).min(-2)
-        hi = np.where(finite, W, -np.inf).max(-2)
-    box = np.concatenate([lo, hi], -1)
-    box[~any_] = np.nan
-    return box.astype(np.float32)
-
-
-def square_box(box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE) -> tuple[np.ndarray, np.ndarray]:
-    """(..., 4) boxes -> centres (..., 2) and square sides (...,): the longer edge plus ``margin``
-    of it on each side, at least ``min_side``."""
-    box = np.asarray(box, np.float64)
-    centre = 0.5 * (box[..., :2] + box[..., 2:])
-    edge = np.maximum(box[..., 2] - box[..., 0], box[..., 3] - box[..., 1])
-    side = np.maximum(edge * (1.0 + 2.0 * margin), min_side)
-    return centre, side
-
-
-def crop_matrix(centre: np.ndarray, side: float, size: int) -> np.ndarray:
-    """(3, 3) image -> crop: the square of ``side`` around ``centre`` onto ``size`` pixels."""
-    k = size / float(side)
-    c = (size - 1) / 2.0
-    return np.array([[k, 0.0, c - k * centre[0]], [0.0, k, c - k * centre[1]], [0.0, 0.0, 1.0]])
-
-
-def augment_matrix(
-    rng: np.random.Generator,
-    size: int,
-    scale: tuple[float, float] = (0.75, 1.25),
-    rotation: float = 30.0,
-    shift: float = 0.08,
-    flip_prob: float = 0.5,
-) -> tuple[np.ndarray, bool]:
-    """A random (3, 3) crop -> crop map about the crop centre, and whether it mirrors."""
-    c = (size - 1) / 2.0
-    s = rng.uniform(*scale)
-    a = math.radians(rng.uniform(-rotation, rotation))
-    t = rng.uniform(-shift, shift, 2) * size
-    flip = bool(rng.random() < flip_prob)
-    to_origin = np.array([[1.0, 0, -c], [0, 1.0, -c], [0, 0, 1.0]])
-    mirror = np.diag([-1.0 if flip else 1.0, 1.0, 1.0])
-    rot_scale = np.array([[s * math.cos(a), -s * math.sin(a), 0], [s * math.sin(a), s * math.cos(a), 0], [0, 0, 1.0]])
-    back = np.array([[1.0, 0, c + t[0]], [0, 1.0, c + t[1]], [0, 0, 1.0]])
-    return back @ rot_scale @ mirror @ to_origin, flip
-
-
-def invert_affine(A: np.ndarray) -> np.ndarray:
-    """(..., 2, 3) affine maps -> their inverses (..., 2, 3)."""
-    A = np.asarray(A, np.float64)
-    L, t = A[..., :2], A[..., 2:]
-    Li = np.linalg.inv(L)
-    return np.concatenate([Li, -Li @ t], -1)
-
-
-def apply_affine(A: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Map (..., P, 2) points by (..., 2, 3) affine maps (NaN stays NaN)."""
-    A = np.asarray(A, np.float64)
-    points = np.asarray(points, np.float64)
-    return points @ np.swapaxes(A[..., :2], -1, -2) + A[..., None, :, 2]
-
-
-def warp_crop(image: np.ndarray, A: np.ndarray, size: int) -> np.ndarray:
-    """Resample ``image`` (H, W, 3) uint8 through the (2, 3) image -> crop map ``A``.
-
-    Shrinking by more than 2x first area-averages the image by an integer factor, so small
-    crops of large frames do not alias.
-    """
-    A = np.asarray(A, np.float64)
-    k = math.sqrt(abs(np.linalg.det(A[:, :2])))
-    f = int(1.0 / k) if k > 0 else 1
-    if f >= 2:
-        h, w = image.shape[:2]
-        hs, ws = max(1, h // f), max(1, w // f)
-        image = cv2.resize(image, (ws, hs), interpolation=cv2.INTER_AREA)
-        # small-image pixel x_s = (x + 0.5) * ws / w - 0.5, so x = (x_s + 0.5) * w / ws - 0.5
-        up = np.array([[w / ws, 0, 0.5 * w / ws - 0.5], [0, h / hs, 0.5 * h / hs - 0.5], [0, 0, 1.0]])
-        A = A @ up
-    return cv2.warpAffine(
-        image, A, (size, size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0)
-    )
-
-
-# -- dataset -----------------------------------------------------------------------------------
 class KeypointCropDataset(torch.utils.data.Dataset):
     """Square crops of (frame, view) samples with Gaussian heatmap targets.
 
@@ -200,7 +98,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         if np.isfinite(b).all() and b[2] >= b[0] and b[3] >= b[1]:
             return b.astype(np.float64), self.margin
         if self.W is not None:
-            b = boxes_from_keypoints(self.W[frame, view])
+            b = tight_boxes(self.W[frame, view])
             if np.isfinite(b).all():
                 return b.astype(np.float64), self.margin
         w, h = self.seq.image_size(view)
@@ -252,17 +150,3 @@ class KeypointCropDataset(torch.utils.data.Dataset):
             view=view,
             augmented=self.augment,
         )
-
-
-class PhotometricAugment(nn.Module):
-    """Colour jitter and Gaussian blur (kornia) on a batch (B, 3, S, S) in [0, 1]; geometry untouched."""
-
-    def __init__(self, jitter: float = 0.3, hue: float = 0.03, blur_prob: float = 0.3) -> None:
-        super().__init__()
-        self.ops = nn.Sequential(
-            KA.ColorJiggle(jitter, jitter, jitter, hue, p=0.8),
-            KA.RandomGaussianBlur((5, 5), (0.1, 1.5), p=blur_prob),
-        )
-
-    def forward(self, images: Tensor) -> Tensor:
-        return self.ops(images).clamp(0.0, 1.0)

@@ -1,46 +1,36 @@
-"""The 2D heatmap keypoint detector (HRNet, trained from scratch) and its predict helpers.
+"""The 2D heatmap keypoint detector (HRNet, trained from scratch) and its checkpoint loader.
 
 :class:`KeypointDetector` is a LightningModule: HRNet features at stride 4 -> a 1x1 head with
 one heatmap per joint. Training uses Gaussian targets and an MSE loss weighted per joint
 (missing joints and joints pushed out of the crop by augmentation weigh 0), colour jitter and
 blur on the augmented crops, AdamW with warm-up and cosine decay. Validation on the held-out
 split logs ``val/loss``, ``val/pck`` (PCK@``pck_threshold`` of the keypoints' box diagonal) and
-``val/nme`` (mean error / box diagonal); :func:`detector_trainer` selects the checkpoint with
-the best ``val/pck``. Predictions are decoded to sub-pixel heatmap peaks, mapped back to
-full-image pixels, and keep the peak value as a per-joint confidence.
-
-Presets: :data:`CPU_PRESET` (the 2-core demo) and :data:`GPU_PRESET` (HRNet-W32, as in the paper).
+``val/nme`` (mean error / box diagonal). Predictions are decoded to sub-pixel heatmap peaks,
+mapped back to full-image pixels, and keep the peak value as a per-joint confidence; running a
+detector over a whole sequence is :func:`mbw.inference.predict_keypoints`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import inspect
 import math
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import lightning as L
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from tqdm.auto import tqdm
 
-from mbw.datamodules.crops import CropBatch, KeypointCropDataset, PhotometricAugment
+from mbw.boxes import box_diagonal
+from mbw.codecs.crops import CropBatch
+from mbw.codecs.heatmaps import decode_heatmaps, heatmap_to_crop
 from mbw.errors import InputError
-from mbw.geometry import box_diagonal
 from mbw.io.checkpoint import load_checkpoint
+from mbw.models.augment import PhotometricAugment
 from mbw.models.backbones import build_backbone
-from mbw.models.heatmaps import decode_heatmaps, heatmap_to_crop
 from mbw.skeleton import Skeleton
-
-#: detector settings for the 2-core CPU demo (see docs/benchmarks.md)
-CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5, lr=2e-3)
-#: detector settings for GPU runs (HRNet-W32, 256x256 crops, 64x64 heatmaps, as in the paper)
-GPU_PRESET: dict[str, Any] = dict(backbone="hrnet_w32", input_size=256, heatmap_size=64, sigma=2.0)
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
@@ -298,107 +288,3 @@ def load_detector(
     except (TypeError, RuntimeError, ValueError) as exc:
         raise InputError(path, f"checkpoint does not match the detector ({str(exc).splitlines()[0]})") from None
     return model.eval()
-
-
-def detector_trainer(
-    max_epochs: int,
-    out_dir: str | os.PathLike,
-    accelerator: str = "auto",
-    logger: Any = False,
-    progress: bool = True,
-    **kwargs: Any,
-) -> L.Trainer:
-    """A Trainer for the detector: checkpoints to ``out_dir`` keeping the best ``val/pck``
-    (and the last), bf16 mixed precision on GPU, 32-bit on CPU."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
-
-    gpu = accelerator in ("gpu", "cuda") or (accelerator == "auto" and torch.cuda.is_available())
-    ckpt = ModelCheckpoint(
-        dirpath=out_dir,
-        monitor="val/pck",
-        mode="max",
-        save_last=True,
-        filename="detector-{epoch:03d}",
-        auto_insert_metric_name=False,
-    )
-    return L.Trainer(
-        max_epochs=max_epochs,
-        accelerator=accelerator,
-        precision="bf16-mixed" if gpu else "32-true",
-        logger=logger,
-        callbacks=[ckpt, *kwargs.pop("callbacks", [])],
-        enable_progress_bar=progress,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        log_every_n_steps=kwargs.pop("log_every_n_steps", 10),
-        default_root_dir=str(out_dir),
-        **kwargs,
-    )
-
-
-# -- inference ----------------------------------------------------------------------------------
-@torch.inference_mode()
-def predict_keypoints(
-    model: KeypointDetector,
-    seq,
-    samples: np.ndarray,
-    box: np.ndarray,
-    batch_size: int = 32,
-    num_workers: int = 0,
-    progress: bool = True,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Run the detector on (frame, view) samples of ``seq``.
-
-    Args:
-        model: a trained detector (its device is used).
-        seq: a MultiViewSequence (or anything with ``num_frames``, ``num_views``, ``frame``,
-            ``image_size``).
-        samples: (M, 2) int (frame, view).
-        box: (N, V, 4) boxes; a NaN box means the whole image.
-
-    Returns:
-        W: (N, V, P, 2) float32 full-image pixels, NaN where not predicted.
-        confidence: (N, V, P) float32 heatmap peak in [0, 1], NaN where not predicted.
-    """
-    hp = model.hparams
-    P = hp.num_joints
-    n, v = seq.num_frames, seq.num_views
-    W = np.full((n, v, P, 2), np.nan, np.float32)
-    conf = np.full((n, v, P), np.nan, np.float32)
-    samples = np.asarray(samples, np.int64).reshape(-1, 2)
-    if len(samples) == 0:
-        return W, conf
-    ds = KeypointCropDataset(
-        seq,
-        samples,
-        None,
-        box,
-        input_size=hp.input_size,
-        heatmap_size=hp.heatmap_size,
-        sigma=hp.sigma,
-        augment=False,
-        num_joints=P,
-    )
-    loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=num_workers)
-    was_training = model.training
-    model.eval()
-    device = model.device
-    autocast = torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
-    try:
-        for batch in tqdm(loader, desc="detector", disable=not progress, unit="batch"):
-            batch = {k: (t.to(device) if isinstance(t, Tensor) else t) for k, t in batch.items()}
-            with autocast:
-                out = model.predict_step(batch, 0)
-            f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
-            W[f, vw] = out["keypoints"].float().cpu().numpy()
-            conf[f, vw] = out["confidence"].float().cpu().numpy()
-    finally:
-        model.train(was_training)
-    return W, conf
-
-
-def all_samples(num_frames: int, num_views: int, views: Sequence[int] | None = None) -> np.ndarray:
-    """(N * V', 2) int (frame, view) for every frame of the given views (default all)."""
-    views = list(range(num_views)) if views is None else list(views)
-    f, vw = np.meshgrid(np.arange(num_frames), np.asarray(views), indexing="ij")
-    return np.stack([f.ravel(), vw.ravel()], 1).astype(np.int64)

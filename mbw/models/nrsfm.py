@@ -37,7 +37,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from mbw.geometry import box_diagonal
+from mbw.boxes import box_diagonal
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     ShapeDecoder,

@@ -1,23 +1,13 @@
-"""Crop geometry, the crop dataset and augmentation keeping keypoints on their image content."""
+"""The crop dataset: items map back to image pixels, augmentation keeps keypoints on their content."""
 
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from mbw.datamodules.crops import (
-    KeypointCropDataset,
-    PhotometricAugment,
-    apply_affine,
-    augment_matrix,
-    boxes_from_keypoints,
-    crop_matrix,
-    invert_affine,
-    square_box,
-    warp_crop,
-)
-from mbw.models.heatmaps import crop_to_heatmap, decode_heatmaps
+from mbw.boxes import tight_boxes
+from mbw.codecs.crops import apply_affine, augment_matrix
+from mbw.codecs.heatmaps import crop_to_heatmap, decode_heatmaps
+from mbw.datamodules.crops import KeypointCropDataset
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
@@ -51,50 +41,9 @@ def nearest_colour(rgb: np.ndarray) -> int:
     return int(np.argmin(((COLOURS.astype(float) - rgb) ** 2).sum(-1)))
 
 
-def test_square_box_and_crop_matrix():
-    centre, side = square_box(np.array([10.0, 20.0, 50.0, 40.0]), margin=0.25)
-    assert np.allclose(centre, [30, 30]) and np.isclose(side, 60)
-    M = crop_matrix(centre, float(side), 64)
-    # the square (centre +- side/2) lands on the crop's outer pixel edges
-    corners = apply_affine(M[:2], np.array([[0.0, 0.0], [60.0, 60.0]]))
-    assert np.allclose(corners, [[-0.5, -0.5], [63.5, 63.5]])
-    assert np.allclose(apply_affine(M[:2], centre[None]), [[31.5, 31.5]])
-    # a single point still gives a usable crop
-    _, tiny = square_box(np.array([5.0, 5.0, 5.0, 5.0]))
-    assert tiny >= 16
-
-
-def test_boxes_from_keypoints_ignores_missing_joints():
-    W = np.array([[[1.0, 2.0], [np.nan, np.nan], [5.0, -1.0]], [[np.nan, np.nan]] * 3])
-    box = boxes_from_keypoints(W)
-    assert np.allclose(box[0], [1, -1, 5, 2]) and np.isnan(box[1]).all()
-
-
-@settings(max_examples=30, deadline=None)
-@given(st.floats(0.5, 3.0), st.floats(-np.pi, np.pi), st.floats(-50, 50), st.floats(-50, 50), st.booleans())
-def test_affine_inverse_round_trip(scale, angle, tx, ty, mirror):
-    c, s = np.cos(angle) * scale, np.sin(angle) * scale
-    A = np.array([[c * (-1 if mirror else 1), -s, tx], [s * (-1 if mirror else 1), c, ty]])
-    pts = np.random.default_rng(1).uniform(-100, 100, (7, 2))
-    back = apply_affine(invert_affine(A), apply_affine(A, pts))
-    assert np.allclose(back, pts, atol=1e-9)
-    assert np.allclose(apply_affine(A, apply_affine(invert_affine(A), pts)), pts, atol=1e-9)
-
-
-def test_warp_crop_moves_pixels_like_points():
-    img = np.zeros((300, 400, 3), np.uint8)
-    img[150, 220] = 255
-    for side in (40.0, 250.0):  # upsampling and a >2x shrink (area-averaged first)
-        M = crop_matrix(np.array([210.0, 140.0]), side, 32)
-        crop = warp_crop(img, M[:2], 32).astype(float)
-        peak = np.unravel_index(crop[..., 0].argmax(), crop.shape[:2])
-        expect = apply_affine(M[:2], np.array([[220.0, 150.0]]))[0]
-        assert np.hypot(peak[1] - expect[0], peak[0] - expect[1]) <= 1.0
-
-
 def test_items_map_back_to_image_pixels():
     seq, W = dotted_scene()
-    box = boxes_from_keypoints(W)
+    box = tight_boxes(W)
     ds = KeypointCropDataset(seq, np.array([[0, 0], [2, 0]]), W, box, input_size=64, heatmap_size=16, sigma=1.5)
     item = ds[1]
     assert item["image"].shape == (3, 64, 64) and item["image"].dtype == torch.float32
@@ -128,7 +77,7 @@ def test_missing_joints_weigh_zero_and_nan_box_falls_back():
 
 def test_augmentation_keeps_keypoints_on_their_content_and_flip_swaps_pairs():
     seq, W = dotted_scene(n=2)
-    box = boxes_from_keypoints(W)
+    box = tight_boxes(W)
     skel = Skeleton(names=("lf", "rf", "lh", "rh"), pairs=((0, 1), (2, 3)))
     ds = KeypointCropDataset(
         seq,
@@ -172,20 +121,13 @@ def test_no_flip_without_pairs():
         seq,
         np.array([[0, 0]]),
         W,
-        boxes_from_keypoints(W),
+        tight_boxes(W),
         input_size=64,
         heatmap_size=16,
         augment=True,
         skeleton=Skeleton.generic(4),
     )
     assert all(np.linalg.det(ds[0]["affine"].numpy()[:, :2]) > 0 for _ in range(10))
-
-
-def test_photometric_augment_keeps_shape_and_range():
-    torch.manual_seed(0)
-    x = torch.rand(4, 3, 32, 32)
-    y = PhotometricAugment()(x)
-    assert y.shape == x.shape and y.min() >= 0 and y.max() <= 1 and not torch.equal(x, y)
 
 
 def test_works_with_a_real_sequence(tmp_path):
@@ -197,8 +139,8 @@ def test_works_with_a_real_sequence(tmp_path):
         for i in range(2):
             cv2.imwrite(str(tmp_path / f"CAM_{v + 1}" / f"{i:04d}.png"), seq.frame(v, i)[..., ::-1])
     real = MultiViewSequence.from_folder(tmp_path)
-    ds = KeypointCropDataset(real, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16)
-    ref = KeypointCropDataset(seq, np.array([[1, 0]]), W, boxes_from_keypoints(W), input_size=64, heatmap_size=16)
+    ds = KeypointCropDataset(real, np.array([[1, 0]]), W, tight_boxes(W), input_size=64, heatmap_size=16)
+    ref = KeypointCropDataset(seq, np.array([[1, 0]]), W, tight_boxes(W), input_size=64, heatmap_size=16)
     assert torch.allclose(ds[0]["image"], ref[0]["image"])
 
 
@@ -206,7 +148,7 @@ def test_works_with_a_real_sequence(tmp_path):
 def test_collates_into_batches(workers):
     seq, W = dotted_scene(n=3)
     ds = KeypointCropDataset(
-        seq, np.array([[0, 0], [1, 0], [2, 0]]), W, boxes_from_keypoints(W), input_size=32, heatmap_size=8
+        seq, np.array([[0, 0], [1, 0], [2, 0]]), W, tight_boxes(W), input_size=32, heatmap_size=8
     )
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=workers)))
     assert batch["image"].shape == (3, 3, 32, 32) and batch["affine"].shape == (3, 2, 3)

@@ -9,16 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from mbw.datamodules.crops import KeypointCropDataset, boxes_from_keypoints
+from benchmarks.detector_training import detector_trainer
+from mbw.boxes import tight_boxes
+from mbw.datamodules.crops import KeypointCropDataset
 from mbw.errors import ConfigError, InputError
-from mbw.models.detector import (
-    KeypointDetector,
-    all_samples,
-    detector_trainer,
-    load_detector,
-    predict_keypoints,
-)
-from mbw.sequence import MultiViewSequence
+from mbw.inference import predict_keypoints
+from mbw.models.detector import KeypointDetector, load_detector
+from mbw.sequence import MultiViewSequence, all_samples
 from mbw.skeleton import Skeleton
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
@@ -52,7 +49,7 @@ def scene(n=4, views=1, size=(96, 80), seed=0):
 def test_overfits_a_handful_of_crops():
     torch.manual_seed(0)
     seq, W = scene(n=4)
-    box = boxes_from_keypoints(W)
+    box = tight_boxes(W)
     samples = all_samples(4, 1)
     ds = KeypointCropDataset(seq, samples, W, box, input_size=64, heatmap_size=16, sigma=1.0)
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
@@ -90,7 +87,7 @@ class DotsDataModule(L.LightningDataModule):
     def __init__(self):
         super().__init__()
         self.seq, self.W = scene(n=6)
-        self.box = boxes_from_keypoints(self.W)
+        self.box = tight_boxes(self.W)
         self.skeleton = SKELETON
 
     def _loader(self, frames, augment):

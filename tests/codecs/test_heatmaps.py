@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from mbw.models.heatmaps import crop_to_heatmap, decode_heatmaps, gaussian_heatmaps, heatmap_to_crop
+from mbw.codecs.heatmaps import crop_to_heatmap, decode_heatmaps, gaussian_heatmaps, heatmap_to_crop
 
 
 def test_round_trip_is_subpixel_exact():
