@@ -36,12 +36,13 @@ try:  # run as a script (python benchmarks/detector.py) or as a module (python -
     from detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
 except ImportError:
     from benchmarks.detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
-from mbw.synth import ensure_scene, read_ground_truth
+from mbw.io.ground_truth import load_ground_truth
+from mbw.synth import ensure_scene
 
 
 def load_scene(seed: int, views: int, frames: int, size: tuple[int, int], cache: str | None):
     root = ensure_scene(cache, views=views, frames=frames, size=size, seed=seed, progress=False)
-    gt = read_ground_truth(root)
+    gt = load_ground_truth(root).arrays
     seq = MultiViewSequence.from_folder(root / "images")
     W = gt["W"].astype(np.float32).copy()
     w, h = (int(x) for x in gt["size"])

@@ -36,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from mbw.bootstrap.stages import FILTERS
+
 REPO = Path(__file__).resolve().parents[1]
 CB = "--bootstrap."
 DATA = "--data.init_args."
-FILTERS = ("prior", "tomasi_kanade", "triangulation", "none")
 
 
 @dataclass

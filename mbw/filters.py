@@ -35,6 +35,7 @@ __all__ = [
     "LowRankFilter",
     "MultiViewPCAFilter",
     "OutlierFilter",
+    "PassThroughFilter",
     "ThresholdRule",
     "TomasiKanadeFilter",
     "TriangulationFilter",
@@ -43,6 +44,7 @@ __all__ = [
     "standardize",
     "make_result",
     "residual_fraction",
+    "PassThroughFilter",
     "sample_scores",
 ]
 
@@ -368,3 +370,23 @@ class LowRankFilter(_Baseline):
         rec = coef @ B  # (M, P)
         rec = rec.reshape(N, V, 2, P).transpose(0, 1, 3, 2)  # (N, V, P, 2)
         return (rec * s[..., None, None] + c[..., None, :]).astype(np.float32)
+
+
+class PassThroughFilter:
+    """No filter: every candidate with enough joints is accepted as it is (a baseline)."""
+
+    threshold = float("inf")
+
+    def __init__(self, min_joint_fraction: float = 0.5) -> None:
+        self.min_joint_fraction = min_joint_fraction
+
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> PassThroughFilter:
+        return self
+
+    def score(self, W: np.ndarray) -> FilterResult:
+        present = np.isfinite(W).all(-1)
+        residual = np.where(present, 0.0, np.nan).astype(np.float32)
+        score = np.where(present.any(-1), 0.0, np.nan).astype(np.float32)
+        accept = present.mean(-1) >= self.min_joint_fraction
+        return FilterResult(W_hat=W.copy(), residual=residual, score=score, accept=accept,
+                            threshold=self.threshold, S=None, code=None)

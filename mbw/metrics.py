@@ -17,6 +17,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+import torch
+
+from mbw.geometry import procrustes
 
 __all__ = [
     "accepted_precision_recall",
@@ -153,29 +156,15 @@ def procrustes_align(
     """Per-frame similarity alignment of pred onto gt: (N, P, D) -> aligned pred (N, P, D).
 
     Fitted on joints finite in both (and in ``mask``); proper rotation unless ``reflection``.
-    Frames with fewer than D joints are NaN.
+    Frames with fewer than D joints are NaN. The numpy face of :func:`mbw.geometry.procrustes`.
     """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     m = _mask(gt, mask) & np.isfinite(pred).all(-1)  # (N, P)
-    w = m[..., None].astype(np.float64)
-    X, Y = np.where(w > 0, pred, 0.0), np.where(w > 0, gt, 0.0)
-    cnt = np.maximum(w.sum(-2), 1.0)  # (N, 1)
-    mx, my = X.sum(-2) / cnt, Y.sum(-2) / cnt  # (N, D)
-    Xc, Yc = (X - mx[:, None]) * w, (Y - my[:, None]) * w
-    H = np.einsum("npi,npj->nij", Xc, Yc)  # (N, D, D)
-    U, sig, Vt = np.linalg.svd(H)
-    d = np.ones_like(sig)
-    if not reflection:
-        d[:, -1] = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", Vt, U)))
-        d[d == 0] = 1.0
-    R = np.einsum("nji,nj,nkj->nik", Vt, d, U)  # V diag(d) U^T
-    var = (Xc**2).sum((-1, -2))
-    s = (sig * d).sum(-1) / np.where(var > 0, var, 1.0) if scale else np.ones(len(X))
-    t = my - s[:, None] * np.einsum("nij,nj->ni", R, mx)
-    out = s[:, None, None] * np.einsum("nij,npj->npi", R, pred) + t[:, None]
-    few = m.sum(-1) < pred.shape[-1]
-    out[few] = np.nan
+    aligned, *_ = procrustes(torch.from_numpy(pred), torch.from_numpy(gt), torch.from_numpy(m), scale=scale,
+                             reflection=reflection)
+    out = aligned.numpy()
+    out[m.sum(-1) < pred.shape[-1]] = np.nan  # too few joints to fix a similarity
     return out
 
 

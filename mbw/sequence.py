@@ -9,7 +9,6 @@ the sequence before any heavy work.
 from __future__ import annotations
 
 import os
-import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -17,10 +16,8 @@ import numpy as np
 
 from mbw.errors import InputError
 from mbw.io.frames import VIDEO_SUFFIXES, ArraySource, FrameSource, open_source
-from mbw.io.zoo import natural_key
+from mbw.io.zoo import is_view_name, natural_key
 from mbw.skeleton import Skeleton
-
-_VIEW_RE = re.compile(r"^CAM_(\d+)$")
 
 
 class MultiViewSequence:
@@ -163,7 +160,7 @@ class MultiViewSequence:
         found: dict[str, Path] = {}
         for p in root.iterdir():
             name = p.name if p.is_dir() else p.stem
-            if not _VIEW_RE.match(name):
+            if not is_view_name(name):
                 continue
             if p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES:
                 if name in found and found[name].is_dir():

@@ -36,6 +36,7 @@ from mbw.bootstrap import outputs
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
     BoxConfig,
+    FilterName,
     compute_boxes,
     fit_filter,
     lift,
@@ -80,7 +81,7 @@ class BootstrapCallback(L.Callback):
         select: SelectConfig | None = None,
         boxes: BoxConfig | None = None,
         keep_previous: bool = False,
-        filter: str = "prior",
+        filter: FilterName = "prior",
         predict_batch_size: int = 64,
         report: bool = True,
         report_video_frames: int = 120,

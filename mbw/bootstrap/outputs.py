@@ -23,9 +23,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from mbw.bootstrap.select import frames_to_label, frames_to_label_csv, sample_scores
+from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
 from mbw.evaluation import evaluate_labels
+from mbw.filters import sample_scores
 from mbw.io.atomic import atomic_path, write_text_atomic
+from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_S_PRED, KEY_UNCERTAINTY, KEY_W_GT, KEY_W_PRED, save_zoo
 from mbw.labels import LabelSet
 
 
@@ -50,7 +52,7 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
     m["labeled_fraction"] = float(labels.accepted.mean())
     for v, f in enumerate(frac):
         m[f"labeled_fraction/view{v}"] = float(f)
-    s = sample_scores(labels)
+    s = sample_scores(labels.score)
     finite = s[np.isfinite(s)]
     for q in (50, 90, 99):
         m[f"residual/q{q}"] = float(np.percentile(finite, q)) if finite.size else float("nan")
@@ -104,18 +106,18 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
     """One list of frame dicts per view: the input's keys untouched, the results added."""
     zoo = getattr(dm, "zoo", None)
     n, v = labels.num_frames, labels.num_views
-    s = sample_scores(labels)
+    s = sample_scores(labels.score)
     views = []
     for k in range(v):
         frames = []
         for i in range(n):
             base = dict(zoo.frames[k][i]) if zoo is not None and i < len(zoo.frames[k]) else {
-                "W_GT": dm.W_manual[i, k].astype(np.float64)}
-            base["W_Predictions"] = labels.W[i, k].astype(np.float64)
-            base["S_Pred"] = labels.S[i].astype(np.float64)
-            base["BBox"] = labels.box[i, k].astype(np.float64)
-            base["confidence"] = bool(labels.accepted[i, k])
-            base["uncertainty"] = float(s[i, k])
+                KEY_W_GT: dm.W_manual[i, k].astype(np.float64)}
+            base[KEY_W_PRED] = labels.W[i, k].astype(np.float64)
+            base[KEY_S_PRED] = labels.S[i].astype(np.float64)
+            base[KEY_BBOX] = labels.box[i, k].astype(np.float64)
+            base[KEY_CONFIDENCE] = bool(labels.accepted[i, k])
+            base[KEY_UNCERTAINTY] = float(s[i, k])
             frames.append(base)
         views.append(frames)
     return views
@@ -124,7 +126,6 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
 def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
     """Final labels (MBW-Zoo pkl and DeepLabCut CSV per view) and the frames to label next."""
     from mbw.io.dlc import write_dlc_csv
-    from mbw.io.zoo import save_zoo
 
     out = Path(run_dir) / "labels"
     names = list(dm.sequence.view_names)
@@ -176,7 +177,7 @@ def write_report(run_dir: Path, dm, labels: LabelSet, history: list[dict], video
 
     rep = Path(run_dir) / "report"
     rep.mkdir(parents=True, exist_ok=True)
-    s = sample_scores(labels)
+    s = sample_scores(labels.score)
     names = list(dm.sequence.view_names)
     thr = labels.meta.get("threshold")
     viz.save_figure(viz.plot_residual_histograms(s, thr, names), rep / "residual_histograms.png")
@@ -197,7 +198,7 @@ def log_iteration(trainer, dm, labels: LabelSet, code: np.ndarray | None, metric
     """TensorBoard images and figures for one iteration (skipped for other loggers)."""
     from mbw import viz
 
-    s = sample_scores(labels)
+    s = sample_scores(labels.score)
     names = list(dm.sequence.view_names)
     for logger in trainer.loggers:
         exp = getattr(logger, "experiment", None)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mbw.filters import sample_scores
 from mbw.labels import LabelSet, Source
 
 
@@ -87,13 +88,6 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
                     S=prev.S.copy(), box=prev.box.copy(), meta=dict(prev.meta))
 
 
-def sample_scores(labels: LabelSet) -> np.ndarray:
-    """(N, V) the worst joint residual of each sample (NaN where unscored)."""
-    with np.errstate(all="ignore"):
-        s = np.nanmax(np.where(np.isfinite(labels.score), labels.score, -np.inf), -1)
-    return np.where(np.isfinite(s), s, np.nan)
-
-
 def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]:
     """Rank frames to label next: rejected stretches, longest and worst first.
 
@@ -101,7 +95,7 @@ def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]
     suggests one frame: the one with the most rejected views and the highest score in it.
     """
     rejected = ~labels.accepted  # (N, V)
-    s = np.nan_to_num(sample_scores(labels), nan=1.0)
+    s = np.nan_to_num(sample_scores(labels.score), nan=1.0)
     frame_bad = rejected.any(1)
     rows: list[dict] = []
     i, n = 0, len(frame_bad)

@@ -7,6 +7,7 @@ knows about the others' internals, and none writes files.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -90,29 +91,9 @@ def predict_detector(model, dm, box: np.ndarray, batch_size: int, progress: bool
     return W
 
 
-FILTERS = ("prior", "tomasi_kanade", "triangulation", "none")
-
-
-class PassThroughFilter:
-    """No filter: every candidate with enough joints is accepted as it is (a baseline)."""
-
-    threshold = float("inf")
-
-    def __init__(self, min_joint_fraction: float = 0.5) -> None:
-        self.min_joint_fraction = min_joint_fraction
-
-    def fit(self, W: np.ndarray, trusted: np.ndarray) -> PassThroughFilter:
-        return self
-
-    def score(self, W: np.ndarray):
-        from mbw.filters import FilterResult
-
-        present = np.isfinite(W).all(-1)
-        residual = np.where(present, 0.0, np.nan).astype(np.float32)
-        score = np.where(present.any(-1), 0.0, np.nan).astype(np.float32)
-        accept = present.mean(-1) >= self.min_joint_fraction
-        return FilterResult(W_hat=W.copy(), residual=residual, score=score, accept=accept,
-                            threshold=self.threshold, S=None, code=None)
+#: the outlier filters the loop can use: the shape prior (the method) and the baselines
+FilterName = Literal["prior", "tomasi_kanade", "triangulation", "none"]
+FILTERS: tuple[str, ...] = get_args(FilterName)
 
 
 def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, ground_truth=None):
@@ -123,7 +104,7 @@ def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, grou
     ``triangulation`` (needs ground-truth cameras, synthetic scenes only) or ``none``.
     """
     from mbw.errors import ConfigError
-    from mbw.filters import TomasiKanadeFilter, TriangulationFilter
+    from mbw.filters import PassThroughFilter, TomasiKanadeFilter, TriangulationFilter
     from mbw.prior import ShapePriorFilter
 
     if name == "prior":

@@ -10,14 +10,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from types import SimpleNamespace
-
-import numpy as np
 
 from mbw.boxes import box_diagonal
 from mbw.errors import InputError
 from mbw.evaluation import evaluate_labels
 from mbw.io.atomic import write_text_atomic
+from mbw.io.ground_truth import load_ground_truth
 from mbw.labels import LabelSet
 from mbw.metrics import pck
 
@@ -28,18 +26,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", help="JSON file to write (default RUN/evaluation.json)")
     parser.add_argument("--threshold", type=float, default=0.05,
                         help="accepted-sample tolerance, fraction of the box diagonal (default 0.05)")
-
-
-def load_ground_truth(path: Path) -> SimpleNamespace:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if "W" not in z:
-                raise InputError(path, "ground truth needs an array 'W' (frames, views, joints, 2)")
-            return SimpleNamespace(W=z["W"], S=z["S"] if "S" in z else None)
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"not a readable .npz ({exc})") from None
 
 
 def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:

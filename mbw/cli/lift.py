@@ -28,11 +28,18 @@ import numpy as np
 from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.filters import ThresholdRule
-from mbw.io.zoo import KEY_W_GT, KEY_W_PRED, load_zoo, save_zoo
+from mbw.io.zoo import (
+    KEY_BBOX,
+    KEY_CONFIDENCE,
+    KEY_S_PRED,
+    KEY_UNCERTAINTY,
+    KEY_W_GT,
+    KEY_W_PRED,
+    KEY_W_REPROJ,
+    load_zoo,
+    save_zoo,
+)
 from mbw.prior import PriorConfig, ShapePriorFilter
-
-KEY_W_REPROJ = "W_Reprojected"
-KEY_UNCERTAINTY = "uncertainty"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -173,13 +180,13 @@ def run(args: argparse.Namespace) -> int:
         view = []
         for i, frame in enumerate(frames[v]):
             d = dict(frame)
-            d["S_Pred"] = result.S[i].astype(np.float64)
+            d[KEY_S_PRED] = result.S[i].astype(np.float64)
             d[KEY_W_REPROJ] = W_hat[i, v].astype(np.float64)
             d[KEY_UNCERTAINTY] = (
                 float(result.score[i, v]) if np.isfinite(result.score[i, v]) else float("nan")
             )
-            d["confidence"] = bool(confidence[i, v])
-            d["BBox"] = box[i, v].astype(np.float64)
+            d[KEY_CONFIDENCE] = bool(confidence[i, v])
+            d[KEY_BBOX] = box[i, v].astype(np.float64)
             view.append(d)
         out_frames.append(view)
     save_zoo(out_dir, names, out_frames)

@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import argparse
 import copy
-import re
 from pathlib import Path
 
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_W_PRED, is_view_name
 from mbw.tracking import FlowConfig
-
-KEY_W_PRED = "W_Predictions"
-KEY_CONFIDENCE = "confidence"
-KEY_BBOX = "BBox"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -95,7 +91,7 @@ def _check_no_extra_views(images: Path, annot: Path, names: list[str]) -> None:
     for p in sorted(images.iterdir()):
         name = p.name if p.is_dir() else p.stem
         is_view = p.is_dir() or p.suffix.lower() in VIDEO_SUFFIXES
-        if is_view and re.fullmatch(r"CAM_\d+", name) and name not in names:
+        if is_view and is_view_name(name) and name not in names:
             raise InputError(
                 p, f"view {name} has frames but no annotation file {annot / (name + '.pkl')}"
             )

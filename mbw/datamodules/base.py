@@ -11,26 +11,16 @@ from __future__ import annotations
 
 import functools
 import zlib
-from dataclasses import dataclass
 
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, RandomSampler
 
+from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
-
-
-@dataclass
-class GroundTruth:
-    """Optional ground truth of a sequence, used only for evaluation and monitoring."""
-
-    W: np.ndarray  # (N, V, P, 2) pixels
-    S: np.ndarray | None = None  # (N, P, 3)
-    visible: np.ndarray | None = None  # (N, V, P) bool
-    proj: np.ndarray | None = None  # (N, V, 3, 4) camera projection matrices, when known
 
 
 class MultiViewKeypointDataModule(L.LightningDataModule):

@@ -15,8 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mbw.datamodules.base import GroundTruth, MultiViewKeypointDataModule
+from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import InputError
+from mbw.io.ground_truth import FILE_NAME as GT_FILE
+from mbw.io.ground_truth import GroundTruth, load_ground_truth
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
@@ -101,16 +103,7 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         return Skeleton.generic(num_joints)
 
     def load_ground_truth(self) -> GroundTruth | None:
-        path = self.root / "ground_truth.npz"
+        path = self.root / GT_FILE
         if not path.exists():
             return None
-        with np.load(path, allow_pickle=False) as z:
-            n = self.sequence.num_frames if self.sequence is not None else None
-            W = z["W"][:n]
-            S = z["S"][:n] if "S" in z else None
-            vis = z["visible"][:n] if "visible" in z else None
-            proj = None
-            if all(k in z for k in ("K", "R", "t")):
-                K, R, t = z["K"], z["R"][:n], z["t"][:n]  # (V,3,3), (N,V,3,3), (N,V,3)
-                proj = np.einsum("vij,nvjk->nvik", K, np.concatenate([R, t[..., None]], -1))
-        return GroundTruth(W=W, S=S, visible=vis, proj=proj)
+        return load_ground_truth(path, self.sequence.num_frames if self.sequence is not None else None)

@@ -31,8 +31,16 @@ KEY_S_PRED = "S_Pred"
 KEY_S_GT = "S_GT"
 KEY_BBOX = "BBox"
 KEY_CONFIDENCE = "confidence"
+KEY_UNCERTAINTY = "uncertainty"
+KEY_W_REPROJ = "W_Reprojected"
 
-_VIEW_RE = re.compile(r"^CAM_(\d+)$")
+#: the name of one view's folder, video or annotation file (without suffix): ``CAM_<k>``
+VIEW_NAME = re.compile(r"^CAM_(\d+)$")
+
+
+def is_view_name(name: str) -> bool:
+    """Whether ``name`` (a folder, or a file's stem) names a view of the MBW-Zoo layout."""
+    return VIEW_NAME.match(name) is not None
 
 
 def natural_key(name: str) -> list[Any]:
@@ -131,7 +139,7 @@ def view_files(annot_dir: str | os.PathLike) -> list[Path]:
         raise InputError(annot_dir, "annotation folder not found")
     if not annot_dir.is_dir():
         raise InputError(annot_dir, "expected a folder of CAM_<k>.pkl files, got a file")
-    files = [p for p in annot_dir.glob("CAM_*.pkl") if p.is_file() and _VIEW_RE.match(p.stem)]
+    files = [p for p in annot_dir.glob("CAM_*.pkl") if p.is_file() and is_view_name(p.stem)]
     if not files:
         raise InputError(annot_dir, "no CAM_<k>.pkl annotation files in this folder")
     return sorted(files, key=lambda p: natural_key(p.name))

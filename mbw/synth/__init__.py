@@ -8,19 +8,17 @@ seed), :meth:`Scene.render` draws a frame, :func:`write_scene` writes the MBW-Zo
 
 from mbw.synth.animal import animate_quadruped, quadruped_skeleton
 from mbw.synth.scene import (
-                             GENERATOR_VERSION,
-                             Scene,
-                             default_cache_dir,
-                             ensure_scene,
-                             generate_scene,
-                             is_scene_dir,
-                             read_ground_truth,
-                             scene_key,
-                             write_scene,
+    GENERATOR_VERSION,
+    Scene,
+    default_cache_dir,
+    ensure_scene,
+    generate_scene,
+    is_scene_dir,
+    scene_key,
+    write_scene,
 )
 
 __all__ = [
     "GENERATOR_VERSION", "Scene", "animate_quadruped", "default_cache_dir", "ensure_scene",
-    "generate_scene", "is_scene_dir", "quadruped_skeleton", "read_ground_truth", "scene_key",
-    "write_scene",
+    "generate_scene", "is_scene_dir", "quadruped_skeleton", "scene_key", "write_scene",
 ]

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from mbw.errors import ConfigError, InputError
+from mbw.io.zoo import KEY_BBOX, KEY_W_GT, write_view
 from mbw.skeleton import Skeleton
 from mbw.synth import animal
 from mbw.synth.cameras import handheld_cameras
@@ -255,22 +256,13 @@ def _view_frames(scene: Scene, view: int) -> list[dict]:
     for i in range(scene.num_frames):
         if i in manual:
             w = scene.W_manual[i, view].astype(np.float64)
-            out.append({"W_GT": w, "BBox": scene.box[i, view].astype(np.float64)})
+            out.append({KEY_W_GT: w, KEY_BBOX: scene.box[i, view].astype(np.float64)})
         else:
-            out.append({"W_GT": np.full((scene.num_joints, 2), np.nan), "BBox": nan_box.copy()})
+            out.append({KEY_W_GT: np.full((scene.num_joints, 2), np.nan), KEY_BBOX: nan_box.copy()})
     return out
 
 
 def _write_view_pickle(path: Path, frames: list[dict]) -> None:
-    try:
-        from mbw.io.zoo import write_view
-    except ImportError:
-        import pickle
-
-        from mbw.io.atomic import atomic_path
-        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-            pickle.dump(frames, fh, protocol=4)
-        return
     write_view(path, frames)
 
 
@@ -374,16 +366,3 @@ def ensure_scene(cache_dir: str | os.PathLike | None = None, views: int = 2, fra
     scene = generate_scene(views=views, frames=frames, size=size, seed=seed,
                            label_fraction=label_fraction, click_noise_px=click_noise_px)
     return write_scene(scene, target, progress=progress, replace=False)
-
-
-def read_ground_truth(scene_dir: str | os.PathLike) -> dict[str, np.ndarray]:
-    """The arrays of ``scene_dir/ground_truth.npz`` (W, S, K, R, t, visible, manual_frames,
-    box, W_manual, size)."""
-    path = Path(scene_dir) / "ground_truth.npz"
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"not a readable ground-truth file ({exc})") from None

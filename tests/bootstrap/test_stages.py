@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mbw.bootstrap.stages import PassThroughFilter, compute_boxes
+from mbw.bootstrap.stages import compute_boxes
+from mbw.filters import PassThroughFilter
 
 
 def test_boxes_interpolate_between_known_frames_and_grow():

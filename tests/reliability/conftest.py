@@ -154,10 +154,10 @@ def lift_dir(tmp_path_factory: pytest.TempPathFactory, scene_dir: Path) -> Path:
     """An MBW-Zoo annotation folder for ``mbw lift`` built from the scene's ground truth:
     ``W_GT`` trusted on 6 frames (ground truth), ``W_Predictions`` on every frame (ground truth
     plus 1 px noise, one gross outlier)."""
+    from mbw.io.ground_truth import load_ground_truth
     from mbw.io.zoo import make_frames, save_zoo
-    from mbw.synth.scene import read_ground_truth
 
-    W = read_ground_truth(scene_dir)["W"].astype(np.float64)  # (N, V, P, 2)
+    W = load_ground_truth(scene_dir).W.astype(np.float64)  # (N, V, P, 2)
     rng = np.random.default_rng(0)
     W_pred = W + rng.normal(0.0, 1.0, W.shape)
     W_pred[9, 0, 3] += 30.0

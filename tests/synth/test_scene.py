@@ -10,8 +10,9 @@ import pytest
 
 import mbw.synth.scene as scene_mod
 from mbw.errors import ConfigError, InputError
+from mbw.io.ground_truth import load_ground_truth
 from mbw.skeleton import Skeleton
-from mbw.synth import ensure_scene, generate_scene, read_ground_truth, write_scene
+from mbw.synth import ensure_scene, generate_scene, write_scene
 
 TINY = dict(views=2, frames=20, size=(96, 72))
 
@@ -137,7 +138,7 @@ def test_write_scene_layout_and_labels(scene, tmp_path) -> None:
     for v in (1, 2):
         jpgs = sorted((out / "images" / f"CAM_{v}").iterdir())
         assert [p.name for p in jpgs] == [f"{i:04d}.jpg" for i in range(20)]
-    gt = read_ground_truth(out)
+    gt = load_ground_truth(out).arrays
     for name in ("W", "S", "K", "R", "t", "visible", "manual_frames"):
         np.testing.assert_array_equal(gt[name], getattr(scene, name), err_msg=name)
     assert Skeleton.load(out / "skeleton.json") == scene.skeleton
@@ -172,7 +173,7 @@ def test_write_scene_refuses_foreign_folders_and_replaces_scenes(scene, tmp_path
     small = generate_scene(views=1, frames=3, size=(48, 32), seed=0)
     out = write_scene(small, tmp_path / "s")
     write_scene(small, out)  # a previous scene is replaced
-    assert read_ground_truth(out)["W"].shape[0] == 3
+    assert load_ground_truth(out).W.shape[0] == 3
     empty = tmp_path / "empty"
     empty.mkdir()
     write_scene(small, empty)
@@ -208,7 +209,7 @@ def test_ensure_scene_caches(tmp_path, monkeypatch) -> None:
     assert (b / "scene.json").stat().st_mtime_ns == stamp
     c = ensure_scene(tmp_path, **{**params, "seed": 4}, progress=False)
     assert c != a and len(calls) == 2
-    assert len(read_ground_truth(a)["manual_frames"]) == 2
+    assert len(load_ground_truth(a).arrays["manual_frames"]) == 2
     # the default cache location follows $MBW_CACHE
     monkeypatch.setenv("MBW_CACHE", str(tmp_path / "env"))
     d = ensure_scene(None, **params, progress=False)
