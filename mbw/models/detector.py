@@ -125,19 +125,6 @@ class KeypointDetector(L.LightningModule):
             pairs=tuple(map(tuple, hp.flip_pairs or [])),
         )
 
-    def setup(self, stage: str) -> None:
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
-        sk = getattr(dm, "skeleton", None)
-        if isinstance(sk, Skeleton) and self.hparams.joint_names is None:
-            if sk.num_joints != self.hparams.num_joints:
-                raise ValueError(
-                    f"the datamodule's skeleton has {sk.num_joints} joints, the detector {self.hparams.num_joints}"
-                )
-            self.hparams.joint_names = list(sk.names)
-            self.hparams.bones = [list(b) for b in sk.bones]
-            if not self.hparams.flip_pairs:
-                self.hparams.flip_pairs = [tuple(p) for p in sk.pairs]
-
     def load_initial_weights(self, path: str | os.PathLike) -> None:
         """Load weights from a local file: a Lightning checkpoint or a (backbone) state dict."""
         path = Path(path)

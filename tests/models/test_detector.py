@@ -114,7 +114,7 @@ class DotsDataModule(L.LightningDataModule):
 
 def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
     torch.manual_seed(0)
-    model = KeypointDetector(num_joints=3, **TINY)  # skeleton filled in from the datamodule
+    model = KeypointDetector.from_skeleton(SKELETON, **TINY)  # mbw fit links the same from the datamodule
     trainer = detector_trainer(max_epochs=3, out_dir=tmp_path, progress=False)
     dm = DotsDataModule()
     trainer.fit(model, datamodule=dm)
