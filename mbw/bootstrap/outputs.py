@@ -78,12 +78,24 @@ def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, A
     return d
 
 
+#: the end-of-run table: metric key -> (column a user can read without the docs, format)
+SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
+    "iteration": ("iteration", "{:.0f}"),
+    "labeled_fraction": ("labeled samples", "{:.1%}"),
+    "pck_auc": ("PCK AUC (0-20% of box diag.)", "{:.3f}"),
+    "pck@0.05": ("joints within 5% of box diag.", "{:.1%}"),
+    "accepted_precision": ("accepted samples with every joint within 5%", "{:.1%}"),
+    "pa_mpjpe": ("3D error after alignment (PA-MPJPE, GT units)", "{:.4f}"),
+    "time/iteration": ("time (s)", "{:.0f}"),
+}
+
+
 def summary_line(k: int, metrics: dict[str, Any]) -> str:
     parts = [f"mbw: iteration {k}: labeled {100 * metrics['labeled_fraction']:.1f}%"]
     if "pck_auc" in metrics:
         parts.append(f"PCK AUC {metrics['pck_auc']:.3f}")
     if "accepted_precision" in metrics:
-        parts.append(f"accepted precision {metrics['accepted_precision']:.3f}")
+        parts.append(f"{100 * metrics['accepted_precision']:.1f}% of accepted samples have every joint within 5%")
     if "pa_mpjpe" in metrics:
         parts.append(f"PA-MPJPE {metrics['pa_mpjpe']:.4f}")
     if "time/iteration" in metrics:
@@ -92,13 +104,12 @@ def summary_line(k: int, metrics: dict[str, Any]) -> str:
 
 
 def summary_table(history: list[dict[str, Any]]) -> str:
-    cols = [("iteration", "{:.0f}"), ("labeled_fraction", "{:.3f}"), ("pck_auc", "{:.3f}"),
-            ("pck@0.05", "{:.3f}"), ("accepted_precision", "{:.3f}"), ("pa_mpjpe", "{:.4f}"),
-            ("time/iteration", "{:.0f}")]
-    cols = [c for c in cols if any(c[0] in h for h in history)]
-    lines = ["| " + " | ".join(c for c, _ in cols) + " |", "|" + "---|" * len(cols)]
+    """The per-iteration table printed at the end of ``mbw fit`` (ground-truth columns only when
+    the data has ground truth; 5% and 20% are fractions of each sample's box diagonal)."""
+    cols = [(key, *SUMMARY_COLUMNS[key]) for key in SUMMARY_COLUMNS if any(key in h for h in history)]
+    lines = ["| " + " | ".join(name for _, name, _ in cols) + " |", "|" + "---|" * len(cols)]
     for h in history:
-        lines.append("| " + " | ".join(f.format(h[c]) if c in h else "" for c, f in cols) + " |")
+        lines.append("| " + " | ".join(f.format(h[key]) if key in h else "" for key, _, f in cols) + " |")
     return "mbw summary:\n" + "\n".join(lines)
 
 

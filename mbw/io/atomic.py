@@ -1,12 +1,42 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename."""
+"""Atomic file writes: write to a temporary name in the same folder, then rename.
+
+The temporary file gets the mode the file would have had from a plain ``open(path, "w")``: that
+of the file it replaces, or ``0o666`` less the user's umask for a new one (``mkstemp`` alone
+would leave every output readable by its owner only).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+
+
+def default_mode(directory: bool = False) -> int:
+    """The mode a new file (or folder) gets from a plain ``open``/``mkdir``: 0o666 (0o777) less
+    the user's umask. ``mkstemp``/``mkdtemp`` use 0o600/0o700 instead; outputs made through
+    them are given this mode."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return (0o777 if directory else 0o666) & ~mask
+
+
+def _temporary_beside(path: Path, suffix: str) -> Path:
+    """A new empty file ``.NAME.XXXX<suffix>.tmp`` beside ``path``, with ``path``'s future mode."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
+    try:
+        try:
+            mode = stat.S_IMODE(os.stat(path).st_mode)
+        except FileNotFoundError:
+            mode = default_mode()
+        os.fchmod(fd, mode)
+    finally:
+        os.close(fd)
+    return Path(tmp)
 
 
 @contextlib.contextmanager
@@ -19,13 +49,8 @@ def atomic_path(path: str | os.PathLike, suffix: str | None = None) -> Iterator[
     writers, e.g. ``np.savez``, look at it).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{path.name}.", suffix=(path.suffix if suffix is None else suffix) + ".tmp",
-        dir=path.parent,
-    )
-    os.close(fd)
-    tmp_path = Path(tmp)
+    tmp_path = _temporary_beside(path, path.suffix if suffix is None else suffix)
+    tmp = os.fspath(tmp_path)
     try:
         yield tmp_path
         with open(tmp_path, "rb+") as f:
@@ -53,10 +78,7 @@ def atomic_paths(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
     tmps: list[Path] = []
     try:
         for path in targets:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix + ".tmp", dir=path.parent)
-            os.close(fd)
-            tmps.append(Path(tmp))
+            tmps.append(_temporary_beside(path, path.suffix))
         yield list(tmps)
         for tmp_path in tmps:
             with open(tmp_path, "rb+") as f:

@@ -31,6 +31,7 @@ import cv2
 import numpy as np
 
 from mbw.errors import ConfigError, InputError
+from mbw.io.atomic import default_mode
 from mbw.io.zoo import KEY_BBOX, KEY_W_GT, write_view
 from mbw.skeleton import Skeleton
 from mbw.synth import animal
@@ -308,6 +309,7 @@ def write_scene(scene: Scene, out_dir: str | os.PathLike, progress: bool = False
     out = check_out_dir(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    tmp.chmod(default_mode(directory=True))  # the scene folder itself, once renamed into place
     try:
         _write_contents(scene, tmp, progress)
         if out.exists() and is_scene_dir(out) and not replace:

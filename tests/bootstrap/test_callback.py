@@ -45,3 +45,13 @@ def test_random_draws_depend_only_on_epoch_and_batch() -> None:
     assert torch.equal(draw(2, 5, 0), draw(2, 5, 17))
     assert not torch.equal(draw(2, 5, 0), draw(2, 6, 0))
     assert not torch.equal(draw(2, 5, 0), draw(3, 5, 0))
+
+
+def test_the_end_of_run_table_names_its_columns_with_units() -> None:
+    from mbw.bootstrap.outputs import summary_table
+
+    table = summary_table([{"iteration": 0, "labeled_fraction": 0.5, "accepted_precision": 0.25,
+                            "time/iteration": 12.0}, {"iteration": 1, "labeled_fraction": 0.9}])
+    head, _, first, second = table.splitlines()[1:]
+    assert head == "| iteration | labeled samples | accepted samples with every joint within 5% | time (s) |"
+    assert first == "| 0 | 50.0% | 25.0% | 12 |" and second == "| 1 | 90.0% |  |  |"
