@@ -33,6 +33,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from mbw import interrupts
 from mbw.bootstrap import outputs
+from mbw.bootstrap.child_logger import ChildLogger
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
     BoxConfig,
@@ -44,7 +45,9 @@ from mbw.bootstrap.stages import (
     propagate_labels,
     score_candidates,
 )
+from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import ConfigError, InputError
+from mbw.filters import OutlierFilter
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
 from mbw.prior import PriorConfig
@@ -151,6 +154,18 @@ class BootstrapCallback(L.Callback):
     def run_dir(self, trainer: L.Trainer) -> Path:
         return Path(trainer.default_root_dir)
 
+    @staticmethod
+    def datamodule(trainer: L.Trainer) -> MultiViewKeypointDataModule:
+        dm = getattr(trainer, "datamodule", None)
+        if not isinstance(dm, MultiViewKeypointDataModule):
+            raise ConfigError(f"the bootstrap loop needs a MultiViewKeypointDataModule, got {type(dm).__name__}")
+        return dm
+
+    @staticmethod
+    def _prior_logger(trainer: L.Trainer, k: int) -> ChildLogger | None:
+        """The prior's training curve goes to the run's loggers as ``prior/iter_XX/...``."""
+        return ChildLogger(trainer.loggers, f"prior/iter_{k:02d}") if trainer.loggers else None
+
     def _progress(self, trainer: L.Trainer) -> bool:
         return trainer.progress_bar_callback is not None
 
@@ -167,7 +182,7 @@ class BootstrapCallback(L.Callback):
         if stage != "fit":
             return
         self._check_trainer(trainer)
-        dm = trainer.datamodule
+        dm = self.datamodule(trainer)
         self.check_inputs(dm)
         completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)
         if completed is None and (outputs.iteration_dir(self.run_dir(trainer), 0) / "labels.npz").is_file() \
@@ -181,7 +196,7 @@ class BootstrapCallback(L.Callback):
             return
         self._iteration_zero(trainer, dm)
 
-    def check_inputs(self, dm) -> None:
+    def check_inputs(self, dm: MultiViewKeypointDataModule) -> None:
         """Enough manually labeled frames for the prior, or one line naming the labels."""
         from mbw.prior import min_trusted_frames_needed
 
@@ -241,12 +256,12 @@ class BootstrapCallback(L.Callback):
             pl_module.load_state_dict(self._best_state)
         self._best_val, self._best_state = float("inf"), None
         if self.iterations > 0:
-            self._detector_iteration(trainer, pl_module, trainer.datamodule, k)
+            self._detector_iteration(trainer, pl_module, self.datamodule(trainer), k)
         if k >= max(1, self.iterations):
-            self._finish(trainer, pl_module, trainer.datamodule)
+            self._finish(trainer, pl_module, self.datamodule(trainer))
 
     # -- the iterations --------------------------------------------------------------------
-    def _iteration_zero(self, trainer: L.Trainer, dm) -> None:
+    def _iteration_zero(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule) -> None:
         t0 = time.perf_counter()
         run_dir = self.run_dir(trainer)
         timings: dict[str, float] = {}
@@ -258,14 +273,16 @@ class BootstrapCallback(L.Callback):
         interrupts.check()
         t1 = time.perf_counter()
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
-        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth)
+        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
+                           self._prior_logger(trainer, 0))
         timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW)
         labels = select_labels(manual_labels, [cand], self.select_config)
         labels.box = self._boxes(dm, labels, W_flow, self.box_config.pad)
         self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0)
 
-    def _detector_iteration(self, trainer: L.Trainer, pl_module: L.LightningModule, dm, k: int) -> None:
+    def _detector_iteration(self, trainer: L.Trainer, pl_module: L.LightningModule, dm: MultiViewKeypointDataModule,
+                            k: int) -> None:
         t0 = time.perf_counter()
         prev = dm.labels
         timings: dict[str, float] = {}
@@ -279,7 +296,8 @@ class BootstrapCallback(L.Callback):
         # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
         # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_det)
-        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth)
+        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
+                           self._prior_logger(trainer, k))
         timings["prior"] = time.perf_counter() - t1
         cands = [score_candidates(prior, W_det, Source.DETECTOR)[0]]
         if self.keep_previous:
@@ -289,14 +307,16 @@ class BootstrapCallback(L.Callback):
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
         self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0)
 
-    def _boxes(self, dm, labels: LabelSet, candidates: np.ndarray, pad: float) -> np.ndarray:
+    def _boxes(self, dm: MultiViewKeypointDataModule, labels: LabelSet, candidates: np.ndarray,
+               pad: float) -> np.ndarray:
         """Boxes from the labels where accepted, else from this iteration's (rejected) candidates,
         which are mostly in the right place even when a joint or two is off."""
         sizes = [dm.sequence.image_size(v) for v in range(dm.sequence.num_views)]
         W = np.where(labels.accepted[..., None, None], labels.W, candidates)
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
-    def _complete(self, trainer, dm, k: int, labels: LabelSet, prior, timings: dict, seconds: float) -> None:
+    def _complete(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule, k: int, labels: LabelSet,
+                  prior: OutlierFilter, timings: dict[str, float], seconds: float) -> None:
         interrupts.check()
         labels, code = lift(prior, labels)
         if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
@@ -315,7 +335,7 @@ class BootstrapCallback(L.Callback):
         self.history.append({"iteration": k, **{m: v for m, v in metrics.items() if isinstance(v, int | float)}})
         rank_zero_info(outputs.summary_line(k, metrics))
 
-    def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm) -> None:
+    def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm: MultiViewKeypointDataModule) -> None:
         run_dir = self.run_dir(trainer)
         interrupts.check()
         if trainer.is_global_zero:

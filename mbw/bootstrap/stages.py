@@ -10,9 +10,15 @@ from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
+from lightning.pytorch.loggers import Logger
 
 from mbw.bootstrap.select import Candidate
+from mbw.datamodules.base import MultiViewKeypointDataModule
+from mbw.filters import FilterResult, OutlierFilter
+from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet, Source
+from mbw.models.detector import KeypointDetector
+from mbw.prior import PriorConfig
 from mbw.tracking import FlowConfig
 
 
@@ -31,7 +37,7 @@ class BoxConfig:
     smooth: int = 5
 
 
-def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bool = True,
+def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_dir: str | None, progress: bool = True,
                      accelerator: str = "auto") -> np.ndarray:
     """(N, V, P, 2) flow candidates from the manual labels of ``dm``."""
     from mbw.models.flow import propagate
@@ -40,7 +46,7 @@ def propagate_labels(dm, config: FlowConfig, cache_dir: str | None, progress: bo
                      accelerator=accelerator).W
 
 
-def score_candidates(prior, W: np.ndarray, source: Source) -> tuple[Candidate, object]:
+def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source) -> tuple[Candidate, FilterResult]:
     """Score one candidate set under a fitted outlier filter."""
     res = prior.score(W)
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
@@ -80,7 +86,8 @@ def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float,
     return box
 
 
-def predict_detector(model, dm, box: np.ndarray, batch_size: int, progress: bool = True) -> np.ndarray:
+def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray, batch_size: int,
+                     progress: bool = True) -> np.ndarray:
     """(N, V, P, 2) detector predictions on every sample of ``dm``."""
     from mbw.inference import predict_keypoints
     from mbw.sequence import all_samples
@@ -96,7 +103,8 @@ FilterName = Literal["prior", "tomasi_kanade", "triangulation", "none"]
 FILTERS: tuple[str, ...] = get_args(FilterName)
 
 
-def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, ground_truth=None):
+def fit_filter(name: str, prior_config: PriorConfig, W: np.ndarray, trusted: np.ndarray,
+               ground_truth: GroundTruth | None = None, logger: Logger | None = None) -> OutlierFilter:
     """An outlier filter trained on ``W`` (N, V, P, 2) whose ``trusted`` (N, V) samples are labels.
 
     ``name`` is ``prior`` (the MV-NRSfM shape prior: untrusted candidates in ``W`` join its
@@ -108,7 +116,7 @@ def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, grou
     from mbw.prior import ShapePriorFilter
 
     if name == "prior":
-        return ShapePriorFilter(prior_config).fit(W, trusted)
+        return ShapePriorFilter(prior_config, logger=logger).fit(W, trusted)
     if name == "tomasi_kanade":
         return TomasiKanadeFilter(prior_config.threshold).fit(W, trusted)
     if name == "triangulation":
@@ -121,7 +129,7 @@ def fit_filter(name: str, prior_config, W: np.ndarray, trusted: np.ndarray, grou
     raise ConfigError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 
-def lift(prior, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:
+def lift(prior: OutlierFilter, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:
     """``labels`` with ``S`` (3D per frame) from the prior, and the prior's code per frame."""
     res = prior.score(labels.W)
     out = labels.copy()

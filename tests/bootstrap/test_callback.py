@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
 import torch
 
 from mbw.bootstrap import BootstrapCallback
@@ -55,3 +56,88 @@ def test_the_end_of_run_table_names_its_columns_with_units() -> None:
     head, _, first, second = table.splitlines()[1:]
     assert head == "| iteration | labeled samples | accepted samples with every joint within 5% | time (s) |"
     assert first == "| 0 | 50.0% | 25.0% | 12 |" and second == "| 1 | 90.0% |  |  |"
+
+
+# -- one detector iteration, on a real (tiny) DataModule with a stand-in detector ------------------
+@pytest.fixture(scope="module")
+def tiny_dm(tmp_path_factory):
+    from mbw.datamodules import SyntheticDataModule
+
+    dm = SyntheticDataModule(views=2, frames=24, width=96, height=72, label_fraction=0.15,
+                             cache_dir=str(tmp_path_factory.mktemp("scenes")), input_size=32, heatmap_size=8,
+                             batch_size=4)
+    dm.setup("fit")
+    return dm
+
+
+def _trainer(root):
+    return SimpleNamespace(default_root_dir=str(root), world_size=1, is_global_zero=True, loggers=[],
+                           progress_bar_callback=None)
+
+
+def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tiny_dm, tmp_path, monkeypatch):
+    """Detections that agree across views are accepted, gross errors rejected, manual labels kept
+    bit for bit; the iteration is saved and handed to the DataModule."""
+    import numpy as np
+
+    from mbw.bootstrap import callback as cb_module
+    from mbw.labels import LabelSet, Source
+
+    dm = tiny_dm
+    gt = dm.ground_truth.W.astype(np.float32)
+    W_det = gt.copy()
+    bad = np.zeros(gt.shape[:2], bool)
+    bad[5:9, 1] = True  # a gross error on one joint of some samples of view 2
+    W_det[bad, 3] += 30.0
+    seen = {}
+
+    def fake_predict(model, dm_, box, batch_size, progress=True):
+        seen["box"] = box.copy()
+        return W_det
+
+    monkeypatch.setattr(cb_module, "predict_detector", fake_predict)
+    prev = dm.labels
+    loop = BootstrapCallback(iterations=2, epochs_per_iteration=1, filter="tomasi_kanade", report=False)
+    model = torch.nn.Linear(1, 1).train()
+    loop._detector_iteration(_trainer(tmp_path), model, dm, 1)
+
+    assert np.array_equal(seen["box"], prev.box, equal_nan=True)  # crops where the previous labels were
+    assert model.training, "the detector's mode is restored"
+    new = dm.labels
+    assert new is not prev and loop.completed == 1 and loop.history[-1]["iteration"] == 1
+    m = dm.manual
+    assert new.accepted[m].all() and np.array_equal(new.W[m], dm.W_manual[m])
+    assert (new.source[m] == Source.MANUAL).all()
+    # the labeled set holds the filter's decisions and its denoised joints (the same filter, refit)
+    from mbw.bootstrap.stages import fit_filter
+
+    W_train = np.where(m[..., None, None], dm.W_manual, W_det)
+    res = fit_filter("tomasi_kanade", loop.prior_config, W_train, m).score(W_det)
+    assert np.array_equal(new.accepted[~m], res.accept[~m])
+    acc = new.accepted & ~m
+    np.testing.assert_allclose(new.W[acc], res.W_hat[acc])
+    assert new.accepted[~m & ~bad].mean() > 0.8 and new.accepted[bad].mean() < 0.8
+    assert (new.source[new.accepted & ~m] == Source.DETECTOR).all()
+    saved = LabelSet.load(tmp_path / "iterations" / "iter_01" / "labels.npz")
+    assert np.array_equal(saved.W, new.W, equal_nan=True) and np.array_equal(saved.accepted, new.accepted)
+
+
+def test_set_labels_changes_what_the_next_training_loader_yields(tiny_dm):
+    import numpy as np
+
+    dm = tiny_dm
+    old = dm.labels
+    first = dm.train_dataloader().dataset
+    grown = old.copy()
+    grown.accepted[:] = True
+    grown.W = np.where(grown.manual[..., None, None], grown.W, dm.ground_truth.W.astype(np.float32) + 1.0)
+    try:
+        dm.set_labels(grown)
+        second = dm.train_dataloader().dataset
+    finally:
+        dm.set_labels(old)
+    assert len(second.samples) > len(first.samples)
+    assert {tuple(s) for s in second.samples} == {tuple(s) for s in dm.labeled_samples("train")} | {
+        tuple(s) for s in second.samples}
+    n, v = second.samples[-1]
+    assert np.array_equal(second.W[n, v], grown.W[n, v]) and not np.array_equal(first.W[n, v], second.W[n, v])

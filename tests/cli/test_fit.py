@@ -101,11 +101,25 @@ def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
     assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
     assert (run / "frames_to_label.csv").read_text().startswith("rank,frame")
     assert (run / "checkpoints" / "last.ckpt").is_file()
+    if conf == "demo.yaml":  # the nested prior Trainers report into the run's TensorBoard
+        tags = _scalar_tags(run / "lightning_logs")
+        assert {"prior/iter_00/train_loss", "prior/iter_01/train_loss", "bootstrap/labeled_fraction"} <= tags
     if conf == "zoo_cpu.yaml":
         # --resume after a finished run: nothing to do, nothing changes
         before = (run / "labels" / "CAM_1.pkl").read_bytes()
         assert main([*args, "--resume"]) == 0
         assert (run / "labels" / "CAM_1.pkl").read_bytes() == before
+
+
+def _scalar_tags(logdir: Path) -> set[str]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags: set[str] = set()
+    for events in logdir.rglob("events.out.tfevents.*"):
+        acc = EventAccumulator(str(events))
+        acc.Reload()
+        tags |= set(acc.Tags()["scalars"])
+    return tags
 
 
 def _fit_subprocess(*args: str) -> subprocess.CompletedProcess:
