@@ -22,7 +22,7 @@ import enum
 import json
 import os
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,40 +44,55 @@ class Source(enum.IntEnum):
 _ARRAYS = ("W", "manual", "score", "accepted", "source", "S", "box")
 
 
-@dataclass
+@dataclass(init=False)
 class LabelSet:
-    """The labeled-set arrays for N frames, V views and P joints (see module docstring)."""
+    """The labeled-set arrays for N frames, V views and P joints (see module docstring).
 
-    W: np.ndarray
-    manual: np.ndarray
-    score: np.ndarray | None = None
-    accepted: np.ndarray | None = None
-    source: np.ndarray | None = None
-    S: np.ndarray | None = None
-    box: np.ndarray | None = None
-    meta: dict[str, Any] = field(default_factory=dict)
+    Only ``W`` and ``manual`` are required; the other arrays default to "nothing known yet"
+    (NaN scores, 3D and boxes; accepted = manual; source MANUAL or NONE).
+    """
 
-    def __post_init__(self) -> None:
-        self.W = np.asarray(self.W, dtype=np.float32)
+    W: np.ndarray  # (N, V, P, 2) float32
+    manual: np.ndarray  # (N, V) bool
+    score: np.ndarray  # (N, V, P) float32
+    accepted: np.ndarray  # (N, V) bool
+    source: np.ndarray  # (N, V) int8
+    S: np.ndarray  # (N, P, 3) float32
+    box: np.ndarray  # (N, V, 4) float32
+    meta: dict[str, Any]
+
+    def __init__(
+        self,
+        W: np.ndarray,
+        manual: np.ndarray,
+        score: np.ndarray | None = None,
+        accepted: np.ndarray | None = None,
+        source: np.ndarray | None = None,
+        S: np.ndarray | None = None,
+        box: np.ndarray | None = None,
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.W = np.asarray(W, dtype=np.float32)
         if self.W.ndim != 4 or self.W.shape[-1] != 2:
             raise ValueError(f"W must be (N, V, P, 2), got {self.W.shape}")
         n, v, p, _ = self.W.shape
-        self.manual = np.asarray(self.manual, dtype=bool).reshape(n, v)
-        if self.score is None:
-            self.score = np.full((n, v, p), np.nan, np.float32)
-        if self.accepted is None:
-            self.accepted = self.manual.copy()
-        if self.source is None:
-            self.source = np.where(self.manual, Source.MANUAL, Source.NONE).astype(np.int8)
-        if self.S is None:
-            self.S = np.full((n, p, 3), np.nan, np.float32)
-        if self.box is None:
-            self.box = np.full((n, v, 4), np.nan, np.float32)
-        self.score = np.asarray(self.score, np.float32).reshape(n, v, p)
-        self.accepted = np.asarray(self.accepted, bool).reshape(n, v)
-        self.source = np.asarray(self.source, np.int8).reshape(n, v)
-        self.S = np.asarray(self.S, np.float32).reshape(n, p, 3)
-        self.box = np.asarray(self.box, np.float32).reshape(n, v, 4)
+        self.manual = np.asarray(manual, dtype=bool).reshape(n, v)
+        if score is None:
+            score = np.full((n, v, p), np.nan, np.float32)
+        if accepted is None:
+            accepted = self.manual.copy()
+        if source is None:
+            source = np.where(self.manual, Source.MANUAL, Source.NONE).astype(np.int8)
+        if S is None:
+            S = np.full((n, p, 3), np.nan, np.float32)
+        if box is None:
+            box = np.full((n, v, 4), np.nan, np.float32)
+        self.score = np.asarray(score, np.float32).reshape(n, v, p)
+        self.accepted = np.asarray(accepted, bool).reshape(n, v)
+        self.source = np.asarray(source, np.int8).reshape(n, v)
+        self.S = np.asarray(S, np.float32).reshape(n, p, 3)
+        self.box = np.asarray(box, np.float32).reshape(n, v, 4)
+        self.meta = {} if meta is None else meta
 
     # -- shape -------------------------------------------------------------------------
     @property
