@@ -8,12 +8,14 @@ so neither imports the other. Used by the bootstrap loop, ``mbw predict`` and th
 from __future__ import annotations
 
 import contextlib
+from typing import cast
 
 import numpy as np
 import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from mbw.codecs.crops import CropBatch
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.models.detector import KeypointDetector
 
@@ -43,7 +45,7 @@ def predict_keypoints(
         W: (N, V, P, 2) float32 full-image pixels, NaN where not predicted.
         confidence: (N, V, P) float32 heatmap peak in [0, 1], NaN where not predicted.
     """
-    hp = model.hparams
+    hp = model.hp
     P = hp.num_joints
     n, v = seq.num_frames, seq.num_views
     W = np.full((n, v, P, 2), np.nan, np.float32)
@@ -69,9 +71,9 @@ def predict_keypoints(
     autocast = torch.autocast("cuda", dtype=torch.bfloat16) if device.type == "cuda" else contextlib.nullcontext()
     try:
         for batch in tqdm(loader, desc="detector", disable=not progress, unit="batch"):
-            batch = {k: (t.to(device) if isinstance(t, Tensor) else t) for k, t in batch.items()}
+            on_device = {k: (t.to(device) if isinstance(t, Tensor) else t) for k, t in batch.items()}
             with autocast:
-                out = model.predict_step(batch, 0)
+                out = model.predict_step(cast(CropBatch, on_device), 0)
             f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
             W[f, vw] = out["keypoints"].float().cpu().numpy()
             conf[f, vw] = out["confidence"].float().cpu().numpy()

@@ -366,7 +366,7 @@ class ShapePriorFilter:
         val_set = _FrameSet(Wt[val_f], np.ones((val_f.size, V), np.float32), np.ones((val_f.size, V), bool))
         gen = torch.Generator().manual_seed(seed)
         sampler = WeightedRandomSampler(
-            torch.as_tensor(np.concatenate(probs)),
+            np.concatenate(probs).tolist(),
             num_samples=cfg.steps_per_epoch * cfg.batch_size,
             replacement=True,
             generator=gen,
@@ -433,10 +433,10 @@ class ShapePriorFilter:
         parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
         self.module.eval()
         for i in range(0, W.shape[0], self.config.runtime.score_batch):
-            out = self.module.infer(torch.as_tensor(W[i : i + self.config.runtime.score_batch]))
+            res = self.module.infer(torch.as_tensor(W[i : i + self.config.runtime.score_batch]))
             for k in keys:
-                parts[k].append(getattr(out, k).detach().cpu().numpy())
-        out = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+                parts[k].append(getattr(res, k).detach().cpu().numpy())
+        out: dict[str, np.ndarray] = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
         view_ok = np.isfinite(W).all(-1).any(-1)  # (N, V): a view without joints has no camera
         frame_ok = view_ok.any(1)
         for k in ("W_hat", "R", "s", "t"):
@@ -495,7 +495,7 @@ class ShapePriorFilter:
         payload = {
             "state_dict": self.module.state_dict(),
             "config": self.config.to_dict(),
-            "num_joints": self.module.hparams.num_joints,
+            "num_joints": self.module.hp.num_joints,
             "num_views": self.num_views,
             "threshold": self.threshold,
             "joint_scale": None if self.joint_scale is None else torch.as_tensor(self.joint_scale),

@@ -1,5 +1,5 @@
 """Crop geometry shared by the detector and its datasets: boxes to squares, affine maps both ways,
-the resampling, and the typed batch that passes between them.
+the resampling, and the typed crops and batches that pass between them.
 
 A sample's box (x0, y0, x1, y1, full-image pixels) is squared and widened by a margin, then
 mapped onto an ``input_size`` square crop by an affine map ``A`` (image -> crop). Training
@@ -13,7 +13,7 @@ imports the other (as in mmpose's ``codecs``).
 from __future__ import annotations
 
 import math
-from typing import TypedDict
+from typing import NotRequired, TypedDict
 
 import cv2
 import numpy as np
@@ -23,8 +23,8 @@ from torch import Tensor
 MIN_SIDE = 16.0
 
 
-class CropBatch(TypedDict):
-    """One crop (a batch of them after collation adds a leading B axis)."""
+class CropSample(TypedDict):
+    """One crop, as a dataset returns it."""
 
     image: Tensor  # (3, S, S) float in [0, 1]
     heatmap: Tensor  # (P, h, h) float; zeros for inference
@@ -34,6 +34,19 @@ class CropBatch(TypedDict):
     frame: int
     view: int
     augmented: bool  # photometric augmentation applies to this crop
+
+
+class CropBatch(TypedDict):
+    """B crops after collation: each :class:`CropSample` field gains a leading B axis."""
+
+    image: Tensor  # (B, 3, S, S)
+    heatmap: Tensor  # (B, P, h, h)
+    weight: Tensor  # (B, P)
+    keypoints: Tensor  # (B, P, 2)
+    affine: Tensor  # (B, 2, 3)
+    frame: Tensor  # (B,) int64
+    view: Tensor  # (B,) int64
+    augmented: NotRequired[Tensor]  # (B,) bool; absent: no photometric augmentation
 
 
 def square_box(box: np.ndarray, margin: float = 0.15, min_side: float = MIN_SIDE) -> tuple[np.ndarray, np.ndarray]:

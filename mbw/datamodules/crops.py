@@ -17,6 +17,7 @@ import torch
 from mbw.boxes import tight_boxes
 from mbw.codecs.crops import (
     CropBatch,
+    CropSample,
     apply_affine,
     augment_matrix,
     crop_matrix,
@@ -27,7 +28,7 @@ from mbw.codecs.crops import (
 from mbw.codecs.heatmaps import crop_to_heatmap, gaussian_heatmaps
 from mbw.skeleton import Skeleton
 
-__all__ = ["CropBatch", "KeypointCropDataset"]
+__all__ = ["CropBatch", "CropSample", "KeypointCropDataset"]
 
 
 class KeypointCropDataset(torch.utils.data.Dataset):
@@ -83,9 +84,12 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         self.augment = bool(augment)
         self.margin = float(margin)
         self.seed = int(seed)
-        can_flip = skeleton is not None and len(skeleton.pairs) > 0
-        self.flip_prob = 0.5 if can_flip else 0.0
-        self.flip_perm = np.asarray(skeleton.flip_permutation() if can_flip else range(self.num_joints))
+        if skeleton is not None and len(skeleton.pairs) > 0:
+            self.flip_prob = 0.5
+            self.flip_perm = np.asarray(skeleton.flip_permutation())
+        else:
+            self.flip_prob = 0.0
+            self.flip_perm = np.arange(self.num_joints)
         self._draws = np.zeros(len(self.samples), np.int64)
 
     def __len__(self) -> int:
@@ -116,7 +120,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         self._draws[index] += 1
         return np.random.default_rng(key)
 
-    def __getitem__(self, index: int) -> CropBatch:
+    def __getitem__(self, index: int) -> CropSample:
         frame, view = (int(x) for x in self.samples[index])
         M = self.sample_matrix(frame, view)  # (3, 3) image -> crop
         perm = np.arange(self.num_joints)
@@ -140,7 +144,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
             heatmap = torch.zeros(P, h, h)
             weight = torch.zeros(P)
             keypoints = torch.full((P, 2), float("nan"))
-        return CropBatch(
+        return CropSample(
             image=torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0),
             heatmap=heatmap,
             weight=weight,

@@ -11,9 +11,12 @@ initial weights from a local file when asked.
 
 from __future__ import annotations
 
+from typing import cast
+
 import timm
 import torch
 import torch.nn.functional as F
+from timm.models import FeatureInfo
 from torch import Tensor, nn
 
 from mbw.errors import ConfigError
@@ -73,7 +76,8 @@ class HRNetBackbone(nn.Module):
             out_indices=(1, 2, 3, 4),
             **overrides,
         )
-        self.out_channels = int(sum(self.body.feature_info.channels()))
+        info = cast(FeatureInfo, self.body.feature_info)  # nn.Module's __getattr__ types it Tensor | Module
+        self.out_channels = int(sum(info.channels()))
 
     def forward(self, x: Tensor) -> Tensor:
         feats = self.body(x)  # 4 x (B, C_i, H/2^(i+2), W/2^(i+2))

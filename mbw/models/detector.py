@@ -16,11 +16,12 @@ import inspect
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, cast
 
 import lightning as L
 import torch
 import torch.nn.functional as F
+from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor, nn
 
 from mbw.boxes import box_diagonal
@@ -34,6 +35,26 @@ from mbw.skeleton import Skeleton
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
+
+
+class DetectorHParams(Protocol):
+    """:attr:`KeypointDetector.hparams` as typed attributes (see the class's arguments)."""
+
+    num_joints: int
+    backbone: str
+    input_size: int
+    heatmap_size: int
+    sigma: float
+    lr: float
+    weight_decay: float
+    flip_pairs: list[tuple[int, int]]
+    init_weights: str | None
+    joint_names: list[str] | None
+    bones: list[tuple[int, int]] | None
+    flip_test: bool
+    photometric: bool
+    pck_threshold: float
+    warmup_steps: int
 
 
 class KeypointDetector(L.LightningModule):
@@ -59,6 +80,9 @@ class KeypointDetector(L.LightningModule):
         warmup_steps: linear learning-rate warm-up steps.
     """
 
+    mean: Tensor  # (1, 3, 1, 1) buffer: ImageNet channel means
+    std: Tensor  # (1, 3, 1, 1) buffer: ImageNet channel stds
+
     def __init__(
         self,
         num_joints: int,
@@ -80,9 +104,9 @@ class KeypointDetector(L.LightningModule):
         super().__init__()
         if joint_names is not None and len(joint_names) != num_joints:
             raise ValueError(f"{len(joint_names)} joint names for num_joints={num_joints}")
-        flip_pairs = [tuple(int(i) for i in p) for p in flip_pairs or []]
+        flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
         self.save_hyperparameters()
-        self.hparams.flip_pairs = flip_pairs
+        self.hparams["flip_pairs"] = flip_pairs
         self.backbone = build_backbone(backbone)
         c = self.backbone.out_channels
         mid = max(32, c // 2)
@@ -92,8 +116,10 @@ class KeypointDetector(L.LightningModule):
             nn.ReLU(inplace=True),
             nn.Conv2d(mid, num_joints, 1),
         )
-        nn.init.normal_(self.head[-1].weight, std=1e-3)
-        nn.init.zeros_(self.head[-1].bias)
+        last = cast(nn.Conv2d, self.head[-1])
+        assert last.bias is not None  # built with a bias
+        nn.init.normal_(last.weight, std=1e-3)
+        nn.init.zeros_(last.bias)
         self.register_buffer("mean", torch.tensor(_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).view(1, 3, 1, 1), persistent=False)
         self.photometric = PhotometricAugment() if photometric else None
@@ -109,20 +135,25 @@ class KeypointDetector(L.LightningModule):
         return cls(
             num_joints=skeleton.num_joints,
             joint_names=list(skeleton.names),
-            bones=[list(b) for b in skeleton.bones],
-            flip_pairs=[list(p) for p in skeleton.pairs],
+            bones=list(skeleton.bones),
+            flip_pairs=list(skeleton.pairs),
             **kwargs,
         )
 
     @property
+    def hp(self) -> DetectorHParams:
+        """:attr:`hparams` with typed attributes (Lightning types it a plain mapping)."""
+        return cast(DetectorHParams, self.hparams)
+
+    @property
     def skeleton(self) -> Skeleton:
         """The skeleton saved in the hparams (generic names when none was given)."""
-        hp = self.hparams
+        hp = self.hp
         names = hp.joint_names or [f"j{i}" for i in range(hp.num_joints)]
         return Skeleton(
             names=tuple(names),
-            bones=tuple(map(tuple, hp.bones or [])),
-            pairs=tuple(map(tuple, hp.flip_pairs or [])),
+            bones=tuple((a, b) for a, b in hp.bones or []),
+            pairs=tuple((a, b) for a, b in hp.flip_pairs or []),
         )
 
     def load_initial_weights(self, path: str | os.PathLike) -> None:
@@ -156,7 +187,7 @@ class KeypointDetector(L.LightningModule):
         """(B, 3, S, S) float in [0, 1] -> (B, P, h, h) heatmaps."""
         x = ((images - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
         hm = self.head(self.backbone(x))  # (B, P, S/4, S/4)
-        h = self.hparams.heatmap_size
+        h = self.hp.heatmap_size
         if hm.shape[-1] != h or hm.shape[-2] != h:
             hm = F.interpolate(hm, size=(h, h), mode="bilinear", align_corners=False)
         return hm
@@ -164,12 +195,12 @@ class KeypointDetector(L.LightningModule):
     def predict_crops(self, images: Tensor) -> tuple[Tensor, Tensor]:
         """(B, 3, S, S) -> keypoints (B, P, 2) in crop pixels and confidence (B, P)."""
         hm = self(images).float()  # (B, P, h, h)
-        if self.hparams.flip_test:
+        if self.hp.flip_test:
             perm = self.skeleton.flip_permutation()
             hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
             hm = 0.5 * (hm + hm_f)
         xy, conf = decode_heatmaps(hm)
-        return heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size), conf
+        return heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size), conf
 
     # -- training ------------------------------------------------------------------------------
     @staticmethod
@@ -197,7 +228,7 @@ class KeypointDetector(L.LightningModule):
         loss = self.heatmap_loss(hm, batch["heatmap"], batch["weight"])
         self.log("val/loss", loss, on_epoch=True, batch_size=len(hm), sync_dist=True)
         xy, _ = decode_heatmaps(hm.float())
-        pred = heatmap_to_crop(xy, self.hparams.input_size, self.hparams.heatmap_size)  # (B, P, 2)
+        pred = heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size)  # (B, P, 2)
         gt = batch["keypoints"]  # (B, P, 2) crop px
         mask = torch.isfinite(gt).all(-1)  # (B, P)
         diag = box_diagonal(gt, mask).nan_to_num(1.0).clamp_min(1.0)  # (B,) at least 1 px
@@ -208,15 +239,15 @@ class KeypointDetector(L.LightningModule):
         err = torch.cat(self._val) if self._val else torch.zeros(0)
         # always logged, so checkpoint selection never misses its metric (no joints: PCK 0)
         # synced over DDP ranks, so every rank restores the same best weights
-        self.log("val/pck", (err < self.hparams.pck_threshold).float().mean() if len(err) else torch.tensor(0.0),
+        self.log("val/pck", (err < self.hp.pck_threshold).float().mean() if len(err) else torch.tensor(0.0),
                  sync_dist=True)
         self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")), sync_dist=True)
         self._val = []
 
-    def configure_optimizers(self) -> dict:
-        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay)
         total = max(1, int(self.trainer.estimated_stepping_batches))
-        warm = min(self.hparams.warmup_steps, max(1, total // 10))
+        warm = min(self.hp.warmup_steps, max(1, total // 10))
 
         def factor(step: int) -> float:
             if step < warm:

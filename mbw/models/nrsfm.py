@@ -32,9 +32,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol, cast
 
 import lightning as L
 import torch
+from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor
 
 from mbw.boxes import box_diagonal
@@ -49,7 +51,7 @@ from mbw.models.nrsfm_layers import (
     robust_weights,
 )
 
-__all__ = ["NRSfMOutput", "NRSfMPrior", "robust_loss"]
+__all__ = ["NRSfMHParams", "NRSfMOutput", "NRSfMPrior", "robust_loss"]
 
 
 @dataclass
@@ -79,6 +81,28 @@ def robust_loss(err: Tensor, kind: str, c: float) -> Tensor:
         c2 = c * c
         return c2 * err * err / (c2 + err * err)
     raise ValueError(f"unknown loss {kind!r} (use 'gm', 'huber' or 'l2')")
+
+
+class NRSfMHParams(Protocol):
+    """:attr:`NRSfMPrior.hparams` as typed attributes (see the class's arguments)."""
+
+    num_joints: int
+    dims: Sequence[int]
+    bottleneck: int
+    lr: float
+    weight_decay: float
+    loss: str
+    loss_scale: float
+    joint_dropout: float
+    view_dropout: float
+    noise: float
+    onp_iters: int
+    view_iters: int
+    refine_steps: int
+    trusted_loss: str
+    anneal_steps: int
+    lr_decay_steps: int
+    code_head: str
 
 
 class NRSfMPrior(L.LightningModule):
@@ -149,6 +173,11 @@ class NRSfMPrior(L.LightningModule):
         self.history: list[dict[str, float]] = []
         self._train_losses: list[float] = []
 
+    @property
+    def hp(self) -> NRSfMHParams:
+        """:attr:`hparams` with typed attributes (Lightning types it a plain mapping)."""
+        return cast(NRSfMHParams, self.hparams)
+
     # ------------------------------------------------------------------ core
     def encode(self, w: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K), R (B, V, 3, 2)."""
@@ -170,8 +199,8 @@ class NRSfMPrior(L.LightningModule):
             Sv,
             w.reshape(B * V, P, 2),
             mask.reshape(B * V, P).to(w.dtype),
-            iters=self.hparams.onp_iters if iters is None else iters,
-            c=self.hparams.loss_scale,
+            iters=self.hp.onp_iters if iters is None else iters,
+            c=self.hp.loss_scale,
             kind="gm",
         )
         return R.reshape(B, V, 2, 3), s.reshape(B, V), t.reshape(B, V, 2), w_hat.reshape(B, V, P, 2)
@@ -231,9 +260,9 @@ class NRSfMPrior(L.LightningModule):
         view_code, _ = self.encode(w, mask)
         present = mask.any(-1).to(W.dtype)
         vw = present
-        c = self.hparams.loss_scale
+        c = self.hp.loss_scale
         code = pool_views(view_code, vw)
-        for _ in range(self.hparams.view_iters):
+        for _ in range(self.hp.view_iters):
             S = self.decoder(code)
             _, _, _, w_hat = self._cameras(S, w, mask)
             err = (w_hat - w).norm(dim=-1)  # (B, V, P) normalised
@@ -241,7 +270,7 @@ class NRSfMPrior(L.LightningModule):
             med = torch.nanmedian(err, dim=-1).values.nan_to_num(0.0)  # (B, V)
             vw = present * robust_weights(med, 2 * c, "gm").clamp_min(1e-3)
             code = pool_views(view_code, vw)
-        if self.hparams.refine_steps > 0:
+        if self.hp.refine_steps > 0:
             code = self._refine(code, w, mask, vw)
         S = self.decoder(code)
         return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
@@ -253,11 +282,11 @@ class NRSfMPrior(L.LightningModule):
         opt = torch.optim.Adam([z], lr=0.02)
         m = mask.to(w.dtype)
         with torch.enable_grad():
-            for _ in range(self.hparams.refine_steps):
+            for _ in range(self.hp.refine_steps):
                 S = self.decoder(z)
                 _, _, _, w_hat = self._cameras(S, w, mask)
                 err = (w_hat - w).norm(dim=-1)
-                loss = (robust_loss(err, "gm", self.hparams.loss_scale) * m).sum()
+                loss = (robust_loss(err, "gm", self.hp.loss_scale) * m).sum()
                 loss = loss + 1e-3 * ((z - code0) ** 2).sum()
                 opt.zero_grad()
                 loss.backward()
@@ -268,7 +297,7 @@ class NRSfMPrior(L.LightningModule):
     def _loss(self, out: NRSfMOutput, W: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
         """Per-joint reprojection loss in normalised units, weighted per sample: the
         ``trusted_loss`` on trusted samples, the (annealed) robust ``loss`` on the others."""
-        hp = self.hparams
+        hp = self.hp
         mask = torch.isfinite(W).all(-1)
         w, _, _ = normalize_2d(W, mask)
         err = (out.w_hat - w).norm(dim=-1)  # (B, V, P)
@@ -284,7 +313,7 @@ class NRSfMPrior(L.LightningModule):
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
-        hp = self.hparams
+        hp = self.hp
         mask = torch.isfinite(W).all(-1)  # (B, V, P)
         w, centre, scale = normalize_2d(W, mask)
         # encoder input: joint dropout + jitter; loss and OnP use every present joint
@@ -327,9 +356,9 @@ class NRSfMPrior(L.LightningModule):
             }
         )
 
-    def configure_optimizers(self) -> dict:
-        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(
-            opt, T_max=max(1, self.hparams.lr_decay_steps), eta_min=0.05 * self.hparams.lr
+            opt, T_max=max(1, self.hp.lr_decay_steps), eta_min=0.05 * self.hp.lr
         )
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
