@@ -14,6 +14,7 @@ error in box-diagonal units, for numpy arrays and torch tensors alike).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -39,12 +40,13 @@ def tight_boxes(W: Any, mask: Any = None) -> Any:
     joint is present. ``mask`` (..., P) says which joints are present (default: finite ones).
     numpy in, float64 numpy out; a torch tensor in, a tensor of its dtype out (differentiable)."""
     torch_in = type(W).__module__.startswith("torch")
+    xp: ModuleType  # numpy or torch: the same calls on either
     if torch_in:
-        import torch as xp
+        import torch
 
-        fill = xp.finfo(W.dtype).max  # not inf: keeps gradients finite
+        xp, fill = torch, torch.finfo(W.dtype).max  # not inf: keeps gradients finite
     else:
-        xp, W, fill = np, np.asarray(W, np.float64), np.inf  # type: ignore[assignment]
+        xp, W, fill = np, np.asarray(W, np.float64), np.inf
     if mask is None:
         mask = xp.isfinite(W).all(-1)
     m = mask[..., None]

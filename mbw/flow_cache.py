@@ -51,7 +51,7 @@ def sequence_identity(seq: FrameSequence) -> Any:
     if sources is None:
         return {"frames": n, "pixels": [_pixel_digest(seq, v, n) for v in range(seq.num_views)]}
     offsets = list(getattr(seq, "offsets", [0] * seq.num_views))
-    views = []
+    views: list[dict[str, Any]] = []
     for v, (src, off) in enumerate(zip(sources, offsets, strict=True)):
         files = getattr(src, "files", None)
         if files is not None:

@@ -129,14 +129,14 @@ class MultiViewSequence:
 
         View names default to the paths' stems, or ``CAM_1..CAM_V`` when stems repeat.
         """
-        paths = [Path(p) for p in paths]
-        if not paths:
+        files = [Path(p) for p in paths]
+        if not files:
             raise ValueError("from_paths needs at least one path")
         if view_names is None:
-            stems = [p.stem for p in paths]
+            stems = [p.stem for p in files]
             unique = len(set(stems)) == len(stems)
-            view_names = stems if unique else [f"CAM_{k + 1}" for k in range(len(paths))]
-        sources = [open_source(p) for p in paths]
+            view_names = stems if unique else [f"CAM_{k + 1}" for k in range(len(files))]
+        sources = [open_source(p) for p in files]
         return cls(sources, view_names, offsets=offsets, num_frames=num_frames)
 
     @classmethod

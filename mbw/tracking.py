@@ -225,7 +225,7 @@ class ChainState:
         return cls(
             segment=segment,
             points=points.copy(),
-            alive=np.isfinite(points).all(-1),
+            alive=np.all(np.isfinite(points), axis=-1),
             error=np.zeros(p, np.float32),
             W=np.full((length, p, 2), np.nan, np.float32),
             acc=np.full((length, p), np.nan, np.float32),

@@ -68,7 +68,7 @@ def draw_keypoints(
     h, w = img.shape[:2]
     r = max(2, round(min(h, w) / 100)) if radius is None else int(radius)
     th = max(1, r // 2) if thickness is None else int(thickness)
-    ok = np.isfinite(pts).all(-1) & (np.abs(pts) < 1e6).all(-1)
+    ok = np.all(np.isfinite(pts) & (np.abs(pts) < 1e6), axis=-1)  # (P,)
     col = tuple(int(c) for c in color)
     if skeleton is not None:
         for a, b in skeleton.bones:
@@ -122,7 +122,7 @@ def write_labeled_video(
                 frame = np.asarray(frame, dtype=np.uint8)
                 if writer is None:
                     size = (frame.shape[1], frame.shape[0])
-                    writer = cv2.VideoWriter(str(tmp_mp4), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), size)
+                    writer = cv2.VideoWriter(str(tmp_mp4), cv2.VideoWriter.fourcc(*"mp4v"), float(fps), size)
                     if not writer.isOpened():
                         raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
                 elif (frame.shape[1], frame.shape[0]) != size:
@@ -169,7 +169,7 @@ def plot_residual_histograms(
     hi = float(finite.max()) if finite.size else 1.0
     if threshold is not None and np.isfinite(threshold):
         hi = max(hi, 1.2 * float(threshold))
-    edges = np.linspace(0.0, hi if hi > 0 else 1.0, bins + 1)
+    edges = np.linspace(0.0, hi if hi > 0 else 1.0, bins + 1).tolist()  # bin edges shared by the views
     for v in range(n_views):
         ax = fig.add_subplot(1, n_views, v + 1)
         r = res[:, v][np.isfinite(res[:, v])]
@@ -190,7 +190,7 @@ def plot_residual_histograms(
 def plot_skeleton_3d(S: np.ndarray, skeleton: Skeleton | None = None, title: str | None = None) -> Figure:
     """3D scatter of one shape S (P, 3) with its bones; equal axis scales, NaN joints skipped."""
     pts = np.asarray(S, dtype=np.float64).reshape(-1, 3)
-    ok = np.isfinite(pts).all(-1)
+    ok = np.all(np.isfinite(pts), axis=-1)  # (P,)
     fig = _new_figure(4.0, 4.0)
     ax = fig.add_subplot(1, 1, 1, projection="3d")
     if skeleton is not None:

@@ -96,7 +96,7 @@ def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]
     """
     rejected = ~labels.accepted  # (N, V)
     s = np.nan_to_num(sample_scores(labels.score), nan=1.0)
-    frame_bad = rejected.any(1)
+    frame_bad = np.any(rejected, axis=1)  # (N,)
     rows: list[dict] = []
     i, n = 0, len(frame_bad)
     while i < n:

@@ -65,7 +65,7 @@ class DeepLabCutDataModule(MultiViewKeypointDataModule):
                 if f >= n:
                     raise InputError(path, f"row {name!r} is frame {f}, beyond the video's {n} frames")
                 W[f, v] = Wv[row]
-        return W, np.isfinite(W).all(-1).any(-1)
+        return W, np.any(np.all(np.isfinite(W), axis=-1), axis=-1)
 
     def label_source(self) -> str:
         return ", ".join(self.label_files)

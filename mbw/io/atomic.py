@@ -89,8 +89,12 @@ def atomic_paths(paths: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
         for tmp_path in tmps:
             with contextlib.suppress(FileNotFoundError):
                 tmp_path.unlink()
-        named = isinstance(exc, OSError) and exc.errno is not None
-        if named and targets and (exc.filename is None or Path(exc.filename) in tmps):
+        if (
+            isinstance(exc, OSError)
+            and exc.errno is not None
+            and targets
+            and (exc.filename is None or Path(exc.filename) in tmps)
+        ):
             folders = {p.parent for p in targets}
             exc.filename = os.fspath(targets[0] if len(targets) == 1 or len(folders) > 1 else targets[0].parent)
         raise

@@ -139,7 +139,8 @@ def read_dlc_views(
     """
     if not paths:
         raise ValueError("read_dlc_views needs at least one CSV")
-    Ws, liks = [], []
+    Ws: list[np.ndarray] = []
+    liks: list[np.ndarray] = []
     names0: list[str] | None = None
     for p in paths:
         W, lik, names, _ = read_dlc_csv(p, skeleton, pcutoff)

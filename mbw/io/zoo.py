@@ -217,6 +217,7 @@ def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> 
         if num_joints is None:
             num_joints, first = c, p
         elif c != num_joints:
+            assert first is not None  # set together with num_joints
             raise InputError(p, f"has {c} joints but {first.name} has {num_joints}")
     if skeleton is not None:
         if num_joints is not None and num_joints != skeleton.num_joints:
@@ -226,8 +227,8 @@ def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> 
         num_joints = skeleton.num_joints
     if num_joints is None:
         raise InputError(files[0], f"no frame of any view has a '{KEY_W_GT}' array")
-    p = num_joints
-    W_gt = _stack_key(per_view, files, KEY_W_GT, (p, 2), n)
+    pj = num_joints
+    W_gt = _stack_key(per_view, files, KEY_W_GT, (pj, 2), n)
     assert W_gt is not None
     conf = None
     if any(KEY_CONFIDENCE in f for frames in per_view for f in frames):
@@ -246,11 +247,11 @@ def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> 
         view_names=[f.stem for f in files],
         frames=per_view,
         W_gt=W_gt,
-        W_pred=_stack_key(per_view, files, KEY_W_PRED, (p, 2), n),
-        S_pred=_stack_key(per_view, files, KEY_S_PRED, (p, 3), n),
+        W_pred=_stack_key(per_view, files, KEY_W_PRED, (pj, 2), n),
+        S_pred=_stack_key(per_view, files, KEY_S_PRED, (pj, 3), n),
         bbox=_stack_key(per_view, files, KEY_BBOX, (4,), n),
         confidence=conf,
-        S_gt=_stack_key(per_view, files, KEY_S_GT, (p, 3), n),
+        S_gt=_stack_key(per_view, files, KEY_S_GT, (pj, 3), n),
     )
 
 

@@ -335,6 +335,7 @@ class DenseFlowBackend(FlowBackend):
             self.store.put(requests[i].key, *computed[j])
         for i, r in enumerate(requests):
             if fields[i] is None:
+                assert r.key is not None  # a keyless request owns its pair, so its field is set above
                 j = todo[FlowStore._norm(r.key)[0]]
                 fwd, bwd = computed[j]
                 fields[i] = (fwd, bwd) if requests[owner[j]].key == r.key else (bwd, fwd)
@@ -373,7 +374,7 @@ class DISBackend(DenseFlowBackend):
         if preset not in self.PRESETS:
             raise ConfigError(f"dis: preset must be one of {sorted(self.PRESETS)}, got {preset!r}")
         self.preset = preset
-        self._dis = cv2.DISOpticalFlow_create(self.PRESETS[preset])
+        self._dis = cv2.DISOpticalFlow.create(self.PRESETS[preset])
 
     def cache_settings(self) -> dict[str, Any]:
         return {"name": self.name, "preset": self.preset}
