@@ -22,9 +22,10 @@ Lightning's checkpoints, so ``mbw fit --resume`` continues after the last comple
 from __future__ import annotations
 
 import copy
+import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import lightning as L
 import numpy as np
@@ -50,6 +51,7 @@ from mbw.errors import ConfigError, InputError
 from mbw.filters import OutlierFilter
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
+from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
 from mbw.tracking import FlowConfig
 
@@ -130,8 +132,9 @@ class BootstrapCallback(L.Callback):
 
     def _check_trainer(self, trainer: L.Trainer) -> None:
         want = self.trainer_kwargs()
-        have = {"max_epochs": trainer.max_epochs,
-                "reload_dataloaders_every_n_epochs": trainer.reload_dataloaders_every_n_epochs}
+        # Lightning's data connector sets this attribute in Trainer.__init__; Trainer does not declare it
+        reload = trainer.reload_dataloaders_every_n_epochs  # type: ignore[attr-defined]
+        have = {"max_epochs": trainer.max_epochs, "reload_dataloaders_every_n_epochs": reload}
         if have != want:
             raise ConfigError(f"the bootstrap loop needs Trainer({', '.join(f'{k}={v}' for k, v in want.items())}), "
                               f"got {have}: pass BootstrapCallback.trainer_kwargs() to the Trainer")
@@ -204,12 +207,13 @@ class BootstrapCallback(L.Callback):
         if self.filter != "prior":
             return
         need = min_trusted_frames_needed(self.prior_config)
+        assert dm.manual is not None  # set by dm.setup()
         have = int(dm.manual.any(1).sum())
         if have < need:
             raise InputError(dm.label_source(), f"{have} frames have manual labels, the shape prior needs at "
                              f"least {need}: label {need - have} more frame(s)")
 
-    def _completed_in_checkpoint(self, ckpt_path: str | None) -> int | None:
+    def _completed_in_checkpoint(self, ckpt_path: str | os.PathLike | None) -> int | None:
         """The last completed iteration saved in a Lightning checkpoint of this run."""
         if not ckpt_path:
             return None
@@ -266,6 +270,7 @@ class BootstrapCallback(L.Callback):
         run_dir = self.run_dir(trainer)
         timings: dict[str, float] = {}
         manual_labels = dm.labels
+        assert manual_labels is not None and dm.manual is not None and dm.W_manual is not None  # set by dm.setup()
         interrupts.check()
         W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer),
                                   accelerator=trainer.strategy.root_device.type)
@@ -285,9 +290,11 @@ class BootstrapCallback(L.Callback):
                             k: int) -> None:
         t0 = time.perf_counter()
         prev = dm.labels
+        assert prev is not None and dm.manual is not None and dm.W_manual is not None  # set by dm.setup()
         timings: dict[str, float] = {}
         was_training = pl_module.training
-        W_det = predict_detector(pl_module, dm, prev.box, self.predict_batch_size, self._progress(trainer))
+        detector = cast(KeypointDetector, pl_module)  # the loop trains a KeypointDetector
+        W_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
         interrupts.check()
@@ -311,7 +318,9 @@ class BootstrapCallback(L.Callback):
                pad: float) -> np.ndarray:
         """Boxes from the labels where accepted, else from this iteration's (rejected) candidates,
         which are mostly in the right place even when a joint or two is off."""
-        sizes = [dm.sequence.image_size(v) for v in range(dm.sequence.num_views)]
+        seq = dm.sequence
+        assert seq is not None  # set by dm.setup()
+        sizes = [seq.image_size(v) for v in range(seq.num_views)]
         W = np.where(labels.accepted[..., None, None], labels.W, candidates)
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
@@ -324,6 +333,7 @@ class BootstrapCallback(L.Callback):
         metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior)
         metrics.update({f"time/{key}": val for key, val in timings.items()})
         metrics["time/iteration"] = seconds
+        assert dm.sequence is not None  # set by dm.setup()
         labels.meta.update({"iteration": k, "view_names": list(dm.sequence.view_names),
                             "threshold": float(getattr(prior, "threshold", float("nan")))})
         if trainer.is_global_zero:
@@ -337,14 +347,16 @@ class BootstrapCallback(L.Callback):
 
     def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm: MultiViewKeypointDataModule) -> None:
         run_dir = self.run_dir(trainer)
+        labels = dm.labels
+        assert labels is not None  # set by dm.setup(), replaced by every iteration
         interrupts.check()
         if trainer.is_global_zero:
-            outputs.write_final(run_dir, dm, dm.labels)
+            outputs.write_final(run_dir, dm, labels)
         outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")  # every rank: a collective under DDP
         if not trainer.is_global_zero:
             return
         if self.report:
-            outputs.write_report(run_dir, dm, dm.labels, self.history, self.report_video_frames)
+            outputs.write_report(run_dir, dm, labels, self.history, self.report_video_frames)
         rank_zero_info(outputs.summary_table(self.history))
         rank_zero_info(f"mbw: results in {run_dir / 'labels'}; next frames to label in "
                        f"{run_dir / 'frames_to_label.csv'}")

@@ -42,12 +42,14 @@ def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_
     """(N, V, P, 2) flow candidates from the manual labels of ``dm``."""
     from mbw.models.flow import propagate
 
+    assert dm.sequence is not None and dm.W_manual is not None and dm.manual is not None, "call dm.setup() first"
     return propagate(dm.sequence, dm.W_manual, dm.manual, config, cache_dir=cache_dir, progress=progress,
                      accelerator=accelerator).W
 
 
-def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source) -> tuple[Candidate, FilterResult]:
-    """Score one candidate set under a fitted outlier filter."""
+def score_candidates(prior: OutlierFilter, W: np.ndarray,
+                     source: Source | np.ndarray) -> tuple[Candidate, FilterResult]:
+    """Score one candidate set (``source``: one, or (N, V) per sample) under a fitted outlier filter."""
     res = prior.score(W)
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
                      accept=res.accept), res
@@ -93,6 +95,7 @@ def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, b
     from mbw.sequence import all_samples
 
     seq = dm.sequence
+    assert seq is not None, "call dm.setup() first"
     W, _conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, batch_size=batch_size,
                                  progress=progress)
     return W

@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from mbw.boxes import box_diagonal
 from mbw.errors import InputError
 from mbw.evaluation import evaluate_labels
@@ -40,7 +42,7 @@ def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:
             raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
         m = evaluate_labels(labels, gt, tolerance)
         W_gt = gt.W[: labels.num_frames]
-        per_joint = pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True)
+        per_joint = np.asarray(pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True))  # (P,)
         rows.append({"iteration": int(p.parent.name.split("_")[-1]),
                      "labeled_fraction": float(labels.accepted.mean()), **m,
                      "pck@0.1_per_joint": [float(x) for x in per_joint]})

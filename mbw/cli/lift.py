@@ -172,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
         result = flt.score(W)
         labeled = trusted | result.accept
     assert flt is not None and result is not None
+    assert result.S is not None  # the shape prior always gives 3D
     confidence = result.accept | trusted
     W_hat = result.W_hat
     box = tight_boxes(W_hat)  # (N, V, 4); NaN for samples with no joint

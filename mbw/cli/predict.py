@@ -43,7 +43,7 @@ def parse_box(text: str | None) -> np.ndarray | None:
     try:
         box = np.array([float(t) for t in text.split(",")], np.float32)
     except ValueError:
-        box = np.zeros(0)
+        box = np.zeros(0, np.float32)
     if box.shape != (4,) or not np.isfinite(box).all() or box[2] <= box[0] or box[3] <= box[1]:
         raise InputError(None, f"--box must be x0,y0,x1,y1 with x1 > x0 and y1 > y0, got {text!r}")
     return box

@@ -108,7 +108,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
 
     @property
     def flip_pairs(self) -> list[tuple[int, int]]:
-        return [tuple(p) for p in self.skeleton.pairs]
+        return list(self.skeleton.pairs)
 
     @property
     def joint_names(self) -> list[str]:
@@ -116,7 +116,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
 
     @property
     def bones(self) -> list[tuple[int, int]]:
-        return [tuple(b) for b in self.skeleton.bones]
+        return list(self.skeleton.bones)
 
     # -- Lightning ---------------------------------------------------------------------------
     def setup(self, stage: str | None = None) -> None:
@@ -135,6 +135,8 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         """Check the manual labels against the frames and the skeleton, before any training."""
         from mbw.sequence import validate_labels
 
+        assert self.sequence is not None and self.W_manual is not None and self.manual is not None, \
+            "call setup() first"
         validate_labels(self.sequence, self.W_manual, self.manual, self.label_source(),
                         skeleton=self.skeleton)
         n = self.sequence.num_frames
@@ -171,6 +173,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
 
         # augmentation keyed by the epoch: a run resumed from a checkpoint draws the same crops
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
+        assert self.sequence is not None and self.labels is not None, "call setup() first"
         return KeypointCropDataset(
             self.sequence, samples, self.labels.W if with_targets else None, self.labels.box,
             input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,

@@ -386,8 +386,13 @@ class DISBackend(DenseFlowBackend):
     def frame_size(frame: np.ndarray) -> tuple[int, int]:
         return frame.shape[1], frame.shape[0]
 
+    def _flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Flow a -> b (H, W, 2) float32."""
+        # OpenCV's stub wants an output array; the binding takes None and allocates it
+        return self._dis.calc(a, b, None)  # type: ignore[call-overload]
+
     def flows(self, pairs: Sequence[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
-        return [(self._dis.calc(a, b, None), self._dis.calc(b, a, None)) for a, b in pairs]
+        return [(self._flow(a, b), self._flow(b, a)) for a, b in pairs]
 
 
 # -- RAFT ------------------------------------------------------------------------------------
