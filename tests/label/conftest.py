@@ -1,0 +1,62 @@
+"""Fixtures of the ``mbw label`` tests: a small synthetic recording (2 views x 40 frames,
+160x120) with its ground truth, copied fresh for each test, and a run directory on it."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbw.synth.scene import generate_scene, write_scene
+
+FRAMES, SIZE = 40, (160, 120)
+
+
+@pytest.fixture(scope="session")
+def scene(tmp_path_factory):
+    """(scene, folder) of a rendered synthetic scene."""
+    sc = generate_scene(views=2, frames=FRAMES, size=SIZE, seed=0, label_fraction=0.1)
+    out = write_scene(sc, tmp_path_factory.mktemp("label") / "scene")
+    return sc, out
+
+
+@pytest.fixture
+def root(scene, tmp_path) -> Path:
+    """A recording with images and skeleton.json but no labels yet."""
+    _, src = scene
+    dst = tmp_path / "rec"
+    shutil.copytree(src / "images", dst / "images")
+    shutil.copy(src / "skeleton.json", dst / "skeleton.json")
+    return dst
+
+
+@pytest.fixture
+def run_dir(scene, root, tmp_path) -> Path:
+    """A run on ``root`` as ``mbw fit`` leaves it: final labels (ground truth with frames 10-14
+    of view 2 rejected and moved), frames_to_label.csv and the last iteration's labels.npz."""
+    from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
+    from mbw.io.zoo import make_frames, save_zoo
+    from mbw.labels import LabelSet
+
+    sc, _ = scene
+    W = sc.W.astype(np.float64).copy()
+    accepted = np.ones(W.shape[:2], bool)
+    accepted[10:15, 1] = False
+    W[10:15, 1] += 6.0
+    score = np.full(W.shape[:3], 0.01, np.float32)
+    score[10:15, 1] = 0.2
+    score[20, 0, 3] = 0.5  # one joint of an accepted sample replaced by the prior
+    run = tmp_path / "run"
+    frames = make_frames(np.full_like(W, np.nan), W_pred=W, confidence=accepted)
+    for v, view in enumerate(frames):
+        for i, f in enumerate(view):
+            f["uncertainty"] = float(score[i, v].max())
+    save_zoo(run / "labels", sc.view_names, frames)
+    ls = LabelSet(W=W.astype(np.float32), manual=np.zeros_like(accepted), score=score, accepted=accepted,
+                  meta={"threshold": 0.05})
+    (run / "iterations" / "iter_01").mkdir(parents=True)
+    ls.save(run / "iterations" / "iter_01" / "labels.npz")
+    (run / "frames_to_label.csv").write_text(frames_to_label_csv(frames_to_label(ls), sc.view_names))
+    return run
