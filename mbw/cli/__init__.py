@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "track": ("mbw.cli.track", "propagate manual labels through the video with optical flow"),
     "predict": ("mbw.cli.predict", "run a trained detector on new videos or frame folders"),
     "evaluate": ("mbw.cli.evaluate", "score a run directory against ground truth"),
+    "label": ("mbw.cli.label", "label frames in the browser, with multi-view suggestions; review a run"),
 }
 
 
