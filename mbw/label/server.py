@@ -299,6 +299,7 @@ def create_app(state: LabelApp) -> Starlette:
     routes = [
         Route("/", index),
         *[Route(f"/{p}", page) for p in PAGES],
+        Route("/favicon.ico", lambda request: Response(status_code=204)),
         Route("/api/info", info),
         Route("/api/image/{view:int}/{frame:int}.jpg", image),
         Route("/api/frame/{frame:int}", get_frame, methods=["GET"]),
