@@ -40,6 +40,8 @@ STATIC = Path(__file__).parent / "static"
 PAGES = ("pick", "label", "review")
 COOKIE = "mbw_token"
 MAX_BODY = 1 << 20  # bytes of a JSON request
+#: a click is flagged when its leave-one-out residual exceeds this times the prior's threshold
+FLAG_FACTOR = 2.0
 
 
 class LabelApp:
@@ -120,7 +122,7 @@ class LabelApp:
         flags: list[suggest.Flag] = []
         if predict is not None:
             sk = self.store.skeleton
-            flags = suggest.check_clicks(predict, W, 3.0 * self.priors.threshold, sk.pairs if sk else (),
+            flags = suggest.check_clicks(predict, W, FLAG_FACTOR * self.priors.threshold, sk.pairs if sk else (),
                                          self.priors.min_view_clicks)
         names = list(self.store.skeleton.names) if self.store.skeleton else []
         return {
