@@ -19,9 +19,10 @@ from mbw.label.suggest import Predictor
 def default_prior_config():
     """Settings for a prior trained while the user labels: the trusted samples only (there are
     no candidates yet), short training, one thread."""
-    from mbw.prior import PriorConfig
+    from mbw.prior import PriorConfig, PriorRuntimeConfig, PriorTrainingConfig
 
-    return PriorConfig(candidate_weight=0.0, max_steps=600, patience=20, seed=0, num_threads=1)
+    return PriorConfig(seed=0, training=PriorTrainingConfig(candidate_weight=0.0, max_steps=600, patience=20),
+                       runtime=PriorRuntimeConfig(num_threads=1))
 
 
 def trusted_samples(W: np.ndarray, min_view_clicks: int = 3) -> np.ndarray:

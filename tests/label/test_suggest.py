@@ -9,7 +9,7 @@ import torch
 
 from mbw.label.priors import PriorService, trusted_samples
 from mbw.label.suggest import check_clicks, known_views, leave_one_out, propose
-from mbw.prior import PriorConfig
+from mbw.prior import PriorConfig, PriorModelConfig, PriorTrainingConfig
 
 
 @pytest.fixture(scope="module")
@@ -18,8 +18,10 @@ def prior(scene):
     sc, _ = scene
     W = np.full_like(sc.W, np.nan)
     W[::2] = sc.W[::2]
-    svc = PriorService(min_frames=4, config=PriorConfig(candidate_weight=0.0, max_steps=400, steps_per_epoch=20,
-                                                        patience=100, dims=(48, 24), batch_size=16, seed=0))
+    cfg = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24)),
+                      training=PriorTrainingConfig(candidate_weight=0.0, max_steps=400, steps_per_epoch=20,
+                                                   patience=100, batch_size=16))
+    svc = PriorService(min_frames=4, config=cfg)
     assert svc.update(W)
     svc.wait(120)
     assert svc.state == "ready", svc.message
