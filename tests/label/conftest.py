@@ -22,20 +22,17 @@ def scene(tmp_path_factory):
     return sc, out
 
 
-@pytest.fixture
-def root(scene, tmp_path) -> Path:
-    """A recording with images and skeleton.json but no labels yet."""
+def make_root(scene, dst: Path) -> Path:
+    """A recording with images and skeleton.json but no labels yet, at ``dst``."""
     _, src = scene
-    dst = tmp_path / "rec"
     shutil.copytree(src / "images", dst / "images")
     shutil.copy(src / "skeleton.json", dst / "skeleton.json")
     return dst
 
 
-@pytest.fixture
-def run_dir(scene, root, tmp_path) -> Path:
-    """A run on ``root`` as ``mbw fit`` leaves it: final labels (ground truth with frames 10-14
-    of view 2 rejected and moved), frames_to_label.csv and the last iteration's labels.npz."""
+def make_run(scene, run: Path) -> Path:
+    """A run on the scene as ``mbw fit`` leaves it, at ``run``: final labels (ground truth with
+    frames 10-14 of view 2 rejected and moved), frames_to_label.csv and the last labels.npz."""
     from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
     from mbw.io.zoo import make_frames, save_zoo
     from mbw.labels import LabelSet
@@ -48,7 +45,6 @@ def run_dir(scene, root, tmp_path) -> Path:
     score = np.full(W.shape[:3], 0.01, np.float32)
     score[10:15, 1] = 0.2
     score[20, 0, 3] = 0.5  # one joint of an accepted sample replaced by the prior
-    run = tmp_path / "run"
     frames = make_frames(np.full_like(W, np.nan), W_pred=W, confidence=accepted)
     for v, view in enumerate(frames):
         for i, f in enumerate(view):
@@ -60,3 +56,20 @@ def run_dir(scene, root, tmp_path) -> Path:
     ls.save(run / "iterations" / "iter_01" / "labels.npz")
     (run / "frames_to_label.csv").write_text(frames_to_label_csv(frames_to_label(ls), sc.view_names))
     return run
+
+
+@pytest.fixture
+def root(scene, tmp_path) -> Path:
+    return make_root(scene, tmp_path / "rec")
+
+
+@pytest.fixture
+def run_dir(scene, root, tmp_path) -> Path:
+    return make_run(scene, tmp_path / "run")
+
+
+@pytest.fixture(scope="module")
+def recording_with_run(scene, tmp_path_factory) -> tuple[Path, Path]:
+    """(root, run) shared by the tests of one module (the browser tests share one server)."""
+    d = tmp_path_factory.mktemp("shared")
+    return make_root(scene, d / "rec"), make_run(scene, d / "run")

@@ -119,9 +119,7 @@ class View {
     const [x, y] = this.toImage(e);
     if (d.hit && d.moved) {
       setPoint(this.index, d.hit.joint, [x, y], "drag");
-    } else if (d.hit && d.hit.kind === "ghost" && !d.moved) {
-      setPoint(this.index, d.hit.joint, S.ghosts[this.index][d.hit.joint], "accept");
-    } else if (!d.moved && PAGE === "label") {
+    } else if (!d.moved && PAGE === "label") { // a click always places the current joint
       if (x < 0 || y < 0 || x > this.img.width || y > this.img.height) return;
       setPoint(this.index, S.cursor[this.index], [x, y], "click");
     }
