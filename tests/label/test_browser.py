@@ -149,7 +149,8 @@ def test_review_correction(server, browser) -> None:
         "const v = S.views[1]; const [sx, sy] = v.toScreen(S.run.W[1][0]);"
         "const r = v.canvas.getBoundingClientRect(); const k = r.width / v.canvas.width;"
         "return [sx * k, sy * k, r.width, r.height];")
-    scale = browser.execute_script("const v = S.views[1]; return v.scale * v.canvas.getBoundingClientRect().width / v.canvas.width")
+    scale = browser.execute_script(
+        "const v = S.views[1]; return v.scale * v.canvas.getBoundingClientRect().width / v.canvas.width")
     (ActionChains(browser).move_to_element_with_offset(canvas, sx - w / 2, sy - h / 2).click_and_hold()
      .move_by_offset(10, 0).move_by_offset(10, 0).release().perform())
     settle(browser)
