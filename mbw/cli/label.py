@@ -43,6 +43,9 @@ def bind(port: int) -> socket.socket:
             raise InputError(None, f"port {port} on 127.0.0.1 is in use: choose another with --port "
                                    "(0 picks a free one)") from None
         raise InputError(None, f"cannot listen on 127.0.0.1:{port} ({exc.strerror})") from None
+    # answers go out at once: without this, Nagle's algorithm and the browser's delayed ACK add
+    # 40 ms to every request on a kept-alive connection (accepted sockets inherit the option)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.listen(64)
     sock.set_inheritable(True)
     return sock

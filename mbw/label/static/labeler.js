@@ -21,14 +21,18 @@ class View {
     this.index = index;
     this.el = document.createElement("div");
     this.el.className = "view";
+    // two layers: the image (redrawn only when it, the zoom or the pan change) and the points
+    this.bg = document.createElement("canvas");
     this.canvas = document.createElement("canvas");
     this.canvas.dataset.view = index;
     const label = document.createElement("div");
     label.className = "label";
     label.textContent = name;
-    this.el.append(this.canvas, label);
+    this.el.append(this.bg, this.canvas, label);
     parent.appendChild(this.el);
     this.ctx = this.canvas.getContext("2d");
+    this.bgCtx = this.bg.getContext("2d");
+    this.bgKey = "";
     this.img = null;
     this.scale = 1; this.ox = 0; this.oy = 0; this.fitted = false;
     this.drag = null;
@@ -42,8 +46,9 @@ class View {
 
   resize() {
     const r = this.el.getBoundingClientRect();
-    this.canvas.width = Math.max(1, Math.floor(r.width - 4));
-    this.canvas.height = Math.max(1, Math.floor(r.height - 4));
+    this.canvas.width = this.bg.width = Math.max(1, Math.floor(r.width - 4));
+    this.canvas.height = this.bg.height = Math.max(1, Math.floor(r.height - 4));
+    this.bgKey = "";
     if (!this.fitted) this.fit();
   }
 
@@ -135,15 +140,25 @@ class View {
     this.draw();
   }
 
+  drawImage() {
+    const key = [this.img && this.img.src, this.scale, this.ox, this.oy, this.bg.width, this.bg.height].join();
+    if (key === this.bgKey) return;
+    this.bgKey = key;
+    const b = this.bgCtx;
+    b.setTransform(1, 0, 0, 1, 0, 0);
+    b.fillStyle = "#000";
+    b.fillRect(0, 0, this.bg.width, this.bg.height);
+    if (!this.img) return;
+    b.setTransform(this.scale, 0, 0, this.scale, this.ox, this.oy);
+    b.drawImage(this.img, 0, 0);
+  }
+
   draw() {
     const c = this.ctx, v = this.index;
+    this.drawImage();
     c.setTransform(1, 0, 0, 1, 0, 0);
-    c.fillStyle = "#000";
-    c.fillRect(0, 0, this.canvas.width, this.canvas.height);
+    c.clearRect(0, 0, this.canvas.width, this.canvas.height);
     if (!this.img) return;
-    c.setTransform(this.scale, 0, 0, this.scale, this.ox, this.oy);
-    c.drawImage(this.img, 0, 0);
-    c.setTransform(1, 0, 0, 1, 0, 0);
     const live = this.drag && this.drag.live && this.drag.hit ? this.drag : null;
     for (const [kind, pts0] of drawnSets(v)) {
       const pts = pts0.map((p, j) => (live && live.hit.kind === kind && live.hit.joint === j ? live.live : p));

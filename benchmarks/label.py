@@ -1,0 +1,134 @@
+"""Speed of ``mbw label`` for 1280x720 frames: page load and click round trip, in headless Chromium.
+
+A synthetic recording (2 views, ``--frames`` frames of 1280x720 JPEG, ``--distinct`` of them
+rendered and the rest copies) with ground-truth labels on 6 frames, so the shape prior trains at
+start; then ``python -m mbw label ROOT --no-browser`` serves it and Chromium measures
+
+* page load: navigation start to the label page showing a frame (HTML, scripts, labels, both
+  full-size images decoded and drawn), over ``--loads`` frames never shown before;
+* click round trip: a click placed (``setPoint``) to the edit saved on disk and the prior's
+  suggestions for the frame back and drawn (PUT + GET /api/suggest + redraw), over ``--clicks``.
+
+Prints a table (median, 90th percentile, max, in ms). Targets: page load < 300 ms, click < 100 ms.
+
+    python benchmarks/label.py [--frames 600] [--loads 10] [--clicks 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def make_recording(root: Path, frames: int, distinct: int) -> None:
+    import cv2
+
+    from mbw.io.zoo import make_frames, save_zoo
+    from mbw.synth.scene import generate_scene
+
+    sc = generate_scene(views=2, frames=distinct, size=(1280, 720), seed=0)
+    for v, name in enumerate(sc.view_names):
+        d = root / "images" / name
+        d.mkdir(parents=True)
+        for i in range(distinct):
+            ok, buf = cv2.imencode(".jpg", cv2.cvtColor(sc.render(i, v), cv2.COLOR_RGB2BGR),
+                                   [cv2.IMWRITE_JPEG_QUALITY, 95])
+            (d / f"{i:05d}.jpg").write_bytes(buf.tobytes())
+        for i in range(distinct, frames):
+            shutil.copy(d / f"{i % distinct:05d}.jpg", d / f"{i:05d}.jpg")
+    W = np.full((frames, 2, sc.num_joints, 2), np.nan)
+    labeled = np.linspace(0, distinct - 1, 6).round().astype(int)
+    W[labeled] = sc.W[labeled]
+    save_zoo(root / "annot", sc.view_names, make_frames(W))
+    sc.skeleton.save(root / "skeleton.json")
+
+
+def stats(ms: list[float]) -> str:
+    a = np.asarray(ms)
+    return f"| {np.median(a):.0f} | {np.percentile(a, 90):.0f} | {a.max():.0f} |"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=600)
+    ap.add_argument("--distinct", type=int, default=40)
+    ap.add_argument("--loads", type=int, default=10)
+    ap.add_argument("--clicks", type=int, default=30)
+    args = ap.parse_args()
+
+    from selenium import webdriver
+
+    tmp = Path(tempfile.mkdtemp(prefix="mbw-label-bench-"))
+    proc = None
+    drv = None
+    try:
+        root = tmp / "rec"
+        make_recording(root, args.frames, args.distinct)
+        proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), "--no-browser"],
+                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        url = proc.stdout.readline().strip()
+        base, token = url.split("/?")[0], url.split("token=")[1]
+        opts = webdriver.ChromeOptions()
+        for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                  "--window-size=1600,900"):
+            opts.add_argument(a)
+        driver = shutil.which("chromedriver") or "/usr/bin/chromedriver"
+        drv = webdriver.Chrome(service=webdriver.ChromeService(driver), options=opts)
+        drv.get(f"{base}/api/info?token={token}")
+        t0 = time.time()
+        while '"ready"' not in drv.page_source and time.time() - t0 < 300:  # the prior trains at start
+            time.sleep(0.5)
+            drv.get(f"{base}/api/info")
+
+        def shown(frame: int) -> bool:
+            return drv.execute_script("return document.body.dataset.frame") == str(frame)
+
+        loads = []
+        frames = np.linspace(args.distinct + 1, args.frames - 1, args.loads + 1).astype(int)
+        for k, f in enumerate(frames):
+            drv.get(f"{base}/label?frame={f}")
+            while not shown(f):
+                time.sleep(0.005)
+            ms = drv.execute_script("return performance.now()")  # since navigation start
+            if k:  # the first load warms the server up
+                loads.append(ms)
+        clicks = []
+        f = int(frames[-1])
+        rng = np.random.default_rng(0)
+        for k in range(args.clicks + 1):
+            j, v = k % 20, (k // 20) % 2
+            x, y = 400 + rng.uniform(0, 400), 200 + rng.uniform(0, 300)
+            ms = drv.execute_async_script(
+                "const done = arguments[arguments.length - 1]; const t = performance.now();"
+                "S.cursor[arguments[0]] = arguments[1];"
+                "setPoint(arguments[0], arguments[1], [arguments[2], arguments[3]], 'click');"
+                "S.saving.then(() => done(performance.now() - t));", v, j, x, y)
+            if k:
+                clicks.append(ms)
+        status = drv.execute_script("return document.getElementById('prior').textContent")
+    finally:
+        if drv is not None:
+            drv.quit()
+        if proc is not None:
+            proc.terminate()
+            proc.wait(30)
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"mbw label, 2 views x {args.frames} frames of 1280x720 JPEG; {status}")
+    print("| measure | median ms | p90 ms | max ms |")
+    print("|---|---|---|---|")
+    print(f"| page load (navigation to frame drawn), {len(loads)} frames " + stats(loads))
+    print(f"| click round trip (saved + suggestions drawn), {len(clicks)} clicks " + stats(clicks))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
