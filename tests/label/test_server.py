@@ -166,3 +166,23 @@ def test_review_api(root, run_dir) -> None:
     assert s["source"] == ["run", "run"]  # no clicks yet: the run's labels are the proposals
     c2, _ = authed(root)
     assert c2.get("/api/review").status_code == 404
+
+
+def test_videos_instead_of_frame_folders(root) -> None:
+    import shutil
+
+    import cv2
+
+    for name in ("CAM_1", "CAM_2"):
+        files = sorted((root / "images" / name).glob("*.jpg"))
+        out = cv2.VideoWriter(str(root / "images" / f"{name}.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 30, (160, 120))
+        for f in files:
+            out.write(cv2.imread(str(f)))
+        out.release()
+        shutil.rmtree(root / "images" / name)
+    c, state = authed(root)
+    assert c.get("/api/info").json()["num_frames"] == 40
+    r = c.get("/api/image/1/39.jpg")
+    assert r.status_code == 200 and r.content[:3] == b"\xff\xd8\xff"
+    img = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape == (120, 160, 3)
