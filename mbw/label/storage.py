@@ -2,7 +2,8 @@
 
 Every edit is written at once, atomically, for all views together (:func:`mbw.io.zoo.save_zoo`);
 the files it replaces are kept under ``ROOT/annot/.history/`` (hard links, so keeping them costs
-no copy; the newest ``history_keep`` versions are kept). Each frame has a *version*: a digest of
+no copy): the files as they were when the app started, never pruned, and the newest
+``history_keep`` later versions. Each frame has a *version*: a digest of
 its labels in every view. A write names the version it was based on and is refused with
 :class:`VersionConflict` when the frame changed since (another tab, another server), so no edit
 is ever overwritten silently. Files changed on disk by someone else are read again before the
@@ -84,7 +85,7 @@ class LabelStore:
         view_names: Sequence[str],
         num_frames: int,
         image_sizes: Sequence[tuple[int, int]],
-        history_keep: int = 200,
+        history_keep: int = 20,
     ) -> None:
         self.root = Path(root)
         self.annot = self.root / "annot"
@@ -99,6 +100,7 @@ class LabelStore:
         self.W: np.ndarray | None = None
         self.skeleton: Skeleton | None = None
         self._stamp: dict[str, int] = {}
+        self._session_kept = False
         self._load()
 
     # -- reading ---------------------------------------------------------------------------
@@ -178,19 +180,23 @@ class LabelStore:
 
     # -- writing ---------------------------------------------------------------------------
     def _keep_history(self) -> None:
-        """Keep the files about to be replaced under ``.history/<time>/`` (hard links)."""
+        """Keep the files about to be replaced under ``.history/`` (hard links): those of the
+        first edit of a session as ``session-<time>/`` (never pruned: the labels as they were
+        when the app started), the later ones as ``edit-<time>/`` (the newest ``history_keep``)."""
         existing = [p for p in self._paths() if p.exists()]
         if not existing:
             return
         stamp = time.strftime("%Y%m%d-%H%M%S") + f"-{time.time_ns() % 1_000_000_000:09d}"
-        dest = self.history / stamp
+        kind = "edit" if self._session_kept else "session"
+        dest = self.history / f"{kind}-{stamp}"
         dest.mkdir(parents=True, exist_ok=True)
         for p in existing:
             try:
                 os.link(p, dest / p.name)
             except OSError:  # file systems without hard links
                 shutil.copy2(p, dest / p.name)
-        versions = sorted(d for d in self.history.iterdir() if d.is_dir())
+        self._session_kept = True
+        versions = sorted(d for d in self.history.glob("edit-*") if d.is_dir())
         for old in versions[: max(0, len(versions) - self.history_keep)]:
             shutil.rmtree(old, ignore_errors=True)
 

@@ -40,13 +40,18 @@ def test_put_saves_at_once_and_reloads(root) -> None:
 def test_history_keeps_previous_versions(root) -> None:
     s = store(root, history_keep=2)
     v = s.get(3)[1]
-    for k in range(4):
+    for k in range(5):
         v = s.put(3, points(x=50.0 + k), v)
-    versions = sorted((root / "annot" / ".history").iterdir())
-    assert len(versions) == 2  # pruned to the newest two
-    old = load_zoo(versions[-1])
-    assert old.W_gt[3, 0, 0, 0] == 52.0  # the version before the last edit
-    assert load_zoo(root / "annot").W_gt[3, 0, 0, 0] == 53.0
+    hist = root / "annot" / ".history"
+    edits = sorted(hist.glob("edit-*"))
+    assert len(edits) == 2  # pruned to the newest two
+    assert load_zoo(edits[-1]).W_gt[3, 0, 0, 0] == 53.0  # the version before the last edit
+    assert load_zoo(root / "annot").W_gt[3, 0, 0, 0] == 54.0
+    (session,) = hist.glob("session-*")  # as the files were when this store started writing
+    assert load_zoo(session).W_gt[3, 0, 0, 0] == 50.0
+    again = store(root, history_keep=2)  # a new session keeps its own starting point
+    again.put(3, points(x=70.0), again.get(3)[1])
+    assert len(list(hist.glob("session-*"))) == 2
 
 
 def test_stale_version_is_refused_and_nothing_written(root) -> None:
