@@ -51,8 +51,9 @@ def bind(port: int) -> socket.socket:
     return sock
 
 
-def build_state(root: Path, run: Path | None, fraction: float = 0.015):
-    """Check everything and return the :class:`~mbw.label.server.LabelApp` (before serving)."""
+def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=None):
+    """Check everything and return the :class:`~mbw.label.server.LabelApp` (before serving);
+    ``priors``: a :class:`~mbw.label.priors.PriorService` (default settings if None)."""
     from mbw.label.inputs import open_recording
     from mbw.label.review import load_run
     from mbw.label.server import LabelApp
@@ -67,7 +68,7 @@ def build_state(root: Path, run: Path | None, fraction: float = 0.015):
         if store.skeleton is None:
             raise InputError(root / "skeleton.json", "a run needs the recording's skeleton (or its annot/ labels)")
         results = load_run(run, seq.view_names, seq.num_frames, store.skeleton.num_joints)
-    return LabelApp(root, seq, store, run=results, fraction=fraction)
+    return LabelApp(root, seq, store, run=results, fraction=fraction, priors=priors)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -9,7 +9,9 @@ from starlette.testclient import TestClient
 
 from mbw.cli.label import build_state
 from mbw.io.zoo import load_zoo
+from mbw.label.priors import PriorService
 from mbw.label.server import create_app
+from mbw.prior import PriorConfig, PriorModelConfig, PriorTrainingConfig
 
 STATES: list = []
 
@@ -21,8 +23,16 @@ def _join_training_threads():
         STATES.pop().priors.wait(120)
 
 
+def quick_priors() -> PriorService:
+    """A prior that trains in a second or two (the tests check the plumbing, not its accuracy)."""
+    cfg = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24)),
+                      training=PriorTrainingConfig(candidate_weight=0.0, max_steps=100, steps_per_epoch=20,
+                                                   batch_size=16))
+    return PriorService(min_frames=4, config=cfg)
+
+
 def client(root, run=None):
-    state = build_state(root, run)
+    state = build_state(root, run, priors=quick_priors())
     STATES.append(state)
     c = TestClient(create_app(state), base_url="http://127.0.0.1")
     return c, state
@@ -137,7 +147,6 @@ def test_pick_and_selection(root) -> None:
 def test_suggestions_once_enough_frames(scene, root) -> None:
     sc, _ = scene
     c, state = authed(root)
-    state.priors.min_frames = 4
     for i in (0, 6, 12, 18):
         v = c.get(f"/api/frame/{i}").json()["version"]
         assert c.put(f"/api/frame/{i}", json={"version": v, "W": sc.W[i].tolist()}).status_code == 200
