@@ -97,6 +97,18 @@ def settle(drv) -> None:
     wait(lambda: drv.execute_script("return document.getElementById('status').textContent.startsWith('saved')"))
 
 
+def test_pick_frames(server, browser) -> None:
+    base, _, _ = server
+    browser.get(f"{base}/pick")
+    cards = wait(lambda: browser.find_elements(By.CSS_SELECTOR, ".card"))
+    suggested = sorted(int(c.get_attribute("data-frame")) for c in cards)
+    assert len(suggested) == 3  # at least 3 frames for the shape prior (1.5% of 40 is less)
+    cards[0].click()  # drop it
+    wait(lambda: api(server, "/api/pick")["selection"] == suggested[1:])
+    browser.find_elements(By.CSS_SELECTOR, ".card")[0].click()  # and add it back
+    wait(lambda: api(server, "/api/pick")["selection"] == suggested)
+
+
 def test_label_a_frame_then_reload(server, browser) -> None:
     base, _, root = server
     open_frame(browser, base, "label", 3)
