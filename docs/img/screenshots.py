@@ -5,8 +5,8 @@
     python docs/img/screenshots.py --root /tmp/rec --run /tmp/run --out docs/img
 
 Works on a copy of ROOT (nothing is written to it). On the label page it clicks a few joints of
-one frame where ``ROOT/ground_truth.npz`` (written by ``mbw synth``) says they are, with one
-left/right pair swapped, so the picture shows the prior's ghost points and a flag.
+one frame where ``ROOT/ground_truth.npz`` (written by ``mbw synth``) says they are, with the
+left/right pair furthest apart swapped, so the picture shows the prior's ghost points and a flag.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--root", type=Path, required=True)
-    ap.add_argument("--run", type=Path, required=True)
+    ap.add_argument("--run", type=Path, default=None, help="a run on ROOT (without: no review picture)")
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     ap.add_argument("--frame", type=int, default=150)
     args = ap.parse_args()
@@ -36,10 +36,11 @@ def main() -> int:
     root = tmp / "rec"
     shutil.copytree(args.root, root)
     gt = np.load(root / "ground_truth.npz")["W"]  # (N, V, P, 2)
-    proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), "--run", str(args.run), "--no-browser"],
+    run = ["--run", str(args.run)] if args.run is not None else []
+    proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), *run, "--no-browser"],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     opts = webdriver.ChromeOptions()
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1400,760", "--hide-scrollbars"):
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1400,860", "--hide-scrollbars"):
         opts.add_argument(a)
     drv = webdriver.Chrome(service=webdriver.ChromeService(shutil.which("chromedriver") or "/usr/bin/chromedriver"),
                            options=opts)
@@ -54,7 +55,7 @@ def main() -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         drv.save_screenshot(str(args.out / "label-pick.png"))
 
-        while '"ready"' not in drv.page_source and time.time() - t0 < 300:  # the prior, from the run
+        while '"ready"' not in drv.page_source and time.time() - t0 < 300:  # the prior trains at start
             drv.get(f"{base}/api/info")
             time.sleep(1.0)
         f = args.frame
@@ -62,8 +63,8 @@ def main() -> int:
         while drv.execute_script("return document.body.dataset.frame") != str(f):
             time.sleep(0.1)
         pts = gt[f].copy()
-        names = drv.execute_script("return S.names")
-        a, b = names.index("front_left_paw"), names.index("front_right_paw")
+        pairs = drv.execute_script("return S.pairs")
+        a, b = max(pairs, key=lambda ab: np.linalg.norm(pts[1, ab[0]] - pts[1, ab[1]]))  # the twins furthest apart
         pts[1, [a, b]] = pts[1, [b, a]]  # a left/right mix-up in view 2
         clicks = {0: range(0, 12), 1: [0, 3, 4, 5, a, b]}
         for v, joints in clicks.items():
@@ -75,17 +76,18 @@ def main() -> int:
         time.sleep(1.5)
         drv.save_screenshot(str(args.out / "label-label.png"))
 
-        drv.get(f"{base}/review")
-        while drv.execute_script("return document.body.dataset.frame") is None:
-            time.sleep(0.1)
-        time.sleep(1.0)
-        drv.save_screenshot(str(args.out / "label-review.png"))
+        if args.run is not None:
+            drv.get(f"{base}/review")
+            while drv.execute_script("return document.body.dataset.frame") is None:
+                time.sleep(0.1)
+            time.sleep(1.0)
+            drv.save_screenshot(str(args.out / "label-review.png"))
     finally:
         drv.quit()
         proc.terminate()
         proc.wait(30)
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"wrote {args.out}/label-pick.png, label-label.png, label-review.png")
+    print(f"wrote the pictures to {args.out}")
     return 0
 
 

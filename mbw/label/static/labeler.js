@@ -185,9 +185,11 @@ class View {
         if (S.flags.some((f) => f.view === v && f.joint === j)) {
           c.beginPath(); c.arc(x, y, 10, 0, 2 * Math.PI); c.strokeStyle = COLORS.flag; c.lineWidth = 2.5; c.stroke();
         }
-        c.font = "11px sans-serif";
-        c.fillStyle = kind === "ghost" ? "#ffffffaa" : "#fff";
-        c.fillText(S.names[j], x + 6, y - 6);
+        if (kind !== "ghost" || j === S.cursor[v]) { // ghosts are named only for the current joint
+          c.font = "11px sans-serif";
+          c.fillStyle = kind === "ghost" ? "#ffeb3b" : "#fff";
+          c.fillText(S.names[j], x + 6, y - 6);
+        }
       });
     }
   }
@@ -288,8 +290,8 @@ async function suggest() {
   }
   const p = r.prior;
   document.getElementById("prior").textContent =
-    p.state === "ready" ? "shape prior: " + p.message :
-    p.state === "training" ? "shape prior: " + p.message + "..." :
+    p.state === "ready" ? p.message + "; it proposes the dashed ghost points" :
+    p.state === "training" ? p.message + "..." :
     p.state === "failed" ? p.message :
     "shape prior: after " + p.min_frames + " frames labeled in every view (" + S.info.labeled.length + " so far)";
   redraw();
