@@ -38,18 +38,18 @@ class RunResults:
     def frame(self, i: int) -> dict:
         """What the app shows of frame ``i``: points, status names and per-view flags."""
         return {
-            "W": _jsonable(self.W[i]),
+            "W": points_json(self.W[i]),
             "status": [[STATUS_NAMES[s] for s in view] for view in self.status[i]],
             "accepted": self.accepted[i].tolist(),
             "uncertainty": [None if not np.isfinite(u) else float(u) for u in self.uncertainty[i]],
         }
 
 
-def _jsonable(W: np.ndarray) -> list:
+def points_json(W: np.ndarray) -> list:
     """(..., 2) floats -> nested lists with None for NaN points."""
     if W.ndim == 1:
         return [float(W[0]), float(W[1])] if np.isfinite(W).all() else None
-    return [_jsonable(w) for w in W]
+    return [points_json(w) for w in W]
 
 
 def read_frames_to_label(path: Path, view_names: list[str], num_frames: int) -> list[dict]:

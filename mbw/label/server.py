@@ -32,7 +32,7 @@ from mbw.errors import MbwError
 from mbw.io.frames import ImageFolderSource
 from mbw.label import selection, suggest
 from mbw.label.priors import PriorService
-from mbw.label.review import RunResults, _jsonable, continue_command
+from mbw.label.review import RunResults, points_json, continue_command
 from mbw.label.storage import BadEdit, LabelStore, VersionConflict
 from mbw.skeleton import Skeleton
 
@@ -126,7 +126,7 @@ class LabelApp:
                                          self.priors.min_view_clicks)
         names = list(self.store.skeleton.names) if self.store.skeleton else []
         return {
-            "W": _jsonable(prop.W),
+            "W": points_json(prop.W),
             "source": prop.source,
             "flags": [{"view": f.view, "joint": f.joint, "swap": f.swap, "error": round(f.error, 4),
                        "message": f.message(names)} for f in flags],
@@ -214,7 +214,7 @@ def create_app(state: LabelApp) -> Starlette:
     async def get_frame(request: Request) -> Response:
         i = request.path_params["frame"]
         W, version = state.store.get(i)
-        out = {"frame": i, "W": None if W is None else _jsonable(W), "version": version}
+        out = {"frame": i, "W": None if W is None else points_json(W), "version": version}
         if state.run is not None:
             out["run"] = state.run.frame(i)
         return JSONResponse(out)
@@ -233,7 +233,7 @@ def create_app(state: LabelApp) -> Starlette:
             new = state.store.put(i, W, version)
         except VersionConflict as exc:
             cur, ver = state.store.get(i)
-            return _error(409, str(exc), version=ver, W=_jsonable(cur))
+            return _error(409, str(exc), version=ver, W=points_json(cur))
         state.update_prior()
         return JSONResponse({"frame": i, "version": new})
 
