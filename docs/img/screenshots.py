@@ -6,7 +6,8 @@
 
 Works on a copy of ROOT (nothing is written to it). On the label page it clicks a few joints of
 one frame where ``ROOT/ground_truth.npz`` (written by ``mbw synth``) says they are, with the
-left/right pair furthest apart swapped, so the picture shows the prior's ghost points and a flag.
+left/right pair furthest apart swapped and the nose clicked on the tail in view 2, so the picture
+shows the prior's ghost points and a flag.
 """
 
 from __future__ import annotations
@@ -64,9 +65,12 @@ def main() -> int:
             time.sleep(0.1)
         pts = gt[f].copy()
         pairs = drv.execute_script("return S.pairs")
+        names = drv.execute_script("return S.names")
         a, b = max(pairs, key=lambda ab: np.linalg.norm(pts[1, ab[0]] - pts[1, ab[1]]))  # the twins furthest apart
         pts[1, [a, b]] = pts[1, [b, a]]  # a left/right mix-up in view 2
-        clicks = {0: range(0, 12), 1: [0, 3, 4, 5, a, b]}
+        tail = names.index("tail_tip")
+        pts[1, 0] = pts[1, tail] + [4.0, -3.0]  # and the nose clicked at the tail's tip
+        clicks = {0: range(0, 12), 1: [0, 3, 4, 5, 6, a, b]}
         for v, joints in clicks.items():
             for j in joints:
                 drv.execute_script("S.cursor[arguments[0]] = arguments[1];"

@@ -32,7 +32,7 @@ from mbw.errors import MbwError
 from mbw.io.frames import ImageFolderSource
 from mbw.label import selection, suggest
 from mbw.label.priors import PriorService
-from mbw.label.review import RunResults, points_json, continue_command
+from mbw.label.review import RunResults, continue_command, points_json
 from mbw.label.storage import BadEdit, LabelStore, VersionConflict
 from mbw.skeleton import Skeleton
 
@@ -78,14 +78,15 @@ class LabelApp:
     def info(self) -> dict:
         sk = self.store.skeleton
         sel = self.store.selection()
+        labeled = self.store.labeled_frames()
         return {
             "views": self.seq.view_names,
             "num_frames": self.seq.num_frames,
             "sizes": [list(self.seq.image_size(v)) for v in range(self.seq.num_views)],
             "skeleton": None if sk is None else sk.to_dict(),
-            "selection": sel if sel is not None else self.pick_state["frames"],
+            "selection": sel if sel is not None else sorted({*self.pick_state["frames"], *labeled}),
             "selection_saved": sel is not None,
-            "labeled": self.store.labeled_frames(),
+            "labeled": labeled,
             "run": None if self.run is None else str(self.run.run_dir),
             "prior": self.priors.status(),
         }

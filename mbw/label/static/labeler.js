@@ -185,7 +185,7 @@ class View {
         if (S.flags.some((f) => f.view === v && f.joint === j)) {
           c.beginPath(); c.arc(x, y, 10, 0, 2 * Math.PI); c.strokeStyle = COLORS.flag; c.lineWidth = 2.5; c.stroke();
         }
-        if (kind !== "ghost" || j === S.cursor[v]) { // ghosts are named only for the current joint
+        if (kind === "manual" || j === S.cursor[v]) { // ghosts and run labels: only the current joint is named
           c.font = "11px sans-serif";
           c.fillStyle = kind === "ghost" ? "#ffeb3b" : "#fff";
           c.fillText(S.names[j], x + 6, y - 6);
@@ -332,6 +332,7 @@ async function loadFrame(pos) {
   document.getElementById("framepos").textContent = "(" + (S.pos + 1) + " of " + S.frames.length + ")";
   renderRows();
   redraw();
+  setStatus(PAGE === "review" && S.run ? "frame " + frame + ": drag a wrong joint to correct it" : "frame " + frame);
   if (S.W) await suggest();
   document.body.dataset.frame = frame; // for tests: the frame shown
 }

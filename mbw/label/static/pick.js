@@ -4,7 +4,7 @@
 const pick = { info: null, suggested: [], selection: [], labeled: new Set() };
 
 function cards() {
-  const all = new Set([...pick.suggested, ...pick.selection]);
+  const all = new Set([...pick.suggested, ...pick.selection, ...pick.labeled]);
   return [...all].sort((a, b) => a - b);
 }
 
@@ -26,7 +26,7 @@ function render() {
     });
     const num = document.createElement("div");
     num.className = "num";
-    num.textContent = "frame " + f + (sel.has(f) ? "" : " (dropped)");
+    num.textContent = "frame " + f + (sel.has(f) ? "" : pick.labeled.has(f) ? " (labeled, not picked)" : " (dropped)");
     card.append(imgs, num);
     card.onclick = () => toggle(f);
     grid.appendChild(card);
@@ -62,7 +62,7 @@ async function poll() {
   }
   if (r.state === "failed") { setStatus(r.error, true); return; }
   pick.suggested = r.frames;
-  pick.selection = r.selection === null ? r.frames.slice() : r.selection;
+  pick.selection = r.selection === null ? [...new Set([...r.frames, ...r.labeled])].sort((a, b) => a - b) : r.selection;
   setStatus(r.selection === null ? "suggested " + r.frames.length + " frames (not saved yet: click a card or Label)" :
             "selection loaded");
   render();
