@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class PriorService:
         self.retrain_every = int(retrain_every)
         self.min_view_clicks = int(min_view_clicks)
         self.config = config
-        self.filter = None  # ShapePriorFilter once trained
+        self.filter: Any = None  # a ShapePriorFilter once trained
         self.trained_on = 0  # trusted frames of the prior in use
         self.state = "none"  # none | training | ready | failed
         self.message = ""

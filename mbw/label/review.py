@@ -45,7 +45,7 @@ class RunResults:
         }
 
 
-def points_json(W: np.ndarray) -> list:
+def points_json(W: np.ndarray) -> list | None:
     """(..., 2) floats -> nested lists with None for NaN points."""
     if W.ndim == 1:
         return [float(W[0]), float(W[1])] if np.isfinite(W).all() else None
@@ -97,7 +97,8 @@ def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int,
     if zoo.num_joints != num_joints or zoo.W_pred is None:
         raise InputError(labels_dir, f"the run's labels have {zoo.num_joints} joints, the skeleton {num_joints}")
     W = zoo.W_pred.astype(np.float64)
-    accepted = zoo.confidence if zoo.confidence is not None else np.isfinite(W).all(-1).all(-1)
+    accepted: np.ndarray = (zoo.confidence if zoo.confidence is not None
+                            else np.asarray(np.isfinite(W).all(-1).all(-1)))
     unc = np.full(accepted.shape, np.nan)
     for v, view in enumerate(zoo.frames):
         for i, f in enumerate(view):

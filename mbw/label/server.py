@@ -234,7 +234,7 @@ def create_app(state: LabelApp) -> Starlette:
             new = state.store.put(i, W, version)
         except VersionConflict as exc:
             cur, ver = state.store.get(i)
-            return _error(409, str(exc), version=ver, W=points_json(cur))
+            return _error(409, str(exc), version=ver, W=None if cur is None else points_json(cur))
         state.update_prior()
         return JSONResponse({"frame": i, "version": new})
 
@@ -280,7 +280,8 @@ def create_app(state: LabelApp) -> Starlette:
             "command": continue_command(state.root, run.run_dir),
         })
 
-    async def on_http_error(request: Request, exc: HTTPException) -> Response:
+    async def on_http_error(request: Request, exc: Exception) -> Response:
+        assert isinstance(exc, HTTPException)
         return _error(exc.status_code, str(exc.detail))
 
     async def on_bad_edit(request: Request, exc: Exception) -> Response:

@@ -92,7 +92,7 @@ class LabelStore:
         self.history = self.annot / HISTORY_DIR
         self.view_names = list(view_names)
         self.num_frames = int(num_frames)
-        self.sizes = [tuple(int(x) for x in s) for s in image_sizes]
+        self.sizes: list[tuple[int, int]] = [(int(w), int(h)) for w, h in image_sizes]
         self.history_keep = int(history_keep)
         self.skeleton_path = self.root / "skeleton.json"
         self._lock = threading.RLock()

@@ -86,8 +86,8 @@ def propose(
     if predict is not None and known.any():
         hat = np.asarray(predict(prior_input(W, min_view_clicks)[None]), np.float32)[0]
         out[known] = hat[known]
-        for v in np.flatnonzero(known):
-            source[v] = "prior"
+        for k in np.flatnonzero(known):
+            source[int(k)] = "prior"
     if fallback is not None:
         fb = np.asarray(fallback, np.float32)
         for v in range(V):
