@@ -105,13 +105,10 @@ class LabelApp:
             try:
                 frames = selection.suggest_frames(self.seq, fraction=self.fraction, progress=progress)
                 self.pick_state.update(state="done", frames=frames)
-            except MbwError as exc:
-                self.pick_state.update(state="failed", error=str(exc))
+            except Exception as exc:  # an unreadable frame (MbwError) or a bug: shown on the page
+                self.pick_state.update(state="failed", error=f"cannot pick frames: {exc}")
 
         threading.Thread(target=work, daemon=True, name="mbw-pick").start()
-
-    def frames_in_order(self) -> list[int]:
-        return self.info()["selection"]
 
     def proposal(self, frame: int) -> dict:
         W, _ = self.store.get(frame)
