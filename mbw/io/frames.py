@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.io.video import COUNT_SLACK, FrameIndex, VideoReader, build_index
 from mbw.io.zoo import natural_key
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png")
@@ -26,8 +27,6 @@ VIDEO_SUFFIXES: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg
 
 #: Frames kept per source by default.
 DEFAULT_CACHE_SIZE = 8
-#: A video whose header over-counts its decodable frames by at most this many is accepted.
-_COUNT_SLACK = 2
 
 
 class FrameSource(ABC):
@@ -158,10 +157,13 @@ class ImageFolderSource(FrameSource):
 
 
 class VideoSource(FrameSource):
-    """Frames of a video file read with OpenCV.
+    """Frames of a video file, frame-exact by presentation timestamp (PyAV, :mod:`mbw.io.video`).
 
-    Sequential reads decode the next frame; other indices seek first. The capture is opened
-    lazily and reopened in a new process (so a source can go to DataLoader workers).
+    The file is indexed once (every frame's pts and the keyframes) when the source is opened;
+    frame ``i`` is the ``i``-th frame in presentation order, also in variable-frame-rate files.
+    Sequential reads decode the next frame; other reads seek to the keyframe before the frame.
+    The decoder is opened lazily and reopened in a new process (so a source can go to
+    DataLoader workers; the index travels with it).
     """
 
     def __init__(self, path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> None:
@@ -170,99 +172,61 @@ class VideoSource(FrameSource):
             raise InputError(self.path, "video not found")
         if not self.path.is_file():
             raise InputError(self.path, "expected a video file, got a folder")
-        self._cap: cv2.VideoCapture | None = None
-        self._pid: int | None = None
-        self._next: int = 0  # index of the frame the capture decodes next
-        cap = self._capture()
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        self.fps: float = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        if n <= 0:  # the container does not say: count by decoding
-            n = self._count_frames()
+        index = build_index(self.path)
+        n = len(index)
         if n <= 0:
             raise InputError(self.path, "empty view: the video has no frames")
-        self._len = n
+        if index.header_frames and n < index.header_frames - COUNT_SLACK:
+            raise InputError(self.path, f"truncated or corrupt video: the header says {index.header_frames} "
+                             f"frames but only {n} can be decoded")
+        self._reader = VideoReader(self.path, index)
+        #: mean frame rate; per-frame times are in :attr:`times` (variable frame rate)
+        self.fps: float = index.fps
         first = self._read(0)  # fails early on a video that cannot be decoded at all
-        self._size = (first.shape[1], first.shape[0]) if (w <= 0 or h <= 0) else (w, h)
+        self._size = (first.shape[1], first.shape[0])
         self._check_end()
         if self.cache_size:
             self._cache[0] = first
 
-    def _count_frames(self) -> int:
-        cap = self._capture()
-        cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-        n = 0
-        while cap.grab():
-            n += 1
-        self._next = -1
-        return n
+    @property
+    def index(self) -> FrameIndex:
+        return self._reader.index
+
+    @property
+    def times(self) -> np.ndarray:
+        """(N,) float64 presentation time of each frame, seconds."""
+        return self._reader.index.times
 
     def _check_end(self) -> None:
-        """Decode the last frame now, so a truncated video fails before any heavy work.
-
-        Containers sometimes over-count by a frame or two; then the decodable count is used.
-        """
-        if self._len <= 1:
+        """Decode the last frame now, so a truncated video fails before any heavy work."""
+        n = len(self)
+        if n <= 1:
             return
         try:
-            self._read(self._len - 1)
-            return
+            self._read(n - 1)
         except InputError:
-            pass
-        counted = self._count_frames()
-        if counted < self._len - _COUNT_SLACK or counted <= 0:
-            raise InputError(
-                self.path,
-                f"truncated or corrupt video: the header says {self._len} frames "
-                f"but only {counted} can be decoded",
-            )
-        self._len = counted
-
-    def _capture(self) -> cv2.VideoCapture:
-        if self._cap is None or self._pid != os.getpid():
-            cap = cv2.VideoCapture(str(self.path))
-            if not cap.isOpened():
-                raise InputError(self.path, "unreadable video (OpenCV cannot open it; corrupt or truncated?)")
-            self._cap, self._pid, self._next = cap, os.getpid(), 0
-        return self._cap
+            head = self.index.header_frames or n
+            raise InputError(self.path, f"truncated or corrupt video: the header says {head} frames "
+                             f"but frame {n - 1} cannot be decoded") from None
 
     def __len__(self) -> int:
-        return self._len
+        return len(self._reader)
 
     @property
     def size(self) -> tuple[int, int]:
         return self._size
 
     def _read(self, index: int) -> np.ndarray:
-        cap = self._capture()
-        if index != self._next:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, img = cap.read()
-        if not ok or img is None:
-            self._next = -1  # force a seek next time
-            raise InputError(
-                self.path, f"cannot decode frame {index} of {self._len} (truncated or corrupt video)"
-            )
-        self._next = index + 1
-        if img.ndim == 2:
-            img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        return self._reader.frame(index)
 
     def close(self) -> None:
-        """Release the OpenCV capture (it is reopened on the next read)."""
-        if self._cap is not None:
-            self._cap.release()
-        self._cap = None
+        """Close the decoder (it is reopened on the next read)."""
+        self._reader.close()
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state.update(_cap=None, _pid=None, _next=0, _cache=OrderedDict())
+        state.update(_cache=OrderedDict())
         return state
-
-    def __del__(self) -> None:
-        cap = self.__dict__.get("_cap")
-        if cap is not None:
-            cap.release()
 
 
 def open_source(path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -> FrameSource:

@@ -117,7 +117,7 @@ def test_video_source_pickles_without_the_capture(tmp_path: Path) -> None:
     src = VideoSource(write_video(tmp_path / "v.avi", 5))
     src[2]
     clone = pickle.loads(pickle.dumps(src))
-    assert clone._cap is None and not clone._cache
+    assert clone._reader._container is None and not clone._cache
     assert _index_of(clone[4]) == 4
 
 
