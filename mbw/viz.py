@@ -8,7 +8,6 @@ draws on copies, never on the caller's array. Every file is written atomically.
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -97,13 +96,15 @@ def write_labeled_video(
     accepted: np.ndarray | None = None,
     color: tuple[int, int, int] = (255, 200, 0),
 ) -> Path:
-    """Write an mp4 (``mp4v``) of ``frames`` with ``keypoints`` (N, P, 2) drawn on them.
+    """Write an H.264 ``yuv420p`` mp4 (plays in browsers) of ``frames`` with ``keypoints``
+    (N, P, 2) drawn on them, through PyAV (:func:`mbw.io.video.write_video`).
 
     frames: N RGB uint8 images (H, W, 3) of one size; ``accepted`` (N,) bool optional
     outline per frame. Written atomically: a reader never sees a partial video. Raises
-    ValueError when the frame and keypoint counts or the frame sizes disagree, and OSError
-    when OpenCV cannot open an mp4 writer.
+    ValueError when the frame and keypoint counts or the frame sizes disagree.
     """
+    from mbw.io.video import write_video
+
     path = Path(path)
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.ndim != 3 or kp.shape[-1] != 2:
@@ -111,36 +112,21 @@ def write_labeled_video(
     n = len(kp)
     if n == 0:
         raise ValueError("no frames to write")
+    count = 0
+
+    def drawn() -> Iterable[np.ndarray]:
+        nonlocal count
+        for frame in tqdm(frames, total=n, desc=f"video {path.name}", unit="frame", leave=False):
+            if count >= n:
+                raise ValueError(f"more frames than keypoint rows ({n})")
+            acc = None if accepted is None else bool(accepted[count])
+            yield draw_keypoints(np.asarray(frame, dtype=np.uint8), kp[count], skeleton, color=color, accepted=acc)
+            count += 1
+
     with atomic_path(path) as tmp:
-        tmp_mp4 = tmp.with_name(tmp.name + ".mp4")  # OpenCV picks the container by suffix
-        writer: cv2.VideoWriter | None = None
-        count = 0
-        try:
-            for frame in tqdm(frames, total=n, desc=f"video {path.name}", unit="frame", leave=False):
-                if count >= n:
-                    raise ValueError(f"more frames than keypoint rows ({n})")
-                frame = np.asarray(frame, dtype=np.uint8)
-                if writer is None:
-                    size = (frame.shape[1], frame.shape[0])
-                    writer = cv2.VideoWriter(str(tmp_mp4), cv2.VideoWriter.fourcc(*"mp4v"), float(fps), size)
-                    if not writer.isOpened():
-                        raise OSError(f"{path}: OpenCV cannot open an mp4v video writer")
-                elif (frame.shape[1], frame.shape[0]) != size:
-                    raise ValueError(f"frame {count} is {frame.shape[1]}x{frame.shape[0]}, expected {size}")
-                acc = None if accepted is None else bool(accepted[count])
-                drawn = draw_keypoints(frame, kp[count], skeleton, color=color, accepted=acc)
-                writer.write(cv2.cvtColor(drawn, cv2.COLOR_RGB2BGR))
-                count += 1
-            if count != n or writer is None:
-                raise ValueError(f"{count} frames for {n} keypoint rows")
-            writer.release()
-            writer = None
-            os.replace(tmp_mp4, tmp)
-        finally:
-            if writer is not None:
-                writer.release()
-            with contextlib.suppress(FileNotFoundError):
-                tmp_mp4.unlink()
+        write_video(tmp, drawn(), fps=float(fps))
+        if count != n:
+            raise ValueError(f"{count} frames for {n} keypoint rows")
     return path
 
 

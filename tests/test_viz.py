@@ -103,6 +103,11 @@ def test_write_labeled_video_reads_back(tmp_path: Path) -> None:
         cap.release()
     assert count == n
     assert [p.name for p in tmp_path.iterdir()] == ["out.mp4"]  # no temporary files left
+    import av
+
+    with av.open(str(path)) as c:  # browsers play H.264 in yuv420p (not mp4v)
+        ctx = c.streams.video[0].codec_context
+        assert (ctx.name, ctx.pix_fmt) == ("h264", "yuv420p")
 
 
 def test_write_labeled_video_count_mismatch_leaves_nothing(tmp_path: Path) -> None:
