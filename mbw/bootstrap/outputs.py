@@ -7,6 +7,7 @@
     RUN/labels/CAM_<k>.pkl                        final MBW-Zoo labels (W_GT unchanged, W_Predictions,
                                                   S_Pred, BBox, confidence, uncertainty)
     RUN/labels/CAM_<k>.csv                        the same 2D in DeepLabCut's CSV format
+    RUN/labels/skeleton.json, sources.json        the skeleton; each view's video and frame offset
     RUN/detector.ckpt                             the final detector (for ``mbw predict``)
     RUN/frames_to_label.csv                       rejected stretches ranked: what to label next
     RUN/report/*.png, RUN/report/CAM_<k>.mp4      plots and short labeled videos
@@ -141,6 +142,12 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
     out = Path(run_dir) / "labels"
     names = list(dm.sequence.view_names)
     save_zoo(out, names, _final_frames(dm, labels))
+    dm.skeleton.save(out / "skeleton.json")  # for ``mbw export``
+    seq = dm.sequence
+    sources = {"videos": {nm: str(Path(src.path).resolve()) for nm, src in zip(names, seq.sources, strict=True)
+                          if not str(src.path).startswith("<")},
+               "offsets": dict(zip(names, (int(o) for o in seq.offsets), strict=True))}
+    write_text_atomic(out / "sources.json", json.dumps(sources, indent=1) + "\n")
     for k, name in enumerate(names):
         # DeepLabCut's likelihood column holds mbw's confidence flag (1 accepted, 0 rejected)
         lik = np.repeat(labels.accepted[:, k, None].astype(np.float32), labels.num_joints, 1)

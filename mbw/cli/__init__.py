@@ -24,6 +24,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "predict": ("mbw.cli.predict", "run a trained detector on new videos or frame folders"),
     "evaluate": ("mbw.cli.evaluate", "score a run directory against ground truth"),
     "label": ("mbw.cli.label", "label frames in the browser, with multi-view suggestions; review a run"),
+    "import": ("mbw.cli.importer", "DeepLabCut, SLEAP, NWB, COCO or Lightning Pose labels to an MBW-Zoo folder"),
+    "export": ("mbw.cli.export", "a run's final labels as .slp, NWB, a DeepLabCut project, COCO or 3D CSV"),
 }
 
 

@@ -8,23 +8,13 @@ number in an image path (``labeled-data/cam1/img0012.png``).
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import InputError
-from mbw.io.dlc import read_dlc_csv
+from mbw.io.dlc import frame_number, read_dlc_csv
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
-
-
-def frame_number(index: str, path: str) -> int:
-    """The frame number of a DeepLabCut row index (an integer or an image path)."""
-    nums = re.findall(r"\d+", str(index).replace("\\", "/").split("/")[-1])
-    if not nums:
-        raise InputError(path, f"cannot tell the frame number of row {index!r}")
-    return int(nums[-1])
 
 
 class DeepLabCutDataModule(MultiViewKeypointDataModule):

@@ -36,6 +36,8 @@ class CocoKeypoints:
     image_sizes: np.ndarray  # (N, V, 2) int width, height
     boxes: np.ndarray  # (N, V, 4) float32 x0, y0, x1, y1, NaN where no annotation
     view_names: list[str]
+    likelihood: np.ndarray | None = None  # (N, V, P) float32 from ``mbw_likelihood``, when written
+    manual: np.ndarray | None = None  # (N, V) bool from ``mbw_manual``, when written
 
 
 def write_coco(
@@ -48,13 +50,17 @@ def write_coco(
     visible: np.ndarray | None = None,
     category: str = "animal",
     view_names: Sequence[str] | None = None,
+    likelihood: np.ndarray | None = None,
+    manual: np.ndarray | None = None,
 ) -> None:
     """Write ``W`` (N, V, P, 2) as a COCO keypoints JSON, atomically.
 
     ``image_names``: V lists of N file names. ``image_sizes``: (V, 2) or (N, V, 2) width, height.
     ``boxes`` (N, V, 4) x0, y0, x1, y1 (default: the keypoints' extent). ``visible`` (N, V, P)
     bool marks present joints as visible (2) or occluded (1); default all present are 2.
-    Samples without any present joint get an image entry but no annotation.
+    Samples without any present joint get an image entry but no annotation. ``likelihood``
+    (N, V, P) and ``manual`` (N, V) bool go into each annotation as ``mbw_likelihood`` (a
+    number or null per joint) and ``mbw_manual`` (COCO itself has no such fields).
     """
     W = np.asarray(W, np.float64)
     if W.ndim != 4 or W.shape[-1] != 2:
@@ -96,8 +102,14 @@ def write_coco(
                 lo, hi = W[i, j, m].min(0), W[i, j, m].max(0)
                 box = np.concatenate([lo, hi])
             bw, bh = float(box[2] - box[0]), float(box[3] - box[1])
+            extra: dict[str, Any] = {}
+            if likelihood is not None:
+                extra["mbw_likelihood"] = [float(x) if np.isfinite(x) else None for x in likelihood[i, j]]
+            if manual is not None:
+                extra["mbw_manual"] = bool(manual[i, j])
             annotations.append(
                 {
+                    **extra,
                     "id": len(annotations) + 1,
                     "image_id": image_id,
                     "category_id": 1,
@@ -207,6 +219,9 @@ def _read_doc(path: Path, doc: Any, category: str | int | None) -> CocoKeypoints
     boxes = np.full((n, v, 4), np.nan, np.float32)
     sizes = np.zeros((n, v, 2), np.int64)
     file_names = [[""] * n for _ in range(v)]
+    anns = [a for a in doc.get("annotations", []) if isinstance(a, dict)]
+    likelihood = np.full((n, v, p), np.nan, np.float32) if any("mbw_likelihood" in a for a in anns) else None
+    manual = np.zeros((n, v), bool) if any("mbw_manual" in a for a in anns) else None
     for im in images:
         i, j = pos[int(im["id"])]
         file_names[j][i] = str(im["file_name"])
@@ -242,11 +257,81 @@ def _read_doc(path: Path, doc: Any, category: str | int | None) -> CocoKeypoints
             raise InputError(path, f"annotation {ann.get('id', a)}: visibility flags must be 0, 1 or 2")
         visibility[i, j] = flags
         W[i, j] = np.where((flags > 0)[:, None], arr[:, :2], np.nan)
+        if likelihood is not None and "mbw_likelihood" in ann:
+            lk = ann["mbw_likelihood"]
+            if not isinstance(lk, list) or len(lk) != p:
+                raise InputError(path, f"annotation {ann.get('id', a)}: mbw_likelihood must hold {p} values")
+            likelihood[i, j] = [np.nan if x is None else float(x) for x in lk]
+        if manual is not None:
+            manual[i, j] = bool(ann.get("mbw_manual", False))
         bbox = ann.get("bbox")
         if isinstance(bbox, list) and len(bbox) == 4:
             x, y, bw, bh = (float(b) for b in bbox)
             boxes[i, j] = (x, y, x + bw, y + bh)
     return CocoKeypoints(
         W=W, visibility=visibility, skeleton=skeleton, file_names=file_names,
-        image_sizes=sizes, boxes=boxes, view_names=view_names,
+        image_sizes=sizes, boxes=boxes, view_names=view_names, likelihood=likelihood, manual=manual,
     )
+
+
+def read_coco_views(path: str | os.PathLike, images_root: str | os.PathLike | None = None):
+    """A COCO file as :class:`~mbw.io.interchange.MultiViewKeypoints`: each view's frames are the
+    images of the folder its ``file_name`` entries are in (under ``images_root``, default the
+    JSON's folder), in natural order, so a file that lists only the labeled images still places
+    every label on its frame. Samples are manual unless the file says otherwise (``mbw_manual``).
+    """
+    from mbw.io.frames import ImageFolderSource
+    from mbw.io.interchange import MultiViewKeypoints
+
+    path = Path(path)
+    coco = read_coco(path)
+    root = Path(images_root) if images_root is not None else path.parent
+    n, v, p, _ = coco.W.shape
+    per_view, videos = [], []
+    for j in range(v):
+        parents = {str(Path(f).parent) for f in coco.file_names[j]}
+        folder = root / parents.pop() if len(parents) == 1 else None
+        if folder is None or not folder.is_dir():
+            videos.append(None)
+            per_view.append(np.arange(n))
+            continue
+        files = [f.name for f in ImageFolderSource(folder).files]
+        pos = {name: i for i, name in enumerate(files)}
+        rows = []
+        for f in coco.file_names[j]:
+            if Path(f).name not in pos:
+                raise InputError(path, f"image {f} is not in {folder}")
+            rows.append(pos[Path(f).name])
+        videos.append(folder)
+        per_view.append(np.asarray(rows))
+    m = max(int(r.max()) + 1 for r in per_view)
+    W = np.full((m, v, p, 2), np.nan, np.float32)
+    lik = np.full((m, v, p), np.nan, np.float32)
+    manual = np.zeros((m, v), bool)
+    src_lik = coco.likelihood if coco.likelihood is not None else np.where(
+        np.isfinite(coco.W).all(-1), 1.0, np.nan).astype(np.float32)
+    src_manual = coco.manual if coco.manual is not None else np.isfinite(coco.W).all(-1).any(-1)
+    for j, rows in enumerate(per_view):
+        W[rows, j], lik[rows, j], manual[rows, j] = coco.W[:, j], src_lik[:, j], src_manual[:, j]
+    return MultiViewKeypoints(view_names=coco.view_names, W=W, skeleton=coco.skeleton, manual=manual,
+                              likelihood=lik, videos=videos, source=str(path))
+
+
+def write_coco_views(kp, path: str | os.PathLike) -> Path:
+    """Write :class:`~mbw.io.interchange.MultiViewKeypoints` as one COCO file. Image names are the
+    view's own image files where it is a frame folder, else ``<view>/<frame:06d>.png``."""
+    from mbw.io.frames import ImageFolderSource, open_source
+
+    names, sizes = [], []
+    for k, video in enumerate(kp.videos):
+        src = open_source(video) if video is not None and Path(video).exists() else None
+        if isinstance(src, ImageFolderSource):
+            files = [f"{kp.view_names[k]}/{f.name}" for f in src.files]
+            names.append([files[i + kp.offsets[k]] if i + kp.offsets[k] < len(files) else
+                          f"{kp.view_names[k]}/{i + kp.offsets[k]:06d}.png" for i in range(kp.num_frames)])
+        else:
+            names.append([f"{kp.view_names[k]}/{i + kp.offsets[k]:06d}.png" for i in range(kp.num_frames)])
+        sizes.append(src.size if src is not None else (0, 0))
+    write_coco(path, kp.W, kp.skeleton, names, np.asarray(sizes), view_names=kp.view_names,
+               likelihood=kp.likelihood, manual=kp.manual)
+    return Path(path)

@@ -12,6 +12,7 @@ import csv
 import io
 import math
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -50,6 +51,11 @@ def _parse_header(path: Path, rows: list[list[str]]) -> tuple[int, int, list[str
             )
     coords, parts = heads["coords"], heads["bodyparts"]
     inds = heads.get("individuals")
+    if inds is not None:
+        animals = sorted({c for c in inds[1:] if c and c.lower() != "single"})
+        if len(animals) > 1:
+            raise InputError(path, f"multi-animal DeepLabCut file (individuals {', '.join(animals)}): mbw "
+                             "labels one animal; keep one individual's columns")
     first = next((j for j in range(1, len(coords)) if coords[j].lower() in _COORDS), None)
     if first is None:
         raise InputError(path, "malformed DeepLabCut header: the coords row has no x/y/likelihood columns")
@@ -88,10 +94,42 @@ def _number(path: Path, row: int, col: int, cell: str) -> float:
         raise InputError(path, f"row {row + 1}, column {col + 1}: '{cell}' is not a number") from None
 
 
+def _h5_rows(path: Path) -> list[list[str]]:
+    """The rows of a DeepLabCut ``.h5`` (a pandas HDF table, read with pandas + PyTables from the
+    ``io`` extra) as they would be in its CSV, so both go through one parser."""
+    try:
+        import pandas as pd
+    except ImportError:
+        raise InputError(path, "reading DeepLabCut .h5 needs pandas and PyTables: pip install 'mbw[io]'") from None
+    try:
+        df = pd.read_hdf(path)
+    except ImportError:
+        raise InputError(path, "reading DeepLabCut .h5 needs PyTables: pip install 'mbw[io]'") from None
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except Exception as exc:  # noqa: BLE001 - PyTables/HDF5 raise many types for a damaged file
+        raise InputError(path, f"not a readable DeepLabCut .h5 ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())[:160]})") from None
+    if not isinstance(df, pd.DataFrame) or df.columns.nlevels not in (3, 4):
+        raise InputError(path, "not a DeepLabCut .h5: expected a table with scorer/bodyparts/coords columns")
+    levels = ["scorer", "bodyparts", "coords"] if df.columns.nlevels == 3 else [
+        "scorer", "individuals", "bodyparts", "coords"]
+    n_index = df.index.nlevels
+    rows = [[name] * n_index + [str(c[lv]) for c in df.columns] for lv, name in enumerate(levels)]
+    for key, values in zip(df.index, df.to_numpy(), strict=True):
+        keys = list(key) if isinstance(key, tuple) else [key]
+        try:
+            cells = ["" if not math.isfinite(float(x)) else repr(float(x)) for x in values]
+        except (TypeError, ValueError):
+            raise InputError(path, f"row {key!r} holds values that are not numbers") from None
+        rows.append([str(k) for k in keys] + cells)
+    return rows
+
+
 def read_dlc_csv(
     path: str | os.PathLike, skeleton: Skeleton | None = None, pcutoff: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
-    """Read one DeepLabCut CSV.
+    """Read one DeepLabCut labels file: a CSV, or the ``.h5`` DeepLabCut writes beside it.
 
     Returns ``W`` (N, P, 2) float32 (NaN where missing), ``likelihood`` (N, P) float32 (1 where
     the file has no likelihood column and the joint is present, NaN where missing), the
@@ -100,7 +138,7 @@ def read_dlc_csv(
     when the names are the skeleton's names in another order, columns are reordered to it.
     """
     path = Path(path)
-    rows = _read_rows(path)
+    rows = _h5_rows(path) if path.suffix.lower() in (".h5", ".hdf5") else _read_rows(path)
     h, first, names, spec = _parse_header(path, rows)
     body = rows[h:]
     n, p = len(body), len(names)
@@ -159,6 +197,14 @@ def read_dlc_views(
     return np.stack(Ws, 1), np.stack(liks, 1), names0
 
 
+def frame_number(index: str, path: str) -> int:
+    """The frame number of a DeepLabCut row index (an integer or an image path)."""
+    nums = re.findall(r"\d+", str(index).replace("\\", "/").split("/")[-1])
+    if not nums:
+        raise InputError(path, f"cannot tell the frame number of row {index!r}")
+    return int(nums[-1])
+
+
 def _fmt(x: float) -> str:
     return "" if not math.isfinite(x) else format(x, ".9g")  # 9 digits round-trip float32
 
@@ -205,3 +251,29 @@ def write_dlc_csv(
                 cells += ["", "", _fmt(lik[i, k])]
         out.writerow(cells)
     write_text_atomic(path, buf.getvalue())
+
+
+def write_dlc_h5(
+    path: str | os.PathLike,
+    W: np.ndarray,
+    likelihood: np.ndarray | None,
+    bodyparts: Sequence[str],
+    scorer: str = "mbw",
+    index: Sequence[str | int] | None = None,
+) -> None:
+    """Write the same table as :func:`write_dlc_csv` as DeepLabCut's ``.h5`` (pandas HDF,
+    key ``df_with_missing``), atomically. Needs pandas and PyTables (the ``io`` extra)."""
+    import pandas as pd
+
+    from mbw.io.atomic import atomic_path
+
+    W = np.asarray(W, np.float64)
+    n, p, _ = W.shape
+    lik = np.where(np.isfinite(W).all(-1), 1.0, np.nan) if likelihood is None else np.asarray(likelihood, np.float64)
+    data = np.stack([W[..., 0], W[..., 1], lik.reshape(n, p)], -1).reshape(n, 3 * p)
+    columns = pd.MultiIndex.from_product([[scorer], list(bodyparts), list(_COORDS)],
+                                         names=["scorer", "bodyparts", "coords"])
+    rows = list(range(n)) if index is None else [str(i) for i in index]
+    df = pd.DataFrame(data, columns=columns, index=rows)
+    with atomic_path(path) as tmp:
+        df.to_hdf(tmp, key="df_with_missing", mode="w")

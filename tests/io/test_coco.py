@@ -146,3 +146,32 @@ def test_malformed(tmp_path: Path, doc: object, problem: str) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="file not found"):
         read_coco(tmp_path / "nope.json")
+
+
+def test_views_round_trip_with_likelihood_and_manual_flags(tmp_path: Path) -> None:
+    from mbw.io.coco import read_coco_views, write_coco_views
+
+    from .conftest import assert_same_labels, frame_folders, make_keypoints
+
+    kp = make_keypoints(frame_folders(tmp_path, ["top", "side"]))
+    write_coco_views(kp, tmp_path / "labels.json")
+    back = read_coco_views(tmp_path / "labels.json")
+    assert back.view_names == ["top", "side"] and back.videos == kp.videos
+    assert_same_labels(kp, back)
+    assert back.skeleton == kp.skeleton
+
+
+def test_views_of_a_file_listing_only_labeled_images(tmp_path: Path) -> None:
+    """A plain COCO file (no mbw fields) that lists two images per view: each label lands on its
+    image's position in the view's folder."""
+    from mbw.io.coco import read_coco_views
+
+    from .conftest import frame_folders
+
+    frame_folders(tmp_path / "imgs", ["cam_a", "cam_b"], n=10)
+    W = np.random.default_rng(0).uniform(0, 60, (2, 2, 3, 2))
+    names = [["cam_a/img004.png", "cam_a/img008.png"], ["cam_b/img004.png", "cam_b/img008.png"]]
+    write_coco(tmp_path / "plain.json", W, SKEL if SKEL.num_joints == 3 else Skeleton.generic(3), names, [(64, 64)] * 2)
+    back = read_coco_views(tmp_path / "plain.json", images_root=tmp_path / "imgs")
+    assert back.num_frames == 9 and back.manual[[4, 8]].all() and back.manual.sum() == 4
+    np.testing.assert_allclose(back.W[8, 1], W[1, 1], rtol=1e-6)

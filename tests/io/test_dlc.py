@@ -67,13 +67,38 @@ def test_collected_data_layout_without_likelihood(tmp_path: Path) -> None:
     assert np.isnan(W[0, 1]).all() and np.isnan(lik[0, 1]) and lik[1, 1] == 1
 
 
-def test_multi_animal_header(tmp_path: Path) -> None:
+def test_multi_animal_file_is_refused_in_one_line(tmp_path: Path) -> None:
     path = tmp_path / "ma.csv"
     path.write_text(
         "scorer,s,s,s,s\nindividuals,a1,a1,a2,a2\nbodyparts,nose,nose,nose,nose\ncoords,x,y,x,y\n0,1,2,3,4\n"
     )
+    with pytest.raises(InputError, match=r"ma.csv: multi-animal DeepLabCut file \(individuals a1, a2\)"):
+        read_dlc_csv(path)
+    # one individual (a multi-animal project with a single animal) reads as that animal
+    path.write_text("scorer,s,s\nindividuals,a1,a1\nbodyparts,nose,nose\ncoords,x,y\n0,1,2\n")
     W, _, parts, _ = read_dlc_csv(path)
-    assert parts == ["a1/nose", "a2/nose"] and W.shape == (1, 2, 2)
+    assert parts == ["a1/nose"] and W.shape == (1, 1, 2)
+
+
+def test_h5_round_trip_and_damaged_h5(tmp_path: Path) -> None:
+    pytest.importorskip("tables")
+    from mbw.io.dlc import write_dlc_h5
+
+    W, lik = _data()
+    index = [f"labeled-data/cam1/img{i:04d}.png" for i in range(len(W))]
+    write_dlc_h5(tmp_path / "v.h5", W, lik, PARTS, index=index)
+    write_dlc_csv(tmp_path / "v.csv", W, lik, PARTS, index=index)
+    a, b = read_dlc_csv(tmp_path / "v.h5"), read_dlc_csv(tmp_path / "v.csv")
+    for x, y in zip(a[:2], b[:2], strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a[2:] == b[2:] == (PARTS, index)
+    data = (tmp_path / "v.h5").read_bytes()
+    (tmp_path / "cut.h5").write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match=r"cut.h5: not a readable DeepLabCut .h5"):
+        read_dlc_csv(tmp_path / "cut.h5")
+    (tmp_path / "text.h5").write_text("scorer,a\n")
+    with pytest.raises(InputError, match=r"text.h5: "):
+        read_dlc_csv(tmp_path / "text.h5")
 
 
 def test_skeleton_count_and_reorder(tmp_path: Path) -> None:

@@ -1,0 +1,251 @@
+"""Multi-view 2D keypoints as other tools see them, and the two ends every format shares.
+
+:class:`MultiViewKeypoints` is what a format reader returns and a writer takes: N frames x V
+views x P joints with a likelihood per joint, which samples a person labeled, the skeleton and
+each view's video. :func:`write_zoo_root` turns one into an MBW-Zoo folder (``mbw import``);
+:func:`load_run` reads a run directory's final labels into one (``mbw export``).
+
+Each view of an imported folder is ``images/CAM_<k>``: a symbolic link to the view's video or
+frame folder (nothing is copied or modified), and ``views.json`` keeps the original view names.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mbw.errors import InputError
+from mbw.io.zoo import load_zoo, make_frames, save_zoo
+from mbw.skeleton import Skeleton
+
+#: likelihood of a sample whose residual under the prior equals the acceptance threshold
+LIKELIHOOD_AT_THRESHOLD = 0.5
+
+
+@dataclass
+class MultiViewKeypoints:
+    """2D keypoints of V views (see module docstring).
+
+    ``W`` (N, V, P, 2) float32 pixels, NaN where missing; ``likelihood`` (N, V, P) float32 in
+    [0, 1], NaN where missing; ``manual`` (N, V) bool, the sample is a person's label; ``S``
+    (N, P, 3) optional 3D per frame; ``videos`` one video file or frame folder per view (None
+    where unknown); ``source`` the file(s) read, for messages; ``offsets`` per view: frame ``i``
+    here is frame ``i + offsets[v]`` of the view's video.
+    """
+
+    view_names: list[str]
+    W: np.ndarray
+    skeleton: Skeleton
+    manual: np.ndarray | None = None
+    likelihood: np.ndarray | None = None
+    videos: list[Path | None] = field(default_factory=list)
+    S: np.ndarray | None = None
+    source: str = ""
+    offsets: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.W = np.asarray(self.W, np.float32)
+        if self.W.ndim != 4 or self.W.shape[-1] != 2:
+            raise ValueError(f"W must be (N, V, P, 2), got {self.W.shape}")
+        n, v, p, _ = self.W.shape
+        present = np.isfinite(self.W).all(-1)
+        if self.manual is None:
+            self.manual = present.any(-1)
+        self.manual = np.asarray(self.manual, bool).reshape(n, v)
+        if self.likelihood is None:
+            self.likelihood = np.where(present, 1.0, np.nan).astype(np.float32)
+        self.likelihood = np.asarray(self.likelihood, np.float32).reshape(n, v, p)
+        if not self.videos:
+            self.videos = [None] * v
+        if not self.offsets:
+            self.offsets = [0] * v
+        if len(self.view_names) != v or len(self.videos) != v:
+            raise ValueError(f"{len(self.view_names)} view names and {len(self.videos)} videos for {v} views")
+        if p != self.skeleton.num_joints:
+            raise ValueError(f"W has {p} joints but the skeleton has {self.skeleton.num_joints}")
+
+    @property
+    def num_frames(self) -> int:
+        return self.W.shape[0]
+
+    @property
+    def num_views(self) -> int:
+        return self.W.shape[1]
+
+    @property
+    def present(self) -> np.ndarray:
+        """(N, V, P) bool: the joint has a position."""
+        return np.isfinite(self.W).all(-1)
+
+
+def check_same_skeleton(names: list[list[str]], files: list[str | os.PathLike]) -> list[str]:
+    """The joint names every view shares; InputError naming the first view file that differs."""
+    for other, f in zip(names[1:], files[1:], strict=True):
+        if list(other) != list(names[0]):
+            raise InputError(f, f"skeleton mismatch between views: joints {list(other)} but "
+                             f"{Path(files[0]).name} has {list(names[0])}")
+    return list(names[0])
+
+
+def stack_views(per_view: list[np.ndarray], n: int, fill: float = np.nan) -> np.ndarray:
+    """Pad each view's (N_v, ...) array to (n, ...) with ``fill`` and stack to (n, V, ...)."""
+    out = []
+    for a in per_view:
+        pad = np.full((n - len(a), *a.shape[1:]), fill, np.float32)
+        out.append(np.concatenate([np.asarray(a, np.float32)[:n], pad]))
+    return np.stack(out, 1)
+
+
+# -- import: to an MBW-Zoo folder --------------------------------------------------------------
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise InputError(out, "output folder exists and is not empty (import writes a new MBW-Zoo folder)")
+
+
+def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: int | None = None) -> Path:
+    """Write ``kp`` as an MBW-Zoo folder at ``out`` (new or empty): ``annot/CAM_<k>.pkl`` (manual
+    samples in ``W_GT``; the other samples, when there are any, in ``W_Predictions`` with their
+    ``likelihood``), ``images/CAM_<k>`` links to the videos, ``skeleton.json`` and ``views.json``.
+
+    Videos are opened first (a truncated one is an InputError naming it), labels beyond a video's
+    end are an InputError naming the label source; all is written to a temporary folder that is
+    renamed into place only when complete, so a failure leaves nothing.
+    """
+    from mbw.io.frames import open_source
+
+    out = Path(out)
+    _check_out(out)
+    v = kp.num_views
+    lengths = []
+    for k, video in enumerate(kp.videos):
+        if video is None:
+            raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found "
+                             "for it (the images are needed to train)")
+        lengths.append(len(open_source(video)))
+    n = int(num_frames or max(lengths))
+    labeled = kp.present.any(-1)  # (N, V)
+    for k in range(v):
+        beyond = np.flatnonzero(labeled[lengths[k]:, k])
+        if beyond.size:
+            raise InputError(kp.videos[k], f"view {kp.view_names[k]}: frame {lengths[k] + beyond[0]} is labeled in "
+                             f"{kp.source} but the video has only {lengths[k]} frames (it ends early)")
+        if not (kp.manual[:, k] & labeled[:, k]).any():
+            raise InputError(kp.source or None, f"view {kp.view_names[k]} has no manual labels")
+    W = np.full((n, v, kp.skeleton.num_joints, 2), np.nan, np.float32)
+    lik = np.full((n, v, kp.skeleton.num_joints), np.nan, np.float32)
+    m = min(n, kp.num_frames)
+    W[:m], lik[:m] = kp.W[:m], kp.likelihood[:m]
+    manual = np.zeros((n, v), bool)
+    manual[:m] = kp.manual[:m]
+    W_gt = np.where(manual[..., None, None], W, np.nan)
+    predicted = (~manual & np.isfinite(W).all(-1).any(-1)).any()
+    frames = make_frames(W_gt, W_pred=W if predicted else None, S_pred=None if kp.S is None else
+                         _pad(kp.S, n))
+    if predicted:
+        for k in range(v):
+            for i in range(n):
+                frames[k][i]["likelihood"] = lik[i, k].astype(np.float64)
+    names = [f"CAM_{k + 1}" for k in range(v)]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        save_zoo(tmp / "annot", names, frames)
+        (tmp / "images").mkdir()
+        for name, video in zip(names, kp.videos, strict=True):
+            video = Path(video).resolve()
+            link = tmp / "images" / (name + ("" if video.is_dir() else video.suffix.lower()))
+            os.symlink(video, link, target_is_directory=video.is_dir())
+        kp.skeleton.save(tmp / "skeleton.json")
+        (tmp / "views.json").write_text(json.dumps(
+            {"views": dict(zip(names, kp.view_names, strict=True)),
+             "videos": {nm: str(Path(vd).resolve()) for nm, vd in zip(names, kp.videos, strict=True)},
+             "source": kp.source}, indent=1) + "\n")
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _pad(S: np.ndarray, n: int) -> np.ndarray:
+    S = np.asarray(S, np.float32)[:n]
+    return np.concatenate([S, np.full((n - len(S), *S.shape[1:]), np.nan, np.float32)])
+
+
+# -- export: from a run directory ----------------------------------------------------------------
+
+
+def likelihood_from_residual(residual: np.ndarray, threshold: float | None, accepted: np.ndarray) -> np.ndarray:
+    """A likelihood in (0, 1] from a residual under the prior (lower is better): 1 at zero, 0.5 at
+    the acceptance ``threshold``, halving with every further threshold; without a threshold the
+    accept flag (1 or 0)."""
+    residual = np.asarray(residual, np.float64)
+    if threshold is None or not np.isfinite(threshold) or threshold <= 0:
+        return np.asarray(accepted, np.float32)
+    with np.errstate(invalid="ignore"):
+        lik = LIKELIHOOD_AT_THRESHOLD ** (np.clip(residual, 0, None) / threshold)
+    return np.where(np.isfinite(lik), lik, np.asarray(accepted, np.float64)).astype(np.float32)
+
+
+def _threshold(run: Path) -> float | None:
+    its = sorted((run / "iterations").glob("iter_*/metrics.json"))
+    if not its:
+        return None
+    try:
+        thr = json.loads(its[-1].read_text()).get("threshold")
+    except (OSError, ValueError):
+        raise InputError(its[-1], "not a readable metrics JSON") from None
+    return float(thr) if isinstance(thr, int | float) else None
+
+
+def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
+    """The final labels of a run directory (``RUN/labels``): every sample's 2D (``W_Predictions``)
+    with a likelihood per joint, the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton.
+
+    The likelihood is the same for all joints of a sample (mbw has no per-joint confidence yet):
+    1 for manual labels, else from the sample's residual under the prior
+    (:func:`likelihood_from_residual`).
+    """
+    run = Path(run)
+    labels = run / "labels"
+    if not labels.is_dir():
+        raise InputError(run, "not a finished run: no labels/ folder (mbw fit writes it at the end)")
+    skel_path = labels / "skeleton.json"
+    zoo = load_zoo(labels)
+    skeleton = Skeleton.load(skel_path) if skel_path.exists() else Skeleton.generic(zoo.num_joints)
+    if skeleton.num_joints != zoo.num_joints:
+        raise InputError(skel_path, f"has {skeleton.num_joints} joints but the labels have {zoo.num_joints}")
+    if zoo.W_pred is None:
+        raise InputError(labels, "the labels have no W_Predictions (not written by mbw fit?)")
+    n, v = zoo.num_frames, zoo.num_views
+    manual = zoo.manual
+    W = np.where(manual[..., None, None], zoo.W_gt, zoo.W_pred)
+    residual = np.array([[float(zoo.frames[k][i].get("uncertainty", np.nan)) for k in range(v)] for i in range(n)])
+    accepted = zoo.confidence if zoo.confidence is not None else np.ones((n, v), bool)
+    lik = likelihood_from_residual(residual, _threshold(run), accepted)
+    lik = np.where(manual, 1.0, lik)
+    lik3 = np.where(np.isfinite(W).all(-1), lik[..., None], np.nan).astype(np.float32)
+    S = None if zoo.S_pred is None else zoo.S_pred[:, 0]
+    sources: dict[str, str] = {}
+    offsets: dict[str, int] = {}
+    src_path = labels / "sources.json"
+    if src_path.exists():
+        try:
+            doc = json.loads(src_path.read_text())
+            sources, offsets = dict(doc.get("videos", {})), {k: int(o) for k, o in doc.get("offsets", {}).items()}
+        except (OSError, ValueError, AttributeError, TypeError):
+            raise InputError(src_path, "not a readable sources JSON") from None
+    videos = [Path(sources[nm]) if nm in sources else None for nm in zoo.view_names]
+    return MultiViewKeypoints(view_names=list(zoo.view_names), W=W, skeleton=skeleton, manual=manual,
+                              likelihood=lik3, videos=videos, S=S, source=str(labels),
+                              offsets=[offsets.get(nm, 0) for nm in zoo.view_names])

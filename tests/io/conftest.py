@@ -1,0 +1,64 @@
+"""Fixtures for the format readers and writers: a small multi-view keypoint set with gaps."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mbw.io.interchange import MultiViewKeypoints
+from mbw.skeleton import Skeleton
+
+
+def make_keypoints(videos: list[Path | None] | None = None, n: int = 12, seed: int = 0) -> MultiViewKeypoints:
+    """2 views x ``n`` frames x 4 joints: some joints and whole samples missing, manual labels on
+    frames 1 and 7 (likelihood 1), predictions with likelihoods in (0, 1) elsewhere, 3D per frame."""
+    rng = np.random.default_rng(seed)
+    W = rng.uniform(1, 60, (n, 2, 4, 2)).astype(np.float32)
+    W[3, 1, 2] = np.nan
+    W[5, 0] = np.nan
+    lik = rng.uniform(0.05, 0.95, (n, 2, 4)).astype(np.float32)
+    manual = np.zeros((n, 2), bool)
+    manual[[1, 7]] = True
+    lik[manual] = 1.0
+    lik[~np.isfinite(W).all(-1)] = np.nan
+    S = rng.normal(size=(n, 4, 3)).astype(np.float32)
+    S[4] = np.nan
+    skel = Skeleton(names=("nose", "left_ear", "right_ear", "tail"), bones=((0, 1), (0, 2), (0, 3)),
+                    pairs=((1, 2),))
+    return MultiViewKeypoints(view_names=["top", "side"], W=W, skeleton=skel, manual=manual, likelihood=lik,
+                              videos=videos or [None, None], S=S)
+
+
+def assert_same_labels(a: MultiViewKeypoints, b: MultiViewKeypoints, manual: bool = True) -> None:
+    """Positions, likelihoods, skeleton names (and manual flags) agree, up to trailing empty frames."""
+    n = max(a.num_frames, b.num_frames)
+
+    def pad(x: np.ndarray, fill=np.nan) -> np.ndarray:
+        return np.concatenate([x, np.full((n - len(x), *x.shape[1:]), fill, x.dtype)])
+
+    np.testing.assert_array_equal(pad(a.W), pad(b.W))
+    np.testing.assert_allclose(pad(a.likelihood), pad(b.likelihood), rtol=1e-6, atol=1e-7)
+    assert list(a.skeleton.names) == list(b.skeleton.names)
+    if manual:
+        np.testing.assert_array_equal(pad(a.manual, False), pad(b.manual, False))
+
+
+@pytest.fixture
+def keypoints() -> MultiViewKeypoints:
+    return make_keypoints()
+
+
+def frame_folders(root: Path, names: list[str], n: int = 12, size: tuple[int, int] = (64, 64)) -> list[Path]:
+    """One folder of ``n`` grey PNG frames per view name under ``root``."""
+    import cv2
+
+    out = []
+    for name in names:
+        d = root / name
+        d.mkdir(parents=True)
+        for i in range(n):
+            cv2.imwrite(str(d / f"img{i:03d}.png"), np.full((size[1], size[0], 3), 10 * i % 255, np.uint8))
+        out.append(d)
+    return out
