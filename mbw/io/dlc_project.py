@@ -57,6 +57,9 @@ def _labels_file(folder: Path) -> Path:
 
 
 def _find_video(project: Path, cfg: dict, name: str) -> Path | None:
+    mine = cfg.get("mbw_videos")  # written by mbw: view name -> video
+    if isinstance(mine, dict) and name in mine and Path(str(mine[name])).exists():
+        return Path(str(mine[name]))
     sets = cfg.get("video_sets") or {}
     candidates = [Path(str(k)) for k in (sets.keys() if isinstance(sets, dict) else sets)]
     for c in candidates:
@@ -72,12 +75,13 @@ def _find_video(project: Path, cfg: dict, name: str) -> Path | None:
 
 def _machine_file(project: Path, video: Path | None, name: str) -> Path | None:
     places = [project / "videos"] + ([video.parent] if video is not None else [])
-    stem = video.stem if video is not None else name
+    stems = [name] + ([video.stem] if video is not None and video.stem != name else [])
     for d in places:
-        for ext in (".csv", ".h5"):
-            found = sorted(d.glob(f"{stem}DLC*{ext}")) if d.is_dir() else []
-            if found:
-                return found[0]
+        for stem in stems:
+            for ext in (".csv", ".h5"):
+                found = sorted(d.glob(f"{stem}DLC*{ext}")) if d.is_dir() else []
+                if found:
+                    return found[0]
     return None
 
 
@@ -202,6 +206,8 @@ def write_dlc_project(kp: MultiViewKeypoints, out: str | os.PathLike) -> Path:
         "skeleton": [[names[a], names[b]] for a, b in kp.skeleton.bones],
         "mbw_pairs": [[names[a], names[b]] for a, b in kp.skeleton.pairs],
         "mbw_views": list(kp.view_names),
+        "mbw_videos": {view: str(Path(v).resolve()) for view, v in zip(kp.view_names, kp.videos, strict=True)
+                       if v is not None},
     }
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     return out

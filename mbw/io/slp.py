@@ -148,6 +148,11 @@ def read_sleap(paths: Sequence[str | os.PathLike], kind: str = "slp") -> MultiVi
         owners += [path] * len(dt)
     check_same_skeleton([list(s.names) for s in skels], paths)
     n = max(len(d[0]) for d in data)
+    from mbw.io.frames import open_source
+
+    for video in videos:  # the frame count is the video's, where it is at hand
+        if video is not None:
+            n = max(n, len(open_source(video)))
     p = skels[0].num_joints
 
     def pad(a: np.ndarray, fill) -> np.ndarray:
