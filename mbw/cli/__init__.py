@@ -25,6 +25,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("mbw.cli.evaluate", "score a run directory against ground truth"),
     "label": ("mbw.cli.label", "label frames in the browser, with multi-view suggestions; review a run"),
     "import": ("mbw.cli.importer", "DeepLabCut, SLEAP, NWB, COCO or Lightning Pose labels to an MBW-Zoo folder"),
+    "sync": ("mbw.cli.sync", "frame offsets (and drift) between views from audio or motion, to sync.json"),
     "export": ("mbw.cli.export", "a run's final labels as .slp, NWB, a DeepLabCut project, COCO or 3D CSV"),
 }
 

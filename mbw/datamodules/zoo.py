@@ -30,7 +30,11 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         root: the folder in the MBW-Zoo layout.
         skeleton: a skeleton JSON file; default ``root/skeleton.json`` if present, else joints
             named ``j0..``.
-        offsets: per-view frame offsets, for views whose recordings start at different times.
+        offsets: per-view frame offsets, for views whose recordings start at different times
+            (the labels in ``annot/`` are then in the aligned frame numbers).
+        sync: a ``sync.json`` from ``mbw sync`` instead of ``offsets``: the offsets come from it and
+            the labels in ``annot/`` are in each view's own frame numbers (as ``mbw import`` writes
+            them), shifted to the aligned frames here.
         num_frames: use only this many frames (after the offsets).
         **kwargs: see :class:`~mbw.datamodules.base.MultiViewKeypointDataModule`.
     """
@@ -41,12 +45,16 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
         skeleton: str | None = None,
         offsets: list[int] | None = None,
         num_frames: int | None = None,
+        sync: str | None = None,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
         self.root = Path(root)
         self.skeleton_file = skeleton
+        if sync is not None and offsets is not None:
+            raise InputError(sync, "give either offsets or a sync file, not both")
         self.offsets = offsets
+        self.sync = sync
         self.num_frames_limit = num_frames
         self._zoo = None
 
@@ -77,6 +85,10 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
 
     def load_sequence(self) -> MultiViewSequence:
         self.check_layout()
+        if self.sync is not None and self.offsets is None:
+            from mbw.sync import load_sync, sequence_offsets
+
+            self.offsets = sequence_offsets(load_sync(self.sync), list(self.zoo.view_names), self.sync)
         seq = MultiViewSequence.from_folder(self.root / "images", offsets=self.offsets,
                                             num_frames=self.num_frames_limit)
         if list(seq.view_names) != list(self.zoo.view_names):
@@ -86,6 +98,11 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
 
     def load_manual_labels(self) -> tuple[np.ndarray, np.ndarray]:
         W = self.zoo.W_gt
+        if self.sync is not None:
+            from mbw.sync import shift_labels
+
+            seq = self.sequence if self.sequence is not None else self.load_sequence()
+            W = shift_labels(W, seq.offsets, seq.num_frames)
         if self.num_frames_limit is not None:
             W = W[: self.num_frames_limit]
         manual = np.isfinite(W).all(-1).any(-1)
