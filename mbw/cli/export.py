@@ -4,7 +4,8 @@
 
 * ``slp``: ``DIR/labels.slp``, a video per view, user instances for your manual labels and
   predicted instances for the rest;
-* ``nwb``: ``DIR/labels.nwb`` (ndx-pose, through sleap-io);
+* ``nwb``: ``DIR/labels.nwb`` (ndx-pose: a PoseEstimation per view with per-joint confidence and
+  each frame's time, the 3D as ``mbw_3d``);
 * ``dlc``: ``DIR`` as a DeepLabCut project (manual labels in ``labeled-data/``, every frame
   with its likelihood in ``videos/<view>DLC_mbw.csv`` and ``.h5``);
 * ``coco``: ``DIR/labels.json`` (COCO keypoints, one image entry per frame and view);
@@ -39,7 +40,7 @@ def export(kp, fmt: str, out: Path) -> list[Path]:
 
         written.append(write_slp(kp, out / "labels.slp"))
     elif fmt == "nwb":
-        from mbw.io.slp import write_nwb
+        from mbw.io.nwb import write_nwb
 
         written.append(write_nwb(kp, out / "labels.nwb"))
     elif fmt == "dlc":

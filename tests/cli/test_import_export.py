@@ -74,7 +74,7 @@ def fit(root: Path, run: Path) -> None:
     assert main(args) == 0
 
 
-@pytest.mark.parametrize("make, export_as", [(dlc_project, ("dlc", "csv3d")), (slp_file, ("slp", "coco"))])
+@pytest.mark.parametrize("make, export_as", [(dlc_project, ("dlc", "csv3d", "nwb")), (slp_file, ("slp", "coco"))])
 def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) -> None:
     pytest.importorskip("sleap_io")
     from mbw.cli.importer import read_source
@@ -105,6 +105,21 @@ def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) 
     lik = back.likelihood[np.isfinite(back.likelihood)]
     assert lik.min() >= 0 and lik.max() <= 1 and (lik < 1).any() and (lik == 1).sum() >= zoo.manual.sum()
     assert [str(v) for v in back.videos] == [str(v.resolve()) for v in videos]
+    if "nwb" in export_as:
+        from mbw.io.csv3d import read_csv3d
+        from mbw.io.nwb import read_nwb_pose
+
+        nwb = read_nwb_pose(tmp_path / "export-nwb" / "labels.nwb")
+        np.testing.assert_array_equal(nwb.W, back.W)
+        np.testing.assert_array_equal(nwb.likelihood, back.likelihood)
+        S, names = read_csv3d(tmp_path / "export-csv3d" / "points3d.csv")
+        np.testing.assert_array_equal(S, nwb.S)
+        assert names == list(sc.skeleton.names) and np.isfinite(S).all(-1).any()
+    else:
+        from mbw.io.coco import read_coco_views
+
+        coco = read_coco_views(tmp_path / "export-coco" / "labels.json")
+        np.testing.assert_array_equal(coco.W, back.W)
     after = tree_hash(src.parent / "dlc-proj") if src.is_dir() else src.read_bytes()
     assert after == before, "an input file was modified"
 

@@ -65,3 +65,22 @@ def test_bad_files_are_one_line_input_errors(tmp_path: Path, damage: str) -> Non
     with pytest.raises(InputError) as e:
         read_sleap([path])
     assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_nwb_training_annotations_import_through_sleap_io(tmp_path: Path) -> None:
+    """An NWB file of manual labels (ndx-pose training frames, as sleap-io writes them) reads as
+    the same manual labels."""
+    from mbw.io.video import write_video
+
+    videos = [write_video(tmp_path / f"v{k}.mp4", [np.full((64, 64, 3), 20 * i, np.uint8) for i in range(12)])
+              for k in range(2)]
+    kp = make_keypoints(videos)
+    kp.W[~kp.manual] = np.nan  # a training file holds the manual labels only
+    labels = to_sleap_labels(kp)
+    for v in labels.videos:
+        v.open_backend = True
+        v.open()
+    sio.save_nwb(labels, str(tmp_path / "train.nwb"), "annotations")
+    back = read_sleap([tmp_path / "train.nwb"], kind="nwb")
+    np.testing.assert_array_equal(back.manual[:12], kp.manual)
+    np.testing.assert_array_equal(back.W[:12][kp.manual], kp.W[kp.manual])
