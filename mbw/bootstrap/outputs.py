@@ -148,9 +148,15 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
                           if not str(src.path).startswith("<")},
                "offsets": dict(zip(names, (int(o) for o in seq.offsets), strict=True))}
     write_text_atomic(out / "sources.json", json.dumps(sources, indent=1) + "\n")
+    from mbw.io.interchange import likelihood_from_residual
+
+    thr = labels.meta.get("threshold")
+    lik_sample = likelihood_from_residual(sample_scores(labels), thr, labels.accepted)  # (N, V)
+    lik_sample = np.where(labels.manual, 1.0, lik_sample)
     for k, name in enumerate(names):
-        # DeepLabCut's likelihood column holds mbw's confidence flag (1 accepted, 0 rejected)
-        lik = np.repeat(labels.accepted[:, k, None].astype(np.float32), labels.num_joints, 1)
+        # DeepLabCut's likelihood column: the sample's likelihood under the prior (1 at zero residual,
+        # 0.5 at the acceptance threshold; 1 for manual labels), the same for every joint of a sample
+        lik = np.repeat(lik_sample[:, k, None].astype(np.float32), labels.num_joints, 1)
         lik[~np.isfinite(labels.W[:, k]).all(-1)] = np.nan
         write_dlc_csv(out / f"{name}.csv", labels.W[:, k], lik, list(dm.skeleton.names))
     rows = frames_to_label(labels)
