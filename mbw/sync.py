@@ -15,7 +15,7 @@ Estimators (pure functions of 1-D signals):
 * :func:`audio_lag`: cross-correlation of two audio tracks' onset envelopes (a clap, voices)
   by FFT, to the sample; drift from the lags of windows along the tracks (:func:`audio_drift`).
 * :func:`signal_lag`: normalized cross-correlation over integer lags of per-frame signals
-  (image motion energy, :func:`motion_energy`, or the speed of 2D tracks), for views without audio.
+  (image motion energy, :func:`motion_energy`), for views without audio.
 
 The confidence is the peak's normalized correlation times its margin over the best lag away
 from it (0: no evidence, 1: an unambiguous perfect match).
@@ -172,15 +172,6 @@ def motion_energy(frames, size: int = 64) -> np.ndarray:
     if len(e) > 1:
         e[0] = e[1]
     return e
-
-
-def track_speed(W: np.ndarray) -> np.ndarray:
-    """(N,) float64: the median joint speed of one view's 2D tracks ``W`` (N, P, 2), NaN-safe
-    (frames without a tracked joint get the mean)."""
-    v = np.linalg.norm(np.diff(np.asarray(W, np.float64), axis=0, prepend=W[:1]), axis=-1)
-    with np.errstate(all="ignore"):
-        s = np.nanmedian(np.where(np.isfinite(v), v, np.nan), axis=1)
-    return np.where(np.isfinite(s), s, np.nanmean(s) if np.isfinite(s).any() else 0.0)
 
 
 # -- the sync file -------------------------------------------------------------------------------
