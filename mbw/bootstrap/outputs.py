@@ -151,7 +151,7 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
     from mbw.io.interchange import likelihood_from_residual
 
     thr = labels.meta.get("threshold")
-    lik_sample = likelihood_from_residual(sample_scores(labels), thr, labels.accepted)  # (N, V)
+    lik_sample = likelihood_from_residual(sample_scores(labels.score), thr, labels.accepted)  # (N, V)
     lik_sample = np.where(labels.manual, 1.0, lik_sample)
     for k, name in enumerate(names):
         # DeepLabCut's likelihood column: the sample's likelihood under the prior (1 at zero residual,

@@ -95,10 +95,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _zeros(images: Path) -> list[int]:
-    from mbw.sequence import _VIEW_RE
+    from mbw.io.zoo import is_view_name
 
     if not images.is_dir():
         raise InputError(images, "not a folder of CAM_<k> views")
-    names = {p.name if p.is_dir() else p.stem for p in images.iterdir() if _VIEW_RE.match(p.name if p.is_dir()
-                                                                                          else p.stem)}
+    names = {p.name if p.is_dir() else p.stem for p in images.iterdir() if is_view_name(p.name if p.is_dir()
+                                                                                         else p.stem)}
     return [0] * max(1, len(names))
