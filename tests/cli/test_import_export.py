@@ -170,3 +170,32 @@ def test_bad_inputs_are_one_line_and_write_nothing(scene, tmp_path, capsys) -> N
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
     _fails(["export", str(tmp_path / "norun"), "--format", "slp", "--out", str(tmp_path / "e")], capsys,
            "not a finished run")
+
+
+def test_import_coco_and_lightning_pose(scene, tmp_path, capsys) -> None:
+    """The other two inputs through the command: a COCO file over the scene's frame folders and
+    a Lightning Pose project over its videos."""
+    from mbw.io.coco import write_coco
+
+    sc, zoo, videos = scene
+    images = videos[0].parent.parent / "scene" / "images"
+    rows = np.flatnonzero(zoo.manual[:, 0])
+    names = [[f"CAM_{k + 1}/{ImageFolderSource(images / f'CAM_{k + 1}').files[r].name}" for r in rows]
+             for k in range(2)]
+    write_coco(tmp_path / "coco.json", zoo.W_gt[rows], sc.skeleton, names, [(96, 72)] * 2)
+    assert main(["import", str(tmp_path / "coco.json"), "--images", str(images), "--out", str(tmp_path / "c")]) == 0
+    got = load_zoo(tmp_path / "c" / "annot")
+    np.testing.assert_allclose(got.W_gt[rows], zoo.W_gt[rows], rtol=1e-6)
+    assert got.num_frames == SCENE["frames"]
+
+    lp = tmp_path / "lp"
+    (lp / "videos").mkdir(parents=True)
+    for k, view in enumerate(["top", "side"]):
+        (lp / "videos" / f"s1_{view}.mp4").symlink_to(videos[k])
+        r = np.flatnonzero(zoo.manual[:, k])
+        write_dlc_csv(lp / f"CollectedData_{view}.csv", zoo.W_gt[r, k], None, list(sc.skeleton.names),
+                      index=[f"labeled-data/s1_{view}/img{i:08d}.png" for i in r])
+    assert main(["import", str(lp), "--out", str(tmp_path / "l")]) == 0
+    assert "imported 2 views (side, top)" in capsys.readouterr().out
+    got = load_zoo(tmp_path / "l" / "annot")
+    np.testing.assert_array_equal(got.W_gt[:, 1], zoo.W_gt[:, 0])  # top is CAM_2 (views in name order)
