@@ -147,6 +147,12 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
     sources = {"videos": {nm: str(Path(src.path).resolve()) for nm, src in zip(names, seq.sources, strict=True)
                           if not str(src.path).startswith("<")},
                "offsets": dict(zip(names, (int(o) for o in seq.offsets), strict=True))}
+    imported = Path(getattr(dm, "root", None) or "/nonexistent") / "views.json"  # written by ``mbw import``
+    if imported.is_file():
+        try:
+            sources["names"] = {str(k): str(v) for k, v in json.loads(imported.read_text())["views"].items()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            pass  # only cosmetic: exports then use the CAM_<k> names
     write_text_atomic(out / "sources.json", json.dumps(sources, indent=1) + "\n")
     from mbw.io.interchange import likelihood_from_residual
 

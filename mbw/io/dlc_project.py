@@ -9,7 +9,8 @@ video or in ``videos/``) become the non-manual samples, with their likelihood.
 
 :func:`write_dlc_project` writes mbw's labels as such a project: ``config.yaml``, the manual
 labels in ``labeled-data/<view>/CollectedData_mbw.csv`` (and ``.h5`` with pandas + PyTables),
-and every frame with its likelihood in ``videos/<view>DLC_mbw.csv`` (and ``.h5``).
+the labeled frames as ``img<frame>.png`` beside them, and every frame with its likelihood in
+``videos/<view>DLC_mbw.csv`` (and ``.h5``).
 """
 
 from __future__ import annotations
@@ -191,6 +192,7 @@ def write_dlc_project(kp: MultiViewKeypoints, out: str | os.PathLike) -> Path:
         write_dlc_csv(folder / f"CollectedData_{SCORER}.csv", *args)
         if h5:
             write_dlc_h5(folder / f"CollectedData_{SCORER}.h5", *args)
+        _write_frames(kp.videos[k], [int(i) + kp.offsets[k] for i in rows], folder)
         (out / "videos").mkdir(exist_ok=True)
         every = [int(i) + kp.offsets[k] for i in range(kp.num_frames)]
         args = (kp.W[:, k], kp.likelihood[:, k], names, SCORER, every)
@@ -211,6 +213,23 @@ def write_dlc_project(kp: MultiViewKeypoints, out: str | os.PathLike) -> Path:
     }
     write_text_atomic(out / "config.yaml", yaml.safe_dump(cfg, sort_keys=False))
     return out
+
+
+def _write_frames(video: Path | None, frames: list[int], folder: Path) -> None:
+    """The labeled frames as ``img<frame:05d>.png`` (DeepLabCut shows labels on these images)."""
+    import cv2
+
+    from mbw.io.atomic import write_bytes_atomic
+    from mbw.io.frames import open_source
+
+    if video is None or not Path(video).exists():
+        return
+    src = open_source(video)
+    for f in frames:
+        if f < len(src):
+            ok, png = cv2.imencode(".png", cv2.cvtColor(src[f], cv2.COLOR_RGB2BGR))
+            if ok:
+                write_bytes_atomic(folder / f"img{f:05d}.png", png.tobytes())
 
 
 def read_dlc_files(labels: Sequence[str | os.PathLike], videos: Sequence[str | os.PathLike]) -> MultiViewKeypoints:

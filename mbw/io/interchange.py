@@ -210,7 +210,8 @@ def _threshold(run: Path) -> float | None:
 
 def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
     """The final labels of a run directory (``RUN/labels``): every sample's 2D (``W_Predictions``)
-    with a likelihood per joint, the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton.
+    with a likelihood per joint, the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton,
+    each view's video and offset, and the view names it had before ``mbw import`` (``sources.json``).
 
     The likelihood is the same for all joints of a sample (mbw has no per-joint confidence yet):
     1 for manual labels, else from the sample's residual under the prior
@@ -238,14 +239,19 @@ def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
     S = None if zoo.S_pred is None else zoo.S_pred[:, 0]
     sources: dict[str, str] = {}
     offsets: dict[str, int] = {}
+    original: dict[str, str] = {}
     src_path = labels / "sources.json"
     if src_path.exists():
         try:
             doc = json.loads(src_path.read_text())
             sources, offsets = dict(doc.get("videos", {})), {k: int(o) for k, o in doc.get("offsets", {}).items()}
+            original = {str(k): str(v) for k, v in doc.get("names", {}).items()}
         except (OSError, ValueError, AttributeError, TypeError):
             raise InputError(src_path, "not a readable sources JSON") from None
     videos = [Path(sources[nm]) if nm in sources else None for nm in zoo.view_names]
-    return MultiViewKeypoints(view_names=list(zoo.view_names), W=W, skeleton=skeleton, manual=manual,
+    names = [original.get(nm, nm) for nm in zoo.view_names]  # the names the views had before import
+    if len(set(names)) != len(names):
+        names = list(zoo.view_names)
+    return MultiViewKeypoints(view_names=names, W=W, skeleton=skeleton, manual=manual,
                               likelihood=lik3, videos=videos, S=S, source=str(labels),
                               offsets=[offsets.get(nm, 0) for nm in zoo.view_names])

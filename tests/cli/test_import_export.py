@@ -99,6 +99,7 @@ def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) 
     else:
         back = read_source([tmp_path / "export-slp" / "labels.slp"], "auto")
     assert back.num_frames == SCENE["frames"]
+    assert back.view_names == ["cam1", "cam2"]  # the names the views had before import
     np.testing.assert_array_equal(back.manual, zoo.manual)  # manual labels stay manual and unchanged
     np.testing.assert_array_equal(back.W[zoo.manual], zoo.W_gt[zoo.manual])
     assert np.isfinite(back.W).all(-1).any(-1).mean() > 0.5  # the run labeled most samples

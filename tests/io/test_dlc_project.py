@@ -30,6 +30,8 @@ def test_round_trip_manual_labels_predictions_likelihood_and_skeleton(tmp_path: 
     W, lik, names, index = read_dlc_csv(proj / "labeled-data" / "top" / "CollectedData_mbw.csv")
     assert index == ["labeled-data/top/img00001.png", "labeled-data/top/img00007.png"]
     np.testing.assert_array_equal(W, kp.W[[1, 7], 0])
+    pngs = sorted(p.name for p in (proj / "labeled-data" / "top").glob("*.png"))
+    assert pngs == ["img00001.png", "img00007.png"]  # the labeled frames, for DeepLabCut's GUI
 
 
 def test_h5_only_project_reads_the_same(tmp_path: Path) -> None:
