@@ -109,3 +109,14 @@ def test_datamodule_applies_the_sync_file(scene, tmp_path) -> None:
     np.testing.assert_array_equal(dm.sequence.frame(1, 0), _frames(scene, 2)[5])
     np.testing.assert_array_equal(dm.sequence.frame(0, 0), _frames(scene, 1)[5])
     np.testing.assert_array_equal(dm.W_manual[:, 1], zoo.W_gt[5:, 1])  # labels follow their frames
+
+
+def test_bad_sync_inputs_are_one_line(scene, tmp_path, capsys) -> None:
+    assert main(["sync", str(scene), "--method", "audio", "--out", str(tmp_path / "s.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "CAM_1: no audio track" in err and "\n" not in err
+    one = tmp_path / "one" / "images"
+    shutil.copytree(scene / "images" / "CAM_1", one / "CAM_1")
+    assert main(["sync", str(tmp_path / "one"), "--out", str(tmp_path / "s.json")]) == 2
+    assert "needs at least two views" in capsys.readouterr().err
+    assert not (tmp_path / "s.json").exists()
