@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, metavar="ROOT", help="new MBW-Zoo folder to write")
     parser.add_argument("--format", choices=FORMATS, default="auto", help="input format (default: from SRC)")
     parser.add_argument("--videos", nargs="+", type=Path, default=None, metavar="VIDEO",
-                        help="one video or frame folder per view, for DeepLabCut label files given directly")
+                        help="one video or frame folder per view: needed for DeepLabCut label files given "
+                        "directly; for other inputs it replaces the videos the labels name")
     parser.add_argument("--images", type=Path, default=None, metavar="DIR",
                         help="COCO: the folder its image file names are relative to (default: the JSON's folder)")
 
