@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.io.atomic import default_mode
 from mbw.io.zoo import load_zoo, make_frames, save_zoo
 from mbw.skeleton import Skeleton
 
@@ -157,6 +158,7 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
+        tmp.chmod(default_mode(directory=True))  # the folder itself, once renamed into place
         save_zoo(tmp / "annot", names, frames)
         (tmp / "images").mkdir()
         for name, video in zip(names, kp.videos, strict=True):

@@ -200,7 +200,13 @@ def write_slp(kp: MultiViewKeypoints, path: str | os.PathLike) -> Path:
     sio = _sio()
     path = Path(path)
     with atomic_path(path) as tmp:
-        sio.save_slp(to_sleap_labels(kp), str(tmp.with_suffix(".slp")), embed=False)
-        os.replace(tmp.with_suffix(".slp"), tmp)
+        side = tmp.with_suffix(".slp")  # sleap-io picks the format by the suffix
+        try:
+            sio.save_slp(to_sleap_labels(kp), str(side), embed=False)
+            os.chmod(side, os.stat(tmp).st_mode)  # the mode atomic_path chose for the output
+            os.replace(side, tmp)
+        finally:
+            if side.exists():
+                side.unlink()
     return path
 

@@ -86,6 +86,9 @@ def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) 
     assert main(["import", str(src), "--out", str(root)]) == 0
     assert "imported 2 views (cam1, cam2)" in capsys.readouterr().out
     imported = load_zoo(root / "annot")
+    from mbw.io.atomic import default_mode
+
+    assert root.stat().st_mode & 0o777 == default_mode(directory=True)  # not mkdtemp's 0700
     np.testing.assert_array_equal(imported.W_gt, zoo.W_gt)
     assert sorted(p.name for p in (root / "images").iterdir()) == ["CAM_1.mp4", "CAM_2.mp4"]
     run = tmp_path / "run"

@@ -84,3 +84,15 @@ def test_nwb_training_annotations_import_through_sleap_io(tmp_path: Path) -> Non
     back = read_sleap([tmp_path / "train.nwb"], kind="nwb")
     np.testing.assert_array_equal(back.manual[:12], kp.manual)
     np.testing.assert_array_equal(back.W[:12][kp.manual], kp.W[kp.manual])
+
+
+def test_written_file_follows_the_umask_and_leaves_no_temporaries(tmp_path: Path) -> None:
+    import os
+
+    old = os.umask(0o022)
+    try:
+        path = write_slp(make_keypoints(), tmp_path / "out.slp")
+    finally:
+        os.umask(old)
+    assert oct(path.stat().st_mode & 0o777) == oct(0o644)
+    assert [p.name for p in tmp_path.iterdir()] == ["out.slp"]
