@@ -94,15 +94,6 @@ def check_same_skeleton(names: list[list[str]], files: list[str | os.PathLike]) 
     return list(names[0])
 
 
-def stack_views(per_view: list[np.ndarray], n: int, fill: float = np.nan) -> np.ndarray:
-    """Pad each view's (N_v, ...) array to (n, ...) with ``fill`` and stack to (n, V, ...)."""
-    out = []
-    for a in per_view:
-        pad = np.full((n - len(a), *a.shape[1:]), fill, np.float32)
-        out.append(np.concatenate([np.asarray(a, np.float32)[:n], pad]))
-    return np.stack(out, 1)
-
-
 # -- import: to an MBW-Zoo folder --------------------------------------------------------------
 
 
