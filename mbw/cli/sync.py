@@ -55,11 +55,11 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
         t0_ref = float(sources[0].times[0])
         for k in range(1, len(names)):
             x, start = audio[k]
-            lag, conf = audio_lag(ref, x, AUDIO_RATE, max_lag_s=max_lag / fps[0])
+            raw, conf = audio_lag(ref, x, AUDIO_RATE, max_lag_s=max_lag / fps[0])  # between the sample arrays
             # event time in each view, measured from its first video frame
-            lag += (start - float(sources[k].times[0])) - (ref_start - t0_ref)
+            lag = raw + (start - float(sources[k].times[0])) - (ref_start - t0_ref)
             res.offsets[names[k]] = int(round(-lag * fps[0]))
-            res.rate[names[k]] = fps[0] / fps[k] * audio_drift(ref, x, AUDIO_RATE, lag)
+            res.rate[names[k]] = fps[0] / fps[k] * audio_drift(ref, x, AUDIO_RATE, raw)
             res.confidence[names[k]] = conf
             res.method[names[k]] = "audio"
         return res
