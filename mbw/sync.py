@@ -135,7 +135,7 @@ def signal_lag(a: np.ndarray, b: np.ndarray, max_lag: int, min_overlap: int = 8)
     For per-frame signals of two views: ``k`` is the offset ``d`` of the module docstring (frame
     ``t`` of ``b``'s view is frame ``t + k`` of ``a``'s)."""
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    best_k, scores = 0, {}
+    scores: dict[int, float] = {}
     for k in range(-max_lag, max_lag + 1):
         lo, hi = max(0, -k), min(len(b), len(a) - k)
         if hi - lo < min_overlap:
@@ -146,7 +146,7 @@ def signal_lag(a: np.ndarray, b: np.ndarray, max_lag: int, min_overlap: int = 8)
         scores[k] = float((x * y).sum() / den) if den > 0 else 0.0
     if not scores:
         return 0, 0.0
-    best_k = max(scores, key=scores.get)
+    best_k = max(scores, key=lambda k: scores[k])
     peak = scores[best_k]
     others = [s for k, s in scores.items() if abs(k - best_k) > 2]
     second = max(others) if others else 0.0

@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from mbw.errors import InputError
 
 AUDIO_RATE = 8000
@@ -41,23 +43,23 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
     lengths = [len(s) for s in sources]
     max_lag = max_offset if max_offset is not None else max(1, min(lengths) // 2)
     fps = [s.fps if isinstance(s, VideoSource) and s.fps > 0 else 0.0 for s in sources]
-    audio = None
+    audio: list[tuple[np.ndarray, float]] | None = None
     if method in ("auto", "audio"):
         tracks = [read_audio(s.path, AUDIO_RATE) if isinstance(s, VideoSource) else None for s in sources]
         if all(t is not None for t in tracks) and all(f > 0 for f in fps):
-            audio = tracks
+            audio = [t for t in tracks if t is not None]
         elif method == "audio":
             k = next(i for i, t in enumerate(tracks) if t is None or not fps[i])
             raise InputError(sources[k].path, "no audio track (or not a video): use --method motion")
     res = SyncResult(reference=names[0], offsets={})
     if audio is not None:
         ref, ref_start = audio[0]
-        t0_ref = float(sources[0].times[0])
+        t0 = [float(s.times[0]) if isinstance(s, VideoSource) else 0.0 for s in sources]
         for k in range(1, len(names)):
             x, start = audio[k]
             raw, conf = audio_lag(ref, x, AUDIO_RATE, max_lag_s=max_lag / fps[0])  # between the sample arrays
             # event time in each view, measured from its first video frame
-            lag = raw + (start - float(sources[k].times[0])) - (ref_start - t0_ref)
+            lag = raw + (start - t0[k]) - (ref_start - t0[0])
             res.offsets[names[k]] = int(round(-lag * fps[0]))
             res.rate[names[k]] = fps[0] / fps[k] * audio_drift(ref, x, AUDIO_RATE, raw)
             res.confidence[names[k]] = conf

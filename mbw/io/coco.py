@@ -287,7 +287,8 @@ def read_coco_views(path: str | os.PathLike, images_root: str | os.PathLike | No
     coco = read_coco(path)
     root = Path(images_root) if images_root is not None else path.parent
     n, v, p, _ = coco.W.shape
-    per_view, videos = [], []
+    per_view: list[np.ndarray] = []
+    videos: list[Path | None] = []
     for j in range(v):
         parents = {str(Path(f).parent) for f in coco.file_names[j]}
         folder = root / parents.pop() if len(parents) == 1 else None
@@ -297,20 +298,20 @@ def read_coco_views(path: str | os.PathLike, images_root: str | os.PathLike | No
             continue
         files = [f.name for f in ImageFolderSource(folder).files]
         pos = {name: i for i, name in enumerate(files)}
-        rows = []
+        found: list[int] = []
         for f in coco.file_names[j]:
             if Path(f).name not in pos:
                 raise InputError(path, f"image {f} is not in {folder}")
-            rows.append(pos[Path(f).name])
+            found.append(pos[Path(f).name])
         videos.append(folder)
-        per_view.append(np.asarray(rows))
+        per_view.append(np.asarray(found))
     m = max(int(r.max()) + 1 for r in per_view)
     W = np.full((m, v, p, 2), np.nan, np.float32)
     lik = np.full((m, v, p), np.nan, np.float32)
     manual = np.zeros((m, v), bool)
-    src_lik = coco.likelihood if coco.likelihood is not None else np.where(
-        np.isfinite(coco.W).all(-1), 1.0, np.nan).astype(np.float32)
-    src_manual = coco.manual if coco.manual is not None else np.isfinite(coco.W).all(-1).any(-1)
+    present = np.all(np.isfinite(coco.W), axis=-1)
+    src_lik = coco.likelihood if coco.likelihood is not None else np.where(present, 1.0, np.nan).astype(np.float32)
+    src_manual = coco.manual if coco.manual is not None else np.any(present, axis=-1)
     for j, rows in enumerate(per_view):
         W[rows, j], lik[rows, j], manual[rows, j] = coco.W[:, j], src_lik[:, j], src_manual[:, j]
     return MultiViewKeypoints(view_names=coco.view_names, W=W, skeleton=coco.skeleton, manual=manual,

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -97,26 +98,41 @@ def _rows_to_frames(W: np.ndarray, lik: np.ndarray, index: list[str], path: Path
     return Wf, lf
 
 
-def _read_view(project: Path, cfg: dict, folder: Path) -> tuple[list[str], Path | None, np.ndarray, ...]:
+@dataclass
+class _View:
+    """One view of a project: joint names, video, manual labels (n, P, 2) and likelihood (n, P),
+    machine labels (m, P, 2) and likelihood (m, P) when the project has them, the labels file."""
+
+    names: list[str]
+    video: Path | None
+    W: np.ndarray
+    lik: np.ndarray
+    W_pred: np.ndarray | None
+    lik_pred: np.ndarray | None
+    labels: Path
+
+
+def _read_view(project: Path, cfg: dict, folder: Path) -> _View:
     labels = _labels_file(folder)
     W, lik, names, index = read_dlc_csv(labels)
     Wm, lm = _rows_to_frames(W, lik, index, labels)
     video = _find_video(project, cfg, folder.name)
     machine = _machine_file(project, video, folder.name)
-    Wp = lp = None
+    Wp: np.ndarray | None = None
+    lp: np.ndarray | None = None
     if machine is not None:
         W2, l2, names2, index2 = read_dlc_csv(machine)
         check_same_skeleton([names, names2], [labels, machine])
         Wp, lp = _rows_to_frames(W2, l2, index2, machine)
-    return names, video, Wm, lm, Wp, lp, labels
+    return _View(names, video, Wm, lm, Wp, lp, labels)
 
 
 def read_dlc_projects(projects: Sequence[str | os.PathLike]) -> MultiViewKeypoints:
     """Read one DeepLabCut project (its labeled-data folders are the views) or one per camera."""
-    projects = [Path(p) for p in projects]
-    views = []  # (view name, project, cfg, folder)
+    dirs = [Path(p) for p in projects]
+    views: list[tuple[str, Path, dict, Path]] = []  # (view name, project, cfg, folder)
     cfgs = []
-    for project in projects:
+    for project in dirs:
         if not is_dlc_project(project):
             raise InputError(project, "not a DeepLabCut project (needs config.yaml and labeled-data/)")
         cfg = _config(project)
@@ -128,35 +144,35 @@ def read_dlc_projects(projects: Sequence[str | os.PathLike]) -> MultiViewKeypoin
         order = cfg.get("mbw_views")  # the view order mbw wrote
         if isinstance(order, list) and sorted(map(str, order)) == sorted(f.name for f in folders):
             folders.sort(key=lambda f: [str(o) for o in order].index(f.name))
-        if len(projects) > 1 and len(folders) != 1:
+        if len(dirs) > 1 and len(folders) != 1:
             raise InputError(project / "labeled-data", f"{len(folders)} labeled videos: with one project per "
                              "camera each project must label one video")
         for f in folders:
-            views.append((f.name if len(projects) == 1 else project.name, project, cfg, f))
+            views.append((f.name if len(dirs) == 1 else project.name, project, cfg, f))
     if len(views) < 1:
-        raise InputError(projects[0], "no views")
+        raise InputError(dirs[0], "no views")
     read = [_read_view(pr, cfg, f) for _, pr, cfg, f in views]
-    names = check_same_skeleton([r[0] for r in read], [r[6] for r in read])
-    n = max(max(len(r[2]), len(r[4]) if r[4] is not None else 0) for r in read)
+    names = check_same_skeleton([r.names for r in read], [r.labels for r in read])
+    n = max(max(len(r.W), len(r.W_pred) if r.W_pred is not None else 0) for r in read)
     v, p = len(read), len(names)
     W = np.full((n, v, p, 2), np.nan, np.float32)
     lik = np.full((n, v, p), np.nan, np.float32)
     manual = np.zeros((n, v), bool)
-    for k, (_, _, Wm, lm, Wp, lp, _) in enumerate(read):
-        if Wp is not None:
-            W[:len(Wp), k], lik[:len(Wp), k] = Wp, lp
-        m = np.isfinite(Wm).all(-1).any(-1)
-        W[:len(Wm), k][m], lik[:len(Wm), k][m] = Wm[m], lm[m]
-        manual[:len(Wm), k] = m
+    for k, r in enumerate(read):
+        if r.W_pred is not None and r.lik_pred is not None:
+            W[:len(r.W_pred), k], lik[:len(r.W_pred), k] = r.W_pred, r.lik_pred
+        m = np.any(np.all(np.isfinite(r.W), axis=-1), axis=-1)
+        W[:len(r.W), k][m], lik[:len(r.W), k][m] = r.W[m], r.lik[m]
+        manual[:len(r.W), k] = m
     cfg = cfgs[0]
-    bones = []
+    bones: list[tuple[int, int]] = []
     for pair in cfg.get("skeleton") or []:
         if isinstance(pair, list | tuple) and len(pair) == 2 and all(x in names for x in pair):
             bones.append((names.index(pair[0]), names.index(pair[1])))
     skeleton = Skeleton(names=tuple(names), bones=tuple(bones), pairs=tuple(infer_pairs(cfg, names)))
     return MultiViewKeypoints(view_names=[nm for nm, *_ in views], W=W, skeleton=skeleton, manual=manual,
-                              likelihood=lik, videos=[r[1] for r in read],
-                              source=", ".join(str(r[6]) for r in read))
+                              likelihood=lik, videos=[r.video for r in read],
+                              source=", ".join(str(r.labels) for r in read))
 
 
 def infer_pairs(cfg: dict, names: list[str]) -> list[tuple[int, int]]:
@@ -188,17 +204,18 @@ def write_dlc_project(kp: MultiViewKeypoints, out: str | os.PathLike) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
         rows = np.flatnonzero(kp.manual[:, k])
         index = [f"labeled-data/{view}/img{int(i) + kp.offsets[k]:05d}.png" for i in rows]
-        args = (kp.W[rows, k], kp.likelihood[rows, k], names, SCORER, index)
-        write_dlc_csv(folder / f"CollectedData_{SCORER}.csv", *args)
+        write_dlc_csv(folder / f"CollectedData_{SCORER}.csv", kp.W[rows, k], kp.likelihood[rows, k], names,
+                      SCORER, index)
         if h5:
-            write_dlc_h5(folder / f"CollectedData_{SCORER}.h5", *args)
+            write_dlc_h5(folder / f"CollectedData_{SCORER}.h5", kp.W[rows, k], kp.likelihood[rows, k], names,
+                         SCORER, index)
         _write_frames(kp.videos[k], [int(i) + kp.offsets[k] for i in rows], folder)
         (out / "videos").mkdir(exist_ok=True)
         every = [int(i) + kp.offsets[k] for i in range(kp.num_frames)]
-        args = (kp.W[:, k], kp.likelihood[:, k], names, SCORER, every)
-        write_dlc_csv(out / "videos" / f"{view}DLC_{SCORER}.csv", *args)
+        write_dlc_csv(out / "videos" / f"{view}DLC_{SCORER}.csv", kp.W[:, k], kp.likelihood[:, k], names, SCORER, every)
         if h5:
-            write_dlc_h5(out / "videos" / f"{view}DLC_{SCORER}.h5", *args)
+            write_dlc_h5(out / "videos" / f"{view}DLC_{SCORER}.h5", kp.W[:, k], kp.likelihood[:, k], names,
+                         SCORER, every)
         video = kp.videos[k]
         if video is not None:
             video_sets[str(Path(video).resolve())] = {"crop": "0, 0, 0, 0"}
@@ -234,20 +251,21 @@ def _write_frames(video: Path | None, frames: list[int], folder: Path) -> None:
 
 def read_dlc_files(labels: Sequence[str | os.PathLike], videos: Sequence[str | os.PathLike]) -> MultiViewKeypoints:
     """One DeepLabCut labels file (CSV or .h5) per view and one video or frame folder per view."""
-    labels, videos = [Path(p) for p in labels], [Path(p) for p in videos]
-    if len(labels) != len(videos):
-        raise InputError(labels[0], f"{len(labels)} label files but {len(videos)} videos: give one of each per view")
-    read = [read_dlc_csv(p) for p in labels]
-    names = check_same_skeleton([r[2] for r in read], labels)
-    placed = [_rows_to_frames(r[0], r[1], r[3], p) for r, p in zip(read, labels, strict=True)]
+    files: list[Path] = [Path(p) for p in labels]
+    views: list[Path | None] = [Path(p) for p in videos]
+    if len(files) != len(views):
+        raise InputError(files[0], f"{len(files)} label files but {len(views)} videos: give one of each per view")
+    read = [read_dlc_csv(p) for p in files]
+    names = check_same_skeleton([r[2] for r in read], files)
+    placed = [_rows_to_frames(r[0], r[1], r[3], p) for r, p in zip(read, files, strict=True)]
     n = max(len(w) for w, _ in placed)
-    W = np.full((n, len(labels), len(names), 2), np.nan, np.float32)
-    lik = np.full((n, len(labels), len(names)), np.nan, np.float32)
+    W = np.full((n, len(files), len(names), 2), np.nan, np.float32)
+    lik = np.full((n, len(files), len(names)), np.nan, np.float32)
     for k, (w, lk) in enumerate(placed):
         W[:len(w), k], lik[:len(w), k] = w, lk
-    stems = [p.stem for p in videos]
-    view_names = stems if len(set(stems)) == len(stems) else [f"CAM_{k + 1}" for k in range(len(videos))]
+    stems = [Path(p).stem for p in videos]
+    view_names = stems if len(set(stems)) == len(stems) else [f"CAM_{k + 1}" for k in range(len(views))]
     return MultiViewKeypoints(view_names=view_names, W=W, skeleton=Skeleton(names=tuple(names),
-                              pairs=tuple(infer_pairs({}, names))), likelihood=lik, videos=videos,
-                              source=", ".join(map(str, labels)))
+                              pairs=tuple(infer_pairs({}, names))), likelihood=lik, videos=views,
+                              source=", ".join(map(str, files)))
 

@@ -15,6 +15,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,10 @@ from mbw.skeleton import Skeleton
 
 #: likelihood of a sample whose residual under the prior equals the acceptance threshold
 LIKELIHOOD_AT_THRESHOLD = 0.5
+
+
+def _unset() -> np.ndarray:
+    return np.empty(0)
 
 
 @dataclass
@@ -43,9 +48,9 @@ class MultiViewKeypoints:
     view_names: list[str]
     W: np.ndarray
     skeleton: Skeleton
-    manual: np.ndarray | None = None
-    likelihood: np.ndarray | None = None
-    videos: list[Path | None] = field(default_factory=list)
+    manual: np.ndarray = field(default_factory=_unset)  # default: samples with a joint
+    likelihood: np.ndarray = field(default_factory=_unset)  # default: 1 where present
+    videos: Sequence[Path | None] = ()
     S: np.ndarray | None = None
     source: str = ""
     offsets: list[int] = field(default_factory=list)
@@ -55,15 +60,14 @@ class MultiViewKeypoints:
         if self.W.ndim != 4 or self.W.shape[-1] != 2:
             raise ValueError(f"W must be (N, V, P, 2), got {self.W.shape}")
         n, v, p, _ = self.W.shape
-        present = np.isfinite(self.W).all(-1)
-        if self.manual is None:
-            self.manual = present.any(-1)
+        present = np.all(np.isfinite(self.W), axis=-1)
+        if self.manual.size == 0:
+            self.manual = np.any(present, axis=-1)
         self.manual = np.asarray(self.manual, bool).reshape(n, v)
-        if self.likelihood is None:
+        if self.likelihood.size == 0:
             self.likelihood = np.where(present, 1.0, np.nan).astype(np.float32)
         self.likelihood = np.asarray(self.likelihood, np.float32).reshape(n, v, p)
-        if not self.videos:
-            self.videos = [None] * v
+        self.videos = list(self.videos) if len(self.videos) else [None] * v
         if not self.offsets:
             self.offsets = [0] * v
         if len(self.view_names) != v or len(self.videos) != v:
@@ -82,10 +86,10 @@ class MultiViewKeypoints:
     @property
     def present(self) -> np.ndarray:
         """(N, V, P) bool: the joint has a position."""
-        return np.isfinite(self.W).all(-1)
+        return np.asarray(np.all(np.isfinite(self.W), axis=-1))
 
 
-def check_same_skeleton(names: list[list[str]], files: list[str | os.PathLike]) -> list[str]:
+def check_same_skeleton(names: Sequence[Sequence[str]], files: Sequence[str | os.PathLike]) -> list[str]:
     """The joint names every view shares; InputError naming the first view file that differs."""
     for other, f in zip(names[1:], files[1:], strict=True):
         if list(other) != list(names[0]):
@@ -116,20 +120,21 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     out = Path(out)
     _check_out(out)
     v = kp.num_views
-    lengths = []
+    lengths, videos = [], []
     for k, video in enumerate(kp.videos):
         if video is None:
             raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found "
                              "for it (the images are needed to train)")
         lengths.append(len(open_source(video)))
+        videos.append(Path(video).resolve())
     n = int(num_frames or max(lengths))
-    labeled = kp.present.any(-1)  # (N, V)
+    labeled = np.any(kp.present, axis=-1)  # (N, V)
     for k in range(v):
         beyond = np.flatnonzero(labeled[lengths[k]:, k])
         if beyond.size:
             raise InputError(kp.videos[k], f"view {kp.view_names[k]}: frame {lengths[k] + beyond[0]} is labeled in "
                              f"{kp.source} but the video has only {lengths[k]} frames (it ends early)")
-        if not (kp.manual[:, k] & labeled[:, k]).any():
+        if not np.any(kp.manual[:, k] & labeled[:, k]):
             raise InputError(kp.source or None, f"view {kp.view_names[k]} has no manual labels")
     W = np.full((n, v, kp.skeleton.num_joints, 2), np.nan, np.float32)
     lik = np.full((n, v, kp.skeleton.num_joints), np.nan, np.float32)
@@ -138,7 +143,7 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     manual = np.zeros((n, v), bool)
     manual[:m] = kp.manual[:m]
     W_gt = np.where(manual[..., None, None], W, np.nan)
-    predicted = (~manual & np.isfinite(W).all(-1).any(-1)).any()
+    predicted = bool(np.any(~manual & np.any(np.all(np.isfinite(W), axis=-1), axis=-1)))
     frames = make_frames(W_gt, W_pred=W if predicted else None, S_pred=None if kp.S is None else
                          _pad(kp.S, n))
     if predicted:
@@ -152,14 +157,13 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
         tmp.chmod(default_mode(directory=True))  # the folder itself, once renamed into place
         save_zoo(tmp / "annot", names, frames)
         (tmp / "images").mkdir()
-        for name, video in zip(names, kp.videos, strict=True):
-            video = Path(video).resolve()
-            link = tmp / "images" / (name + ("" if video.is_dir() else video.suffix.lower()))
-            os.symlink(video, link, target_is_directory=video.is_dir())
+        for name, target in zip(names, videos, strict=True):
+            link = tmp / "images" / (name + ("" if target.is_dir() else target.suffix.lower()))
+            os.symlink(target, link, target_is_directory=target.is_dir())
         kp.skeleton.save(tmp / "skeleton.json")
         (tmp / "views.json").write_text(json.dumps(
             {"views": dict(zip(names, kp.view_names, strict=True)),
-             "videos": {nm: str(Path(vd).resolve()) for nm, vd in zip(names, kp.videos, strict=True)},
+             "videos": {nm: str(vd) for nm, vd in zip(names, videos, strict=True)},
              "source": kp.source}, indent=1) + "\n")
         if out.exists():
             out.rmdir()

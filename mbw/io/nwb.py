@@ -67,7 +67,7 @@ def write_nwb(kp: MultiViewKeypoints, path: str | os.PathLike, rate: float | Non
     behavior.add(ndx_pose.Skeletons(skeletons=[skel]))
     names = list(kp.skeleton.names)
     for k, view in enumerate(kp.view_names):
-        series = []
+        series: list = []
         for j, joint in enumerate(names):
             series.append(ndx_pose.PoseEstimationSeries(
                 name=joint, description=f"{joint} in view {view}", data=kp.W[:, k, j].astype(np.float64),
@@ -113,7 +113,12 @@ def read_nwb_pose(path: str | os.PathLike) -> MultiViewKeypoints:
             except (ValueError, AttributeError, TypeError):
                 order = []
             behavior = nwb.processing["behavior"]
-            views, W, lik, S, names = [], [], [], None, None
+            views: list[str] = []
+            W: list[np.ndarray] = []
+            lik: list[np.ndarray] = []
+            S: np.ndarray | None = None
+            names: list[str] = []
+            bones: list[tuple[int, int]] = []
             for name, obj in behavior.data_interfaces.items():
                 if type(obj).__name__ != "PoseEstimation":
                     continue
@@ -124,9 +129,10 @@ def read_nwb_pose(path: str | os.PathLike) -> MultiViewKeypoints:
                     continue
                 conf = np.stack([np.asarray(obj.pose_estimation_series[j].confidence[:], np.float32)
                                  for j in joints], 1)
-                if names is None:
+                if not names:
                     names = [str(j) for j in joints]
-                    bones = [tuple(int(x) for x in e) for e in obj.skeleton.edges[:]] if obj.skeleton else []
+                    edges = obj.skeleton.edges[:] if obj.skeleton is not None else []
+                    bones = [(int(e[0]), int(e[1])) for e in edges]
                 elif [str(j) for j in joints] != names:
                     raise InputError(path, f"skeleton mismatch between views: {name} has {joints}, not {names}")
                 views.append(str(name))

@@ -69,7 +69,8 @@ def _skeleton(labels, path: Path) -> Skeleton:
         raise InputError(path, f"invalid skeleton ({exc})") from None
 
 
-def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[Path | None], list[tuple[np.ndarray, ...]]]:
+def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[Path | None],
+                                               list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
     """Skeleton, view names, videos and per view (W (n, P, 2), likelihood (n, P), manual (n,))."""
     labels = _load(path, kind)
     skeleton = _skeleton(labels, path)
@@ -133,20 +134,22 @@ def read_sleap(paths: Sequence[str | os.PathLike], kind: str = "slp") -> MultiVi
 
     Views must share the skeleton (else an InputError names the file that differs).
     """
-    paths = [Path(p) for p in paths]
-    if not paths:
+    files = [Path(p) for p in paths]
+    if not files:
         raise ValueError("read_sleap needs at least one file")
-    skels, names, videos, data, owners = [], [], [], [], []
-    for path in paths:
+    skels: list[Skeleton] = []
+    names: list[str] = []
+    videos: list[Path | None] = []
+    data: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    for path in files:
         sk, nm, vd, dt = _read_one(path, kind)
-        if len(paths) > 1 and len(nm) != 1:
+        if len(files) > 1 and len(nm) != 1:
             raise InputError(path, f"has {len(nm)} videos: give one file with every view, or one file per view")
         skels.append(sk)
-        names += nm if len(paths) == 1 else [path.stem]
+        names += nm if len(files) == 1 else [path.stem]
         videos += vd
         data += dt
-        owners += [path] * len(dt)
-    check_same_skeleton([list(s.names) for s in skels], paths)
+    check_same_skeleton([list(s.names) for s in skels], files)
     n = max(len(d[0]) for d in data)
     from mbw.io.frames import open_source
 
@@ -165,7 +168,7 @@ def read_sleap(paths: Sequence[str | os.PathLike], kind: str = "slp") -> MultiVi
     if len(set(names)) != len(names):
         names = [f"CAM_{k + 1}" for k in range(len(names))]
     return MultiViewKeypoints(view_names=names, W=W, skeleton=skels[0], manual=manual, likelihood=lik,
-                              videos=videos, source=", ".join(str(p) for p in paths))
+                              videos=videos, source=", ".join(str(p) for p in files))
 
 
 def to_sleap_labels(kp: MultiViewKeypoints):

@@ -190,9 +190,9 @@ class VideoReader:
     def __init__(self, path: str | os.PathLike, index: FrameIndex | None = None) -> None:
         self.path = Path(path)
         self.index = build_index(self.path) if index is None else index
-        self._container = None
-        self._stream = None
-        self._frames: Iterator | None = None
+        self._container: av.container.InputContainer | None = None
+        self._stream: av.VideoStream | None = None
+        self._frames: Iterator[av.VideoFrame] | None = None
         self._pid: int | None = None
         self._pos: int | None = None  # index of the frame the decoder returned last
         self.seeks = 0  # seeks so far (for tests and benchmarks)
@@ -201,19 +201,21 @@ class VideoReader:
     def __len__(self) -> int:
         return len(self.index)
 
-    def _ensure_open(self) -> None:
-        if self._container is None or self._pid != os.getpid():
+    def _ensure_open(self) -> tuple[av.container.InputContainer, av.VideoStream]:
+        if self._container is None or self._stream is None or self._pid != os.getpid():
             self._container = _open(self.path)
             self._stream = _video_stream(self.path, self._container)
             self._frames, self._pid, self._pos = None, os.getpid(), None
+        return self._container, self._stream
 
     def _seek(self, i: int) -> None:
         """Position the decoder before frame ``i``: at the keyframe at or before it."""
+        container, stream = self._ensure_open()
         k = int(self.index.key_before[i])
         self.seeks += 1
         ts = self.index.pts if self.index.seek_ts is None else self.index.seek_ts
-        self._container.seek(int(ts[k]), stream=self._stream, backward=True, any_frame=False)
-        self._frames = self._container.decode(self._stream)
+        container.seek(int(ts[k]), stream=stream, backward=True, any_frame=False)
+        self._frames = container.decode(stream)
         self._pos = None
 
     def _next_frame(self):
@@ -238,9 +240,10 @@ class VideoReader:
                 if attempt == 0:
                     self._seek(i)
                 else:  # the seek landed past the frame: start from the beginning
+                    container, stream = self._ensure_open()
                     self.seeks += 1
-                    self._container.seek(0, stream=self._stream, backward=True, any_frame=False)
-                    self._frames, self._pos = self._container.decode(self._stream), None
+                    container.seek(0, stream=stream, backward=True, any_frame=False)
+                    self._frames, self._pos = container.decode(stream), None
             target = int(self.index.pts[i])
             while True:
                 f = self._next_frame()
@@ -310,7 +313,7 @@ def read_audio(path: str | os.PathLike, rate: int = 8000) -> tuple[np.ndarray, f
         try:
             for frame in container.decode(stream):
                 if start is None and frame.pts is not None:
-                    start = float(frame.pts * frame.time_base)
+                    start = float(frame.pts * (frame.time_base or Fraction(1, rate)))
                 for out in resampler.resample(frame):
                     chunks.append(out.to_ndarray().reshape(-1))
             for out in resampler.resample(None):
@@ -346,6 +349,7 @@ def write_video(
     container = av.open(str(path), mode="w", format="mp4")
     try:
         stream = container.add_stream(codec, rate=Fraction(fps).limit_denominator(1001))
+        assert isinstance(stream, av.VideoStream)
         stream.pix_fmt = "yuv420p"
         stream.codec_context.time_base = tb
         stream.codec_context.gop_size = gop
@@ -354,6 +358,7 @@ def write_video(
         astream = None
         if audio is not None:
             astream = container.add_stream("aac", rate=audio_rate)
+            assert isinstance(astream, av.AudioStream)
             astream.layout = "mono"
         count = 0
         for img in frames:
