@@ -96,7 +96,32 @@ def _number(path: Path, row: int, col: int, cell: str) -> float:
 
 def _h5_rows(path: Path) -> list[list[str]]:
     """The rows of a DeepLabCut ``.h5`` (a pandas HDF table, read with pandas + PyTables from the
-    ``io`` extra) as they would be in its CSV, so both go through one parser."""
+    ``io`` extra) as they would be in its CSV, so both go through one parser.
+
+    PyTables can crash the interpreter (a segmentation fault) on a damaged file, so the table is
+    read in a child process: a crash there becomes an InputError naming the file.
+    """
+    import concurrent.futures
+    import multiprocessing
+
+    if not path.is_file():
+        raise InputError(path, "file not found" if not path.exists() else "expected a .h5 file, got a folder")
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if head != b"\x89HDF\r\n\x1a\n":
+        raise InputError(path, "not a readable DeepLabCut .h5 (not an HDF5 file)")
+    ctx = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        try:
+            return pool.submit(_h5_rows_here, str(path)).result()
+        except concurrent.futures.process.BrokenProcessPool:
+            raise InputError(path, "not a readable DeepLabCut .h5 (the HDF5 reader crashed on it: "
+                             "damaged or truncated?)") from None
+
+
+def _h5_rows_here(filename: str) -> list[list[str]]:
+    """:func:`_h5_rows` in this process (the child's side)."""
+    path = Path(filename)
     try:
         import pandas as pd
     except ImportError:

@@ -149,3 +149,14 @@ def test_malformed(tmp_path: Path, text: str, problem: str) -> None:
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="file not found"):
         read_dlc_csv(tmp_path / "none.csv")
+
+
+def test_h5_that_crashes_pytables_is_an_input_error(tmp_path: Path) -> None:
+    """A damaged DeepLabCut .h5 on which PyTables 3.11 segfaults (found by the fuzz test): the read
+    runs in a child process, so mbw gives one line naming the file instead of dying."""
+    pytest.importorskip("tables")
+    path = tmp_path / "CollectedData_me.h5"
+    path.write_bytes((Path(__file__).parent / "data" / "dlc_crashes_pytables.h5").read_bytes())
+    with pytest.raises(InputError) as e:
+        read_dlc_csv(path)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)

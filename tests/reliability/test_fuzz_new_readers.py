@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mbw.io.coco import read_coco_views, write_coco_views
@@ -104,7 +104,7 @@ def test_read_slp(valid, work, data) -> None:
         assert kp.W.shape[2] == kp.skeleton.num_joints
 
 
-@FUZZ
+@settings(parent=FUZZ, max_examples=20)  # each read is a child process (PyTables can crash on damage)
 @given(data=st.data())
 def test_read_dlc_h5(valid, work, data) -> None:
     if "h5" not in valid:
