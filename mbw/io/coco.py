@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.io.atomic import write_text_atomic
 from mbw.io.zoo import natural_key
@@ -99,8 +100,7 @@ def write_coco(
             kp[:, 2] = flags
             box = None if boxes is None else np.asarray(boxes[i, j], np.float64)
             if box is None or not np.isfinite(box).all():
-                lo, hi = W[i, j, m].min(0), W[i, j, m].max(0)
-                box = np.concatenate([lo, hi])
+                box = tight_boxes(W[i, j], m)
             bw, bh = float(box[2] - box[0]), float(box[3] - box[1])
             extra: dict[str, Any] = {}
             if likelihood is not None:
