@@ -69,6 +69,12 @@ def _noise(text: str) -> float:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder (new, empty, or a previous synthetic scene)")
+    parser.add_argument("--category", choices=("quadruped", "human"), default="quadruped",
+                        help="what is filmed: a walking quadruped (3D in metres) or a person walking, "
+                        "turning, gesturing and crouching (17 Human3.6M joints, 3D in millimetres)")
+    parser.add_argument("--cameras", choices=("handheld", "static"), default=None,
+                        help="handheld phones or static tripods (default: handheld for the quadruped, "
+                        "static with lens distortion for the human)")
     parser.add_argument("--views", type=_views, default=2, help="number of cameras, 1-8 (default 2)")
     parser.add_argument("--frames", type=_frames, default=300, help="number of frames (default 300)")
     parser.add_argument("--size", type=_size, default=(320, 240), metavar="WxH",
@@ -85,10 +91,11 @@ def run(args: argparse.Namespace) -> int:
 
     out = check_out_dir(args.out)
     scene = generate_scene(views=args.views, frames=args.frames, size=args.size, seed=args.seed,
-                           label_fraction=args.label_fraction, click_noise_px=args.click_noise)
+                           label_fraction=args.label_fraction, click_noise_px=args.click_noise,
+                           category=args.category, cameras=args.cameras)
     write_scene(scene, out, progress=True)
     m = len(scene.manual_frames)
     w, h = scene.size
-    print(f"wrote {scene.num_views} views x {scene.num_frames} frames ({w}x{h}) to {out}: "
+    print(f"wrote {scene.category}, {scene.num_views} views x {scene.num_frames} frames ({w}x{h}) to {out}: "
           f"{m} manual frames ({100.0 * m / scene.num_frames:.1f}%)")
     return 0

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from mbw.skeleton import Skeleton
+from mbw.synth.motion import apply_rotation, rot_x, rot_y, rot_z, smooth_noise, two_link_ik, walk_path
+from mbw.synth.render import Body
 
 JOINT_NAMES: tuple[str, ...] = (
     "nose", "left_ear", "right_ear", "neck", "withers", "tail_base", "tail_mid", "tail_tip",
@@ -99,89 +101,21 @@ def quadruped_skeleton() -> Skeleton:
     return Skeleton(names=JOINT_NAMES, bones=BONES, pairs=LEFT_RIGHT)
 
 
-def smooth_noise(rng: np.random.Generator, t: np.ndarray, freq: tuple[float, float],
-                 terms: int = 4) -> np.ndarray:
-    """A smooth random signal of ``t`` (seconds) with unit-ish amplitude and frequencies in
-    ``freq`` (Hz): a sum of ``terms`` sinusoids with random frequencies and phases."""
-    f = rng.uniform(freq[0], freq[1], terms)
-    ph = rng.uniform(0.0, 2.0 * np.pi, terms)
-    amp = rng.uniform(0.5, 1.0, terms)
-    out = (amp[:, None] * np.sin(2.0 * np.pi * f[:, None] * t[None] + ph[:, None])).sum(0)
-    return out / np.sqrt((amp ** 2).sum() / 2.0)
-
-
-def _rot_z(a: np.ndarray) -> np.ndarray:
-    """(N,) angles -> (N, 3, 3) rotations about z."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
-                     np.stack([z, z, o], -1)], -2)
-
-
-def _rot_y(a: np.ndarray) -> np.ndarray:
-    """(N,) angles -> (N, 3, 3) rotations about y; a positive angle tips +x downwards."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1),
-                     np.stack([-s, z, c], -1)], -2)
-
-
-def _rot_x(a: np.ndarray) -> np.ndarray:
-    """(N,) angles -> (N, 3, 3) rotations about x."""
-    c, s = np.cos(a), np.sin(a)
-    o, z = np.ones_like(a), np.zeros_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1),
-                     np.stack([z, s, c], -1)], -2)
-
-
-def _apply(Rm: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(N,3,3) @ (N,3) -> (N,3)."""
-    return np.einsum("nij,nj->ni", Rm, v)
-
-
-def _two_link_ik(root: np.ndarray, target: np.ndarray, lengths: tuple[float, float],
-                 sign: float) -> tuple[np.ndarray, np.ndarray]:
-    """Knee and (reachable) paw for a two-segment leg from ``root`` (N,3) towards ``target``.
-
-    The knee bends in the plane of the leg and the body's forward axis (+x): forwards for
-    ``sign = +1``, backwards for ``sign = -1``. Returns (knee (N,3), paw (N,3)).
-    """
-    l1, l2 = lengths
-    d_vec = target - root
-    d = np.linalg.norm(d_vec, axis=-1, keepdims=True)
-    u = d_vec / np.maximum(d, 1e-9)
-    d = np.clip(d, abs(l1 - l2) + 1e-3, (l1 + l2) * 0.995)
-    paw = root + u * d
-    fwd = np.broadcast_to(np.array([1.0, 0.0, 0.0]), u.shape)
-    w = fwd - (fwd * u).sum(-1, keepdims=True) * u
-    w /= np.maximum(np.linalg.norm(w, axis=-1, keepdims=True), 1e-9)
-    a = (l1 ** 2 - l2 ** 2 + d ** 2) / (2.0 * d)
-    h = np.sqrt(np.maximum(l1 ** 2 - a ** 2, 0.0))
-    return root + a * u + sign * h * w, paw
-
-
-def _walk_path(rng: np.random.Generator, t: np.ndarray, fps: float, arena: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Position (N,2), heading (N,), heading rate (N,) rad/s and speed (N,) m/s of a walk that
-    turns smoothly and is steered back towards the origin when it strays beyond ``arena``."""
-    n = len(t)
-    speed = np.clip(0.64 + 0.2 * smooth_noise(rng, t, (0.03, 0.12)), 0.3, 1.1)
-    turn = 0.45 * smooth_noise(rng, t, (0.02, 0.10))
-    pos = np.zeros((n, 2))
-    heading = np.zeros(n)
-    rate = np.zeros(n)
-    pos[0] = rng.uniform(-0.3, 0.3, 2) * arena
-    heading[0] = rng.uniform(-np.pi, np.pi)
-    dt = 1.0 / fps
-    for i in range(n):
-        p, h = pos[i], heading[i]
-        r = float(np.linalg.norm(p))
-        err = np.angle(np.exp(1j * (np.arctan2(-p[1], -p[0]) - h)))
-        rate[i] = turn[i] + 1.2 * err * min(r / arena, 1.5) ** 2
-        if i + 1 < n:
-            heading[i + 1] = h + rate[i] * dt
-            pos[i + 1] = p + speed[i] * dt * np.array([np.cos(h), np.sin(h)])
-    return pos, heading, rate, speed
+def quadruped_body(rng: np.random.Generator) -> Body:
+    """The quadruped's look: radii, texture frames, tints (darker paws, tail tip, ears, nose)."""
+    names = JOINT_NAMES
+    tint = np.ones((len(BONES), 3))
+    for k, (_, j) in enumerate(BONES):
+        if names[j].endswith("paw"):
+            tint[k] = (0.8, 0.78, 0.75)
+        elif names[j] in ("tail_tip", "left_ear", "right_ear"):
+            tint[k] = (0.55, 0.5, 0.48)
+        elif names[j] == "nose":
+            tint[k] = (0.95, 0.9, 0.88)
+    return Body(bones=np.asarray(BONES), radii=BONE_RADII,
+                vertical=BONE_VERTICAL, tint=tint,
+                tex_offset=rng.uniform(0.0, 256.0, (len(BONES), 2)),
+                forward_joints=(J["tail_base"], J["withers"]))
 
 
 def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
@@ -191,7 +125,7 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     Deterministic given ``rng``. The walk stays roughly within ``arena`` metres of the origin.
     """
     t = np.arange(frames) / fps
-    pos, heading, rate, speed = _walk_path(rng, t, fps, arena)
+    pos, heading, rate, speed = walk_path(rng, t, fps, arena)
     n = frames
     # Gait: a walk that turns into a trot when the animal speeds up; frequency follows speed,
     # the stride is what keeps a stance paw still on the ground.
@@ -211,14 +145,14 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     neck_pitch = 0.18 + 0.22 * smooth_noise(rng, t, (0.03, 0.15)) + 0.03 * np.sin(4 * np.pi * phase)
     head_yaw = 0.35 * smooth_noise(rng, t, (0.08, 0.4))
     head_pitch = 0.15 * smooth_noise(rng, t, (0.1, 0.5)) - 0.5 * neck_pitch
-    r_neck = np.einsum("nij,njk->nik", _rot_z(neck_yaw), _rot_y(neck_pitch))
+    r_neck = np.einsum("nij,njk->nik", rot_z(neck_yaw), rot_y(neck_pitch))
     withers = body["withers"]
-    neck = withers + _apply(r_neck, body["neck"] - np.asarray(_REST["withers"]))
-    r_head = np.einsum("nij,njk->nik", _rot_z(neck_yaw + head_yaw),
-                       _rot_y(neck_pitch + head_pitch))
+    neck = withers + apply_rotation(r_neck, body["neck"] - np.asarray(_REST["withers"]))
+    r_head = np.einsum("nij,njk->nik", rot_z(neck_yaw + head_yaw),
+                       rot_y(neck_pitch + head_pitch))
     for name in ("nose", "left_ear", "right_ear"):
         off = np.asarray(_REST[name]) - np.asarray(_REST["neck"])
-        body[name] = neck + _apply(r_head, np.broadcast_to(off, (n, 3)))
+        body[name] = neck + apply_rotation(r_head, np.broadcast_to(off, (n, 3)))
     ear_twitch = 0.015 * smooth_noise(rng, t, (0.3, 1.0))
     body["left_ear"][:, 2] += ear_twitch
     body["right_ear"][:, 2] -= ear_twitch
@@ -230,10 +164,10 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     a1 = wag * np.sin(2 * np.pi * phase)
     a2 = wag * np.sin(2 * np.pi * phase - 1.2)
     base = body["tail_base"]
-    r1 = np.einsum("nij,njk->nik", _rot_z(a1), _rot_y(-lift))
-    mid = base + _apply(r1, np.broadcast_to(np.subtract(_REST["tail_mid"], _REST["tail_base"]), (n, 3)))
-    r2 = np.einsum("nij,njk->nik", _rot_z(a1 + a2), _rot_y(-1.3 * lift))
-    tip = mid + _apply(r2, np.broadcast_to(np.subtract(_REST["tail_tip"], _REST["tail_mid"]), (n, 3)))
+    r1 = np.einsum("nij,njk->nik", rot_z(a1), rot_y(-lift))
+    mid = base + apply_rotation(r1, np.broadcast_to(np.subtract(_REST["tail_mid"], _REST["tail_base"]), (n, 3)))
+    r2 = np.einsum("nij,njk->nik", rot_z(a1 + a2), rot_y(-1.3 * lift))
+    tip = mid + apply_rotation(r2, np.broadcast_to(np.subtract(_REST["tail_tip"], _REST["tail_mid"]), (n, 3)))
     body["tail_mid"], body["tail_tip"] = mid, tip
 
     # Legs: stance moves the paw backwards at body speed, swing brings it forward in an arc.
@@ -248,7 +182,7 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
         x = np.where(stance, 0.5 - s_st, -0.5 + ease) * stride + root_xyz[0] + 0.02
         z = np.where(stance, 0.0, 0.075 * np.sin(np.pi * s_sw)) + _PAW_HEIGHT
         target = np.stack([x, np.full(n, root_xyz[1] * 1.05), z], -1)
-        knee, paw = _two_link_ik(root, target, lengths, sign)
+        knee, paw = two_link_ik(root, target, lengths, sign)
         body[f"{leg}_{root_kind}"] = root
         body[f"{leg}_{_KNEE[root_kind]}"] = knee
         body[f"{leg}_paw"] = paw
@@ -267,7 +201,7 @@ def animate_quadruped(frames: int, rng: np.random.Generator, fps: float = 30.0,
     # Body frame -> world: heading, a little roll and pitch with the gait.
     roll = 0.025 * np.sin(2 * np.pi * phase) - 0.05 * rate
     pitch = 0.015 * np.sin(4 * np.pi * phase)
-    r_body = np.einsum("nij,njk,nkl->nil", _rot_z(heading), _rot_x(roll), _rot_y(pitch))
+    r_body = np.einsum("nij,njk,nkl->nil", rot_z(heading), rot_x(roll), rot_y(pitch))
     world = np.einsum("nij,npj->npi", r_body, local)
     world[..., :2] += pos[:, None, :]
     return world

@@ -1,17 +1,79 @@
-"""Handheld virtual phone cameras that film the animal from around it.
+"""Virtual cameras that film the subject from around it: handheld phones or static tripods.
 
-Each camera stands on a circle around the arena, 30-90 degrees in azimuth from its neighbour,
-and loosely tracks the animal's centroid. Its position drifts slowly (the person shifts their
-weight) and shakes a little every frame; its orientation follows the target with lag, a slow
-roll and a per-frame jitter. Conventions (OpenCV): world -> camera ``x_cam = R X + t``, pixel
+Each camera stands on a circle around the arena, 30-90 degrees in azimuth from its neighbour.
+A handheld camera loosely tracks the subject's centroid: its position drifts slowly (the person
+shifts their weight) and shakes a little every frame; its orientation follows the target with
+lag, a slow roll and a per-frame jitter. A static camera stands still on a tripod, aimed at the
+middle of the arena. Where a rig sets a lens distortion range, each camera gets radial and
+tangential coefficients (OpenCV's ``k1, k2, p1, p2, k3``) and pixels are distorted by
+:func:`distort`. Conventions (OpenCV): world -> camera ``x_cam = R X + t``, undistorted pixel
 ``K x_cam / z``; the world is z-up, the camera's y axis points down the image.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from mbw.synth.animal import smooth_noise
+from mbw.synth.motion import smooth_noise
+
+
+@dataclass(frozen=True)
+class CameraRig:
+    """Where the cameras of a category stand and what lenses they have (ranges are drawn per
+    camera): ``distance`` and ``height`` in metres, ``focal`` in image widths, ``aim_height``
+    the height (metres) the cameras aim at, ``k1`` the radial distortion range (0 = pinhole)."""
+
+    distance: tuple[float, float] = (3.0, 3.5)
+    height: tuple[float, float] = (1.25, 1.55)
+    focal: tuple[float, float] = (1.2, 1.4)
+    aim_height: float = 0.4
+    k1: tuple[float, float] = (0.0, 0.0)
+
+
+def _intrinsics(rng: np.random.Generator, size: tuple[int, int], focal: tuple[float, float]) -> np.ndarray:
+    width, height = size
+    f = width * rng.uniform(*focal)
+    return np.array([[f, 0.0, width / 2.0 + rng.uniform(-0.02, 0.02) * width],
+                     [0.0, f, height / 2.0 + rng.uniform(-0.02, 0.02) * height], [0.0, 0.0, 1.0]])
+
+
+def lens_distortion(views: int, rig: CameraRig, rng: np.random.Generator) -> np.ndarray:
+    """(V, 5) OpenCV distortion coefficients ``k1, k2, p1, p2, k3`` (zeros for a pinhole rig):
+    barrel or pincushion ``k1`` from the rig's range, a small ``k2`` of the opposite sign and
+    tangential terms of a slightly decentred lens."""
+    dist = np.zeros((views, 5))
+    if rig.k1 == (0.0, 0.0):
+        return dist
+    for v in range(views):
+        k1 = rng.uniform(*rig.k1)
+        dist[v] = [k1, -0.3 * k1 * rng.uniform(0.5, 1.0), *rng.uniform(-1e-3, 1e-3, 2), 0.0]
+    return dist
+
+
+def distort(uv: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Distorted pixels (..., P, 2) of undistorted pixels ``uv`` (..., P, 2) through intrinsics
+    K (..., 3, 3) and coefficients ``dist`` (..., 5) (``k1, k2, p1, p2, k3``, as OpenCV)."""
+    f = np.stack([K[..., 0, 0], K[..., 1, 1]], -1)[..., None, :]
+    c = np.stack([K[..., 0, 2], K[..., 1, 2]], -1)[..., None, :]
+    x = (uv - c) / f
+    k1, k2, p1, p2, k3 = (dist[..., i, None] for i in range(5))
+    xx, yy = x[..., 0], x[..., 1]
+    r2 = xx * xx + yy * yy
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xx * radial + 2.0 * p1 * xx * yy + p2 * (r2 + 2.0 * xx * xx)
+    yd = yy * radial + p1 * (r2 + 2.0 * yy * yy) + 2.0 * p2 * xx * yy
+    return np.stack([xd, yd], -1) * f + c
+
+
+def undistort(uv: np.ndarray, K: np.ndarray, dist: np.ndarray, iters: int = 20) -> np.ndarray:
+    """Inverse of :func:`distort` (fixed-point iteration, exact to well below a pixel for the
+    distortions of :func:`lens_distortion`); same shapes."""
+    out = uv.astype(np.float64).copy()
+    for _ in range(iters):
+        out = out + (uv - distort(out, K, dist))
+    return out
 
 
 def look_at(center: np.ndarray, target: np.ndarray, roll: np.ndarray) -> np.ndarray:
@@ -59,7 +121,7 @@ def camera_azimuths(views: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def handheld_cameras(target: np.ndarray, views: int, size: tuple[int, int],
-                     rng: np.random.Generator, fps: float = 30.0
+                     rng: np.random.Generator, fps: float = 30.0, rig: CameraRig | None = None
                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Intrinsics and per-frame extrinsics of ``views`` handheld cameras tracking ``target``.
 
@@ -69,13 +131,14 @@ def handheld_cameras(target: np.ndarray, views: int, size: tuple[int, int],
         size: (width, height) of the images in pixels.
         rng: the random generator (the result is deterministic given it).
         fps: frame rate, for the time scales of drift and shake.
+        rig: distances, heights and focal lengths (default: the quadruped's phones).
 
     Returns:
         K (V, 3, 3), R (N, V, 3, 3), t (N, V, 3) with ``x_cam = R X + t``, and the camera
         centres (N, V, 3).
     """
+    rig = rig or CameraRig()
     n = len(target)
-    width, height = size
     tt = np.arange(n) / fps
     az = camera_azimuths(views, rng)
     K = np.zeros((views, 3, 3))
@@ -83,13 +146,11 @@ def handheld_cameras(target: np.ndarray, views: int, size: tuple[int, int],
     tr = np.zeros((n, views, 3))
     centers = np.zeros((n, views, 3))
     for v in range(views):
-        f = width * rng.uniform(1.2, 1.4)
-        K[v] = [[f, 0.0, width / 2.0 + rng.uniform(-0.02, 0.02) * width],
-                [0.0, f, height / 2.0 + rng.uniform(-0.02, 0.02) * height], [0.0, 0.0, 1.0]]
+        K[v] = _intrinsics(rng, size, rig.focal)
         # Where the person stands: slow drift in azimuth, distance and height; breathing; shake.
         a = az[v] + np.deg2rad(3.0) * np.tanh(smooth_noise(rng, tt, (0.01, 0.06)))
-        dist = rng.uniform(3.0, 3.5) + 0.15 * smooth_noise(rng, tt, (0.01, 0.06))
-        h = rng.uniform(1.25, 1.55) + 0.05 * smooth_noise(rng, tt, (0.02, 0.1)) \
+        dist = rng.uniform(*rig.distance) + 0.15 * smooth_noise(rng, tt, (0.01, 0.06))
+        h = rng.uniform(*rig.height) + 0.05 * smooth_noise(rng, tt, (0.02, 0.1)) \
             + 0.006 * np.sin(2 * np.pi * rng.uniform(0.2, 0.3) * tt + rng.uniform(0, 6.3))
         c = np.stack([dist * np.cos(a), dist * np.sin(a), h], -1)
         c += 0.008 * np.stack([smooth_noise(rng, tt, (0.8, 3.0)) for _ in range(3)], -1)
@@ -105,5 +166,32 @@ def handheld_cameras(target: np.ndarray, views: int, size: tuple[int, int],
         r = _small_rotation(shake) @ r
         R[:, v] = r
         tr[:, v] = -np.einsum("nij,nj->ni", r, c)
+        centers[:, v] = c
+    return K, R, tr, centers
+
+
+def static_cameras(target: np.ndarray, views: int, size: tuple[int, int],
+                   rng: np.random.Generator, rig: CameraRig
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Intrinsics and extrinsics of ``views`` cameras on tripods, aimed at the mean of
+    ``target`` (N, 3) (at the rig's aim height, a little off centre). Same returns as
+    :func:`handheld_cameras`; R and t are the same for every frame."""
+    n = len(target)
+    az = camera_azimuths(views, rng)
+    middle = target.mean(0)
+    K = np.zeros((views, 3, 3))
+    R = np.zeros((n, views, 3, 3))
+    tr = np.zeros((n, views, 3))
+    centers = np.zeros((n, views, 3))
+    for v in range(views):
+        K[v] = _intrinsics(rng, size, rig.focal)
+        d, h = rng.uniform(*rig.distance), rng.uniform(*rig.height)
+        c = middle + np.array([d * np.cos(az[v]), d * np.sin(az[v]), 0.0])
+        c[2] = h
+        aim = middle + np.r_[rng.uniform(-0.1, 0.1, 2), 0.0]
+        aim[2] = rig.aim_height + rng.uniform(-0.05, 0.05)
+        r = look_at(c[None], aim[None], np.deg2rad(rng.uniform(-2.0, 2.0, 1)))[0]
+        R[:, v] = r
+        tr[:, v] = -r @ c
         centers[:, v] = c
     return K, R, tr, centers

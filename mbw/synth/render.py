@@ -348,3 +348,35 @@ class BackgroundCaster:
                          ((1.0 - wz / _WALL_HEIGHT) * (hw - 1)).clip(0, hw - 1),
                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
         return np.where((wz < 0)[..., None], ground, wall.astype(np.float32))
+
+
+class LensWarp:
+    """Draws through a distorted lens: the scene is rendered undistorted on a canvas enlarged
+    to hold every pixel the lens sees, then resampled at each distorted pixel's undistorted
+    position (``cv2.remap``).
+
+    ``K`` and ``size`` are the canvas' intrinsics and size (the principal point shifted by the
+    margin); :meth:`warp` maps a canvas-sized buffer to the distorted image.
+    """
+
+    def __init__(self, K: np.ndarray, dist: np.ndarray, size: tuple[int, int]) -> None:
+        from mbw.synth.cameras import undistort
+
+        width, height = size
+        xs, ys = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+        und = undistort(np.stack([xs, ys], -1).reshape(1, -1, 2), K, dist).reshape(height, width, 2)
+        left = max(0, int(np.ceil(-und[..., 0].min())) + 2)
+        top = max(0, int(np.ceil(-und[..., 1].min())) + 2)
+        right = max(0, int(np.ceil(und[..., 0].max() - (width - 1))) + 2)
+        bottom = max(0, int(np.ceil(und[..., 1].max() - (height - 1))) + 2)
+        self.K = K.copy()
+        self.K[0, 2] += left
+        self.K[1, 2] += top
+        self.size = (width + left + right, height + top + bottom)
+        self.map_x = (und[..., 0] + left).astype(np.float32)
+        self.map_y = (und[..., 1] + top).astype(np.float32)
+
+    def warp(self, buf: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """A canvas-sized buffer (Hc, Wc, ...) resampled to the distorted image (H, W, ...)."""
+        mode = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        return cv2.remap(buf, self.map_x, self.map_y, mode, borderMode=cv2.BORDER_REPLICATE)

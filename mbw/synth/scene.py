@@ -1,16 +1,19 @@
 """Synthetic scenes: generate (deterministic by seed), write in the MBW-Zoo layout, cache on disk.
 
-A scene is a walking quadruped (:mod:`mbw.synth.animal`) filmed by V handheld cameras
-(:mod:`mbw.synth.cameras`), rendered lazily frame by frame (:mod:`mbw.synth.render`). The
-ground truth (2D per view, 3D, per-frame cameras, visibility) is computed up front and is
-cheap; images are rendered on demand by :meth:`Scene.render`.
+A scene is a category's subject (:mod:`mbw.synth.categories`: a walking quadruped, or a person
+walking, turning, gesturing and crouching) filmed by V handheld or static cameras
+(:mod:`mbw.synth.cameras`, with lens distortion where the category's rig has it), rendered
+lazily frame by frame (:mod:`mbw.synth.render`). The ground truth (2D per view, 3D, per-frame
+cameras, visibility) is computed up front and is cheap; images are rendered on demand by
+:meth:`Scene.render`. The quadruped's 3D is in metres, the person's in millimetres.
 
 Written layout (:func:`write_scene`)::
 
     DIR/images/CAM_<k>/0000.jpg ...   k = 1..V
     DIR/annot/CAM_<k>.pkl             one dict per frame: W_GT (P, 2) manual labels, NaN rows
                                       on unlabeled frames; BBox (4,) on manual frames, NaN else
-    DIR/ground_truth.npz              W, S, K, R, t, visible, manual_frames, box, W_manual, size
+    DIR/ground_truth.npz              W, S, K, R, t, visible, manual_frames, box, W_manual, size,
+                                      dist (V, 5) lens distortion (OpenCV order), metres_per_unit
     DIR/skeleton.json                 names, bones, left/right pairs
     DIR/scene.json                    generator version and parameters (written last)
 """
@@ -34,11 +37,12 @@ from mbw.errors import ConfigError, InputError
 from mbw.io.atomic import default_mode
 from mbw.io.zoo import KEY_BBOX, KEY_W_GT, write_view
 from mbw.skeleton import Skeleton
-from mbw.synth import animal
-from mbw.synth.cameras import handheld_cameras
+from mbw.synth.cameras import distort, handheld_cameras, lens_distortion, static_cameras
+from mbw.synth.categories import CAMERA_KINDS, get_category
 from mbw.synth.render import (
     BackgroundCaster,
     Body,
+    LensWarp,
     Textures,
     joint_tolerance,
     joint_visibility,
@@ -53,28 +57,13 @@ FPS = 30.0
 _MARKER = "scene.json"
 
 
-def _body(rng: np.random.Generator) -> Body:
-    """The quadruped's look: radii, texture frames, tints (darker paws, tail tip, ears, nose)."""
-    names = animal.JOINT_NAMES
-    tint = np.ones((len(animal.BONES), 3))
-    for k, (_, j) in enumerate(animal.BONES):
-        if names[j].endswith("paw"):
-            tint[k] = (0.8, 0.78, 0.75)
-        elif names[j] in ("tail_tip", "left_ear", "right_ear"):
-            tint[k] = (0.55, 0.5, 0.48)
-        elif names[j] == "nose":
-            tint[k] = (0.95, 0.9, 0.88)
-    return Body(bones=np.asarray(animal.BONES), radii=animal.BONE_RADII,
-                vertical=animal.BONE_VERTICAL, tint=tint,
-                tex_offset=rng.uniform(0.0, 256.0, (len(animal.BONES), 2)),
-                forward_joints=(animal.J["tail_base"], animal.J["withers"]))
-
-
 @dataclass(eq=False)
 class Scene:
     """A synthetic multi-view scene: ground truth arrays plus what is needed to render frames.
 
-    Shapes: N frames, V views, P joints. Cameras: ``x_cam = R X + t``, ``pixel = K x_cam / z``.
+    Shapes: N frames, V views, P joints. Cameras: ``x_cam = R X + t``, undistorted pixel
+    ``K x_cam / z``, then the lens distortion ``dist`` (zeros: a pinhole camera). ``S`` and ``t``
+    are in the category's unit (``metres_per_unit``).
     """
 
     skeleton: Skeleton
@@ -92,7 +81,15 @@ class Scene:
     params: dict[str, Any]
     textures: Textures = field(repr=False)
     body: Body = field(repr=False)
+    dist: np.ndarray | None = None  # (V, 5) OpenCV k1, k2, p1, p2, k3; None or zeros: pinhole
+    category: str = "quadruped"
+    metres_per_unit: float = 1.0
     _casters: dict[int, BackgroundCaster] = field(default_factory=dict, repr=False)
+    _lenses: dict[int, LensWarp | None] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.dist is None:
+            self.dist = np.zeros((self.W.shape[1], 5))
 
     @property
     def num_frames(self) -> int:
@@ -123,17 +120,25 @@ class Scene:
         if not (0 <= frame < self.num_frames and 0 <= view < self.num_views):
             raise IndexError(f"frame {frame} / view {view} out of range "
                              f"({self.num_frames} frames, {self.num_views} views)")
+        if view not in self._lenses:
+            d = self.dist[view]
+            self._lenses[view] = LensWarp(self.K[view], d, self.size) if np.any(d != 0) else None
+        lens = self._lenses[view]
+        K, size = (self.K[view], self.size) if lens is None else (lens.K, lens.size)
         caster = self._casters.get(view)
         if caster is None:
-            caster = self._casters[view] = BackgroundCaster(self.K[view], self.size)
-        X = self.S[frame].astype(np.float64)
-        R, t = self.R[frame, view], self.t[frame, view]
+            caster = self._casters[view] = BackgroundCaster(K, size)
+        m = self.metres_per_unit
+        X = self.S[frame].astype(np.float64) * m
+        R, t = self.R[frame, view], self.t[frame, view] * m
         back, front = self.body.forward_joints
         mid = 0.5 * (X[back, :2] + X[front, :2])
         heading = math.atan2(X[front, 1] - X[back, 1], X[front, 0] - X[back, 0])
         image = caster.render(self.textures, R, t, shadow=(mid, heading))
-        image, zbuf, ids = render_capsules(image, X, self.K[view], R, t, self.body,
-                                           self.textures.coat)
+        image, zbuf, ids = render_capsules(image, X, K, R, t, self.body, self.textures.coat)
+        if lens is not None:
+            image, zbuf = lens.warp(image), lens.warp(zbuf.astype(np.float32), nearest=True)
+            ids = lens.warp(ids.astype(np.float32), nearest=True).astype(np.int16)
         image = cv2.GaussianBlur(image, (3, 3), 0.6)
         return np.clip(image + 0.5, 0, 255).astype(np.uint8), zbuf, ids
 
@@ -171,26 +176,59 @@ def manual_frame_sample(frames: int, label_fraction: float, rng: np.random.Gener
     return np.array([rng.integers(bounds[i], bounds[i + 1]) for i in range(m)], np.int64)
 
 
+def _check_kind(category: str, cameras: str | None) -> tuple[str, str]:
+    cat = get_category(category)
+    kind = cat.cameras if cameras is None else cameras
+    if kind not in CAMERA_KINDS:
+        raise ConfigError(f"synthetic scene: cameras must be one of {', '.join(CAMERA_KINDS)}, got {cameras!r}")
+    return cat.name, kind
+
+
 def generate_scene(views: int = 2, frames: int = 300, size: tuple[int, int] = (320, 240),
                    seed: int = 0, label_fraction: float = 0.015,
-                   click_noise_px: float = 1.0) -> Scene:
+                   click_noise_px: float = 1.0, category: str = "quadruped",
+                   cameras: str | None = None) -> Scene:
     """Generate a synthetic scene (ground truth now, images lazily via :meth:`Scene.render`).
 
-    Deterministic by ``seed``; the animation does not depend on ``views`` or ``size``. Raises
-    :class:`~mbw.errors.ConfigError` for parameters out of range.
+    ``category`` is ``"quadruped"`` (metres, handheld pinhole cameras by default) or
+    ``"human"`` (17 Human3.6M joints, millimetres, static cameras with lens distortion by
+    default); ``cameras`` (``"handheld"`` or ``"static"``) overrides the category's default.
+    Deterministic by ``seed``; the animation does not depend on ``views``, ``size`` or the
+    cameras. Raises :class:`~mbw.errors.ConfigError` for parameters out of range.
     """
     width, height = _check_params(views, frames, size, seed, label_fraction, click_noise_px)
+    name, kind = _check_kind(category, cameras)
+    cat = get_category(name)
+    rig = cat.rig(kind)
     r_anim, r_cam, r_tex, r_lab, r_body = (np.random.default_rng(s)
                                            for s in np.random.SeedSequence(int(seed)).spawn(5))
-    X = animal.animate_quadruped(int(frames), r_anim, fps=FPS)  # (N, P, 3)
-    centroid = X.mean(1)
-    centroid[:, 2] = 0.4
-    K, R, t, _ = handheld_cameras(centroid, int(views), (width, height), r_cam, fps=FPS)
-    S = X.astype(np.float32)
-    Xv = S.astype(np.float64)[:, None]  # (N, 1, P, 3)
-    uv, xc = project(Xv, K[None], R, t)  # (N, V, P, 2), (N, V, P, 3)
-    body = _body(r_body)
-    visible = joint_visibility(Xv, K[None], R, t, (width, height), body.bones, body.radii)
+    per_unit = 1.0 / cat.metres_per_unit
+    X_anim = cat.animate(int(frames), r_anim, FPS)  # (N, P, 3) metres
+    S = (X_anim * per_unit).astype(np.float32)  # (N, P, 3) in the category's unit
+    X = S.astype(np.float64) * cat.metres_per_unit  # (N, P, 3) metres, as written
+    centroid = X_anim.mean(1)
+    centroid[:, 2] = rig.aim_height
+    if kind == "handheld":
+        K, R, t, _ = handheld_cameras(centroid, int(views), (width, height), r_cam, fps=FPS, rig=rig)
+    else:
+        K, R, t, _ = static_cameras(centroid, int(views), (width, height), r_cam, rig)
+    dist = lens_distortion(int(views), rig, r_cam)
+    Xv = X[:, None]  # (N, 1, P, 3)
+    uv, xc = project(Xv, K[None], R, t)  # (N, V, P, 2) undistorted, (N, V, P, 3)
+    body = cat.body(r_body)
+    visible = np.zeros(uv.shape[:3], bool)
+    for v in range(int(views)):
+        if np.any(dist[v] != 0):
+            # occlusion on the undistorted canvas the renderer draws on; inside the distorted image
+            lens = LensWarp(K[v], dist[v], (width, height))
+            uv[:, v] = distort(uv[:, v], K[v], dist[v])
+            q = np.round(uv[:, v])
+            inside = (q[..., 0] >= 0) & (q[..., 0] <= width - 1) & (q[..., 1] >= 0) & (q[..., 1] <= height - 1)
+            visible[:, v] = inside & joint_visibility(X, lens.K, R[:, v], t[:, v], lens.size,
+                                                      body.bones, body.radii)
+        else:
+            visible[:, v] = joint_visibility(X, K[v], R[:, v], t[:, v], (width, height), body.bones,
+                                             body.radii)
     # Ground-truth box: joints padded by their projected capsule radius, clipped to the image.
     f = 0.5 * (K[:, 0, 0] + K[:, 1, 1])[None, :, None]
     pad = f * (joint_tolerance(X.shape[1], body.bones, body.radii) - 0.01) / xc[..., 2]
@@ -210,10 +248,13 @@ def generate_scene(views: int = 2, frames: int = 300, size: tuple[int, int] = (3
     W_manual[manual_frames] = np.where(inside[..., None], np.clip(clicks, 0, lim), np.nan)
     params = dict(views=int(views), frames=int(frames), size=[width, height], seed=int(seed),
                   label_fraction=float(label_fraction), click_noise_px=float(click_noise_px))
-    return Scene(skeleton=animal.quadruped_skeleton(), W=uv.astype(np.float32), S=S, K=K, R=R,
-                 t=t, visible=visible, manual_frames=manual_frames, W_manual=W_manual,
-                 box=box.astype(np.float32), size=(width, height), seed=int(seed),
-                 params=params, textures=make_textures(r_tex), body=body)
+    if name != "quadruped" or kind != "handheld":
+        params.update(category=name, cameras=kind)
+    return Scene(skeleton=cat.skeleton(), W=uv.astype(np.float32), S=S,
+                 K=K, R=R, t=t * per_unit, visible=visible, manual_frames=manual_frames,
+                 W_manual=W_manual, box=box.astype(np.float32), size=(width, height), seed=int(seed),
+                 params=params, textures=make_textures(r_tex), body=body, dist=dist, category=name,
+                 metres_per_unit=cat.metres_per_unit)
 
 
 def is_scene_dir(path: str | os.PathLike) -> bool:
@@ -289,7 +330,8 @@ def _write_contents(scene: Scene, root: Path, progress: bool) -> None:
         np.savez_compressed(fh, W=scene.W, S=scene.S, K=scene.K, R=scene.R, t=scene.t,
                             visible=scene.visible, manual_frames=scene.manual_frames,
                             box=scene.box, W_manual=scene.W_manual,
-                            size=np.array(scene.size, np.int64))
+                            size=np.array(scene.size, np.int64), dist=scene.dist,
+                            metres_per_unit=np.float64(scene.metres_per_unit))
     scene.skeleton.save(root / "skeleton.json")
     meta = {"generator": "mbw.synth", "version": GENERATOR_VERSION, **scene.params,
             "view_names": scene.view_names, "manual_frames": scene.manual_frames.tolist(),
@@ -342,17 +384,20 @@ def default_cache_dir() -> Path:
 
 
 def scene_key(views: int, frames: int, size: tuple[int, int], seed: int, label_fraction: float,
-              click_noise_px: float = 1.0) -> str:
-    """The cache folder name of a scene: generator version plus all parameters."""
+              click_noise_px: float = 1.0, category: str = "quadruped", cameras: str | None = None) -> str:
+    """The cache folder name of a scene: generator version plus all parameters (the category
+    and camera kind only where they differ from the quadruped with handheld cameras)."""
     w, h = (int(x) for x in size)
-    return (f"{GENERATOR_VERSION}_v{int(views)}_n{int(frames)}_{w}x{h}_s{int(seed)}"
+    name, kind = _check_kind(category, cameras)
+    tag = "" if (name, kind) == ("quadruped", "handheld") else f"_{name}_{kind}"
+    return (f"{GENERATOR_VERSION}{tag}_v{int(views)}_n{int(frames)}_{w}x{h}_s{int(seed)}"
             f"_lf{float(label_fraction):g}_cn{float(click_noise_px):g}")
 
 
 def ensure_scene(cache_dir: str | os.PathLike | None = None, views: int = 2, frames: int = 300,
                  size: tuple[int, int] = (320, 240), seed: int = 0,
                  label_fraction: float = 0.015, click_noise_px: float = 1.0,
-                 progress: bool = True) -> Path:
+                 progress: bool = True, category: str = "quadruped", cameras: str | None = None) -> Path:
     """The folder of the scene with these parameters, generated and written on first use.
 
     Scenes are cached under ``cache_dir`` (default :func:`default_cache_dir`) in a folder named
@@ -360,11 +405,12 @@ def ensure_scene(cache_dir: str | os.PathLike | None = None, views: int = 2, fra
     """
     _check_params(views, frames, size, seed, label_fraction, click_noise_px)
     root = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    target = root / scene_key(views, frames, size, seed, label_fraction, click_noise_px)
+    target = root / scene_key(views, frames, size, seed, label_fraction, click_noise_px, category, cameras)
     if is_scene_dir(target) and scene_metadata(target).get("version") == GENERATOR_VERSION:
         return target
     if target.exists():  # a stale or foreign folder under our own cache key
         shutil.rmtree(target)
     scene = generate_scene(views=views, frames=frames, size=size, seed=seed,
-                           label_fraction=label_fraction, click_noise_px=click_noise_px)
+                           label_fraction=label_fraction, click_noise_px=click_noise_px,
+                           category=category, cameras=cameras)
     return write_scene(scene, target, progress=progress, replace=False)

@@ -35,7 +35,22 @@ def test_synth_writes_a_readable_scene(tmp_path, capsys) -> None:
     assert seq.frame(1, 4).shape == (48, 64, 3)
 
 
-@pytest.mark.parametrize("bad", [["--views", "0"], ["--views", "9"], ["--size", "64by48"],
+def test_synth_human(tmp_path, capsys) -> None:
+    out = tmp_path / "person"
+    rc = main(["synth", "--out", str(out), "--category", "human", "--views", "2", "--frames", "4",
+               "--size", "64x48", "--label-fraction", "0.5"])
+    assert rc == 0
+    assert "human, 2 views x 4 frames" in capsys.readouterr().out
+    from mbw.skeleton import Skeleton
+
+    assert Skeleton.load(out / "skeleton.json").names[:2] == ("hip", "right_hip")
+    with np.load(out / "ground_truth.npz") as gt:
+        assert gt["S"].shape == (4, 17, 3) and gt["S"][..., 2].max() > 500  # millimetres
+        assert gt["dist"].shape == (2, 5) and np.abs(gt["dist"][:, 0]).min() > 0
+
+
+@pytest.mark.parametrize("bad", [["--category", "fish"], ["--cameras", "drone"],
+                                 ["--views", "0"], ["--views", "9"], ["--size", "64by48"],
                                  ["--size", "8x8"], ["--frames", "1"], ["--label-fraction", "0"],
                                  ["--seed", "x"]])
 def test_bad_arguments_exit_2(tmp_path, bad, capsys) -> None:

@@ -10,10 +10,10 @@ from mbw.synth.animal import (
     BONES,
     TROT_SPEEDS,
     J,
-    _walk_path,
     animate_quadruped,
     quadruped_skeleton,
 )
+from mbw.synth.motion import walk_path
 
 N = 150
 
@@ -112,8 +112,8 @@ def test_walk_turns_into_a_trot_when_fast() -> None:
     """Diagonal legs swing together in the trot (fast) and not in the walk (slow)."""
     n = 300
     t = np.arange(n) / 30.0
-    # _walk_path is the first user of the generator inside animate_quadruped: same speeds
-    speed = _walk_path(np.random.default_rng(2), t, 30.0, 1.1)[3]
+    # walk_path is the first user of the generator inside animate_quadruped: same speeds
+    speed = walk_path(np.random.default_rng(2), t, 30.0, 1.1)[3]
     X = animate_quadruped(n, np.random.default_rng(2))
     fast, slow = speed > TROT_SPEEDS[1], speed < TROT_SPEEDS[0]
     assert fast.sum() > 20 and slow.sum() > 20

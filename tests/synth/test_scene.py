@@ -214,3 +214,54 @@ def test_ensure_scene_caches(tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("MBW_CACHE", str(tmp_path / "env"))
     d = ensure_scene(None, **params, progress=False)
     assert d.parent == tmp_path / "env" and len(calls) == 3
+
+
+@pytest.fixture(scope="module")
+def human_scene():
+    return generate_scene(views=3, frames=40, size=(160, 120), seed=0, category="human")
+
+
+def test_human_scene_is_in_millimetres_with_distorted_pixels(human_scene) -> None:
+    from mbw.synth.cameras import distort
+
+    sc = human_scene
+    assert sc.skeleton.num_joints == 17 and sc.category == "human" and sc.metres_per_unit == 1e-3
+    assert 1000 < sc.S[..., 2].max() < 1900  # head height in mm (crouching or standing)
+    und = _project(sc.S, sc.K, sc.R, sc.t)
+    assert np.abs(sc.dist[:, 0]).min() > 0.01
+    np.testing.assert_allclose(sc.W, distort(und, sc.K[None], sc.dist[None]), atol=1e-3)
+    assert np.abs(und - sc.W).max() > 0.1  # the distortion is not negligible
+    assert np.ptp(sc.R, axis=0).max() == 0  # static cameras by default
+    assert 0.5 < sc.visible.mean() < 0.98
+
+
+def test_human_visibility_agrees_with_the_rendered_body(human_scene) -> None:
+    """A visible joint's distorted pixel shows one of its own capsules (or a capsule at its
+    depth); the render goes through the same lens."""
+    sc = human_scene
+    own = {j: {k for k, b in enumerate(sc.body.bones) if j in b} for j in range(sc.num_joints)}
+    hits = total = 0
+    for i in (0, 20, 39):
+        for v in range(sc.num_views):
+            _, _, ids = sc.render_buffers(i, v)
+            q = np.round(sc.W[i, v]).astype(int)
+            for j in np.flatnonzero(sc.visible[i, v]):
+                total += 1
+                hits += int(ids[q[j, 1], q[j, 0]] in own[j])
+    assert total > 60 and hits / total > 0.8
+
+
+def test_human_scene_cache_key_and_ground_truth(human_scene, tmp_path) -> None:
+    from mbw.synth import scene_key
+
+    assert scene_key(3, 40, (160, 120), 0, 0.015) != scene_key(3, 40, (160, 120), 0, 0.015, category="human")
+    assert "human_static" in scene_key(3, 40, (160, 120), 0, 0.015, category="human")
+    small = generate_scene(views=2, frames=3, size=(48, 32), seed=0, category="human", cameras="handheld")
+    out = write_scene(small, tmp_path / "h")
+    gt = load_ground_truth(out).arrays
+    np.testing.assert_array_equal(gt["dist"], small.dist)
+    assert float(gt["metres_per_unit"]) == 1e-3
+    with pytest.raises(ConfigError, match="category"):
+        generate_scene(views=2, frames=3, category="fish")
+    with pytest.raises(ConfigError, match="cameras"):
+        generate_scene(views=2, frames=3, category="human", cameras="drone")

@@ -1,0 +1,49 @@
+# The human demo: a synthetic person walking, turning, gesturing and crouching (17 Human3.6M
+# joints), filmed by 3 static cameras with lens distortion (3 views x 400 frames, 320x240, 2% of
+# frames labeled),
+# the whole MBW method on a CPU. Run: python -m mbw fit --config conf/demo_human.yaml
+# Results go to runs/demo_human (override: --trainer.default_root_dir DIR).
+seed_everything: 0
+trainer:
+  default_root_dir: runs/demo_human
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+  callbacks:
+    - class_path: mbw.bootstrap.BootstrapCallback
+      init_args:
+        iterations: 2
+        epochs_per_iteration: 3
+        prior:
+          seed: 0
+          max_steps: 800
+        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
+          backend: lk
+          fb_threshold: 0.5
+          min_ncc: 0.9
+          max_distance: 8
+        select:
+          revoke: true
+model:
+  class_path: mbw.models.detector.KeypointDetector
+  init_args:
+    backbone: hrnet_tiny_w16
+    lr: 0.005
+    flip_test: true
+data:
+  class_path: mbw.datamodules.SyntheticDataModule
+  init_args:
+    category: human
+    cameras: static
+    views: 3
+    frames: 400
+    width: 320
+    height: 240
+    scene_seed: 0
+    label_fraction: 0.02
+    input_size: 128
+    heatmap_size: 32
+    sigma: 1.5
+    batch_size: 16
+    samples_per_epoch: 3200
