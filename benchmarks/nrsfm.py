@@ -26,12 +26,14 @@ Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth] [--views 2 3]
 from __future__ import annotations
 
 import argparse
+import copy
 import resource
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from mbw.filters import (
     LowRankFilter,
@@ -42,14 +44,16 @@ from mbw.filters import (
     sample_scores,
     standardize,
 )
+from mbw.geometry import factorize_views, procrustes, triangulate_dlt
 from mbw.io.zoo import load_zoo
-from mbw.metrics import average_precision, pa_mpjpe
+from mbw.lowrank import low_rank_nrsfm
+from mbw.metrics import MIRROR, average_precision, best_mirror, box_diagonal, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
 
 try:  # run as a script (python benchmarks/nrsfm.py) or as a module (python -m benchmarks.nrsfm)
-    from corrupt import box_diagonal, corrupt
+    from corrupt import corrupt
 except ImportError:
-    from benchmarks.corrupt import box_diagonal, corrupt
+    from benchmarks.corrupt import corrupt
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "multiview-keypoints"
@@ -92,19 +96,27 @@ def load_real(name: str, views: int, max_frames: int) -> dict | None:
     return {"W": W, "S": S, "proj": proj, "note": f"{len(idx)} of {z.num_frames} frames (every {stride})"}
 
 
-def load_synth(views: int, frames: int) -> dict | None:
+def load_synth(views: int, frames: int, category: str = "quadruped", seed: int = 0,
+               size: tuple[int, int] = (320, 240)) -> dict | None:
+    """A synthetic scene's 2D, 3D and true cameras (``proj`` (N, V, 3, 4) on undistorted
+    pixels; ``K`` and ``dist`` to undistort the human's lens)."""
     try:
         from mbw.synth.scene import generate_scene
     except ImportError:
         return None
-    sc = generate_scene(views=views, frames=frames, seed=0)
+    sc = generate_scene(views=views, frames=frames, seed=seed, category=category, size=size)
     K = sc.K[None].repeat(sc.num_frames, 0)  # (N, V, 3, 3)
     proj = K @ np.concatenate([sc.R, sc.t[..., None]], -1)  # (N, V, 3, 4)
+    kind = sc.params.get("cameras", "handheld")
+    lens = ", lens distortion" if np.any(sc.dist != 0) else ""
     return {
         "W": sc.W.astype(np.float32),
         "S": sc.S,
         "proj": proj,
-        "note": f"{frames} frames, handheld cameras",
+        "K": sc.K,
+        "dist": sc.dist,
+        "pairs": sc.skeleton.pairs,
+        "note": f"{frames} frames, {size[0]}x{size[1]}, {kind} cameras{lens}",
     }
 
 
@@ -124,156 +136,239 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def constant_pose(S: np.ndarray, rounds: int = 5) -> np.ndarray:
+    """The best single pose (P, 3) for every frame (an oracle baseline): the generalised
+    Procrustes mean of the ground-truth shapes S (N, P, 3)."""
+    St = torch.as_tensor(S - np.nanmean(S, 1, keepdims=True), dtype=torch.float64)
+    ok = torch.isfinite(St).all(-1)
+    ref = St[int(ok.sum(-1).argmax())]
+    for _ in range(rounds):
+        al = procrustes(St, ref.expand_as(St), mask=ok)[0]
+        ref = torch.where(ok.unsqueeze(-1), al, 0.0).sum(0) / ok.sum(0).clamp_min(1).unsqueeze(-1)
+    return ref.numpy()
+
+
+def triangulate_true(data: dict, W: np.ndarray) -> np.ndarray:
+    """DLT triangulation (N, P, 3) with the scene's true cameras, after undistorting W."""
+    from mbw.synth.cameras import undistort
+
+    K, dist = data["K"], data["dist"]
+    Wu = W.astype(np.float64)
+    if np.any(dist != 0):
+        Wu = undistort(Wu, K[None], dist[None])
+    return triangulate_dlt(torch.as_tensor(Wu), torch.as_tensor(data["proj"])).numpy()
+
+
+def pa_stats(pred: np.ndarray, S: np.ndarray, radius: float, trusted_frames: np.ndarray) -> dict:
+    """PA-MPJPE (% of the shape radius; one mirror per sequence) over all, trusted and other
+    frames, and the per-frame mirror-flip rate (frames whose mirror image fits better than the
+    sequence's mirror choice)."""
+    pred, _ = best_mirror(pred, S)
+    a = pa_mpjpe(pred, S, choose_mirror=False, per_frame=True)
+    b = pa_mpjpe(pred * MIRROR, S, choose_mirror=False, per_frame=True)
+    ok = np.isfinite(a)
+    return {
+        "PA": 100 * float(np.nanmean(a)) / radius,
+        "PA trusted": 100 * float(np.nanmean(a[trusted_frames & ok])) / radius,
+        "PA other": 100 * float(np.nanmean(a[~trusted_frames & ok])) / radius,
+        "flip rate": float((b[ok] < a[ok]).mean()),
+    }
+
+
+def reproj_error(W_hat: np.ndarray, W_true: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    """Median and mean (% of the box diagonal) of |W_hat - W_true| over joints of ``mask`` (N, V)."""
+    e = np.linalg.norm(W_hat - W_true, axis=-1) / box_diagonal(W_true)[..., None]
+    e = e[mask & np.isfinite(e).all(-1)] if e.ndim == 3 else e
+    e = e[np.isfinite(e)]
+    return (100 * float(np.median(e)), 100 * float(e.mean())) if e.size else (float("nan"),) * 2
+
+
+def coverage_at_precision(score: np.ndarray, outlier: np.ndarray, precision: float = 0.95) -> float:
+    """The largest share of clean samples that a threshold on ``score`` accepts while at least
+    ``precision`` of the accepted are clean (threshold-free: the best threshold in hindsight)."""
+    s = np.where(np.isfinite(score), score, np.inf)
+    order = np.argsort(s, kind="stable")
+    clean = ~outlier[order]
+    tp = np.cumsum(clean)
+    prec = tp / np.arange(1, len(s) + 1)
+    ok = prec >= precision
+    return float(tp[ok].max() / max(clean.sum(), 1)) if ok.any() else 0.0
+
+
 def run_set(
-    name: str, data: dict, views: int, trusted_frac: float, cfg: PriorConfig, seed: int
+    name: str, data: dict, views: int, trusted_frac: float, cfg: PriorConfig, seed: int,
+    regimes: list[str], baselines: bool = True,
 ) -> list[dict]:
-    W, S = data["W"], data["S"]
-    rng = np.random.default_rng(seed)
-    trusted = choose_trusted(W, trusted_frac, rng)
+    W, S = data["W"], data["S"].astype(np.float64)
+    trusted = choose_trusted(W, trusted_frac, None)
+    tframes = trusted.any(1)
     radius = np.nanmean(np.linalg.norm(S - np.nanmean(S, 1, keepdims=True), axis=-1))
     rows = []
-    clean = corrupt(W, "none", 0.0, np.random.default_rng(seed + 1), protect=trusted)
-    prior = ShapePriorFilter(cfg).fit(clean.W, trusted)
-    pa_clean = 100 * pa_mpjpe(prior.score(clean.W).S, S) / radius
-    for regime in ("gross", "subtle"):
-        c = corrupt(W, regime, 0.3, np.random.default_rng(seed + 2), protect=trusted)
-        evalmask = np.isfinite(c.W).all(-1).any(-1) & ~trusted
-        labels = c.outlier[evalmask]
-        row = {
-            "set": name,
-            "views": views,
-            "regime": regime,
-            "frames": W.shape[0],
-            "trusted": int(trusted.any(1).sum()),
-            "outliers": float(labels.mean()),
-            "note": data["note"],
-        }
+    base = {"set": name, "views": views, "trusted %": 100 * trusted_frac, "frames": W.shape[0],
+            "trusted": int(tframes.sum()), "seed": seed, "note": data["note"]}
+    present = np.isfinite(W).all(-1).any(-1)
+    for regime in regimes:
+        rng = np.random.default_rng(seed + (1 if regime == "clean" else 2))
+        c = corrupt(W, "none" if regime == "clean" else regime, 0.0 if regime == "clean" else 0.3, rng,
+                    protect=trusted)
+        evalmask = present & ~trusted
+        row = {**base, "regime": regime}
         t0 = time.perf_counter()
         flt = ShapePriorFilter(cfg).fit(c.W, trusted)
         res = flt.score(c.W)
+        out = flt.predict(c.W)
         row["train_s"] = flt.train_seconds
         row["total_s"] = time.perf_counter() - t0
-        row["AP prior"] = average_precision(res.score[evalmask], labels)
-        row["PA clean"] = pa_clean
-        row["PA corr"] = 100 * pa_mpjpe(res.S, S) / radius
-        acc = res.accept & evalmask
-        diag = box_diagonal(W)[..., None]
-        before = np.linalg.norm(c.W - W, axis=-1) / diag
-        after = np.linalg.norm(res.W_hat - W, axis=-1) / diag
-        m = acc[..., None] & np.isfinite(before)
-        row["2D before"] = 100 * float(before[m].mean()) if m.any() else float("nan")
-        row["2D after"] = 100 * float(after[m].mean()) if m.any() else float("nan")
-        reproj = np.linalg.norm(flt.predict(c.W)["W_hat"] - W, axis=-1) / diag
-        row["2D reproj"] = 100 * float(reproj[m].mean()) if m.any() else float("nan")
-        row["accepted"] = float(acc[evalmask].mean())
-        row["acc precision"] = float((~c.outlier[acc]).mean()) if acc.any() else float("nan")
+        pa = pa_stats(out["S"], S, radius, tframes)
+        row.update({f"{k} prior": v for k, v in pa.items()})
+        clean_acc = res.accept & evalmask & ~c.outlier
+        row["reproj med"], row["reproj mean"] = reproj_error(out["W_hat"], W, present)
+        row["reproj acc med"] = reproj_error(out["W_hat"], W, clean_acc)[0]
         row["threshold"] = flt.threshold
-        baselines = {
-            "AP tri": TriangulationFilter(data["proj"]),
-            "AP TK": TomasiKanadeFilter(),
-            "AP MVPCA": MultiViewPCAFilter(rank=3),
-            "AP LR6": LowRankFilter(rank=6),
-            "AP LR9": LowRankFilter(rank=9),
-        }
-        for key, b in baselines.items():
-            try:
-                r = b.fit(c.W, trusted).score(c.W)
-                s = np.where(np.isfinite(r.score), r.score, 1e6)  # an unscorable sample ranks as an outlier
-                row[key] = average_precision(s[evalmask], labels)
-                if key == "AP LR9":  # the same per-(view, joint) standardization as the prior's score
-                    std = sample_scores(standardize(r.residual, joint_scales(r.residual)))
-                    row["AP LR9 std"] = average_precision(np.nan_to_num(std, nan=1e6)[evalmask], labels)
-            except (ValueError, np.linalg.LinAlgError) as exc:
-                print(f"{name} V={views} {key}: {exc}", file=sys.stderr)
-                row[key] = float("nan")
+        if regime == "clean":
+            if baselines:
+                row["PA const"] = 100 * pa_mpjpe(np.repeat(constant_pose(S)[None], len(S), 0), S) / radius
+                tk = factorize_views(torch.as_tensor(c.W, dtype=torch.float64), rank=3)[0].numpy()
+                row["PA TK"] = 100 * pa_mpjpe(tk, S) / radius
+                for K in (2, 3):
+                    lr = low_rank_nrsfm(c.W, num_basis=K, seed=seed)
+                    row[f"PA LR{3 * K}"] = 100 * pa_mpjpe(lr.S, S) / radius
+                if "dist" in data:
+                    row["PA tri"] = 100 * pa_mpjpe(triangulate_true(data, c.W), S) / radius
+        else:
+            labels = c.outlier[evalmask]
+            row["outliers"] = float(labels.mean())
+            row["AP prior"] = average_precision(res.score[evalmask], labels)
+            acc = res.accept & evalmask
+            row["accepted"] = float(acc[evalmask].mean())
+            row["clean accepted"] = float(acc[evalmask & ~c.outlier].sum() / max((evalmask & ~c.outlier).sum(), 1))
+            row["acc precision"] = float((~c.outlier[acc]).mean()) if acc.any() else float("nan")
+            row["cov@p95 prior"] = coverage_at_precision(res.score[evalmask], labels)
+            if baselines:
+                filters = {
+                    "TK": TomasiKanadeFilter(),
+                    "MVPCA": MultiViewPCAFilter(rank=3),
+                    "LR6": LowRankFilter(rank=6),
+                    "LR9": LowRankFilter(rank=9),
+                }
+                if "dist" in data or "proj" in data:
+                    filters["tri"] = TriangulationFilter(data["proj"])
+                for key, b in filters.items():
+                    try:
+                        r = b.fit(c.W, trusted).score(c.W)
+                        sc = np.where(np.isfinite(r.score), r.score, 1e6)  # unscorable ranks as an outlier
+                        row[f"AP {key}"] = average_precision(sc[evalmask], labels)
+                        if key in ("LR6", "LR9"):
+                            row[f"cov@p95 {key}"] = coverage_at_precision(sc[evalmask], labels)
+                        if key == "LR9":  # the prior's per-(view, joint) standardization
+                            std = sample_scores(standardize(r.residual, joint_scales(r.residual)))
+                            row["AP LR9 std"] = average_precision(np.nan_to_num(std, nan=1e6)[evalmask], labels)
+                    except (ValueError, np.linalg.LinAlgError) as exc:
+                        print(f"{name} V={views} {key}: {exc}", file=sys.stderr)
+                        row[f"AP {key}"] = float("nan")
         row["peak MB"] = peak_mb()
         rows.append(row)
-        print(
-            f"{name} V={views} {regime}: "
-            + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
-            file=sys.stderr,
-        )
+        print(f"{name} V={views} {100 * trusted_frac:g}% {regime}: "
+              + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+              file=sys.stderr, flush=True)
     return rows
 
 
-COLUMNS = [
-    "set",
-    "views",
-    "regime",
-    "frames",
-    "trusted",
-    "outliers",
-    "AP prior",
-    "AP tri",
-    "AP TK",
-    "AP MVPCA",
-    "AP LR6",
-    "AP LR9",
-    "AP LR9 std",
-    "PA clean",
-    "PA corr",
-    "2D before",
-    "2D after",
-    "2D reproj",
-    "accepted",
-    "acc precision",
-    "threshold",
-    "train_s",
-    "peak MB",
+COLUMNS_3D = [
+    "set", "views", "trusted %", "seed", "PA prior", "PA trusted prior", "PA other prior", "flip rate prior",
+    "PA const", "PA TK", "PA LR6", "PA LR9", "PA tri", "reproj med", "reproj mean", "train_s",
+]
+COLUMNS_OUT = [
+    "set", "views", "trusted %", "seed", "regime", "outliers", "AP prior", "AP tri", "AP TK", "AP MVPCA",
+    "AP LR6", "AP LR9", "AP LR9 std", "cov@p95 prior", "cov@p95 LR9", "accepted", "clean accepted",
+    "acc precision", "reproj acc med", "PA prior", "threshold", "train_s",
 ]
 
 
-def table(rows: list[dict]) -> str:
-    out = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+def _cell(k: str, v) -> str:
+    if isinstance(v, np.floating):
+        v = float(v)
+    if not isinstance(v, float):
+        return str(v)
+    if k.startswith(("PA", "train_s", "reproj", "trusted %")):
+        return f"{v:.1f}" if k.startswith(("PA", "train_s", "trusted %")) else f"{v:.2f}"
+    return f"{v:.3f}"
+
+
+def table(rows: list[dict], columns: list[str]) -> str:
+    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
-        cells = []
-        for k in COLUMNS:
-            v = r.get(k, "")
-            if isinstance(v, np.floating):
-                v = float(v)
-            if isinstance(v, float):
-                cells.append(
-                    f"{v:.0f}"
-                    if k == "peak MB"
-                    else f"{v:.1f}"
-                    if k in ("train_s", "PA clean", "PA corr")
-                    else f"{v:.2f}"
-                    if k in ("2D before", "2D after", "2D reproj")
-                    else f"{v:.3f}"
-                )
-            else:
-                cells.append(str(v))
-        out.append("| " + " | ".join(cells) + " |")
+        out.append("| " + " | ".join(_cell(k, r.get(k, "")) for k in columns) + " |")
     return "\n".join(out)
+
+
+def set_config(cfg: PriorConfig, assignments: list[str]) -> PriorConfig:
+    """Apply ``part.field=value`` overrides (e.g. ``training.max_steps=4000``,
+    ``model.dims=256,128,64``) to a copy of ``cfg``; values are parsed by the field's type."""
+    cfg = copy.deepcopy(cfg)
+    for a in assignments:
+        key, _, text = a.partition("=")
+        *parts, leaf = key.split(".")
+        obj = cfg
+        for part in parts:
+            obj = getattr(obj, part)
+        old = getattr(obj, leaf)
+        if isinstance(old, tuple):
+            value = tuple(int(x) for x in text.split(","))
+        elif isinstance(old, bool):
+            value = text.lower() in ("1", "true", "yes")
+        elif old is None:
+            value = None if text.lower() == "none" else float(text) if "." in text else int(text)
+        else:
+            value = type(old)(text)
+        setattr(obj, leaf, value)
+    return cfg
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sets", nargs="+", default=["Cheetah", "Monkey", "synth"])
+    p.add_argument("--sets", nargs="+", default=["Cheetah", "Monkey", "synth", "human"])
     p.add_argument("--views", nargs="+", type=int, default=[2, 3])
+    p.add_argument("--trusted", nargs="+", type=float, default=[0.01, 0.02])
+    p.add_argument("--regimes", nargs="+", default=["clean", "gross", "subtle"],
+                   choices=["clean", "gross", "subtle"])
     p.add_argument("--max-frames", type=int, default=700)
-    p.add_argument("--trusted", type=float, default=0.02)
-    p.add_argument("--max-steps", type=int, default=None)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--synth-frames", type=int, default=700)
+    p.add_argument("--seeds", nargs="+", type=int, default=[0])
+    p.add_argument("--prior", nargs="*", default=[], metavar="PART.FIELD=VALUE",
+                   help="PriorConfig overrides, e.g. training.max_steps=4000 model.dims=256,128,64")
+    p.add_argument("--no-baselines", action="store_true", help="only the prior (faster)")
     args = p.parse_args(argv)
-    cfg = PriorConfig(seed=args.seed)
-    if args.max_steps is not None:
-        cfg.training.max_steps = args.max_steps
+    torch.set_num_threads(1)
     rows, notes = [], []
-    for name in args.sets:
-        for v in args.views:
-            data = (
-                load_synth(v, min(args.max_frames, 400))
-                if name == "synth"
-                else load_real(name, v, args.max_frames)
-            )
-            if data is None:
-                print(f"skipping {name} with {v} views (not available)", file=sys.stderr)
-                continue
-            notes.append(f"{name} V={v}: {data['note']}")
-            rows.extend(run_set(name, data, v, args.trusted, cfg, args.seed))
-    print(table(rows))
-    print()
+    for seed in args.seeds:
+        cfg = set_config(PriorConfig(seed=seed), args.prior)
+        for name in args.sets:
+            for v in args.views:
+                if name in ("synth", "human"):
+                    data = (load_synth(v, args.synth_frames) if name == "synth"
+                            else load_synth(v, args.synth_frames, "human", size=(1000, 1000)))
+                else:
+                    data = load_real(name, v, args.max_frames)
+                if data is None:
+                    print(f"skipping {name} with {v} views (not available)", file=sys.stderr)
+                    continue
+                if seed == args.seeds[0]:
+                    notes.append(f"{name} V={v}: {data['note']}")
+                for frac in args.trusted:
+                    rows.extend(run_set(name, data, v, frac, cfg, seed, args.regimes, not args.no_baselines))
+    clean = [r for r in rows if r["regime"] == "clean"]
+    corr = [r for r in rows if r["regime"] != "clean"]
+    if clean:
+        print("3D from clean candidates (PA-MPJPE in % of the shape radius; reprojection in % of the box)\n")
+        print(table(clean, COLUMNS_3D))
+        print()
+    if corr:
+        print("Outlier filtering (30% of the non-trusted samples corrupted)\n")
+        print(table(corr, COLUMNS_OUT))
+        print()
+    if args.prior:
+        print(f"prior overrides: {' '.join(args.prior)}")
     for n in notes:
         print(f"- {n}")
     return 0
