@@ -60,6 +60,12 @@ class FilterResult:
     threshold: float  # the calibrated threshold used
     S: np.ndarray | None = None  # (N, P, 3) 3D per frame (canonical, up to similarity)
     code: np.ndarray | None = None  # (N, K) the prior's pooled code
+    #: (N, V, P, 2) the full reprojection of ``S`` through each view's camera (``W_hat`` may
+    #: keep candidate joints): ``W_reproj = s * S @ R.T + t``; None for filters without 3D
+    W_reproj: np.ndarray | None = None
+    #: weak-perspective camera of each sample: ``R`` (N, V, 2, 3) orthonormal rows, ``s`` (N, V)
+    #: pixels per unit of ``S``, ``t`` (N, V, 2) pixels; None for filters without cameras
+    cameras: dict[str, np.ndarray] | None = None
 
 
 class OutlierFilter(Protocol):

@@ -475,7 +475,7 @@ class ShapePriorFilter:
         out = self.predict(W)
         thr = self.threshold if calibrated else float("inf")
         cfg = self.config.scoring
-        return make_result(
+        res = make_result(
             W,
             out["W_hat"],
             thr,
@@ -486,6 +486,9 @@ class ShapePriorFilter:
             joint_scale=self.joint_scale if cfg.standardize else None,
             denoise_factor=cfg.denoise_factor if calibrated else None,
         )
+        res.W_reproj = out["W_hat_joint"].astype(np.float32)
+        res.cameras = {"R": out["R"], "s": out["s"], "t": out["t"]}
+        return res
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:

@@ -11,10 +11,19 @@ Input, either:
 The shape prior is trained on the trusted labels (and, self-supervised, on the candidates),
 scores every candidate, accepts those under the calibrated threshold, and optionally retrains
 on the grown set (``--rounds``). ``--output DIR`` receives the same layout (``CAM_<k>.pkl``)
-with ``S_Pred`` (P, 3), ``W_Reprojected`` (P, 2), ``uncertainty`` (float: the worst joint's
-residual as a fraction of the box diagonal), ``confidence`` (bool: accepted, always True for
-trusted samples) and ``BBox`` (x0, y0, x1, y1 of the reprojection) added to every frame dict;
-the other keys are copied untouched. The input is only read.
+with these keys added to every frame dict (the other keys are copied untouched; the input is
+only read):
+
+* ``S_Pred`` (P, 3): the frame's 3D (canonical, up to a similarity and one mirror);
+* ``W_Reprojected`` (P, 2): ``S_Pred`` projected through this view's camera, every joint;
+* ``W_Denoised`` (P, 2): the candidates with their poorly fitted (and missing) joints replaced
+  by the reprojection, the 2D to use as labels;
+* ``Camera_R`` (2, 3), ``Camera_s`` (float), ``Camera_t`` (2,): this view's weak-perspective
+  camera, ``W_Reprojected = Camera_s * S_Pred @ Camera_R.T + Camera_t`` (NaN for a view
+  without keypoints in that frame);
+* ``uncertainty`` (float: the worst joint's residual as a fraction of the box diagonal),
+  ``confidence`` (bool: accepted, always True for trusted samples) and ``BBox`` (x0, y0, x1,
+  y1 of ``W_Denoised``).
 """
 
 from __future__ import annotations
@@ -30,9 +39,13 @@ from mbw.errors import InputError
 from mbw.filters import ThresholdRule
 from mbw.io.zoo import (
     KEY_BBOX,
+    KEY_CAMERA_R,
+    KEY_CAMERA_S,
+    KEY_CAMERA_T,
     KEY_CONFIDENCE,
     KEY_S_PRED,
     KEY_UNCERTAINTY,
+    KEY_W_DENOISED,
     KEY_W_GT,
     KEY_W_PRED,
     KEY_W_REPROJ,
@@ -175,6 +188,8 @@ def run(args: argparse.Namespace) -> int:
     assert result.S is not None  # the shape prior always gives 3D
     confidence = result.accept | trusted
     W_hat = result.W_hat
+    assert result.W_reproj is not None and result.cameras is not None
+    cams = result.cameras
     box = tight_boxes(W_hat)  # (N, V, 4); NaN for samples with no joint
     out_frames: list[list[dict]] = []
     for v in range(len(names)):
@@ -182,7 +197,11 @@ def run(args: argparse.Namespace) -> int:
         for i, frame in enumerate(frames[v]):
             d = dict(frame)
             d[KEY_S_PRED] = result.S[i].astype(np.float64)
-            d[KEY_W_REPROJ] = W_hat[i, v].astype(np.float64)
+            d[KEY_W_REPROJ] = result.W_reproj[i, v].astype(np.float64)
+            d[KEY_W_DENOISED] = W_hat[i, v].astype(np.float64)
+            d[KEY_CAMERA_R] = cams["R"][i, v].astype(np.float64)
+            d[KEY_CAMERA_S] = float(cams["s"][i, v])
+            d[KEY_CAMERA_T] = cams["t"][i, v].astype(np.float64)
             d[KEY_UNCERTAINTY] = (
                 float(result.score[i, v]) if np.isfinite(result.score[i, v]) else float("nan")
             )

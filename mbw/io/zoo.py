@@ -33,6 +33,10 @@ KEY_BBOX = "BBox"
 KEY_CONFIDENCE = "confidence"
 KEY_UNCERTAINTY = "uncertainty"
 KEY_W_REPROJ = "W_Reprojected"
+KEY_W_DENOISED = "W_Denoised"
+KEY_CAMERA_R = "Camera_R"
+KEY_CAMERA_S = "Camera_s"
+KEY_CAMERA_T = "Camera_t"
 
 #: the name of one view's folder, video or annotation file (without suffix): ``CAM_<k>``
 VIEW_NAME = re.compile(r"^CAM_(\d+)$")

@@ -69,11 +69,22 @@ def test_lift_round_trip(tmp_path: Path, capsys) -> None:
                 np.testing.assert_array_equal(b[key], value)
             assert np.asarray(b["S_Pred"]).shape == (8, 3) and np.isfinite(b["S_Pred"]).all()
             assert np.asarray(b["W_Reprojected"]).shape == (8, 2)
+            assert np.asarray(b["W_Denoised"]).shape == (8, 2)
+            # W_Reprojected is S_Pred through the written camera, for every joint
+            R, sc, t = np.asarray(b["Camera_R"]), b["Camera_s"], np.asarray(b["Camera_t"])
+            assert R.shape == (2, 3) and isinstance(sc, float) and t.shape == (2,)
+            np.testing.assert_allclose(R @ R.T, np.eye(2), atol=1e-4)
+            np.testing.assert_allclose(sc * np.asarray(b["S_Pred"]) @ R.T + t, b["W_Reprojected"], atol=1e-2)
             assert isinstance(b["uncertainty"], float) and isinstance(b["confidence"], bool)
             assert np.asarray(b["BBox"]).shape == (4,)
     cam1 = read_view(out / "CAM_1.pkl")
     assert cam1[0]["confidence"]  # trusted
     assert not cam1[20]["confidence"] and cam1[20]["uncertainty"] > cam1[21]["uncertainty"]
+    # the outlier joint is replaced in W_Denoised; W_Reprojected never keeps candidates
+    assert np.abs(cam1[20]["W_Denoised"][2] - W[20, 0, 2]).max() > 20
+    kept = [np.abs(np.asarray(f["W_Denoised"]) - W[i, 0]).max() < 1e-3 for i, f in enumerate(cam1)]
+    same = [np.abs(np.asarray(f["W_Reprojected"]) - W[i, 0]).max() < 1e-3 for i, f in enumerate(cam1)]
+    assert sum(kept) > 10 and sum(same) == 0
     assert np.isfinite(read_view(out / "CAM_2.pkl")[7]["uncertainty"])
 
 
