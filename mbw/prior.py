@@ -71,6 +71,11 @@ class PriorModelConfig:
         onp_iters: IRLS rounds of the weak-perspective camera solve.
         view_iters: robust view re-weighting rounds at inference.
         refine_steps: test-time code refinement steps at inference (0: off).
+        shape_rank: K > 0 makes every decoded shape a mean plus K basis shapes (a rank-3K
+            linear shape space, as classical NRSfM); 0 leaves the decoder's shapes free.
+        init: 'random', or 'lowrank' (needs ``shape_rank``): before training, fit the linear
+            rank-3K NRSfM of :mod:`mbw.lowrank` to the training candidates (robust loss) and
+            start the decoder's mean and basis shapes from it.
     """
 
     dims: tuple[int, ...] = (96, 48, 24)
@@ -79,6 +84,8 @@ class PriorModelConfig:
     onp_iters: int = 2
     view_iters: int = 2
     refine_steps: int = 0
+    shape_rank: int = 0
+    init: str = "random"
 
 
 @dataclass
@@ -194,7 +201,8 @@ class PriorConfig:
         """Keyword arguments of :class:`~mbw.models.nrsfm.NRSfMPrior` (besides ``num_joints``)."""
         m, t = self.model, self.training
         return dict(
-            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, onp_iters=m.onp_iters,
+            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, shape_rank=m.shape_rank,
+            onp_iters=m.onp_iters,
             view_iters=m.view_iters, refine_steps=m.refine_steps, lr=t.lr, weight_decay=t.weight_decay,
             loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
             noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
@@ -336,6 +344,24 @@ class ShapePriorFilter:
         n_val = int(np.clip(round(cfg.val_fraction * frames.size), 1, frames.size - 1))
         return np.sort(frames[n_val:]), np.sort(frames[:n_val])
 
+    def _init_decoder(self, W: np.ndarray, val_f: np.ndarray) -> None:
+        """``model.init='lowrank'``: start the decoder's mean and basis shapes from the linear
+        rank-3K NRSfM of every candidate outside the held-out frames (robust loss)."""
+        m = self.config.model
+        if m.init == "random":
+            return
+        if m.init != "lowrank":
+            raise ValueError(f"unknown prior init {m.init!r} (use 'random' or 'lowrank')")
+        if m.shape_rank < 1:
+            raise ValueError("prior init 'lowrank' needs model.shape_rank >= 1")
+        from mbw.lowrank import low_rank_nrsfm
+
+        keep = np.setdiff1d(np.arange(W.shape[0]), val_f)
+        keep = keep[np.isfinite(W[keep]).all(-1).any((1, 2))]
+        lr = low_rank_nrsfm(W[keep], num_basis=m.shape_rank, loss="gm", scale=0.1, seed=self.config.seed)
+        assert self.module is not None
+        self.module.decoder.set_basis(torch.as_tensor(lr.mean), torch.as_tensor(lr.basis))
+
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
         rt = self.config.runtime
@@ -380,6 +406,8 @@ class ShapePriorFilter:
         torch.manual_seed(seed)
         self.module = NRSfMPrior(P, **self.config.module_kwargs())
         self.num_views = V
+        t0 = time.perf_counter()
+        self._init_decoder(W, val_f)
         keep = _KeepBest()
         callbacks: list[L.Callback] = [
             keep,
@@ -388,7 +416,6 @@ class ShapePriorFilter:
                 monitor="val_error", patience=cfg.patience, mode="min", check_on_train_epoch_end=False
             ),
         ]
-        t0 = time.perf_counter()
         with _quiet():
             trainer = L.Trainer(
                 accelerator=rt.accelerator,

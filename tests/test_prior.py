@@ -139,3 +139,21 @@ def test_config_round_trips_through_a_dict_and_rejects_unknown_parts() -> None:
     assert PriorConfig.from_dict(d) == CFG
     with pytest.raises(ValueError, match="max_steps"):
         PriorConfig.from_dict({"max_steps": 10})  # the flat layout of older versions
+
+
+def test_low_rank_init_starts_from_the_linear_fit() -> None:
+    """model.init='lowrank' loads the rank-3K fit of the candidates into the decoder before
+    training: after one step its mean shape is already the sequence's, a random one is not."""
+    W, S = nonrigid_scene(frames=40)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[::8] = True
+    means = {}
+    for init in ("lowrank", "random"):
+        cfg = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24), shape_rank=2, init=init),
+                          training=PriorTrainingConfig(max_steps=1, steps_per_epoch=1, batch_size=8))
+        flt = ShapePriorFilter(cfg).fit(W, trusted)
+        means[init] = flt.module.decoder.d1.bias.detach().numpy().reshape(1, -1, 3).repeat(40, 0)
+    assert pa_mpjpe(means["lowrank"], S) < 0.5 * pa_mpjpe(means["random"], S)
+    with pytest.raises(ValueError, match="shape_rank"):
+        bad = PriorConfig(model=PriorModelConfig(init="lowrank"), training=PriorTrainingConfig(max_steps=1))
+        ShapePriorFilter(bad).fit(W, trusted)

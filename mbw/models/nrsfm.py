@@ -131,6 +131,8 @@ class NRSfMPrior(L.LightningModule):
             leading factor of the rank-one factorisation, size ``bottleneck``) or 'gram' (a
             small MLP on the k x k Gram matrix of the blocks, which is invariant to the camera
             side of every block and keeps what the leading factor drops).
+        shape_rank: K > 0 restricts the decoder's shapes to a mean plus K basis shapes (see
+            :class:`~mbw.models.nrsfm_layers.ShapeDecoder`); 0 leaves them free.
     """
 
     def __init__(
@@ -152,6 +154,7 @@ class NRSfMPrior(L.LightningModule):
         anneal_steps: int = 600,
         lr_decay_steps: int = 1500,
         code_head: str = "gram",
+        shape_rank: int = 0,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -169,7 +172,7 @@ class NRSfMPrior(L.LightningModule):
             if code_head == "gram"
             else None
         )
-        self.decoder = ShapeDecoder(num_joints, all_dims)
+        self.decoder = ShapeDecoder(num_joints, all_dims, shape_rank)
         self.history: list[dict[str, float]] = []
         self._train_losses: list[float] = []
 

@@ -148,9 +148,16 @@ def pool_views(code: Tensor, view_weight: Tensor, eps: float = 1e-9) -> Tensor:
 
 class ShapeDecoder(nn.Module):
     """Code (k_n,) -> canonical 3D shape (P, 3) through the mirrored dictionary sizes
-    (k_n -> ... -> k1 -> 3P), with ReLU (non-negative sparse codes) between layers."""
+    (k_n -> ... -> k1 -> 3P), with ReLU (non-negative sparse codes) between layers.
 
-    def __init__(self, num_joints: int, dims: Sequence[int]) -> None:
+    With ``shape_rank = K > 0`` the last map goes through K linear coefficients first
+    (k1 -> K -> 3P, no non-linearity), so every shape is a mean shape (the bias) plus a
+    combination of K basis shapes: the linear low-rank (rank-3K) shape space of classical
+    NRSfM, with the coefficients read non-linearly from the code. :meth:`set_basis` loads a
+    mean and basis, e.g. from :func:`mbw.lowrank.low_rank_nrsfm`.
+    """
+
+    def __init__(self, num_joints: int, dims: Sequence[int], shape_rank: int = 0) -> None:
         super().__init__()
         dims = [int(d) for d in dims]
         rev = dims[::-1]
@@ -158,12 +165,32 @@ class ShapeDecoder(nn.Module):
         for a, b in zip(rev[:-1], rev[1:], strict=True):
             layers += [nn.Linear(a, b), nn.ReLU()]
         self.hidden = nn.Sequential(*layers)
-        self.d1 = nn.Linear(rev[-1], 3 * num_joints)
+        self.shape_rank = int(shape_rank)
+        if self.shape_rank > 0:
+            self.coeffs = nn.Linear(rev[-1], self.shape_rank)
+            self.d1 = nn.Linear(self.shape_rank, 3 * num_joints)
+        else:
+            self.coeffs = None
+            self.d1 = nn.Linear(rev[-1], 3 * num_joints)
         self.num_joints = num_joints
+
+    @torch.no_grad()
+    def set_basis(self, mean: Tensor, basis: Tensor) -> None:
+        """Load a mean shape (P, 3) and basis shapes (K, P, 3) (K = ``shape_rank``) into the
+        last layer; the basis is scaled to unit RMS per shape so the coefficients stay O(1)."""
+        if self.coeffs is None:
+            raise ValueError("set_basis needs shape_rank > 0")
+        b = basis.reshape(basis.shape[0], -1).to(self.d1.weight.dtype)
+        b = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-9) * (3 * self.num_joints) ** 0.5 * 0.3
+        self.d1.weight.copy_(b.T)
+        self.d1.bias.copy_(mean.reshape(-1).to(self.d1.bias.dtype))
 
     def forward(self, code: Tensor) -> Tensor:
         """code (B, k_n) -> S (B, P, 3)."""
-        S = self.d1(self.hidden(code)).reshape(-1, self.num_joints, 3)
+        h = self.hidden(code)
+        if self.coeffs is not None:
+            h = self.coeffs(h)
+        S = self.d1(h).reshape(-1, self.num_joints, 3)
         return S - S.mean(-2, keepdim=True)
 
 

@@ -144,3 +144,20 @@ def test_robust_losses() -> None:
     assert torch.isclose(hub[2], torch.tensor(2 * 0.1 * 10 - 0.01))
     with pytest.raises(ValueError):
         robust_loss(e, "nope", 0.1)
+
+
+def test_low_rank_decoder_spans_mean_plus_basis() -> None:
+    from mbw.models.nrsfm_layers import ShapeDecoder
+
+    torch.manual_seed(0)
+    dec = ShapeDecoder(9, [16, 12, 6], shape_rank=3)
+    S = dec(torch.randn(50, 6)).reshape(50, -1)  # (50, 27) centred shapes
+    sv = torch.linalg.svdvals(S - S.mean(0))
+    assert sv[2] > 1e-3 and sv[3] < 1e-4 * sv[0]  # 3 directions around the mean, no more
+    mean = torch.randn(9, 3)
+    basis = torch.randn(3, 9, 3)
+    dec.set_basis(mean, basis)
+    out = dec.d1(torch.zeros(1, 3)).reshape(9, 3)
+    torch.testing.assert_close(out, mean)
+    with pytest.raises(ValueError, match="shape_rank"):
+        ShapeDecoder(9, [16, 12, 6]).set_basis(mean, basis)
