@@ -76,6 +76,8 @@ class PriorModelConfig:
         init: 'random', or 'lowrank' (needs ``shape_rank``): before training, fit the linear
             rank-3K NRSfM of :mod:`mbw.lowrank` to the training candidates (robust loss) and
             start the decoder's mean and basis shapes from it.
+        normalize_shape: scale every decoded shape to unit RMS radius (the reprojection loss
+            cannot see the scale, so without this it drifts without bound in training).
     """
 
     dims: tuple[int, ...] = (96, 48, 24)
@@ -86,6 +88,7 @@ class PriorModelConfig:
     refine_steps: int = 0
     shape_rank: int = 0
     init: str = "random"
+    normalize_shape: bool = False
 
 
 @dataclass
@@ -111,6 +114,13 @@ class PriorTrainingConfig:
         joint_dropout: training dropout of single joints from the encoder input.
         view_dropout: training dropout of whole views from the code pooling.
         noise: training jitter of the encoder input (normalised units).
+        distill_weight: weight of the low-rank distillation loss (0: off). Before training, the
+            linear rank-3K NRSfM of :mod:`mbw.lowrank` (``distill_basis`` = K basis shapes,
+            ``distill_fit_steps`` Adam steps, robust loss) is fitted to the training frames'
+            candidates; each training frame's decoded 3D is then pulled towards that frame's
+            low-rank 3D (similarity-aligned, unit RMS radius), with a weight that falls
+            linearly to 0 over ``distill_steps``. It keeps the amortised network from
+            collapsing onto one rigid shape early in training.
     """
 
     lr: float = 1e-2
@@ -131,6 +141,10 @@ class PriorTrainingConfig:
     joint_dropout: float = 0.1
     view_dropout: float = 0.3
     noise: float = 0.005
+    distill_weight: float = 0.0
+    distill_basis: int = 3
+    distill_steps: int = 1000
+    distill_fit_steps: int = 400
 
 
 @dataclass
@@ -202,10 +216,12 @@ class PriorConfig:
         m, t = self.model, self.training
         return dict(
             dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, shape_rank=m.shape_rank,
+            normalize_shape=m.normalize_shape,
             onp_iters=m.onp_iters,
             view_iters=m.view_iters, refine_steps=m.refine_steps, lr=t.lr, weight_decay=t.weight_decay,
             loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
             noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
+            distill_weight=t.distill_weight, distill_steps=t.distill_steps,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -235,17 +251,23 @@ class _FrameSet(Dataset):
     """Frames of 2D candidates with a per-sample loss weight and trusted flag; indexed by a
     list of frame indices it returns a whole batch (no per-item collation)."""
 
-    def __init__(self, W: np.ndarray, weight: np.ndarray, trusted: np.ndarray) -> None:
+    def __init__(self, W: np.ndarray, weight: np.ndarray, trusted: np.ndarray,
+                 S_target: np.ndarray | None = None) -> None:
         self.W = torch.as_tensor(W, dtype=torch.float32)  # (M, V, P, 2)
         self.weight = torch.as_tensor(weight, dtype=torch.float32)  # (M, V)
         self.trusted = torch.as_tensor(trusted, dtype=torch.bool)  # (M, V)
+        # (M, P, 3) 3D targets of the low-rank distillation (NaN: none), or None
+        self.S_target = None if S_target is None else torch.as_tensor(S_target, dtype=torch.float32)
 
     def __len__(self) -> int:
         return self.W.shape[0]
 
     def __getitem__(self, idx: list[int]) -> dict[str, torch.Tensor]:
         i = torch.as_tensor(idx, dtype=torch.long)
-        return {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
+        out = {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
+        if self.S_target is not None:
+            out["S_target"] = self.S_target[i]
+        return out
 
 
 class _KeepBest(L.Callback):
@@ -362,6 +384,23 @@ class ShapePriorFilter:
         assert self.module is not None
         self.module.decoder.set_basis(torch.as_tensor(lr.mean), torch.as_tensor(lr.basis))
 
+    def _distill_targets(self, W: np.ndarray, val_f: np.ndarray) -> np.ndarray:
+        """(N, P, 3) low-rank 3D of every frame outside ``val_f`` (NaN elsewhere), unit RMS."""
+        from mbw.lowrank import low_rank_nrsfm
+
+        cfg = self.config.training
+        keep = np.setdiff1d(np.arange(W.shape[0]), val_f)
+        keep = keep[np.isfinite(W[keep]).all(-1).any((1, 2))]
+        out = np.full((W.shape[0], W.shape[2], 3), np.nan, np.float32)
+        if keep.size == 0:
+            return out
+        lr = low_rank_nrsfm(W[keep], num_basis=cfg.distill_basis, steps=cfg.distill_fit_steps, loss="gm",
+                            scale=0.1, seed=self.config.seed)
+        S = lr.S - lr.S.mean(1, keepdims=True)
+        S = S / np.sqrt((S ** 2).sum(-1).mean(-1)).clip(1e-9)[:, None, None]
+        out[keep] = S
+        return out
+
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
         rt = self.config.runtime
@@ -388,7 +427,12 @@ class ShapePriorFilter:
                     np.full(cand.size, (1 - cfg.trusted_share) / cand.size),
                 ]
         flags = [np.ones((train_f.size, V), bool)] + [np.zeros_like(x, bool) for x in sets_w[1:]]
-        train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags))
+        S_target = None
+        if cfg.distill_weight > 0:
+            S_lr = self._distill_targets(W, val_f)  # (N, P, 3)
+            frames = [train_f] + ([cand] if len(sets_W) > 1 else [])
+            S_target = np.concatenate([S_lr[f] for f in frames])
+        train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags), S_target)
         val_set = _FrameSet(Wt[val_f], np.ones((val_f.size, V), np.float32), np.ones((val_f.size, V), bool))
         gen = torch.Generator().manual_seed(seed)
         sampler = WeightedRandomSampler(

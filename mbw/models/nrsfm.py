@@ -40,6 +40,7 @@ from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor
 
 from mbw.boxes import box_diagonal
+from mbw.geometry import procrustes
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     ShapeDecoder,
@@ -133,6 +134,11 @@ class NRSfMPrior(L.LightningModule):
             side of every block and keeps what the leading factor drops).
         shape_rank: K > 0 restricts the decoder's shapes to a mean plus K basis shapes (see
             :class:`~mbw.models.nrsfm_layers.ShapeDecoder`); 0 leaves them free.
+        normalize_shape: scale every decoded shape to unit RMS radius (the loss cannot see the
+            scale, so otherwise it drifts without bound).
+        distill_weight, distill_steps: weight of the 3D distillation loss towards a batch's
+            ``S_target`` (when given: similarity-aligned per frame), falling linearly to 0 over
+            ``distill_steps``.
     """
 
     def __init__(
@@ -155,6 +161,9 @@ class NRSfMPrior(L.LightningModule):
         lr_decay_steps: int = 1500,
         code_head: str = "gram",
         shape_rank: int = 0,
+        normalize_shape: bool = False,
+        distill_weight: float = 0.0,
+        distill_steps: int = 1000,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -172,7 +181,7 @@ class NRSfMPrior(L.LightningModule):
             if code_head == "gram"
             else None
         )
-        self.decoder = ShapeDecoder(num_joints, all_dims, shape_rank)
+        self.decoder = ShapeDecoder(num_joints, all_dims, shape_rank, normalize_shape)
         self.history: list[dict[str, float]] = []
         self._train_losses: list[float] = []
 
@@ -314,6 +323,19 @@ class NRSfMPrior(L.LightningModule):
         )
         return (rho * m).sum() / m.sum().clamp_min(1e-6)
 
+    @staticmethod
+    def _distill_loss(S: Tensor, target: Tensor) -> Tensor:
+        """Mean squared 3D distance between S (B, P, 3) scaled to unit RMS radius and the
+        target (B, P, 3), NaN rows skipped) similarity-aligned onto it (no gradient through
+        the alignment)."""
+        ok = torch.isfinite(target).all(-1).all(-1)  # (B,)
+        if not ok.any():
+            return S.sum() * 0.0
+        Sc = S[ok] - S[ok].mean(-2, keepdim=True)
+        Sc = Sc / (Sc * Sc).sum(-1).mean(-1).add(1e-12).sqrt()[:, None, None]
+        aligned = procrustes(target[ok].to(S.dtype), Sc.detach())[0]
+        return ((Sc - aligned) ** 2).sum(-1).mean()
+
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
         hp = self.hp
@@ -331,6 +353,10 @@ class NRSfMPrior(L.LightningModule):
         S = self.decoder(code)
         out = self._output(S, code, view_code, w, mask, centre, scale, W, vkeep.to(W.dtype), onp_iters=0)
         loss = self._loss(out, W, weight, trusted)
+        target = batch.get("S_target")
+        lam = hp.distill_weight * max(0.0, 1.0 - self.global_step / max(1, hp.distill_steps))
+        if target is not None and lam > 0:
+            loss = loss + lam * self._distill_loss(S, target)
         self.log("train_loss", loss, prog_bar=True, batch_size=W.shape[0])
         self._train_losses.append(float(loss.detach()))
         return loss

@@ -155,10 +155,18 @@ class ShapeDecoder(nn.Module):
     combination of K basis shapes: the linear low-rank (rank-3K) shape space of classical
     NRSfM, with the coefficients read non-linearly from the code. :meth:`set_basis` loads a
     mean and basis, e.g. from :func:`mbw.lowrank.low_rank_nrsfm`.
+
+    With ``normalize`` every shape is scaled to unit RMS joint distance from its centroid. The
+    reprojection loss cannot see a shape's scale (the weak-perspective camera absorbs it), so
+    without this nothing stops the decoder's output, and the codes, from drifting to huge
+    magnitudes during training (seen: RMS radius ~1e6 after 1500 steps on a human sequence),
+    which stalls learning of the shape space and makes test-time refinement inert.
     """
 
-    def __init__(self, num_joints: int, dims: Sequence[int], shape_rank: int = 0) -> None:
+    def __init__(self, num_joints: int, dims: Sequence[int], shape_rank: int = 0,
+                 normalize: bool = False) -> None:
         super().__init__()
+        self.normalize = bool(normalize)
         dims = [int(d) for d in dims]
         rev = dims[::-1]
         layers: list[nn.Module] = []
@@ -191,7 +199,10 @@ class ShapeDecoder(nn.Module):
         if self.coeffs is not None:
             h = self.coeffs(h)
         S = self.d1(h).reshape(-1, self.num_joints, 3)
-        return S - S.mean(-2, keepdim=True)
+        S = S - S.mean(-2, keepdim=True)
+        if self.normalize:
+            S = S / (S * S).sum(-1).mean(-1).add(1e-12).sqrt()[:, None, None]
+        return S
 
 
 # --------------------------------------------------------------------------- robust camera

@@ -161,3 +161,26 @@ def test_low_rank_decoder_spans_mean_plus_basis() -> None:
     torch.testing.assert_close(out, mean)
     with pytest.raises(ValueError, match="shape_rank"):
         ShapeDecoder(9, [16, 12, 6]).set_basis(mean, basis)
+
+
+def test_distill_loss_is_similarity_invariant_and_skips_missing_targets() -> None:
+    torch.manual_seed(0)
+    S = torch.randn(4, 9, 3, requires_grad=True)
+    R = torch.as_tensor(_rot(0.3, -0.5, 1.1), dtype=torch.float32)
+    target = 3.0 * S.detach() @ R.T + 2.0
+    assert float(NRSfMPrior._distill_loss(S, target)) < 1e-8
+    other = torch.randn(4, 9, 3)
+    other[1] = float("nan")
+    loss = NRSfMPrior._distill_loss(S, other)
+    assert torch.isfinite(loss) and float(loss) > 0.1
+    loss.backward()
+    assert torch.isfinite(S.grad).all() and (S.grad[1] == 0).all()
+    assert float(NRSfMPrior._distill_loss(S, torch.full((4, 9, 3), float("nan")))) == 0.0
+
+
+def test_normalized_decoder_gives_unit_rms_shapes() -> None:
+    from mbw.models.nrsfm_layers import ShapeDecoder
+
+    S = ShapeDecoder(9, [16, 6], normalize=True)(10 * torch.randn(5, 6))
+    torch.testing.assert_close((S * S).sum(-1).mean(-1), torch.ones(5))
+    torch.testing.assert_close(S.mean(-2), torch.zeros(5, 3), atol=1e-6, rtol=0)
