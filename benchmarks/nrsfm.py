@@ -1,26 +1,36 @@
-"""Benchmark of the multi-view NRSfM shape prior as an outlier filter, against baselines.
+"""Benchmark of the multi-view NRSfM shape prior: its 3D and its outlier scores, against baselines.
 
 Sets: the real Cheetah and Monkey sequences of ``../shared/data/multiview-keypoints``
-(relative to the repository root; absent sets are skipped) and a synthetic scene from
-:mod:`mbw.synth`. For each set, 2 and 3 views, ``--trusted`` of the frames are trusted labels
-(clean), and 30% of the other samples are corrupted (``benchmarks/corrupt.py``: gross and
-subtle regimes, all over 1-2 px jitter). Reported per row:
+(relative to the repository root; absent sets are skipped), the synthetic quadruped
+(``synth``: handheld pinhole cameras, 320x240) and the synthetic person (``human``: 17
+Human3.6M joints, static cameras with lens distortion, 1000x1000, 3D in mm), 700 frames each
+by default. For each set, 2 and 3 views and ``--trusted`` fractions of trusted frames (evenly
+spaced frames seen in every view; 1-2 px jitter, never corrupted). Regimes: ``clean`` (1-2 px
+jitter on every candidate), ``gross`` and ``subtle`` (30% of the other samples corrupted by
+``benchmarks/corrupt.py``).
 
-* outlier AP (precision-recall AUC; outlier = worst joint off by > 5% of the box diagonal) of
-  the prior and of each baseline (triangulation with cameras fitted by DLT to the 3D ground
-  truth for the real sets, true cameras for the synthetic set; Tomasi-Kanade; multi-view PCA;
-  low-rank rank 3K for K = 2 and 3);
-* PA-MPJPE of the prior's 3D (per-frame similarity Procrustes, one mirror choice per sequence)
-  from clean (jitter-only) candidates and from the corrupted ones, as % of the ground-truth
-  shape's mean joint distance from its centroid;
-* the mean 2D joint error (% of box diagonal) of the accepted non-trusted samples before and
-  after denoising (``FilterResult.W_hat``: joints whose standardized residual exceeds the
-  threshold, and missing joints, replaced by the reprojection) and of the full reprojection
-  (``2D reproj``), the accepted fraction and the precision (inlier share) of the accepted;
-* the prior's training time and the process' peak resident memory.
+Clean rows (3D): PA-MPJPE in % of the ground-truth shape's mean joint distance from its
+centroid (per-frame similarity Procrustes, one mirror per sequence) of the prior over all,
+trusted and other frames, its per-frame mirror-flip rate (frames whose mirror image fits
+better than the sequence's choice), and of the baselines: the best constant pose (oracle:
+generalised Procrustes mean of the ground truth), per-frame Tomasi-Kanade with metric upgrade
+(``mbw.geometry.factorize_views``), the linear rank-3K NRSfM over all frames
+(``mbw.lowrank``, K = 2, 3, 10: LR6, LR9, LR30) and DLT triangulation with the true
+(undistorted) cameras on the synthetic sets. ``reproj`` = the prior's *full* reprojection
+(S through each view's camera, every joint) against the true 2D, % of the box diagonal.
 
-Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth] [--views 2 3]
-[--max-frames 700] [--trusted 0.02]``. Prints a markdown table.
+Corrupted rows (outliers; outlier = worst joint more than 5% of the box diagonal off): average
+precision of ranking outliers first, over non-trusted samples, for the prior and the baselines
+(triangulation with DLT-fitted or true cameras, Tomasi-Kanade, multi-view PCA, 2D low-rank
+rank 6 and 9, LR9 with the prior's per-(view, joint) standardisation, the 3D rank-30 linear
+NRSfM with a robust loss); ``cov@p95`` = share of clean samples a threshold could accept at
+precision >= 0.95 (best threshold in hindsight); ``accepted``, ``clean accepted``, ``acc
+precision`` at the prior's calibrated threshold; ``reproj acc med`` = median full
+reprojection error of the accepted clean samples.
+
+Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth human] [--views 2 3]
+[--trusted 0.01 0.02] [--regimes clean gross subtle] [--seeds 0 1 2]
+[--prior training.max_steps=3000 ...] [--no-baselines]``. Prints markdown tables.
 """
 
 from __future__ import annotations
@@ -41,6 +51,7 @@ from mbw.filters import (
     TomasiKanadeFilter,
     TriangulationFilter,
     joint_scales,
+    make_result,
     sample_scores,
     standardize,
 )
@@ -230,9 +241,11 @@ def run_set(
                 row["PA const"] = 100 * pa_mpjpe(np.repeat(constant_pose(S)[None], len(S), 0), S) / radius
                 tk = factorize_views(torch.as_tensor(c.W, dtype=torch.float64), rank=3)[0].numpy()
                 row["PA TK"] = 100 * pa_mpjpe(tk, S) / radius
-                for K in (2, 3):
+                for K in (2, 3, 10):
                     lr = low_rank_nrsfm(c.W, num_basis=K, seed=seed)
                     row[f"PA LR{3 * K}"] = 100 * pa_mpjpe(lr.S, S) / radius
+                    if K == 10:
+                        row["reproj LR30"] = reproj_error(lr.W_hat, W, present)[0]
                 if "dist" in data:
                     row["PA tri"] = 100 * pa_mpjpe(triangulate_true(data, c.W), S) / radius
         else:
@@ -253,6 +266,11 @@ def run_set(
                 }
                 if "dist" in data or "proj" in data:
                     filters["tri"] = TriangulationFilter(data["proj"])
+                # the 3D rank-30 linear NRSfM (robust loss) as a filter: its reprojection residual
+                lr = low_rank_nrsfm(c.W, num_basis=10, loss="gm", scale=0.1, seed=seed)
+                r = make_result(c.W, lr.W_hat, np.inf)
+                row["AP LR30 3D"] = average_precision(np.nan_to_num(r.score, nan=1e6)[evalmask], labels)
+                row["cov@p95 LR30 3D"] = coverage_at_precision(r.score[evalmask], labels)
                 for key, b in filters.items():
                     try:
                         r = b.fit(c.W, trusted).score(c.W)
@@ -276,11 +294,13 @@ def run_set(
 
 COLUMNS_3D = [
     "set", "views", "trusted %", "seed", "PA prior", "PA trusted prior", "PA other prior", "flip rate prior",
-    "PA const", "PA TK", "PA LR6", "PA LR9", "PA tri", "reproj med", "reproj mean", "train_s",
+    "PA const", "PA TK", "PA LR6", "PA LR9", "PA LR30", "PA tri", "reproj med", "reproj mean", "reproj LR30",
+    "train_s",
 ]
 COLUMNS_OUT = [
     "set", "views", "trusted %", "seed", "regime", "outliers", "AP prior", "AP tri", "AP TK", "AP MVPCA",
-    "AP LR6", "AP LR9", "AP LR9 std", "cov@p95 prior", "cov@p95 LR9", "accepted", "clean accepted",
+    "AP LR6", "AP LR9", "AP LR9 std", "AP LR30 3D", "cov@p95 prior", "cov@p95 LR9", "cov@p95 LR30 3D",
+    "accepted", "clean accepted",
     "acc precision", "reproj acc med", "PA prior", "threshold", "train_s",
 ]
 

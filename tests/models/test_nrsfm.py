@@ -168,14 +168,14 @@ def test_distill_loss_is_similarity_invariant_and_skips_missing_targets() -> Non
     S = torch.randn(4, 9, 3, requires_grad=True)
     R = torch.as_tensor(_rot(0.3, -0.5, 1.1), dtype=torch.float32)
     target = 3.0 * S.detach() @ R.T + 2.0
-    assert float(NRSfMPrior._distill_loss(S, target)) < 1e-8
+    assert float(NRSfMPrior._distill_loss(S, target).detach()) < 1e-8
     other = torch.randn(4, 9, 3)
     other[1] = float("nan")
     loss = NRSfMPrior._distill_loss(S, other)
-    assert torch.isfinite(loss) and float(loss) > 0.1
+    assert torch.isfinite(loss) and float(loss.detach()) > 0.1
     loss.backward()
     assert torch.isfinite(S.grad).all() and (S.grad[1] == 0).all()
-    assert float(NRSfMPrior._distill_loss(S, torch.full((4, 9, 3), float("nan")))) == 0.0
+    assert float(NRSfMPrior._distill_loss(S, torch.full((4, 9, 3), float("nan"))).detach()) == 0.0
 
 
 def test_normalized_decoder_gives_unit_rms_shapes() -> None:
