@@ -51,6 +51,7 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSa
 from mbw.errors import InputError
 from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, joint_scales, make_result
 from mbw.io.atomic import atomic_path
+from mbw.lowrank import LowRankShapes, low_rank_nrsfm
 from mbw.models.nrsfm import NRSfMPrior
 
 __all__ = [
@@ -70,7 +71,9 @@ class PriorModelConfig:
             their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
         onp_iters: IRLS rounds of the weak-perspective camera solve.
         view_iters: robust view re-weighting rounds at inference.
-        refine_steps: test-time code refinement steps at inference (0: off).
+        refine_steps: test-time refinement steps at inference (0: off): each frame's decoder
+            coefficients (the basis coefficients with ``shape_rank``) are fitted to all of its
+            views by Adam with learning rate ``refine_lr`` (robust loss).
         shape_rank: K > 0 makes every decoded shape a mean plus K basis shapes (a rank-3K
             linear shape space, as classical NRSfM); 0 leaves the decoder's shapes free.
         init: 'random', or 'lowrank' (needs ``shape_rank``): before training, fit the linear
@@ -89,6 +92,7 @@ class PriorModelConfig:
     shape_rank: int = 0
     init: str = "random"
     normalize_shape: bool = False
+    refine_lr: float = 0.02
 
 
 @dataclass
@@ -216,7 +220,7 @@ class PriorConfig:
         m, t = self.model, self.training
         return dict(
             dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, shape_rank=m.shape_rank,
-            normalize_shape=m.normalize_shape,
+            normalize_shape=m.normalize_shape, refine_lr=m.refine_lr,
             onp_iters=m.onp_iters,
             view_iters=m.view_iters, refine_steps=m.refine_steps, lr=t.lr, weight_decay=t.weight_decay,
             loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
@@ -366,39 +370,32 @@ class ShapePriorFilter:
         n_val = int(np.clip(round(cfg.val_fraction * frames.size), 1, frames.size - 1))
         return np.sort(frames[n_val:]), np.sort(frames[:n_val])
 
-    def _init_decoder(self, W: np.ndarray, val_f: np.ndarray) -> None:
-        """``model.init='lowrank'``: start the decoder's mean and basis shapes from the linear
-        rank-3K NRSfM of every candidate outside the held-out frames (robust loss)."""
-        m = self.config.model
-        if m.init == "random":
-            return
-        if m.init != "lowrank":
+    def _lowrank(self, W: np.ndarray, val_f: np.ndarray) -> tuple[np.ndarray, LowRankShapes] | None:
+        """The robust linear rank-3K NRSfM (:mod:`mbw.lowrank`) of every frame outside the
+        held-out ``val_f`` that has candidates, when the init or the distillation needs it:
+        (its frames, the fit). K is ``model.shape_rank`` when set, else ``training.distill_basis``."""
+        m, t = self.config.model, self.config.training
+        if m.init not in ("random", "lowrank"):
             raise ValueError(f"unknown prior init {m.init!r} (use 'random' or 'lowrank')")
-        if m.shape_rank < 1:
+        if m.init == "lowrank" and m.shape_rank < 1:
             raise ValueError("prior init 'lowrank' needs model.shape_rank >= 1")
-        from mbw.lowrank import low_rank_nrsfm
-
+        if m.init != "lowrank" and t.distill_weight <= 0:
+            return None
         keep = np.setdiff1d(np.arange(W.shape[0]), val_f)
         keep = keep[np.isfinite(W[keep]).all(-1).any((1, 2))]
-        lr = low_rank_nrsfm(W[keep], num_basis=m.shape_rank, loss="gm", scale=0.1, seed=self.config.seed)
-        assert self.module is not None
-        self.module.decoder.set_basis(torch.as_tensor(lr.mean), torch.as_tensor(lr.basis))
-
-    def _distill_targets(self, W: np.ndarray, val_f: np.ndarray) -> np.ndarray:
-        """(N, P, 3) low-rank 3D of every frame outside ``val_f`` (NaN elsewhere), unit RMS."""
-        from mbw.lowrank import low_rank_nrsfm
-
-        cfg = self.config.training
-        keep = np.setdiff1d(np.arange(W.shape[0]), val_f)
-        keep = keep[np.isfinite(W[keep]).all(-1).any((1, 2))]
-        out = np.full((W.shape[0], W.shape[2], 3), np.nan, np.float32)
         if keep.size == 0:
-            return out
-        lr = low_rank_nrsfm(W[keep], num_basis=cfg.distill_basis, steps=cfg.distill_fit_steps, loss="gm",
-                            scale=0.1, seed=self.config.seed)
-        S = lr.S - lr.S.mean(1, keepdims=True)
-        S = S / np.sqrt((S ** 2).sum(-1).mean(-1)).clip(1e-9)[:, None, None]
-        out[keep] = S
+            return None
+        k = m.shape_rank if m.shape_rank > 0 else t.distill_basis
+        fit = low_rank_nrsfm(W[keep], num_basis=k, steps=t.distill_fit_steps, loss="gm", scale=0.1,
+                             seed=self.config.seed)
+        return keep, fit
+
+    @staticmethod
+    def _distill_targets(num_frames: int, frames: np.ndarray, fit: LowRankShapes) -> np.ndarray:
+        """(N, P, 3) the low-rank 3D of ``frames`` at unit RMS radius, NaN elsewhere."""
+        out = np.full((num_frames, fit.S.shape[1], 3), np.nan, np.float32)
+        S = fit.S - fit.S.mean(1, keepdims=True)
+        out[frames] = S / np.sqrt((S ** 2).sum(-1).mean(-1)).clip(1e-9)[:, None, None]
         return out
 
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
@@ -428,8 +425,10 @@ class ShapePriorFilter:
                 ]
         flags = [np.ones((train_f.size, V), bool)] + [np.zeros_like(x, bool) for x in sets_w[1:]]
         S_target = None
-        if cfg.distill_weight > 0:
-            S_lr = self._distill_targets(W, val_f)  # (N, P, 3)
+        t_lr = time.perf_counter()
+        lowrank = self._lowrank(W, val_f)
+        if cfg.distill_weight > 0 and lowrank is not None:
+            S_lr = self._distill_targets(N, *lowrank)  # (N, P, 3)
             frames = [train_f] + ([cand] if len(sets_W) > 1 else [])
             S_target = np.concatenate([S_lr[f] for f in frames])
         train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags), S_target)
@@ -450,8 +449,9 @@ class ShapePriorFilter:
         torch.manual_seed(seed)
         self.module = NRSfMPrior(P, **self.config.module_kwargs())
         self.num_views = V
-        t0 = time.perf_counter()
-        self._init_decoder(W, val_f)
+        t0 = t_lr
+        if self.config.model.init == "lowrank" and lowrank is not None:
+            self.module.decoder.set_basis(torch.as_tensor(lowrank[1].mean), torch.as_tensor(lowrank[1].basis))
         keep = _KeepBest()
         callbacks: list[L.Callback] = [
             keep,

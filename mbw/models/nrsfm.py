@@ -104,6 +104,11 @@ class NRSfMHParams(Protocol):
     anneal_steps: int
     lr_decay_steps: int
     code_head: str
+    shape_rank: int
+    normalize_shape: bool
+    distill_weight: float
+    distill_steps: int
+    refine_lr: float
 
 
 class NRSfMPrior(L.LightningModule):
@@ -123,7 +128,8 @@ class NRSfMPrior(L.LightningModule):
         onp_iters: IRLS rounds of the camera solve at inference (training uses the plain
             weighted solve; the robust loss already discounts bad joints).
         view_iters: rounds of robust view re-weighting at inference.
-        refine_steps: test-time Adam steps on the pooled code at inference (0: off).
+        refine_steps: test-time Adam steps on each frame's decoder coefficients at inference
+            (0: off); ``refine_lr`` their learning rate.
         trusted_loss: loss kind for trusted samples (``loss`` is used for candidates).
         anneal_steps: the candidates' robust scale falls linearly from 5x ``loss_scale`` to
             ``loss_scale`` over these steps (a saturated loss gives no gradient early on).
@@ -164,6 +170,7 @@ class NRSfMPrior(L.LightningModule):
         normalize_shape: bool = False,
         distill_weight: float = 0.0,
         distill_steps: int = 1000,
+        refine_lr: float = 0.02,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -264,7 +271,7 @@ class NRSfMPrior(L.LightningModule):
 
         Runs :meth:`forward`, then ``view_iters`` rounds where each view's pooling weight is
         the Geman-McClure weight of its median normalised residual (so a grossly wrong view
-        stops pulling the shared code), then ``refine_steps`` Adam steps on the pooled code
+        stops pulling the shared code), then ``refine_steps`` Adam steps on each frame's decoder coefficients
         minimising the robust reprojection loss over every view.
         """
         mask = torch.isfinite(W).all(-1)
@@ -283,23 +290,27 @@ class NRSfMPrior(L.LightningModule):
             vw = present * robust_weights(med, 2 * c, "gm").clamp_min(1e-3)
             code = pool_views(view_code, vw)
         if self.hp.refine_steps > 0:
-            code = self._refine(code, w, mask, vw)
-        S = self.decoder(code)
+            S = self.decoder.from_coefficients(self._refine(self.decoder.coefficients(code), w, mask))
+        else:
+            S = self.decoder(code)
         return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
 
-    def _refine(self, code: Tensor, w: Tensor, mask: Tensor, vw: Tensor) -> Tensor:
-        """Test-time refinement of the pooled code (B, K) against all views (robust loss)."""
-        code0 = code.detach()
-        z = code0.clone().requires_grad_(True)
-        opt = torch.optim.Adam([z], lr=0.02)
+    def _refine(self, h: Tensor, w: Tensor, mask: Tensor) -> Tensor:
+        """Test-time refinement of each frame's decoder coefficients (B, K) (the input of the
+        decoder's last linear map: the basis coefficients with ``shape_rank``) against all of
+        the frame's views, robust loss, ``refine_steps`` Adam steps of ``refine_lr``, a weak
+        pull towards the start. The frames are independent (the loss is a sum over frames)."""
+        h0 = h.detach()
+        z = h0.clone().requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=self.hp.refine_lr)
         m = mask.to(w.dtype)
         with torch.enable_grad():
             for _ in range(self.hp.refine_steps):
-                S = self.decoder(z)
+                S = self.decoder.from_coefficients(z)
                 _, _, _, w_hat = self._cameras(S, w, mask)
                 err = (w_hat - w).norm(dim=-1)
                 loss = (robust_loss(err, "gm", self.hp.loss_scale) * m).sum()
-                loss = loss + 1e-3 * ((z - code0) ** 2).sum()
+                loss = loss + 1e-3 * ((z - h0) ** 2).sum()
                 opt.zero_grad()
                 loss.backward()
                 opt.step()

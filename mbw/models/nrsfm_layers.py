@@ -193,11 +193,19 @@ class ShapeDecoder(nn.Module):
         self.d1.weight.copy_(b.T)
         self.d1.bias.copy_(mean.reshape(-1).to(self.d1.bias.dtype))
 
+    def coefficients(self, code: Tensor) -> Tensor:
+        """code (B, k_n) -> the input of the last linear map: (B, K) basis coefficients with
+        ``shape_rank = K``, else (B, k1) hidden features."""
+        h = self.hidden(code)
+        return self.coeffs(h) if self.coeffs is not None else h
+
     def forward(self, code: Tensor) -> Tensor:
         """code (B, k_n) -> S (B, P, 3)."""
-        h = self.hidden(code)
-        if self.coeffs is not None:
-            h = self.coeffs(h)
+        return self.from_coefficients(self.coefficients(code))
+
+    def from_coefficients(self, h: Tensor) -> Tensor:
+        """(B, K) from :meth:`coefficients` -> S (B, P, 3) (linear in ``h`` up to the centring
+        and, with ``normalize``, the scale)."""
         S = self.d1(h).reshape(-1, self.num_joints, 3)
         S = S - S.mean(-2, keepdim=True)
         if self.normalize:
