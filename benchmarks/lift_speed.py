@@ -1,0 +1,82 @@
+"""Wall time of ``mbw lift`` on 2 views x 1400 frames x 17 joints (the issue's speed target: 60 s
+on the 2-core CPU), and what it returns on that input.
+
+The input is the synthetic person (:mod:`mbw.synth`, 1000x1000, static cameras with lens
+distortion) with 20 trusted frames (evenly spaced, 1-2 px jitter) and 30% of the other samples
+corrupted (``benchmarks/corrupt.py``, gross regime), written as MBW-Zoo annotations. ``mbw lift``
+runs as a subprocess (train + score + write), timed wall-clock. Reported besides the time: the
+outlier AP of its ``uncertainty``, the precision of the accepted samples and the share of clean
+samples accepted, the PA-MPJPE of ``S_Pred`` (% of the shape radius) and the median error of
+``W_Reprojected`` on accepted clean samples (% of the box diagonal).
+
+Usage: ``python benchmarks/lift_speed.py [--frames 1400] [--threads 2] [-- EXTRA LIFT ARGS]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mbw.io.zoo import make_frames, read_view, save_zoo
+from mbw.metrics import average_precision, box_diagonal, pa_mpjpe
+from mbw.synth import generate_scene
+
+try:
+    from corrupt import corrupt
+except ImportError:
+    from benchmarks.corrupt import corrupt
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--frames", type=int, default=1400)
+    p.add_argument("--trusted", type=int, default=20)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("extra", nargs="*", help="extra arguments for mbw lift (after --)")
+    args = p.parse_args(argv)
+    sc = generate_scene(views=2, frames=args.frames, size=(1000, 1000), seed=0, category="human")
+    W, S = sc.W, sc.S.astype(np.float64)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[np.linspace(0, args.frames - 1, args.trusted).round().astype(int)] = True
+    c = corrupt(W, "gross", 0.3, np.random.default_rng(2), protect=trusted)
+    with tempfile.TemporaryDirectory() as tmp:
+        src, out = Path(tmp) / "in", Path(tmp) / "out"
+        W_gt = np.where(trusted[:, :, None, None], c.W, np.nan)
+        save_zoo(src, ["CAM_1", "CAM_2"], make_frames(W_gt, W_pred=c.W))
+        env = {**os.environ, "OMP_NUM_THREADS": str(args.threads), "PYTHONPATH": str(ROOT)}
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "mbw", "lift", "--input", str(src), "--output", str(out),
+                            *args.extra], env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        if r.returncode != 0:
+            print(r.stderr, file=sys.stderr)
+            return r.returncode
+        views = [read_view(out / f"CAM_{k}.pkl") for k in (1, 2)]
+    unc = np.array([[f["uncertainty"] for f in v] for v in views]).T  # (N, V)
+    conf = np.array([[f["confidence"] for f in v] for v in views]).T
+    S_pred = np.stack([np.asarray(f["S_Pred"]) for f in views[0]])
+    W_rep = np.stack([np.stack([np.asarray(f["W_Reprojected"]) for f in v]) for v in views], 1)
+    ev = ~trusted
+    clean = ev & ~c.outlier
+    radius = np.mean(np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1))
+    err = np.linalg.norm(W_rep - W, axis=-1) / box_diagonal(W)[..., None]
+    print(r.stdout.strip())
+    print("| frames | wall s | AP | acc precision | clean accepted | PA % radius | reproj acc clean med % |")
+    print("|---|---|---|---|---|---|---|")
+    print(f"| {args.frames} | {wall:.1f} | {average_precision(np.nan_to_num(unc[ev], nan=1e6), c.outlier[ev]):.3f} | "
+          f"{(~c.outlier[conf & ev]).mean():.3f} | {conf[clean].mean():.3f} | "
+          f"{100 * pa_mpjpe(S_pred, S) / radius:.1f} | {100 * np.median(err[conf & clean]):.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
