@@ -24,8 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mbw.boxes import box_diagonal
 from mbw.io.zoo import make_frames, read_view, save_zoo
-from mbw.metrics import average_precision, box_diagonal, pa_mpjpe
+from mbw.metrics import average_precision, pa_mpjpe
 from mbw.synth import generate_scene
 
 try:

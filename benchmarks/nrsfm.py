@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mbw.boxes import box_diagonal
 from mbw.filters import (
     LowRankFilter,
     MultiViewPCAFilter,
@@ -58,7 +59,7 @@ from mbw.filters import (
 from mbw.geometry import factorize_views, procrustes, triangulate_dlt
 from mbw.io.zoo import load_zoo
 from mbw.lowrank import low_rank_nrsfm
-from mbw.metrics import MIRROR, average_precision, best_mirror, box_diagonal, pa_mpjpe
+from mbw.metrics import MIRROR, average_precision, best_mirror, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
 
 try:  # run as a script (python benchmarks/nrsfm.py) or as a module (python -m benchmarks.nrsfm)
