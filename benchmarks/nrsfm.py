@@ -36,7 +36,6 @@ Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth human] [--views
 from __future__ import annotations
 
 import argparse
-import copy
 import resource
 import sys
 import time
@@ -323,29 +322,6 @@ def table(rows: list[dict], columns: list[str]) -> str:
     return "\n".join(out)
 
 
-def set_config(cfg: PriorConfig, assignments: list[str]) -> PriorConfig:
-    """Apply ``part.field=value`` overrides (e.g. ``training.max_steps=4000``,
-    ``model.dims=256,128,64``) to a copy of ``cfg``; values are parsed by the field's type."""
-    cfg = copy.deepcopy(cfg)
-    for a in assignments:
-        key, _, text = a.partition("=")
-        *parts, leaf = key.split(".")
-        obj = cfg
-        for part in parts:
-            obj = getattr(obj, part)
-        old = getattr(obj, leaf)
-        if isinstance(old, tuple):
-            value = tuple(int(x) for x in text.split(","))
-        elif isinstance(old, bool):
-            value = text.lower() in ("1", "true", "yes")
-        elif old is None:
-            value = None if text.lower() == "none" else float(text) if "." in text else int(text)
-        else:
-            value = type(old)(text)
-        setattr(obj, leaf, value)
-    return cfg
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sets", nargs="+", default=["Cheetah", "Monkey", "synth", "human"])
@@ -363,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     rows, notes = [], []
     for seed in args.seeds:
-        cfg = set_config(PriorConfig(seed=seed), args.prior)
+        cfg = PriorConfig(seed=seed).with_overrides(args.prior)
         for name in args.sets:
             for v in args.views:
                 if name in ("synth", "human"):

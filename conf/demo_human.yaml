@@ -10,21 +10,20 @@ trainer:
   devices: 1
   log_every_n_steps: 10
   num_sanity_val_steps: 0
-  callbacks:
-    - class_path: mbw.bootstrap.BootstrapCallback
-      init_args:
-        iterations: 2
-        epochs_per_iteration: 3
-        prior:
-          seed: 0
-          max_steps: 800
-        flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
-          backend: lk
-          fb_threshold: 0.5
-          min_ncc: 0.9
-          max_distance: 8
-        select:
-          revoke: true
+bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
+  iterations: 2
+  epochs_per_iteration: 3
+  prior:
+    seed: 0
+    training:
+      max_steps: 800
+  flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
+    backend: lk
+    fb_threshold: 0.5
+    min_ncc: 0.9
+    max_distance: 8
+  select:
+    revoke: true
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

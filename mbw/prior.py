@@ -228,6 +228,43 @@ class PriorConfig:
             distill_weight=t.distill_weight, distill_steps=t.distill_steps,
         )
 
+    def with_overrides(self, assignments: list[str]) -> PriorConfig:
+        """A copy with ``PART.FIELD=VALUE`` overrides applied (``training.max_steps=4000``,
+        ``model.dims=256,128,64``, ``seed=3``), each value parsed by the field's type.
+        Unknown parts or fields, and values that do not parse, raise ValueError."""
+        cfg = copy.deepcopy(self)
+        for a in assignments:
+            key, eq, text = a.partition("=")
+            if not eq:
+                raise ValueError(f"prior setting {a!r}: expected PART.FIELD=VALUE")
+            *parts, leaf = key.strip().split(".")
+            obj: Any = cfg
+            for part in parts:
+                if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
+                    raise ValueError(f"prior setting {a!r}: unknown part {part!r}")
+                obj = getattr(obj, part)
+            if not dataclasses.is_dataclass(obj) or leaf not in {f.name for f in dataclasses.fields(obj)}:
+                raise ValueError(f"prior setting {a!r}: unknown field {leaf!r}")
+            old = getattr(obj, leaf)
+            text = text.strip()
+            try:
+                if dataclasses.is_dataclass(old):
+                    raise ValueError("is a part, not a field")
+                if isinstance(old, tuple):
+                    value: Any = tuple(int(x) for x in text.split(","))
+                elif isinstance(old, bool):
+                    if text.lower() not in ("true", "false", "1", "0"):
+                        raise ValueError("expected true or false")
+                    value = text.lower() in ("true", "1")
+                elif old is None or text.lower() == "none":
+                    value = None if text.lower() == "none" else float(text)
+                else:
+                    value = type(old)(text)
+            except ValueError as exc:
+                raise ValueError(f"prior setting {a!r}: {exc}") from None
+            setattr(obj, leaf, value)
+        return cfg
+
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (for saving; :meth:`from_dict` inverts it)."""
         d = dataclasses.asdict(self)

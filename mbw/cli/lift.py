@@ -76,6 +76,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--save-prior", type=Path, default=None, help="write the trained prior here (torch file)"
     )
+    parser.add_argument(
+        "--prior-set", nargs="+", default=[], metavar="PART.FIELD=VALUE",
+        help="prior settings, e.g. model.dims=256,128,64 model.bottleneck=16 training.lr=0.002 "
+        "training.max_steps=4000 training.patience=80 (more accurate 3D, slower: see docs/benchmarks.md)",
+    )
 
 
 def _read_trusted_frames(path: Path, n: int) -> np.ndarray:
@@ -170,7 +175,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(out_dir, "exists and is not a folder")
     if args.rounds < 1:
         raise InputError(None, f"--rounds must be at least 1, got {args.rounds}")
-    cfg = PriorConfig(seed=args.seed)
+    try:
+        cfg = PriorConfig(seed=args.seed).with_overrides(args.prior_set)
+    except ValueError as exc:
+        raise InputError(None, f"--prior-set: {exc}") from None
     if args.threshold is not None:
         cfg.threshold = ThresholdRule(mode="fixed", value=float(args.threshold), floor=cfg.threshold.floor)
     if args.max_steps is not None:

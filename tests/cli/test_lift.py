@@ -101,7 +101,8 @@ def test_lift_dlc_input(tmp_path: Path) -> None:
     tf = tmp_path / "trusted.txt"
     tf.write_text("0, 8\n16 24 32\n")
     out = tmp_path / "out"
-    assert main(["lift", "--dlc", *csvs, "--trusted-frames", str(tf), "--output", str(out), *STEPS]) == 0
+    assert main(["lift", "--dlc", *csvs, "--trusted-frames", str(tf), "--output", str(out), *STEPS,
+                 "--prior-set", "training.patience=30", "model.bottleneck=6"]) == 0
     frames = read_view(out / "CAM_2.pkl")
     assert len(frames) == 40 and np.isfinite(frames[8]["W_GT"]).all() and np.isnan(frames[9]["W_GT"]).all()
 
@@ -114,6 +115,12 @@ def test_too_few_trusted_frames(tmp_path: Path, capsys) -> None:
         tmp_path / "o",
         "only 2 trusted frame(s); the shape prior needs at least 3",
     )
+
+
+def test_bad_prior_setting(tmp_path: Path, capsys) -> None:
+    d = _write(tmp_path, _scene(), [0, 10, 20, 30])
+    _fails(capsys, ["lift", "--input", str(d), "--output", str(tmp_path / "o"), "--prior-set", "model.depth=3"],
+           tmp_path / "o", "--prior-set: prior setting 'model.depth=3': unknown field 'depth'")
 
 
 def test_joint_counts_differ(tmp_path: Path, capsys) -> None:
