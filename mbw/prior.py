@@ -83,8 +83,8 @@ class PriorModelConfig:
             cannot see the scale, so without this it drifts without bound in training).
     """
 
-    dims: tuple[int, ...] = (96, 48, 24)
-    bottleneck: int = 8
+    dims: tuple[int, ...] = (256, 128, 64)
+    bottleneck: int = 16
     code_head: str = "gram"
     onp_iters: int = 2
     view_iters: int = 2
@@ -127,13 +127,13 @@ class PriorTrainingConfig:
             collapsing onto one rigid shape early in training.
     """
 
-    lr: float = 1e-2
+    lr: float = 2e-3
     weight_decay: float = 1e-4
-    max_steps: int = 1500
+    max_steps: int = 4000
     max_epochs: int = 1000
     steps_per_epoch: int = 25
     batch_size: int = 64
-    patience: int = 40
+    patience: int = 80
     val_fraction: float = 0.25
     min_trusted_frames: int = 3
     candidate_weight: float = 1.0

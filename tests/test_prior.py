@@ -32,8 +32,8 @@ def nonrigid_scene(
 
 
 CFG = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24)),
-                  training=PriorTrainingConfig(max_steps=400, steps_per_epoch=20, patience=100, batch_size=48,
-                                               distill_fit_steps=150))
+                  training=PriorTrainingConfig(lr=1e-2, max_steps=400, steps_per_epoch=20, patience=100,
+                                               batch_size=48, distill_fit_steps=150))
 
 
 @pytest.fixture(scope="module")
@@ -163,11 +163,11 @@ def test_low_rank_init_starts_from_the_linear_fit() -> None:
 
 
 def test_with_overrides_parses_by_field_type_and_rejects_unknown_names() -> None:
-    cfg = PriorConfig().with_overrides(["model.dims=256,128,64", "training.lr=0.002", "seed=3",
+    cfg = PriorConfig().with_overrides(["model.dims=96,48,24", "training.lr=0.01", "seed=3",
                                         "model.normalize_shape=true", "scoring.denoise_factor=none"])
-    assert cfg.model.dims == (256, 128, 64) and cfg.training.lr == 0.002 and cfg.seed == 3
+    assert cfg.model.dims == (96, 48, 24) and cfg.training.lr == 0.01 and cfg.seed == 3
     assert cfg.model.normalize_shape is True and cfg.scoring.denoise_factor is None
-    assert PriorConfig().model.dims == (96, 48, 24)  # a copy: the default is untouched
+    assert PriorConfig().model.dims == (256, 128, 64)  # a copy: the default is untouched
     for bad in ("model.nope=1", "nope.dims=1", "training.max_steps=x", "model", "model.normalize_shape=maybe"):
         with pytest.raises(ValueError, match="prior setting"):
             PriorConfig().with_overrides([bad])

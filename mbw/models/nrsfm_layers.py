@@ -159,7 +159,8 @@ class ShapeDecoder(nn.Module):
     With ``normalize`` every shape is scaled to unit RMS joint distance from its centroid. The
     reprojection loss cannot see a shape's scale (the weak-perspective camera absorbs it), so
     without this nothing stops the decoder's output, and the codes, from drifting to huge
-    magnitudes during training (seen: RMS radius ~1e6 after 1500 steps on a human sequence),
+    magnitudes during training (seen: RMS radius ~3e6 after 1500 steps of the earlier 96-48-24
+    network on a human sequence),
     which stalls learning of the shape space and makes test-time refinement inert.
     """
 
