@@ -175,11 +175,11 @@ class ShapeDecoder(nn.Module):
             layers += [nn.Linear(a, b), nn.ReLU()]
         self.hidden = nn.Sequential(*layers)
         self.shape_rank = int(shape_rank)
+        self.coeffs: nn.Linear | None = None
         if self.shape_rank > 0:
             self.coeffs = nn.Linear(rev[-1], self.shape_rank)
             self.d1 = nn.Linear(self.shape_rank, 3 * num_joints)
         else:
-            self.coeffs = None
             self.d1 = nn.Linear(rev[-1], 3 * num_joints)
         self.num_joints = num_joints
 

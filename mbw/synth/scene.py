@@ -81,14 +81,15 @@ class Scene:
     params: dict[str, Any]
     textures: Textures = field(repr=False)
     body: Body = field(repr=False)
-    dist: np.ndarray | None = None  # (V, 5) OpenCV k1, k2, p1, p2, k3; None or zeros: pinhole
+    #: (V, 5) OpenCV k1, k2, p1, p2, k3; zeros (or left empty: filled with zeros) for pinholes
+    dist: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
     category: str = "quadruped"
     metres_per_unit: float = 1.0
     _casters: dict[int, BackgroundCaster] = field(default_factory=dict, repr=False)
     _lenses: dict[int, LensWarp | None] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
-        if self.dist is None:
+        if self.dist.size == 0:
             self.dist = np.zeros((self.W.shape[1], 5))
 
     @property
