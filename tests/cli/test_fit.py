@@ -67,9 +67,14 @@ def _data_args(conf: str, scene_dir: Path, tmp: Path, cache: Path) -> list[str]:
     if "deeplabcut" in conf:
         return _dlc_inputs(scene_dir, tmp)
     if "demo" in conf:
+        # demo_human.yaml runs here on the same 2-view quadruped scene as demo.yaml, so that the
+        # checks below compare against scene_dir; its own scene is tested in
+        # tests/datamodules/test_synthetic.py
+        same = (["--data.init_args.category", "quadruped", "--data.init_args.cameras", "handheld",
+                 "--data.init_args.views", "2"] if "human" in conf else [])
         return ["--data.init_args.frames", str(SCENE["frames"]), "--data.init_args.width", "96",
                 "--data.init_args.height", "72", "--data.init_args.label_fraction", "0.1",
-                "--data.init_args.cache_dir", str(cache)]
+                "--data.init_args.cache_dir", str(cache), *same]
     return ["--data.init_args.root", str(scene_dir)]
 
 
