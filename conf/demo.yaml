@@ -13,8 +13,15 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
   epochs_per_iteration: 3
   prior:
     seed: 0
+    # the 2-core CPU configs keep the smaller prior they were measured with (42k parameters, 800
+    # steps: docs/benchmarks.md); the default is larger (better 3D on real motion, ~4x slower)
+    model:
+      dims: [96, 48, 24]
+      bottleneck: 8
     training:
+      lr: 0.01
       max_steps: 800
+      patience: 40
   flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
     backend: lk
     fb_threshold: 0.5
