@@ -234,6 +234,26 @@ def _fmt(x: float) -> str:
     return "" if not math.isfinite(x) else format(x, ".9g")  # 9 digits round-trip float32
 
 
+def _table(W: np.ndarray, likelihood: np.ndarray | None, bodyparts: Sequence[str],
+           index: Sequence[str | int] | None) -> tuple[np.ndarray, np.ndarray, list[str | int]]:
+    """Checked (N, P, 2) positions, (N, P) likelihoods (1 where present when None) and the row
+    index (default ``0..N-1``) of a DeepLabCut table."""
+    W = np.asarray(W, np.float64)
+    if W.ndim != 3 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, P, 2), got {W.shape}")
+    n, p, _ = W.shape
+    if len(bodyparts) != p:
+        raise ValueError(f"{len(bodyparts)} bodypart names for {p} joints")
+    if likelihood is None:
+        lik = np.where(np.isfinite(W).all(-1), 1.0, np.nan)
+    else:
+        lik = np.asarray(likelihood, np.float64).reshape(n, p)
+    rows: list[str | int] = list(range(n)) if index is None else list(index)
+    if len(rows) != n:
+        raise ValueError(f"{len(rows)} index entries for {n} frames")
+    return W, lik, rows
+
+
 def write_dlc_csv(
     path: str | os.PathLike,
     W: np.ndarray,
@@ -247,21 +267,9 @@ def write_dlc_csv(
     Missing joints (NaN) are written as empty cells. ``likelihood=None`` writes 1 for present
     joints. ``index`` (frame numbers or image paths) defaults to ``0..N-1``.
     """
-    W = np.asarray(W, np.float64)
-    if W.ndim != 3 or W.shape[-1] != 2:
-        raise ValueError(f"W must be (N, P, 2), got {W.shape}")
+    W, lik, index = _table(W, likelihood, bodyparts, index)
     n, p, _ = W.shape
-    if len(bodyparts) != p:
-        raise ValueError(f"{len(bodyparts)} bodypart names for {p} joints")
     present = np.isfinite(W).all(-1)
-    if likelihood is None:
-        lik = np.where(present, 1.0, np.nan)
-    else:
-        lik = np.asarray(likelihood, np.float64).reshape(n, p)
-    if index is None:
-        index = list(range(n))
-    if len(index) != n:
-        raise ValueError(f"{len(index)} index entries for {n} frames")
     buf = io.StringIO()
     out = csv.writer(buf, lineterminator="\n")
     out.writerow(["scorer"] + [scorer] * (3 * p))
@@ -292,13 +300,13 @@ def write_dlc_h5(
 
     from mbw.io.atomic import atomic_path
 
-    W = np.asarray(W, np.float64)
+    named = index is not None
+    W, lik, index = _table(W, likelihood, bodyparts, index)
     n, p, _ = W.shape
-    lik = np.where(np.isfinite(W).all(-1), 1.0, np.nan) if likelihood is None else np.asarray(likelihood, np.float64)
-    data = np.stack([W[..., 0], W[..., 1], lik.reshape(n, p)], -1).reshape(n, 3 * p)
+    data = np.stack([W[..., 0], W[..., 1], lik], -1).reshape(n, 3 * p)
     columns = pd.MultiIndex.from_product([[scorer], list(bodyparts), list(_COORDS)],
                                          names=["scorer", "bodyparts", "coords"])
-    rows = list(range(n)) if index is None else [str(i) for i in index]
+    rows = [str(i) for i in index] if named else index
     df = pd.DataFrame(data, columns=columns, index=rows)
     with atomic_path(path) as tmp:
         df.to_hdf(tmp, key="df_with_missing", mode="w")
