@@ -9,6 +9,7 @@ from pathlib import Path
 
 from mbw.errors import InputError
 from mbw.io.atomic import write_text_atomic
+from mbw.io.jsonfile import read_json
 
 
 @dataclass(frozen=True)
@@ -74,12 +75,7 @@ class Skeleton:
     @classmethod
     def load(cls, path: str | os.PathLike, num_joints: int | None = None) -> Skeleton:
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(path, "file not found") from None
-        except (OSError, ValueError) as exc:
-            raise InputError(path, f"not a readable skeleton JSON ({exc})") from None
+        d = read_json(path, "skeleton JSON")
         if not isinstance(d, dict):
             raise InputError(path, "a skeleton JSON must be an object with 'names', 'bones', 'pairs'")
         try:

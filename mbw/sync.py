@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.io.jsonfile import read_json
 
 
 @dataclass
@@ -186,12 +187,7 @@ def save_sync(result: SyncResult, path: str | os.PathLike) -> None:
 def load_sync(path: str | os.PathLike) -> SyncResult:
     """Read a ``sync.json``; InputError naming the file when it is not one."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "sync file not found") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"not a readable sync JSON ({exc})") from None
+    doc = read_json(path, "sync JSON", missing="sync file not found")
     if not isinstance(doc, dict) or not isinstance(doc.get("offsets"), dict):
         raise InputError(path, "not a sync file: needs an 'offsets' object {view: frames}")
     try:

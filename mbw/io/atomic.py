@@ -25,7 +25,7 @@ def default_mode(directory: bool = False) -> int:
 
 
 def _temporary_beside(path: Path, suffix: str) -> Path:
-    """A new empty file ``.NAME.XXXX<suffix>.tmp`` beside ``path``, with ``path``'s future mode."""
+    """A new empty file ``.NAME.<random><suffix>.tmp`` beside ``path``, with ``path``'s future mode."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
     try:

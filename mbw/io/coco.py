@@ -22,6 +22,7 @@ import numpy as np
 from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.io.atomic import write_text_atomic
+from mbw.io.jsonfile import read_json
 from mbw.io.zoo import natural_key
 from mbw.skeleton import Skeleton
 
@@ -170,12 +171,7 @@ def read_coco(path: str | os.PathLike, category: str | int | None = None) -> Coc
     several annotations, the one with the most labeled keypoints is used.
     """
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (OSError, ValueError) as exc:
-        raise InputError(path, f"not a readable JSON file ({exc})") from None
+    doc = read_json(path)
     try:
         return _read_doc(path, doc, category)
     except (TypeError, ValueError, KeyError, AttributeError, IndexError, OverflowError) as exc:
