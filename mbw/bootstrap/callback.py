@@ -25,7 +25,7 @@ import copy
 import os
 import time
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import lightning as L
 import numpy as np
@@ -73,6 +73,9 @@ class BootstrapCallback(L.Callback):
             for comparison: ``tomasi_kanade``, ``triangulation`` (known cameras: synthetic scenes
             only) or ``none``.
         predict_batch_size: detector inference batch size.
+        monitor: the validation metric that picks each iteration's detector weights (the epoch
+            that does best on the held-out labels); ``val/pck`` (PCK at the detector's threshold).
+        monitor_mode: ``max`` or ``min``: whether a higher or lower ``monitor`` is better.
         report: write ``report/`` (PNGs and a short labeled video per view) at the end.
         report_video_frames: frames in each report video.
     """
@@ -88,6 +91,8 @@ class BootstrapCallback(L.Callback):
         keep_previous: bool = False,
         filter: FilterName = "prior",
         predict_batch_size: int = 64,
+        monitor: str = "val/pck",
+        monitor_mode: Literal["max", "min"] = "max",
         report: bool = True,
         report_video_frames: int = 120,
     ) -> None:
@@ -103,6 +108,8 @@ class BootstrapCallback(L.Callback):
         self.keep_previous = keep_previous
         self.filter = filter
         self.predict_batch_size = predict_batch_size
+        self.monitor = monitor
+        self.monitor_mode = monitor_mode
         self.report = report
         self.report_video_frames = report_video_frames
         self.completed = -1  # last completed iteration
@@ -110,6 +117,7 @@ class BootstrapCallback(L.Callback):
         self.resume_from: str | None = None  # the checkpoint it resumes from, if there is one
         self.history: list[dict[str, Any]] = []
         self._best_val: float = float("inf")
+        self._best_tie: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
 
     # -- what the loop needs of the trainer ---------------------------------------------------
@@ -144,12 +152,13 @@ class BootstrapCallback(L.Callback):
         # the best detector weights of the iteration in progress travel too, so a run resumed
         # from a mid-iteration checkpoint restores the same weights at the iteration's end
         return {"completed": self.completed, "history": self.history, "best_val": self._best_val,
-                "best_state": self._best_state}
+                "best_tie": self._best_tie, "best_state": self._best_state}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.completed = int(state_dict.get("completed", -1))
         self.history = list(state_dict.get("history", []))
         self._best_val = float(state_dict.get("best_val", float("inf")))
+        self._best_tie = float(state_dict.get("best_tie", float("inf")))
         best = state_dict.get("best_state")
         self._best_state = dict(best) if isinstance(best, dict) else None
 
@@ -230,22 +239,23 @@ class BootstrapCallback(L.Callback):
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any,
                              batch_idx: int) -> None:
-        # reseed per batch: a run resumed from last.ckpt then draws the same augmentations as an
-        # uninterrupted one (Lightning checkpoints do not hold the RNG state, and what consumes
-        # random numbers between an epoch's start and its first batch differs after a resume)
+        # (the detector reseeds its augmentation from its own seed in its own hook)
         interrupts.check()
-        torch.manual_seed(self.prior_config.seed * 1_000_003 + trainer.current_epoch * 100_003 + batch_idx)
 
     def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # model selection: the iteration's weights with the best ``monitor`` on the held-out labels
         if trainer.sanity_checking:
             return
         metrics = trainer.callback_metrics
-        key = "val/loss" if "val/loss" in metrics else next((k for k in metrics if k.startswith("val")), None)
-        if key is None:
-            return
-        val = float(metrics[key])
-        if val < self._best_val:
-            self._best_val = val
+        if self.monitor not in metrics:
+            raise ConfigError(f"bootstrap.monitor: the detector logs no '{self.monitor}' in validation "
+                              f"(it logs {', '.join(sorted(k for k in metrics if k.startswith('val'))) or 'nothing'})")
+        val = float(metrics[self.monitor])
+        val = -val if self.monitor_mode == "max" else val  # _best_val is kept as "lower is better"
+        # a tie (PCK saturates on a small held-out set) goes to the lower validation loss
+        tie = float(metrics["val/loss"]) if "val/loss" in metrics and self.monitor != "val/loss" else 0.0
+        if (val, tie) < (self._best_val, self._best_tie):
+            self._best_val, self._best_tie = val, tie
             self._best_state = {k: v.detach().cpu().clone() for k, v in pl_module.state_dict().items()}
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -258,7 +268,7 @@ class BootstrapCallback(L.Callback):
             return
         if self._best_state is not None:
             pl_module.load_state_dict(self._best_state)
-        self._best_val, self._best_state = float("inf"), None
+        self._best_val, self._best_tie, self._best_state = float("inf"), float("inf"), None
         if self.iterations > 0:
             self._detector_iteration(trainer, pl_module, self.datamodule(trainer), k)
         if k >= max(1, self.iterations):

@@ -44,6 +44,8 @@ class MBWCLI(LightningCLI):
                               compute_fn=BootstrapCallback.max_epochs_for, apply_on="parse")
         parser.link_arguments("bootstrap.epochs_per_iteration", "trainer.reload_dataloaders_every_n_epochs",
                               compute_fn=BootstrapCallback.reload_every, apply_on="parse")
+        # each iteration gets its own learning-rate schedule (warm-up and cosine) on its labeled set
+        parser.link_arguments("bootstrap.epochs_per_iteration", "model.init_args.schedule_epochs", apply_on="parse")
         # the skeleton reaches the detector by this one route
         for src, dst in (
             ("num_joints", "num_joints"),

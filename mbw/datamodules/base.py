@@ -15,6 +15,7 @@ import zlib
 import lightning as L
 import numpy as np
 import torch
+from lightning.pytorch.utilities import rank_zero_info
 from torch.utils.data import DataLoader, RandomSampler
 
 from mbw.io.ground_truth import GroundTruth
@@ -100,7 +101,14 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
     # -- linked into the detector's arguments by the CLI ------------------------------------
     @functools.cached_property
     def skeleton(self) -> Skeleton:
-        return self.load_skeleton()
+        """:meth:`load_skeleton`'s skeleton; without left/right pairs, pairs inferred from the joint
+        names (``left_ear``/``right_ear``, ``l_paw``/``r_paw``, ``LeftHand``/``RightHand``), said in
+        the log. The pairs drive flip augmentation and the flip test."""
+        skeleton, inferred = self.load_skeleton().with_inferred_pairs()
+        if inferred:
+            rank_zero_info(f"mbw: the skeleton has no left/right pairs; inferred from the joint names: "
+                           f"{skeleton.describe_pairs()}")
+        return skeleton
 
     @property
     def num_joints(self) -> int:

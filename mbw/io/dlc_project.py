@@ -29,7 +29,7 @@ from mbw.io.dlc import frame_number, read_dlc_csv, write_dlc_csv, write_dlc_h5
 from mbw.io.frames import VIDEO_SUFFIXES
 from mbw.io.interchange import MultiViewKeypoints, check_same_skeleton
 from mbw.io.zoo import natural_key
-from mbw.skeleton import Skeleton
+from mbw.skeleton import Skeleton, pairs_from_names
 
 SCORER = "mbw"
 
@@ -176,15 +176,12 @@ def read_dlc_projects(projects: Sequence[str | os.PathLike]) -> MultiViewKeypoin
 
 
 def infer_pairs(cfg: dict, names: list[str]) -> list[tuple[int, int]]:
-    """Left/right pairs: mbw's own ``mbw_pairs`` key, else sleap-io's inference from names."""
+    """Left/right pairs: mbw's own ``mbw_pairs`` key, else inferred from the joint names
+    (:func:`mbw.skeleton.pairs_from_names`)."""
     saved = cfg.get("mbw_pairs")
     if isinstance(saved, list):
         return [(names.index(a), names.index(b)) for a, b in saved if a in names and b in names]
-    try:
-        from sleap_io import infer_symmetry_pairs_by_name
-    except ImportError:
-        return []
-    return [tuple(p) for p in infer_symmetry_pairs_by_name(list(names))]
+    return pairs_from_names(names)
 
 
 def write_dlc_project(kp: MultiViewKeypoints, out: str | os.PathLike) -> Path:

@@ -21,7 +21,7 @@ from typing import Any, Protocol, cast
 import lightning as L
 import torch
 import torch.nn.functional as F
-from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
+from lightning.pytorch.utilities import rank_zero_info
 from torch import Tensor, nn
 
 from mbw.boxes import box_diagonal
@@ -55,6 +55,8 @@ class DetectorHParams(Protocol):
     photometric: bool
     pck_threshold: float
     warmup_steps: int
+    schedule_epochs: int | None
+    seed: int
 
 
 class KeypointDetector(L.LightningModule):
@@ -74,10 +76,19 @@ class KeypointDetector(L.LightningModule):
         joint_names: the skeleton's joint names, saved so a checkpoint can be matched to a
             skeleton (filled in from the datamodule's skeleton at fit time when None).
         bones: the skeleton's bones, saved for drawing.
-        flip_test: average the heatmaps of the crop and its mirror image at prediction time.
+        flip_test: average the heatmaps of the crop and its mirror image at prediction time
+            (needs left/right ``flip_pairs``: without them it is off, since a mirrored left
+            joint would be averaged with itself instead of its right twin).
         photometric: colour jitter and blur on crops the dataset marks as augmented.
         pck_threshold: the validation PCK threshold, as a fraction of the box diagonal.
-        warmup_steps: linear learning-rate warm-up steps.
+        warmup_steps: linear learning-rate warm-up steps at the start of each schedule.
+        schedule_epochs: the learning rate warms up and follows a cosine down to 2% of ``lr``
+            over this many epochs, then starts again (``mbw fit`` sets it to the bootstrap's
+            epochs per iteration, so every iteration gets a full schedule on its labeled set);
+            None: one schedule over all of the trainer's epochs. Sized in epochs, so a labeled
+            set that grows (more batches per epoch) gets the same schedule.
+        seed: seed of the photometric augmentation (reseeded per batch from it, the epoch and
+            the batch index, so a resumed run draws the same augmentations).
     """
 
     mean: Tensor  # (1, 3, 1, 1) buffer: ImageNet channel means
@@ -100,10 +111,14 @@ class KeypointDetector(L.LightningModule):
         photometric: bool = True,
         pck_threshold: float = 0.1,
         warmup_steps: int = 50,
+        schedule_epochs: int | None = None,
+        seed: int = 0,
     ) -> None:
         super().__init__()
         if joint_names is not None and len(joint_names) != num_joints:
             raise ValueError(f"{len(joint_names)} joint names for num_joints={num_joints}")
+        if schedule_epochs is not None and schedule_epochs < 1:
+            raise ValueError(f"schedule_epochs must be >= 1 or None, got {schedule_epochs}")
         flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
         self.save_hyperparameters()
         self.hparams["flip_pairs"] = flip_pairs
@@ -127,6 +142,7 @@ class KeypointDetector(L.LightningModule):
         if init_weights is not None:
             self.load_initial_weights(init_weights)
         self._val: list[Tensor] = []
+        self._said_flip = False
 
     # -- skeleton ------------------------------------------------------------------------------
     @classmethod
@@ -192,10 +208,24 @@ class KeypointDetector(L.LightningModule):
             hm = F.interpolate(hm, size=(h, h), mode="bilinear", align_corners=False)
         return hm
 
+    @property
+    def flips(self) -> bool:
+        """Whether prediction averages in the mirrored crop: ``flip_test`` with left/right pairs."""
+        return bool(self.hp.flip_test and self.hp.flip_pairs)
+
+    def _say_flip_off(self) -> None:
+        if self.hp.flip_test and not self.hp.flip_pairs and not self._said_flip:
+            self._said_flip = True
+            rank_zero_info("mbw: flip_test is off: the skeleton has no left/right pairs (name the joints "
+                           "left_*/right_* or give 'pairs' in skeleton.json to use it)")
+
+    def setup(self, stage: str) -> None:
+        self._say_flip_off()
+
     def predict_crops(self, images: Tensor) -> tuple[Tensor, Tensor]:
         """(B, 3, S, S) -> keypoints (B, P, 2) in crop pixels and confidence (B, P)."""
         hm = self(images).float()  # (B, P, h, h)
-        if self.hp.flip_test:
+        if self.flips:
             perm = self.skeleton.flip_permutation()
             hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
             hm = 0.5 * (hm + hm_f)
@@ -218,6 +248,9 @@ class KeypointDetector(L.LightningModule):
                 images[aug] = self.photometric(images[aug])
         loss = self.heatmap_loss(self(images), batch["heatmap"], batch["weight"])
         self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=len(images))
+        if self._trainer is not None and self.trainer.optimizers:
+            self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"], on_step=True, on_epoch=False,
+                     batch_size=len(images))
         return loss
 
     def on_validation_epoch_start(self) -> None:
@@ -244,18 +277,34 @@ class KeypointDetector(L.LightningModule):
         self.log("val/nme", err.mean() if len(err) else torch.tensor(float("inf")), sync_dist=True)
         self._val = []
 
-    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
-        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay)
-        total = max(1, int(self.trainer.estimated_stepping_batches))
-        warm = min(self.hp.warmup_steps, max(1, total // 10))
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        # the learning rate is set per batch by on_train_batch_start (lr_factor), in epochs
+        return torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay)
 
-        def factor(step: int) -> float:
-            if step < warm:
-                return (step + 1) / warm
-            return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
+    def lr_factor(self, epoch: int, batch_idx: int, num_batches: int) -> float:
+        """The learning rate of batch ``batch_idx`` of ``num_batches`` in ``epoch``, as a fraction
+        of ``lr``: linear warm-up over the first ``warmup_steps`` batches of a schedule (at most a
+        tenth of it), then a cosine to 0.02 at the schedule's end (see ``schedule_epochs``)."""
+        period = self.hp.schedule_epochs or max(1, int(self.trainer.max_epochs or 1))
+        nb = max(1, int(num_batches))
+        e = epoch % period
+        warm = min(self.hp.warmup_steps, max(1, nb * period // 10))
+        if e * nb + batch_idx < warm:
+            return (e * nb + batch_idx + 1) / warm
+        t = (e + batch_idx / nb) / period
+        return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, factor)
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
+    def on_train_batch_start(self, batch: CropBatch, batch_idx: int) -> None:
+        trainer = self.trainer
+        # reseed per batch: a run resumed from last.ckpt then draws the same augmentations as an
+        # uninterrupted one (Lightning checkpoints do not hold the RNG state, and what consumes
+        # random numbers between an epoch's start and its first batch differs after a resume)
+        torch.manual_seed(self.hp.seed * 1_000_003 + trainer.current_epoch * 100_003 + batch_idx)
+        nb = trainer.num_training_batches
+        lr = self.hp.lr * self.lr_factor(trainer.current_epoch, batch_idx, int(nb) if math.isfinite(nb) else 1)
+        for opt in trainer.optimizers:
+            for group in opt.param_groups:
+                group["lr"] = lr
 
     def predict_step(self, batch: CropBatch, batch_idx: int) -> dict[str, Tensor]:
         xy, conf = self.predict_crops(batch["image"])

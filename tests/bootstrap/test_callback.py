@@ -1,4 +1,4 @@
-"""BootstrapCallback state that must survive a checkpoint, and its per-batch reseeding."""
+"""BootstrapCallback state that must survive a checkpoint, and its model selection."""
 
 from __future__ import annotations
 
@@ -35,17 +35,41 @@ def test_state_of_an_older_checkpoint_without_best_weights_loads() -> None:
     assert cb.completed == 0 and cb._best_state is None and cb._best_val == float("inf")
 
 
-def test_random_draws_depend_only_on_epoch_and_batch() -> None:
+def _validated(cb: BootstrapCallback, metrics: dict[str, float], weight: float) -> None:
+    trainer = SimpleNamespace(sanity_checking=False, callback_metrics={k: torch.tensor(v) for k, v in metrics.items()})
+    cb.on_validation_end(trainer, _module(weight))
+
+
+def _module(weight: float) -> torch.nn.Module:
+    m = torch.nn.Linear(1, 1, bias=False)
+    with torch.no_grad():
+        m.weight.fill_(weight)
+    return m
+
+
+def test_model_selection_keeps_the_epoch_with_the_highest_val_pck_ties_to_the_lower_loss() -> None:
     cb = BootstrapCallback()
+    assert (cb.monitor, cb.monitor_mode) == ("val/pck", "max")
+    _validated(cb, {"val/pck": 0.6, "val/loss": 0.1}, 1.0)
+    _validated(cb, {"val/pck": 0.9, "val/loss": 0.5}, 2.0)  # higher PCK wins despite the higher loss
+    _validated(cb, {"val/pck": 0.8, "val/loss": 0.01}, 3.0)
+    assert float(cb._best_state["weight"]) == 2.0
+    _validated(cb, {"val/pck": 0.9, "val/loss": 0.4}, 4.0)  # a tie: the lower loss wins
+    _validated(cb, {"val/pck": 0.9, "val/loss": 0.45}, 5.0)
+    assert float(cb._best_state["weight"]) == 4.0
 
-    def draw(epoch: int, batch_idx: int, noise: int) -> torch.Tensor:
-        torch.rand(noise)  # whatever ran before (data loading, a resume) must not matter
-        cb.on_train_batch_start(SimpleNamespace(current_epoch=epoch), None, None, batch_idx)
-        return torch.rand(4)
+    by_loss = BootstrapCallback(monitor="val/loss", monitor_mode="min")
+    _validated(by_loss, {"val/pck": 0.6, "val/loss": 0.1}, 1.0)
+    _validated(by_loss, {"val/pck": 0.9, "val/loss": 0.5}, 2.0)
+    assert float(by_loss._best_state["weight"]) == 1.0
 
-    assert torch.equal(draw(2, 5, 0), draw(2, 5, 17))
-    assert not torch.equal(draw(2, 5, 0), draw(2, 6, 0))
-    assert not torch.equal(draw(2, 5, 0), draw(3, 5, 0))
+
+def test_a_monitor_the_detector_does_not_log_is_one_clear_error() -> None:
+    from mbw.errors import ConfigError
+
+    cb = BootstrapCallback(monitor="val/pck_auc")
+    with pytest.raises(ConfigError, match="val/pck_auc.*logs val/loss, val/pck"):
+        _validated(cb, {"val/pck": 0.6, "val/loss": 0.1}, 1.0)
 
 
 def test_the_end_of_run_table_names_its_columns_with_units() -> None:

@@ -76,3 +76,19 @@ def test_dlc_datamodule_reads_csv_labels(scene, tmp_path):
     np.testing.assert_allclose(dm.W_manual[zoo.manual], zoo.W_gt[zoo.manual], atol=1e-3)
     with pytest.raises(InputError, match="one CSV per view"):
         DeepLabCutDataModule(videos=["a", "b"], labels=["a.csv"])
+
+
+def test_a_skeleton_file_without_pairs_gets_them_from_the_joint_names(scene, tmp_path, caplog):
+    import json
+    import logging
+    import shutil
+
+    root = tmp_path / "scene"
+    shutil.copytree(scene, root)
+    sk = json.loads((root / "skeleton.json").read_text())
+    declared = sorted(tuple(sorted(p)) for p in sk.pop("pairs"))
+    (root / "skeleton.json").write_text(json.dumps(sk))
+    with caplog.at_level(logging.INFO):
+        dm = MBWZooDataModule(root=root, input_size=32, heatmap_size=8)
+        assert sorted(tuple(sorted(p)) for p in dm.flip_pairs) == declared
+    assert "inferred from the joint names: left_ear/right_ear" in caplog.text

@@ -2,7 +2,9 @@
 validation split, checkpoints carry the skeleton, and bad checkpoints are refused clearly."""
 
 import collections
+import math
 import pathlib
+from types import SimpleNamespace
 
 import lightning as L
 import numpy as np
@@ -81,6 +83,57 @@ def test_predict_marks_unpredicted_samples_nan_and_flip_test_runs():
     assert np.isfinite(pred[done]).all() and np.isnan(pred[~done]).all()
     # the whole image is the box (no margin): predictions lie in the image's bounding square
     assert (pred[done] >= -9).all() and (pred[done] <= 96).all()
+
+
+def test_flip_test_is_off_without_left_right_pairs():
+    """Without pairs a mirrored left joint would be averaged with itself: the flip test must not run."""
+    torch.manual_seed(0)
+    unpaired = Skeleton(names=SKELETON.names, bones=SKELETON.bones)
+    model = KeypointDetector.from_skeleton(unpaired, flip_test=True, **TINY).eval()
+    plain = KeypointDetector.from_skeleton(unpaired, flip_test=False, **TINY).eval()
+    plain.load_state_dict(model.state_dict())
+    assert not model.flips and KeypointDetector.from_skeleton(SKELETON, flip_test=True, **TINY).flips
+    images = torch.rand(2, 3, 64, 64)
+    with torch.no_grad():
+        for a, b in zip(model.predict_crops(images), plain.predict_crops(images), strict=True):
+            assert torch.equal(a, b)
+
+
+def _attached(model: KeypointDetector, **trainer) -> KeypointDetector:
+    model._trainer = SimpleNamespace(**{"max_epochs": 6, "num_training_batches": 10, "optimizers": [],
+                                        "current_epoch": 0, **trainer})
+    return model
+
+
+def test_lr_schedule_restarts_every_schedule_epochs_and_is_sized_in_epochs():
+    model = _attached(KeypointDetector.from_skeleton(SKELETON, warmup_steps=5, schedule_epochs=3, **TINY))
+    f = model.lr_factor
+    assert f(0, 0, 100) == pytest.approx(0.2) and f(0, 4, 100) == pytest.approx(1.0)  # warm-up, 5 batches
+    # the same point of the schedule, whatever the number of batches per epoch (a growing labeled set)
+    half = 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi / 2))
+    assert f(1, 50, 100) == pytest.approx(f(1, 200, 400)) == pytest.approx(half)
+    assert f(2, 99, 100) < 0.03  # the end of an iteration is near the floor ...
+    assert f(3, 0, 400) == pytest.approx(f(0, 0, 100))  # ... and the next one warms up again
+    assert f(4, 200, 400) == pytest.approx(f(1, 50, 100))
+    whole = _attached(KeypointDetector.from_skeleton(SKELETON, warmup_steps=5, **TINY), max_epochs=6)
+    assert whole.lr_factor(3, 0, 100) == pytest.approx(half)
+    with pytest.raises(ValueError, match="schedule_epochs"):
+        KeypointDetector.from_skeleton(SKELETON, schedule_epochs=0, **TINY)
+
+
+def test_each_batch_sets_the_learning_rate_and_reseeds_from_the_detectors_own_seed():
+    def draw(seed: int, epoch: int, batch_idx: int, noise: int) -> tuple[torch.Tensor, float, float]:
+        model = KeypointDetector.from_skeleton(SKELETON, lr=1e-2, seed=seed, schedule_epochs=2, **TINY)
+        opt = model.configure_optimizers()
+        _attached(model, current_epoch=epoch, optimizers=[opt])
+        torch.rand(noise)  # whatever ran before (data loading, a resume) must not matter
+        model.on_train_batch_start(None, batch_idx)
+        return torch.rand(4), opt.param_groups[0]["lr"], 1e-2 * model.lr_factor(epoch, batch_idx, 10)
+
+    (a, lr, want), (b, _, _) = draw(0, 2, 5, 0), draw(0, 2, 5, 17)
+    assert torch.equal(a, b) and lr == pytest.approx(want) and lr < 1e-2
+    assert not torch.equal(a, draw(0, 2, 6, 0)[0]) and not torch.equal(a, draw(0, 3, 5, 0)[0])
+    assert not torch.equal(a, draw(1, 2, 5, 0)[0])
 
 
 class DotsDataModule(L.LightningDataModule):
