@@ -10,9 +10,13 @@ accepted   (N, V) bool     the sample is in the labeled set
 source     (N, V) int8     :class:`Source` of ``W``
 S          (N, P, 3)       canonical 3D per frame (up to similarity), NaN if unknown
 box        (N, V, 4)       x0, y0, x1, y1 per sample, NaN if unknown
+joint      (N, V, P) int8  :class:`JointState` of each joint (accepted, corrected, rejected)
+likelihood (N, V, P)       probability that the joint is right, in [0, 1], NaN where missing
 =========  ==============  ==========================================================
 
-The joint mask is ``isfinite(W).all(-1)``. A LabelSet saves itself atomically as one
+The joint mask is ``isfinite(W).all(-1)``. The detector trains on the accepted and corrected
+joints of accepted samples (:meth:`LabelSet.training_W`); a rejected joint keeps its best guess in
+``W`` for the user, flagged. A LabelSet saves itself atomically as one
 ``.npz`` (arrays) with a JSON sidecar for metadata.
 """
 
@@ -41,7 +45,17 @@ class Source(enum.IntEnum):
     DETECTOR = 3
 
 
-_ARRAYS = ("W", "manual", "score", "accepted", "source", "S", "box")
+class JointState(enum.IntEnum):
+    """What selection decided for one joint of one sample."""
+
+    NONE = 0  # missing: no candidate has it
+    ACCEPTED = 1  # the candidate's position, trusted (a manual joint is always accepted)
+    CORRECTED = 2  # replaced by a better hypothesis (another view, a neighbouring frame, a twin swap)
+    REJECTED = 3  # the best guess is kept in W but not trusted (not trained on)
+
+
+_ARRAYS = ("W", "manual", "score", "accepted", "source", "S", "box", "joint", "likelihood")
+_OPTIONAL = ("joint", "likelihood")  # absent from label sets written before per-joint decisions
 
 
 @dataclass(init=False)
@@ -59,6 +73,8 @@ class LabelSet:
     source: np.ndarray  # (N, V) int8
     S: np.ndarray  # (N, P, 3) float32
     box: np.ndarray  # (N, V, 4) float32
+    joint: np.ndarray  # (N, V, P) int8 JointState
+    likelihood: np.ndarray  # (N, V, P) float32 in [0, 1], NaN where missing
     meta: dict[str, Any]
 
     def __init__(
@@ -70,6 +86,8 @@ class LabelSet:
         source: np.ndarray | None = None,
         S: np.ndarray | None = None,
         box: np.ndarray | None = None,
+        joint: np.ndarray | None = None,
+        likelihood: np.ndarray | None = None,
         meta: dict[str, Any] | None = None,
     ) -> None:
         self.W = np.asarray(W, dtype=np.float32)
@@ -92,6 +110,14 @@ class LabelSet:
         self.source = np.asarray(source, np.int8).reshape(n, v)
         self.S = np.asarray(S, np.float32).reshape(n, p, 3)
         self.box = np.asarray(box, np.float32).reshape(n, v, 4)
+        present = self.mask
+        if joint is None:  # the sample's decision, for every joint it has
+            joint = np.where(present, np.where(self.accepted[..., None], JointState.ACCEPTED, JointState.REJECTED),
+                             JointState.NONE)
+        self.joint = np.asarray(joint, np.int8).reshape(n, v, p)
+        if likelihood is None:
+            likelihood = np.where(present & self.manual[..., None], 1.0, np.nan)
+        self.likelihood = np.asarray(likelihood, np.float32).reshape(n, v, p)
         self.meta = {} if meta is None else meta
 
     # -- shape -------------------------------------------------------------------------
@@ -111,6 +137,20 @@ class LabelSet:
     def mask(self) -> np.ndarray:
         """(N, V, P) bool: the joint is present."""
         return np.isfinite(self.W).all(-1)
+
+    @property
+    def trusted(self) -> np.ndarray:
+        """(N, V, P) bool: the joint is trained on: accepted or corrected, in an accepted sample."""
+        return self.accepted[..., None] & np.isin(self.joint, (JointState.ACCEPTED, JointState.CORRECTED)) & self.mask
+
+    @property
+    def complete(self) -> np.ndarray:
+        """(N, V) bool: accepted with every joint it has trusted (the MBW-Zoo per-sample flag)."""
+        return self.accepted & (self.trusted | ~self.mask).all(-1)
+
+    def training_W(self) -> np.ndarray:
+        """(N, V, P, 2) the positions the detector trains on: ``W`` at trusted joints, else NaN."""
+        return np.where(self.trusted[..., None], self.W, np.nan).astype(np.float32)
 
     def labeled_fraction(self) -> np.ndarray:
         """(V,) fraction of frames accepted per view."""
@@ -135,7 +175,7 @@ class LabelSet:
         path = Path(path)
         try:
             with np.load(path, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in _ARRAYS}
+                arrays = {k: z[k] for k in _ARRAYS if k in z.files or k not in _OPTIONAL}
         except FileNotFoundError:
             raise InputError(path, "file not found") from None
         except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:

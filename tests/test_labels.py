@@ -108,3 +108,30 @@ def test_load_inconsistent_shapes(tmp_path: Path) -> None:
     np.savez(tmp_path / "odd.npz", **arrays)
     with pytest.raises(InputError, match="odd.npz"):
         LabelSet.load(tmp_path / "odd.npz")
+
+
+def test_per_joint_states_default_from_the_sample_and_load_from_files_written_before_them(tmp_path: Path) -> None:
+    from mbw.labels import JointState
+
+    W = np.ones((3, 2, 4, 2), np.float32)
+    W[1, 1, 3] = np.nan
+    manual = np.zeros((3, 2), bool)
+    manual[0, 0] = True
+    accepted = manual.copy()
+    accepted[1, 1] = True
+    labels = LabelSet(W=W, manual=manual, accepted=accepted)
+    assert (labels.joint[0, 0] == JointState.ACCEPTED).all() and (labels.joint[2] == JointState.REJECTED).all()
+    assert list(labels.joint[1, 1]) == [JointState.ACCEPTED] * 3 + [JointState.NONE]
+    assert (labels.likelihood[0, 0] == 1).all() and np.isnan(labels.likelihood[1]).all()
+    assert labels.complete[1, 1] and not labels.complete[2, 0]
+    # an old file: no joint/likelihood arrays
+    path = tmp_path / "old.npz"
+    np.savez(path, W=W, manual=manual, score=labels.score, accepted=accepted, source=labels.source, S=labels.S,
+             box=labels.box)
+    old = LabelSet.load(path)
+    np.testing.assert_array_equal(old.joint, labels.joint)
+    labels.joint[1, 1, 0] = JointState.CORRECTED
+    labels.likelihood[1, 1, 0] = 0.25
+    labels.save(tmp_path / "new.npz")
+    new = LabelSet.load(tmp_path / "new.npz")
+    assert new.joint[1, 1, 0] == JointState.CORRECTED and new.likelihood[1, 1, 0] == 0.25

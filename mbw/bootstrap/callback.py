@@ -304,7 +304,7 @@ class BootstrapCallback(L.Callback):
         timings: dict[str, float] = {}
         was_training = pl_module.training
         detector = cast(KeypointDetector, pl_module)  # the loop trains a KeypointDetector
-        W_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))
+        W_det, conf_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
         interrupts.check()
@@ -316,13 +316,15 @@ class BootstrapCallback(L.Callback):
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
                            self._prior_logger(trainer, k))
         timings["prior"] = time.perf_counter() - t1
-        cands = [score_candidates(prior, W_det, Source.DETECTOR)[0]]
+        cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det)[0]]
+        detections = {"W": W_det, "confidence": conf_det, "residual": cands[0].residual,
+                      "threshold": np.asarray(cands[0].threshold, np.float32)}
         if self.keep_previous:
             W_prev = np.where(prev.manual[..., None, None], np.nan, prev.W)
             cands.append(score_candidates(prior, W_prev, prev.source)[0])
         labels = select_labels(prev, cands, self.select_config)
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
-        self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0)
+        self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections)
 
     def _boxes(self, dm: MultiViewKeypointDataModule, labels: LabelSet, candidates: np.ndarray,
                pad: float) -> np.ndarray:
@@ -335,7 +337,8 @@ class BootstrapCallback(L.Callback):
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
     def _complete(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule, k: int, labels: LabelSet,
-                  prior: OutlierFilter, timings: dict[str, float], seconds: float) -> None:
+                  prior: OutlierFilter, timings: dict[str, float], seconds: float,
+                  candidates: dict[str, np.ndarray] | None = None) -> None:
         interrupts.check()
         labels, code = lift(prior, labels)
         if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
@@ -347,7 +350,7 @@ class BootstrapCallback(L.Callback):
         labels.meta.update({"iteration": k, "view_names": list(dm.sequence.view_names),
                             "threshold": float(getattr(prior, "threshold", float("nan")))})
         if trainer.is_global_zero:
-            outputs.save_iteration(self.run_dir(trainer), k, labels, metrics)
+            outputs.save_iteration(self.run_dir(trainer), k, labels, metrics, candidates)
         outputs.log_iteration(trainer, dm, labels, code, metrics, k)
         self._log(trainer, metrics, k)
         dm.set_labels(labels)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from tqdm import tqdm
@@ -28,7 +28,17 @@ from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
 from mbw.evaluation import evaluate_labels
 from mbw.filters import sample_scores
 from mbw.io.atomic import atomic_path, write_text_atomic
-from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_S_PRED, KEY_UNCERTAINTY, KEY_W_GT, KEY_W_PRED, save_zoo
+from mbw.io.zoo import (
+    KEY_BBOX,
+    KEY_CONFIDENCE,
+    KEY_JOINT_CONFIDENCE,
+    KEY_LIKELIHOOD,
+    KEY_S_PRED,
+    KEY_UNCERTAINTY,
+    KEY_W_GT,
+    KEY_W_PRED,
+    save_zoo,
+)
 from mbw.labels import LabelSet
 
 
@@ -71,10 +81,17 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
     return m
 
 
-def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, Any]) -> Path:
+def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, Any],
+                   candidates: dict[str, np.ndarray] | None = None) -> Path:
+    """``iter_XX/labels.npz`` and ``metrics.json``; with ``candidates`` also ``candidates.npz``:
+    what the iteration chose from (the detections, their heatmap confidence and residual), for
+    analysis (``benchmarks/likelihood.py``, ``benchmarks/error_analysis.py``)."""
     d = iteration_dir(run_dir, k)
     d.mkdir(parents=True, exist_ok=True)
     labels.save(d / "labels.npz")
+    if candidates:
+        with atomic_path(d / "candidates.npz") as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **cast(dict[str, Any], candidates))
     write_text_atomic(d / "metrics.json", json.dumps(metrics, indent=1, default=float) + "\n")
     return d
 
@@ -119,6 +136,7 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
     zoo = getattr(dm, "zoo", None)
     n, v = labels.num_frames, labels.num_views
     s = sample_scores(labels.score)
+    complete, trusted, lik = labels.complete, labels.trusted, final_likelihood(labels)
     views = []
     for k in range(v):
         frames = []
@@ -128,11 +146,25 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
             base[KEY_W_PRED] = labels.W[i, k].astype(np.float64)
             base[KEY_S_PRED] = labels.S[i].astype(np.float64)
             base[KEY_BBOX] = labels.box[i, k].astype(np.float64)
-            base[KEY_CONFIDENCE] = bool(labels.accepted[i, k])
+            base[KEY_CONFIDENCE] = bool(complete[i, k])  # per sample: every joint trusted (MBW-Zoo)
+            base[KEY_JOINT_CONFIDENCE] = trusted[i, k].copy()
+            base[KEY_LIKELIHOOD] = lik[i, k].astype(np.float64)
             base[KEY_UNCERTAINTY] = float(s[i, k])
             frames.append(base)
         views.append(frames)
     return views
+
+
+def final_likelihood(labels: LabelSet) -> np.ndarray:
+    """(N, V, P) the likelihood written with the final labels: the label set's per-joint one; for
+    a joint without (a label set from before per-joint likelihoods) the sample's, from its
+    residual (1 at zero, 0.5 at the threshold); NaN where the joint is missing."""
+    from mbw.io.interchange import likelihood_from_residual
+
+    lik_sample = likelihood_from_residual(sample_scores(labels.score), labels.meta.get("threshold"), labels.accepted)
+    lik = np.where(np.isfinite(labels.likelihood), labels.likelihood, lik_sample[..., None])
+    lik = np.where(labels.manual[..., None], 1.0, lik)
+    return np.where(labels.mask, lik, np.nan).astype(np.float32)
 
 
 def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
@@ -154,17 +186,10 @@ def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             pass  # only cosmetic: exports then use the CAM_<k> names
     write_text_atomic(out / "sources.json", json.dumps(sources, indent=1) + "\n")
-    from mbw.io.interchange import likelihood_from_residual
-
-    thr = labels.meta.get("threshold")
-    lik_sample = likelihood_from_residual(sample_scores(labels.score), thr, labels.accepted)  # (N, V)
-    lik_sample = np.where(labels.manual, 1.0, lik_sample)
+    lik = final_likelihood(labels)
     for k, name in enumerate(names):
-        # DeepLabCut's likelihood column: the sample's likelihood under the prior (1 at zero residual,
-        # 0.5 at the acceptance threshold; 1 for manual labels), the same for every joint of a sample
-        lik = np.repeat(lik_sample[:, k, None].astype(np.float32), labels.num_joints, 1)
-        lik[~np.isfinite(labels.W[:, k]).all(-1)] = np.nan
-        write_dlc_csv(out / f"{name}.csv", labels.W[:, k], lik, list(dm.skeleton.names))
+        # DeepLabCut's likelihood column: each joint's likelihood (mbw.likelihood; 1 for manual labels)
+        write_dlc_csv(out / f"{name}.csv", labels.W[:, k], lik[:, k], list(dm.skeleton.names))
     rows = frames_to_label(labels)
     write_text_atomic(Path(run_dir) / "frames_to_label.csv", frames_to_label_csv(rows, names))
 

@@ -3,20 +3,24 @@
 Pure numpy. Given the previous labeled set and one or more candidate sets (flow tracks,
 detector predictions, the previous labels themselves) each scored by an outlier filter,
 :func:`select_labels` picks, per (frame, view), the accepted candidate with the lowest score,
-denoises it (replaces it by the prior's reprojection) and builds the next :class:`LabelSet`.
-Manual labels are always kept, bit for bit.
+then decides per joint: a joint is accepted when its residual under the prior is within the
+filter's threshold and the detector's heatmap confidence (where there is one) is high enough,
+else rejected (kept in ``W`` as the best guess, not trained on). Accepted joints are denoised
+(replaced by the prior's reprojection). Manual labels are always kept, bit for bit, all joints
+accepted.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from mbw.filters import sample_scores
-from mbw.labels import LabelSet, Source
+from mbw.labels import JointState, LabelSet, Source
+from mbw.likelihood import LikelihoodModel
 
 
 @dataclass
@@ -26,12 +30,25 @@ class SelectConfig:
     Args:
         revoke: a pseudo-label accepted in an earlier iteration may be rejected by a later prior.
         denoise: replace accepted candidates by their reprojection under the prior.
-        min_joint_fraction: a candidate needs at least this fraction of joints present.
+        min_joint_fraction: a candidate needs at least this fraction of joints present, and an
+            accepted sample at least this fraction of its joints accepted.
+        joint_factor: a joint is rejected when its residual is above this times the filter's
+            threshold (with the default ``max`` score of a sample, an accepted sample's joints all
+            pass at 1.0).
+        min_confidence: a detected joint is rejected when its heatmap peak is below this (0: the
+            heatmap is not used).
+        partial: a sample the filter rejects still enters the labeled set with its accepted joints
+            when at least ``min_joint_fraction`` of them pass the joint rules.
+        likelihood: the per-joint likelihood written with the labels (:mod:`mbw.likelihood`).
     """
 
     revoke: bool = True
     denoise: bool = True
     min_joint_fraction: float = 0.5
+    joint_factor: float = 1.0
+    min_confidence: float = 0.0
+    partial: bool = False
+    likelihood: LikelihoodModel = field(default_factory=LikelihoodModel)
 
 
 @dataclass
@@ -44,6 +61,33 @@ class Candidate:
     score: np.ndarray  # (N, V) per-sample uncertainty (lower is better)
     residual: np.ndarray  # (N, V, P) per-joint residual
     accept: np.ndarray  # (N, V) bool
+    threshold: float = float("inf")  # the filter's threshold on residuals
+    confidence: np.ndarray | None = None  # (N, V, P) heatmap peak of a detection in [0, 1]; None: no heatmap
+
+
+def joint_decisions(cand: Candidate, config: SelectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint accept of one candidate set: (N, V, P) bool, and (N, V) bool whether the sample
+    has enough accepted joints to enter the labeled set (see :class:`SelectConfig`)."""
+    present = np.isfinite(cand.W).all(-1)
+    ok = present.copy()
+    if np.isfinite(cand.threshold):
+        with np.errstate(invalid="ignore"):
+            ok &= ~(cand.residual > config.joint_factor * cand.threshold)  # a joint with no residual passes
+    if cand.confidence is not None and config.min_confidence > 0:
+        with np.errstate(invalid="ignore"):
+            ok &= ~(cand.confidence < config.min_confidence)
+    p = max(1, present.shape[-1])
+    enough = ok.sum(-1) >= np.ceil(config.min_joint_fraction * p - 1e-9)
+    return ok, enough
+
+
+def joint_likelihood(cand: Candidate, model: LikelihoodModel) -> np.ndarray:
+    """(N, V, P) likelihood of each joint of ``cand`` (NaN where missing); a joint without a
+    residual (a filter without one) counts as at the threshold."""
+    thr = cand.threshold if np.isfinite(cand.threshold) and cand.threshold > 0 else np.nan
+    ratio = np.nan_to_num(np.asarray(cand.residual, np.float64) / thr, nan=1.0)
+    lik = model(ratio, cand.confidence)
+    return np.where(np.isfinite(cand.W).all(-1), lik, np.nan).astype(np.float32)
 
 
 def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectConfig) -> LabelSet:
@@ -53,22 +97,29 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
     score = np.full((n, v, p), np.nan, np.float32)
     accepted = np.zeros((n, v), bool)
     source = np.zeros((n, v), np.int8)
+    joint = np.zeros((n, v, p), np.int8)
+    likelihood = np.full((n, v, p), np.nan, np.float32)
     best = np.full((n, v), np.inf)
 
     for cand in candidates:
         present = np.isfinite(cand.W).all(-1)
         enough = present.mean(-1) >= config.min_joint_fraction
         s = np.where(np.isfinite(cand.score), cand.score, np.inf)
-        ok = cand.accept & enough
+        joint_ok, enough_ok = joint_decisions(cand, config)
+        ok = (cand.accept | config.partial) & enough & enough_ok
         # an accepted candidate beats any rejected one; among equals the lower score wins
         lower = s < best
         better = (ok & (~accepted | lower)) | (~ok & ~accepted & lower)
         if not better.any():
             continue
-        denoised = np.where(present[..., None], cand.W_hat, np.nan) if config.denoise else cand.W
-        W[better] = np.where(ok[better][:, None, None], denoised[better], cand.W[better])
+        trusted = joint_ok & ok[..., None]
+        denoised = np.where(trusted[..., None], cand.W_hat, cand.W) if config.denoise else cand.W
+        W[better] = denoised[better]
         score[better] = cand.residual[better]
         accepted[better] = ok[better]
+        state = np.where(present, np.where(trusted, JointState.ACCEPTED, JointState.REJECTED), JointState.NONE)
+        joint[better] = state[better]
+        likelihood[better] = joint_likelihood(cand, config.likelihood)[better]
         src = np.broadcast_to(np.asarray(cand.source, np.int8), (n, v))
         source[better] = src[better]
         best[better] = s[better]
@@ -79,13 +130,18 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         score[keep] = prev.score[keep]
         accepted[keep] = True
         source[keep] = prev.source[keep]
+        joint[keep] = prev.joint[keep]
+        likelihood[keep] = prev.likelihood[keep]
 
     man = prev.manual
     W[man] = prev.W[man]
     accepted[man] = True
     source[man] = int(Source.MANUAL)
+    present = np.isfinite(prev.W[man]).all(-1)
+    joint[man] = np.where(present, JointState.ACCEPTED, JointState.NONE)
+    likelihood[man] = np.where(present, 1.0, np.nan)
     return LabelSet(W=W, manual=man.copy(), score=score, accepted=accepted, source=source,
-                    S=prev.S.copy(), box=prev.box.copy(), meta=dict(prev.meta))
+                    S=prev.S.copy(), box=prev.box.copy(), joint=joint, likelihood=likelihood, meta=dict(prev.meta))
 
 
 def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]:

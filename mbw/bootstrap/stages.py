@@ -47,12 +47,13 @@ def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_
                      accelerator=accelerator).W
 
 
-def score_candidates(prior: OutlierFilter, W: np.ndarray,
-                     source: Source | np.ndarray) -> tuple[Candidate, FilterResult]:
-    """Score one candidate set (``source``: one, or (N, V) per sample) under a fitted outlier filter."""
+def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source | np.ndarray,
+                     confidence: np.ndarray | None = None) -> tuple[Candidate, FilterResult]:
+    """Score one candidate set (``source``: one, or (N, V) per sample) under a fitted outlier
+    filter; ``confidence`` (N, V, P) is the detector's heatmap peak of a detection set."""
     res = prior.score(W)
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
-                     accept=res.accept), res
+                     accept=res.accept, threshold=float(res.threshold), confidence=confidence), res
 
 
 def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int,
@@ -89,16 +90,16 @@ def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float,
 
 
 def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray, batch_size: int,
-                     progress: bool = True) -> np.ndarray:
-    """(N, V, P, 2) detector predictions on every sample of ``dm``."""
+                     progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Detector predictions on every sample of ``dm``: keypoints (N, V, P, 2) in pixels and
+    their heatmap confidence (N, V, P) in [0, 1]."""
     from mbw.inference import predict_keypoints
     from mbw.sequence import all_samples
 
     seq = dm.sequence
     assert seq is not None, "call dm.setup() first"
-    W, _conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, batch_size=batch_size,
-                                 progress=progress)
-    return W
+    return predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, batch_size=batch_size,
+                             progress=progress)
 
 
 #: the outlier filters the loop can use: the shape prior (the method) and the baselines

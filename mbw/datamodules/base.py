@@ -183,7 +183,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
         assert self.sequence is not None and self.labels is not None, "call setup() first"
         return KeypointCropDataset(
-            self.sequence, samples, self.labels.W if with_targets else None, self.labels.box,
+            self.sequence, samples, self.labels.training_W() if with_targets else None, self.labels.box,
             input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,
             augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed * 100_003 + int(epoch),
         )

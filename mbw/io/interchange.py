@@ -23,7 +23,7 @@ import numpy as np
 
 from mbw.errors import InputError
 from mbw.io.atomic import default_mode
-from mbw.io.zoo import load_zoo, make_frames, save_zoo
+from mbw.io.zoo import KEY_LIKELIHOOD, load_zoo, make_frames, save_zoo
 from mbw.skeleton import Skeleton
 
 #: likelihood of a sample whose residual under the prior equals the acceptance threshold
@@ -149,7 +149,7 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     if predicted:
         for k in range(v):
             for i in range(n):
-                frames[k][i]["likelihood"] = lik[i, k].astype(np.float64)
+                frames[k][i][KEY_LIKELIHOOD] = lik[i, k].astype(np.float64)
     names = [f"CAM_{k + 1}" for k in range(v)]
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
@@ -210,9 +210,9 @@ def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
     with a likelihood per joint, the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton,
     each view's video and offset, and the view names it had before ``mbw import`` (``sources.json``).
 
-    The likelihood is the same for all joints of a sample (mbw has no per-joint confidence yet):
-    1 for manual labels, else from the sample's residual under the prior
-    (:func:`likelihood_from_residual`).
+    The likelihood is each joint's (``likelihood`` in the labels, written by ``mbw fit``: see
+    :mod:`mbw.likelihood`); for a run from before per-joint likelihoods, the sample's residual under
+    the prior (:func:`likelihood_from_residual`), the same for all its joints. 1 for manual labels.
     """
     run = Path(run)
     labels = run / "labels"
@@ -232,7 +232,17 @@ def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
     accepted = zoo.confidence if zoo.confidence is not None else np.ones((n, v), bool)
     lik = likelihood_from_residual(residual, _threshold(run), accepted)
     lik = np.where(manual, 1.0, lik)
-    lik3 = np.where(np.isfinite(W).all(-1), lik[..., None], np.nan).astype(np.float32)
+    lik3 = np.repeat(lik[..., None], zoo.num_joints, -1)
+    for k in range(v):
+        for i in range(n):
+            joint_lik = zoo.frames[k][i].get(KEY_LIKELIHOOD)
+            if joint_lik is not None and not manual[i, k]:
+                try:
+                    lik3[i, k] = np.asarray(joint_lik, np.float64).reshape(zoo.num_joints)
+                except (TypeError, ValueError):
+                    raise InputError(labels, f"{zoo.view_names[k]} frame {i}: '{KEY_LIKELIHOOD}' is not "
+                                     f"{zoo.num_joints} numbers") from None
+    lik3 = np.where(np.isfinite(W).all(-1), lik3, np.nan).astype(np.float32)
     S = None if zoo.S_pred is None else zoo.S_pred[:, 0]
     sources: dict[str, str] = {}
     offsets: dict[str, int] = {}

@@ -90,3 +90,39 @@ def test_frames_to_label_groups_stretches():
     text = frames_to_label_csv(rows, ["CAM_1", "CAM_2"])
     assert text.splitlines()[0].startswith("rank,frame,views")
     assert "CAM_1;CAM_2" in text.splitlines()[1]
+
+
+def test_joints_are_decided_one_by_one_and_manual_joints_are_always_accepted():
+    from mbw.labels import JointState
+    from mbw.likelihood import LikelihoodModel
+
+    prev = _prev()
+    n, v, p = 4, 2, 3
+    W = np.full((n, v, p, 2), 10.0, np.float32)
+    W[2, 0, 2] = np.nan  # a missing joint
+    residual = np.full((n, v, p), 0.01, np.float32)
+    residual[1, 0, 1] = 0.2  # one joint far off the prior: the sample is rejected by the filter ...
+    conf = np.full((n, v, p), 0.9, np.float32)
+    conf[3, 1, 0] = 0.1  # one low heatmap peak
+    cand = Candidate(W=W, source=Source.DETECTOR, W_hat=W + 1, score=residual.max(-1),
+                     residual=residual, accept=residual.max(-1) <= 0.05, threshold=0.05, confidence=conf)
+    config = SelectConfig(min_confidence=0.3)
+    out = select_labels(prev, [cand], config)
+    assert (out.joint[0] == JointState.ACCEPTED).all() and (out.likelihood[0] == 1).all()  # manual
+    assert not out.accepted[1, 0] and (out.joint[1, 0] == JointState.REJECTED).all()
+    assert out.accepted[3, 1] and list(out.joint[3, 1]) == [JointState.REJECTED, JointState.ACCEPTED,
+                                                            JointState.ACCEPTED]
+    assert out.W[3, 1, 0, 0] == 10.0 and out.W[3, 1, 1, 0] == 11.0  # only trusted joints are denoised
+    assert np.isnan(out.training_W()[3, 1, 0]).all() and (out.training_W()[3, 1, 1] == 11.0).all()
+    assert out.joint[2, 0, 2] == JointState.NONE and np.isnan(out.likelihood[2, 0, 2])
+    assert not out.complete[3, 1] and out.complete[2, 1]
+    # ... unless partial samples are allowed: then its other joints are trained on
+    part = select_labels(prev, [cand], SelectConfig(min_confidence=0.3, partial=True))
+    assert part.accepted[1, 0] and list(part.joint[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
+                                                              JointState.ACCEPTED]
+    # the likelihood follows the model: lower for the far joint and for the weak heatmap peak
+    lik = out.likelihood
+    assert lik[1, 0, 1] < lik[1, 0, 0] and lik[3, 1, 0] < lik[3, 1, 1]
+    want = LikelihoodModel()(np.float64(0.01 / 0.05), np.float64(0.9))
+    np.testing.assert_allclose(lik[2, 1, 0], want, rtol=1e-6)
+    assert ((lik[1:] > 0) & (lik[1:] < 1))[np.isfinite(lik[1:])].all()

@@ -1,0 +1,103 @@
+"""Fit and check the per-joint likelihood (``mbw.likelihood``) and the joint rules of selection on
+finished runs of synthetic scenes.
+
+For every iteration of each run it reads the labels (``iter_XX/labels.npz``: each joint's residual
+under the prior, its decision) and what the iteration chose from (``iter_XX/candidates.npz``: the
+detections and their heatmap confidence), and the scene's ground truth. A joint is *right* when the
+label is within 5% of the true box diagonal of the truth. It prints
+
+* the likelihood model fitted on the ``--fit`` runs (the coefficients ``SelectConfig.likelihood``
+  defaults to), and on every run its expected calibration error (ECE, 10 bins) and the average
+  precision of ``1 - likelihood``, of the residual and of ``1 - confidence`` at flagging wrong
+  joints (higher is better);
+* for the detector iterations, what a heatmap-confidence floor (``select.min_confidence``) would do
+  to the accepted joints: their precision and their coverage of the right visible joints.
+
+    python benchmarks/likelihood.py --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
+        --scenes $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1 $MBW_CACHE/synth-2_v2_n300_320x240_s1_lf0.015_cn1
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+
+def joints_of(run: Path, scene: Path) -> list[dict[str, np.ndarray]]:
+    """Per iteration of ``run``: flat arrays of the labeled joints that are not manual: ratio
+    (residual / threshold), confidence (NaN without a heatmap), right, trusted, visible."""
+    from mbw.boxes import box_diagonal
+    from mbw.labels import LabelSet, Source
+
+    gt = np.load(scene / "ground_truth.npz")
+    out = []
+    for it in sorted((run / "iterations").glob("iter_*")):
+        labels = LabelSet.load(it / "labels.npz")
+        n = labels.num_frames
+        W_gt, vis = gt["W"][:n].astype(np.float64), gt["visible"][:n]
+        diag = box_diagonal(W_gt)
+        right = np.linalg.norm(labels.W - W_gt, axis=-1) / diag[..., None] <= 0.05
+        thr = float(labels.meta.get("threshold", np.nan))
+        conf = np.full(labels.score.shape, np.nan)
+        cpath = it / "candidates.npz"
+        if cpath.is_file():
+            with np.load(cpath) as c:
+                det = (labels.source == Source.DETECTOR)[..., None]
+                conf = np.where(det, c["confidence"], np.nan)
+        keep = labels.mask & ~labels.manual[..., None]
+        out.append({"iteration": np.array(int(it.name[5:])), "ratio": (labels.score / thr)[keep],
+                    "confidence": conf[keep], "right": right[keep], "trusted": labels.trusted[keep],
+                    "visible": vis[keep], "likelihood": labels.likelihood[keep]})
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--runs", type=Path, nargs="+", required=True, help="finished runs on synthetic scenes")
+    p.add_argument("--scenes", type=Path, nargs="+", required=True, help="each run's scene folder")
+    p.add_argument("--fit", type=Path, nargs="*", default=[], help="runs (among --runs) to fit the model on")
+    args = p.parse_args()
+    if len(args.runs) != len(args.scenes):
+        p.error("give one --scenes folder per run")
+
+    from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood
+    from mbw.metrics import average_precision
+
+    data = {run: joints_of(run, scene) for run, scene in zip(args.runs, args.scenes, strict=True)}
+    cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]]) for k in ("ratio", "confidence", "right")}
+    model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"]) if args.fit else LikelihoodModel()
+    print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
+          + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
+
+    print("\n| run | iteration | joints | wrong | ECE (model) | ECE (run's own) | AP 1-likelihood | AP residual "
+          "| AP 1-confidence |\n|---|---|---|---|---|---|---|---|---|")
+    for run, its in data.items():
+        for d in its:
+            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["confidence"])
+            wrong = ~d["right"]
+            ece = calibration(lik, d["right"])[0]
+            own = calibration(d["likelihood"], d["right"])[0] if np.isfinite(d["likelihood"]).any() else np.nan
+            has_c = np.isfinite(d["confidence"])
+            ap_c = average_precision(1 - d["confidence"][has_c], wrong[has_c]) if has_c.any() else np.nan
+            print(f"| {run.name} | {int(d['iteration'])} | {len(lik)} | {wrong.mean():.3f} | {ece:.3f} | {own:.3f} "
+                  f"| {average_precision(1 - lik, wrong):.3f} | {average_precision(d['ratio'], wrong):.3f} "
+                  f"| {ap_c:.3f} |")
+
+    print("\n| run | iteration | min_confidence | accepted joints | precision | coverage of right visible |"
+          "\n|---|---|---|---|---|---|")
+    for run, its in data.items():
+        for d in its:
+            if not np.isfinite(d["confidence"]).any():
+                continue
+            good = d["right"] & d["visible"]
+            for floor in (0.0, 0.2, 0.3, 0.4, 0.5, 0.6):
+                acc = d["trusted"] & ~(d["confidence"] < floor)
+                print(f"| {run.name} | {int(d['iteration'])} | {floor:.1f} | {acc.sum()} "
+                      f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
+
+
+if __name__ == "__main__":
+    main()
