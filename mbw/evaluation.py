@@ -11,8 +11,26 @@ from typing import Any
 import numpy as np
 
 from mbw.boxes import box_diagonal
+from mbw.filters import sample_scores
 from mbw.labels import LabelSet
-from mbw.metrics import pa_mpjpe, pck, pck_auc
+from mbw.metrics import average_precision, bone_length, pa_mpjpe, pck, pck_auc
+from mbw.skeleton import Skeleton
+
+
+def reference_bone(skeleton: Skeleton) -> tuple[int, int] | None:
+    """The bone PCK is also normalised by, as the paper's head bone: a bone between a joint
+    named ``head`` and one named ``neck``/``nose``, else between ``nose`` and ``neck``, else
+    between a ``head``/``nose`` joint and any neighbour; None when the skeleton has no such bone."""
+    names = [n.lower() for n in skeleton.names]
+
+    def find(a: tuple[str, ...], b: tuple[str, ...]) -> tuple[int, int] | None:
+        for i, j in skeleton.bones:
+            for x, y in ((i, j), (j, i)):
+                if any(t in names[x] for t in a) and (not b or any(t in names[y] for t in b)):
+                    return x, y
+        return None
+
+    return find(("head",), ("neck", "nose")) or find(("nose",), ("neck",)) or find(("head", "nose"), ())
 
 
 def sample_errors(W: np.ndarray, W_gt: np.ndarray) -> np.ndarray:
@@ -24,8 +42,10 @@ def sample_errors(W: np.ndarray, W_gt: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(worst), worst, np.nan)
 
 
-def evaluate_labels(labels: LabelSet, gt, tolerance: float = 0.05) -> dict[str, Any]:
-    """Scalars for ``labels`` against ``gt`` (with ``W`` (N,V,P,2), optional ``S`` (N,P,3)).
+def evaluate_labels(labels: LabelSet, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None
+                    ) -> dict[str, Any]:
+    """Scalars for ``labels`` against ``gt`` (with ``W`` (N,V,P,2), optional ``S`` (N,P,3) and
+    ``visible`` (N,V,P)).
 
     * ``pck_auc``: PCK AUC over thresholds 0-0.2 of the box diagonal, all samples (a missing
       or rejected prediction still counts: every sample has an output);
@@ -33,6 +53,18 @@ def evaluate_labels(labels: LabelSet, gt, tolerance: float = 0.05) -> dict[str, 
     * ``accepted_precision``: fraction of accepted samples whose every present joint is within
       ``tolerance`` of the box diagonal; ``accepted_precision_pseudo``: the same, manual labels left
       out; ``accepted_pck_auc``;
+    * per joint, what a user relies on: ``joint_precision``, the share of trusted joints (accepted
+      or corrected, :attr:`LabelSet.trusted`) within ``tolerance``, and ``joint_coverage``, the
+      share of all joints that are trusted, also ``/visible`` and ``/occluded`` separately (with
+      ``gt.visible``) and ``joint_precision_pseudo`` without the manual labels;
+    * ``flag_precision``: of the samples flagged as confident (every joint trusted: the MBW-Zoo
+      ``confidence``), the share whose every joint is within ``tolerance``; ``flag_coverage``: the
+      share of samples flagged;
+    * ``outlier_ap``: average precision of the per-sample score (worst residual) at ranking the
+      pseudo-label samples that have a joint off by more than ``tolerance`` first (the paper's
+      outlier measure, on iteration 0's flow candidates);
+    * ``pck_auc_bone``: PCK AUC normalised by the true 2D length of ``bone`` (the median over the
+      sequence per view: a bone seen end-on is short), when a bone is given;
     * ``pa_mpjpe``: PA-MPJPE of ``labels.S`` in the ground truth's units (when ``gt.S`` is known).
     """
     W_gt = np.asarray(gt.W, np.float64)[: labels.num_frames]
@@ -52,9 +84,47 @@ def evaluate_labels(labels: LabelSet, gt, tolerance: float = 0.05) -> dict[str, 
         if pseudo.any():
             out["accepted_precision_pseudo"] = float(ok[pseudo].mean())
         out["accepted_pck_auc"] = pck_auc(W[acc], W_gt[acc], diag[acc])
+    out.update(joint_metrics(labels, W_gt, diag, getattr(gt, "visible", None), tolerance))
+    if bone is not None:
+        length = bone_length(W_gt, bone)  # (N, V)
+        with np.errstate(all="ignore"):
+            ref = np.nanmedian(np.where(length > 0, length, np.nan), 0)  # (V,)
+        out["pck_auc_bone"] = pck_auc(W, W_gt, np.broadcast_to(ref, diag.shape))
     S_gt = getattr(gt, "S", None)
     if S_gt is not None and np.isfinite(labels.S).any():
         S_gt = np.asarray(S_gt, np.float64)[: labels.num_frames]
         frames = np.isfinite(labels.S).all((-1, -2))
         out["pa_mpjpe"] = pa_mpjpe(labels.S[frames].astype(np.float64), S_gt[frames])
+    return out
+
+
+def joint_metrics(labels: LabelSet, W_gt: np.ndarray, diag: np.ndarray, visible: np.ndarray | None,
+                  tolerance: float = 0.05) -> dict[str, float]:
+    """The per-joint and per-flag measures of :func:`evaluate_labels`."""
+    err = np.sqrt(((labels.W.astype(np.float64) - W_gt) ** 2).sum(-1)) / diag[..., None]  # (N, V, P)
+    right = np.nan_to_num(err, nan=np.inf) <= tolerance
+    trusted = labels.trusted
+    present_gt = np.isfinite(W_gt).all(-1)
+    out: dict[str, float] = {}
+
+    def share(num: np.ndarray, den: np.ndarray) -> float:
+        return float(num.sum() / den.sum()) if den.sum() else float("nan")
+
+    out["joint_precision"] = share(trusted & right, trusted)
+    pseudo_joint = trusted & ~labels.manual[..., None]
+    out["joint_precision_pseudo"] = share(pseudo_joint & right, pseudo_joint)
+    out["joint_coverage"] = share(trusted & present_gt, present_gt)
+    if visible is not None:
+        vis = np.asarray(visible, bool)[: labels.num_frames] & present_gt
+        for name, m in (("visible", vis), ("occluded", present_gt & ~vis)):
+            out[f"joint_precision/{name}"] = share(trusted & right & m, trusted & m)
+            out[f"joint_coverage/{name}"] = share(trusted & m, m)
+    flag = labels.complete
+    every = (right | ~labels.mask).all(-1) & labels.mask.any(-1)
+    out["flag_precision"] = share(flag & every, flag)
+    out["flag_coverage"] = float(flag.mean())
+    score = sample_scores(labels.score)
+    pseudo = ~labels.manual & np.isfinite(score)
+    if pseudo.any():
+        out["outlier_ap"] = average_precision(score[pseudo], ~every[pseudo])
     return out

@@ -48,6 +48,7 @@ from mbw.bootstrap.stages import (
 )
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import ConfigError, InputError
+from mbw.evaluation import reference_bone
 from mbw.filters import OutlierFilter
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
@@ -343,7 +344,7 @@ class BootstrapCallback(L.Callback):
         labels, code = lift(prior, labels)
         if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
             labels = trainer.strategy.broadcast(labels, src=0)
-        metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior)
+        metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior, reference_bone(dm.skeleton))
         metrics.update({f"time/{key}": val for key, val in timings.items()})
         metrics["time/iteration"] = seconds
         assert dm.sequence is not None  # set by dm.setup()

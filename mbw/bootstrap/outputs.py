@@ -56,8 +56,9 @@ def completed_iterations(run_dir: Path) -> list[int]:
     return sorted(found)
 
 
-def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
-    """Scalars describing one iteration's labeled set (and its accuracy, with ground truth)."""
+def iteration_metrics(labels: LabelSet, ground_truth, prior, bone: tuple[int, int] | None = None) -> dict[str, Any]:
+    """Scalars describing one iteration's labeled set (and its accuracy, with ground truth; PCK
+    also normalised by ``bone``)."""
     m: dict[str, Any] = {}
     frac = labels.labeled_fraction()
     m["labeled_fraction"] = float(labels.accepted.mean())
@@ -77,7 +78,7 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior) -> dict[str, Any]:
                 m[f"prior/{key}"] = float(val)
         m["prior/steps"] = float(history[-1].get("step", len(history)))
     if ground_truth is not None:
-        m.update(evaluate_labels(labels, ground_truth))
+        m.update(evaluate_labels(labels, ground_truth, bone=bone))
     return m
 
 
@@ -103,6 +104,8 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "pck_auc": ("PCK AUC (0-20% of box diag.)", "{:.3f}"),
     "pck@0.05": ("joints within 5% of box diag.", "{:.1%}"),
     "accepted_precision": ("accepted samples with every joint within 5%", "{:.1%}"),
+    "joint_coverage": ("joints trusted", "{:.1%}"),
+    "joint_precision": ("trusted joints within 5%", "{:.1%}"),
     "pa_mpjpe": ("3D error after alignment (PA-MPJPE, GT units)", "{:.4f}"),
     "time/iteration": ("time (s)", "{:.0f}"),
 }

@@ -28,9 +28,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", help="JSON file to write (default RUN/evaluation.json)")
     parser.add_argument("--threshold", type=float, default=0.05,
                         help="accepted-sample tolerance, fraction of the box diagonal (default 0.05)")
+    parser.add_argument("--bone", metavar="JOINT,JOINT",
+                        help="also normalise PCK by the true 2D length of this bone (joint names; default the "
+                             "skeleton's head bone when it has one, as the paper: head-neck or nose-neck)")
 
 
-def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:
+def evaluate_run(run: Path, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
     """One dict of metrics per completed iteration of ``run``."""
     paths = sorted((run / "iterations").glob("iter_*/labels.npz"))
     if not paths:
@@ -40,7 +43,7 @@ def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:
         labels = LabelSet.load(p)
         if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
             raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
-        m = evaluate_labels(labels, gt, tolerance)
+        m = evaluate_labels(labels, gt, tolerance, bone)
         W_gt = gt.W[: labels.num_frames]
         per_joint = np.asarray(pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True))  # (P,)
         rows.append({"iteration": int(p.parent.name.split("_")[-1]),
@@ -50,8 +53,8 @@ def evaluate_run(run: Path, gt, tolerance: float = 0.05) -> list[dict]:
 
 
 def format_table(rows: list[dict]) -> str:
-    cols = ["iteration", "labeled_fraction", "pck_auc", "pck@0.05", "pck@0.1", "accepted_precision",
-            "pa_mpjpe"]
+    cols = ["iteration", "labeled_fraction", "pck_auc", "pck@0.05", "pck@0.1", "pck_auc_bone", "accepted_precision",
+            "joint_precision", "joint_coverage", "joint_coverage/visible", "flag_precision", "outlier_ap", "pa_mpjpe"]
     cols = [c for c in cols if any(c in r for r in rows)]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
@@ -60,12 +63,29 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _bone(run_dir: Path, given: str | None) -> tuple[int, int] | None:
+    """The reference bone: ``--bone a,b`` by joint names (the run's skeleton), else its head bone."""
+    from mbw.evaluation import reference_bone
+    from mbw.skeleton import Skeleton
+
+    path = run_dir / "labels" / "skeleton.json"
+    skeleton = Skeleton.load(path) if path.is_file() else None
+    if given is None:
+        return reference_bone(skeleton) if skeleton is not None else None
+    if skeleton is None:
+        raise InputError(path, "--bone needs the run's skeleton (written by mbw fit at the end)")
+    names = [n.strip() for n in given.split(",")]
+    if len(names) != 2 or any(n not in skeleton.names for n in names):
+        raise InputError(path, f"--bone {given!r}: give two joint names of {', '.join(skeleton.names)}")
+    return skeleton.names.index(names[0]), skeleton.names.index(names[1])
+
+
 def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run)
     if not run_dir.is_dir():
         raise InputError(run_dir, "run directory not found")
     gt = load_ground_truth(Path(args.ground_truth))
-    rows = evaluate_run(run_dir, gt, args.threshold)
+    rows = evaluate_run(run_dir, gt, args.threshold, _bone(run_dir, args.bone))
     print(format_table(rows))
     out = Path(args.output) if args.output else run_dir / "evaluation.json"
     write_text_atomic(out, json.dumps(rows, indent=1) + "\n")

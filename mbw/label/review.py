@@ -109,12 +109,12 @@ def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int,
     status = np.broadcast_to(status, W.shape[:3]).copy()
     npz = _last_iteration(run_dir)
     if npz is not None:
+        from mbw.labels import JointState
+
         ls = LabelSet.load(npz)
-        thr = ls.meta.get("threshold")
-        if ls.score is not None and ls.W.shape == W.shape and thr is not None and np.isfinite(thr):
-            with np.errstate(invalid="ignore"):
-                off = accepted[..., None] & (ls.score > float(thr)) & ~ls.manual[..., None]
-            status[off] = CORRECTED
+        if ls.W.shape == W.shape:  # the loop's own per-joint decisions
+            status = np.select([ls.joint == JointState.CORRECTED, ls.trusted], [CORRECTED, ACCEPTED],
+                               REJECTED).astype(np.int8)
     rows = read_frames_to_label(run_dir / "frames_to_label.csv", list(view_names), num_frames)
     return RunResults(run_dir=run_dir, W=W, accepted=np.asarray(accepted, bool), uncertainty=unc,
                       status=status, rows=rows)

@@ -117,7 +117,7 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
 
     def fake_predict(model, dm_, box, batch_size, progress=True):
         seen["box"] = box.copy()
-        return W_det
+        return W_det, np.full(W_det.shape[:3], 0.9, np.float32)
 
     monkeypatch.setattr(cb_module, "predict_detector", fake_predict)
     prev = dm.labels
@@ -144,6 +144,10 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
     assert (new.source[new.accepted & ~m] == Source.DETECTOR).all()
     saved = LabelSet.load(tmp_path / "iterations" / "iter_01" / "labels.npz")
     assert np.array_equal(saved.W, new.W, equal_nan=True) and np.array_equal(saved.accepted, new.accepted)
+    # what it chose from is kept for analysis: the detections with their heatmap confidence
+    with np.load(tmp_path / "iterations" / "iter_01" / "candidates.npz") as cands:
+        assert np.array_equal(cands["W"], W_det, equal_nan=True) and (cands["confidence"] == 0.9).all()
+        assert cands["residual"].shape == W_det.shape[:3] and float(cands["threshold"]) > 0
 
 
 def test_set_labels_changes_what_the_next_training_loader_yields(tiny_dm):

@@ -35,7 +35,7 @@ def make_run(scene, run: Path) -> Path:
     frames 10-14 of view 2 rejected and moved), frames_to_label.csv and the last labels.npz."""
     from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
     from mbw.io.zoo import make_frames, save_zoo
-    from mbw.labels import LabelSet
+    from mbw.labels import JointState, LabelSet
 
     sc, _ = scene
     W = sc.W.astype(np.float64).copy()
@@ -44,14 +44,16 @@ def make_run(scene, run: Path) -> Path:
     W[10:15, 1] += 6.0
     score = np.full(W.shape[:3], 0.01, np.float32)
     score[10:15, 1] = 0.2
-    score[20, 0, 3] = 0.5  # one joint of an accepted sample replaced by the prior
+    score[20, 0, 3] = 0.5  # one joint of an accepted sample corrected by the loop
+    joint = np.where(accepted[..., None], JointState.ACCEPTED, JointState.REJECTED).repeat(W.shape[2], -1)
+    joint[20, 0, 3] = JointState.CORRECTED
     frames = make_frames(np.full_like(W, np.nan), W_pred=W, confidence=accepted)
     for v, view in enumerate(frames):
         for i, f in enumerate(view):
             f["uncertainty"] = float(score[i, v].max())
     save_zoo(run / "labels", sc.view_names, frames)
     ls = LabelSet(W=W.astype(np.float32), manual=np.zeros_like(accepted), score=score, accepted=accepted,
-                  meta={"threshold": 0.05})
+                  joint=joint, meta={"threshold": 0.05})
     (run / "iterations" / "iter_01").mkdir(parents=True)
     ls.save(run / "iterations" / "iter_01" / "labels.npz")
     (run / "frames_to_label.csv").write_text(frames_to_label_csv(frames_to_label(ls), sc.view_names))
