@@ -23,7 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("root", type=Path, metavar="ROOT",
                         help="recording in the MBW-Zoo layout: ROOT/images/CAM_<k>/ (or CAM_<k>.mp4)")
     parser.add_argument("--run", type=Path, default=None, metavar="RUN",
-                        help="a finished `mbw fit` run on ROOT: review its flagged frames, use its labels")
+                        help="a finished `mbw fit` run on ROOT: review its flagged frames; its detector "
+                             "(RUN/detector.ckpt) proposes joints in views with fewer than 3 clicks")
     parser.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default 0: any free port)")
     parser.add_argument("--no-browser", action="store_true", help="print the URL, do not open a browser")
     parser.add_argument("--fraction", type=float, default=0.015,
@@ -54,6 +55,9 @@ def bind(port: int) -> socket.socket:
 def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=None):
     """Check everything and return the :class:`~mbw.label.server.LabelApp` (before serving);
     ``priors``: a :class:`~mbw.label.priors.PriorService` (default settings if None)."""
+    import threading
+
+    from mbw.label.detections import DetectorProposals
     from mbw.label.inputs import open_recording
     from mbw.label.review import load_run
     from mbw.label.server import LabelApp
@@ -63,12 +67,14 @@ def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=No
         raise InputError(None, f"--fraction must be in (0, 1], got {fraction}")
     seq = open_recording(root)
     store = LabelStore(root, seq.view_names, seq.num_frames, [seq.image_size(v) for v in range(seq.num_views)])
-    results = None
+    results, detector, lock = None, None, threading.Lock()
     if run is not None:
         if store.skeleton is None:
             raise InputError(root / "skeleton.json", "a run needs the recording's skeleton (or its annot/ labels)")
         results = load_run(run, seq.view_names, seq.num_frames, store.skeleton.num_joints)
-    return LabelApp(root, seq, store, run=results, fraction=fraction, priors=priors)
+        detector = DetectorProposals.from_run(run, seq, store.skeleton, results.box, lock)
+    return LabelApp(root, seq, store, run=results, fraction=fraction, priors=priors, detector=detector,
+                    frame_lock=lock)
 
 
 def run(args: argparse.Namespace) -> int:

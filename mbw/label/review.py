@@ -34,6 +34,7 @@ class RunResults:
     uncertainty: np.ndarray  # (N, V) residual under the prior (NaN where unscored)
     status: np.ndarray  # (N, V, P) int8: ACCEPTED, CORRECTED or REJECTED
     rows: list[dict]  # frames_to_label.csv rows, in rank order
+    box: np.ndarray | None = None  # (N, V, 4) the run's box of each sample (x0, y0, x1, y1), if saved
 
     def frame(self, i: int) -> dict:
         """What the app shows of frame ``i``: points, status names and per-view flags."""
@@ -117,7 +118,7 @@ def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int,
                                REJECTED).astype(np.int8)
     rows = read_frames_to_label(run_dir / "frames_to_label.csv", list(view_names), num_frames)
     return RunResults(run_dir=run_dir, W=W, accepted=np.asarray(accepted, bool), uncertainty=unc,
-                      status=status, rows=rows)
+                      status=status, rows=rows, box=zoo.bbox)
 
 
 def find_config(run_dir: Path) -> Path | None:

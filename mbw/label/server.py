@@ -19,6 +19,7 @@ from typing import Any
 import cv2
 import numpy as np
 from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
 from starlette.middleware import Middleware
 from starlette.middleware.base import BaseHTTPMiddleware
@@ -31,6 +32,7 @@ from starlette.staticfiles import StaticFiles
 from mbw.errors import MbwError
 from mbw.io.frames import ImageFolderSource
 from mbw.label import selection, suggest
+from mbw.label.detections import DetectorProposals, LockedFrames
 from mbw.label.priors import PriorService
 from mbw.label.review import RunResults, continue_command, points_json
 from mbw.label.storage import BadEdit, LabelStore, VersionConflict
@@ -56,8 +58,14 @@ class LabelApp:
         token: str | None = None,
         fraction: float = 0.015,
         priors: PriorService | None = None,
+        detector: DetectorProposals | None = None,
+        frame_lock: threading.Lock | None = None,
     ) -> None:
         self.root, self.seq, self.store, self.run = Path(root), seq, store, run
+        #: held while a frame is decoded (a video decoder serves one thread at a time)
+        self.frame_lock = frame_lock or threading.Lock()
+        self.frames = LockedFrames(seq, self.frame_lock)
+        self.detector = detector
         self.token = token or secrets.token_urlsafe(24)
         self.fraction = float(fraction)
         self.priors = priors or PriorService()
@@ -103,7 +111,7 @@ class LabelApp:
 
         def work() -> None:
             try:
-                frames = selection.suggest_frames(self.seq, fraction=self.fraction, progress=progress)
+                frames = selection.suggest_frames(self.frames, fraction=self.fraction, progress=progress)
                 self.pick_state.update(state="done", frames=frames)
             except Exception as exc:  # an unreadable frame (MbwError) or a bug: shown on the page
                 self.pick_state.update(state="failed", error=f"cannot pick frames: {exc}")
@@ -115,8 +123,12 @@ class LabelApp:
         if W is None:
             return {"W": None, "source": [], "flags": [], "prior": self.priors.status()}
         predict = self.priors.predictor()
-        fallback = None if self.run is None else self.run.W[frame]
-        prop = suggest.propose(predict, W, self.priors.min_view_clicks, fallback)
+        fallback, source = None, "run"
+        if self.detector is not None and not suggest.known_views(W, self.priors.min_view_clicks).all():
+            fallback, source = self.detector.get(frame), "detector"
+        elif self.run is not None:
+            fallback = self.run.W[frame]
+        prop = suggest.propose(predict, W, self.priors.min_view_clicks, fallback, source)
         flags: list[suggest.Flag] = []
         if predict is not None:
             sk = self.store.skeleton
@@ -194,7 +206,7 @@ def create_app(state: LabelApp) -> Starlette:
         headers = {"Cache-Control": "private, max-age=3600"}
         if width is None and isinstance(src, ImageFolderSource):
             return FileResponse(src.files[i + state.seq.offsets[v]], headers=headers)
-        img = state.seq.frame(v, i)
+        img = await run_in_threadpool(state.frames.frame, v, i)
         if width is not None:
             try:
                 w = int(width)
@@ -211,6 +223,8 @@ def create_app(state: LabelApp) -> Starlette:
 
     async def get_frame(request: Request) -> Response:
         i = request.path_params["frame"]
+        if state.detector is not None and 0 <= i < state.seq.num_frames:
+            state.detector.prefetch(i)  # first display: the detector runs while the images load
         W, version = state.store.get(i)
         out = {"frame": i, "W": None if W is None else points_json(W), "version": version}
         if state.run is not None:
@@ -236,7 +250,7 @@ def create_app(state: LabelApp) -> Starlette:
         return JSONResponse({"frame": i, "version": new})
 
     async def get_suggest(request: Request) -> Response:
-        return JSONResponse(state.proposal(request.path_params["frame"]))
+        return JSONResponse(await run_in_threadpool(state.proposal, request.path_params["frame"]))
 
     async def skeleton(request: Request) -> Response:
         if request.method == "GET":

@@ -7,8 +7,8 @@ every view (:meth:`mbw.prior.ShapePriorFilter.predict`'s ``W_hat``; NaN in views
 
 * A view's weak-perspective camera is only known once it has ``min_view_clicks`` clicks of its
   own; the prior proposes there, from the 3D shape that *all* views' clicks give. Views with
-  fewer clicks are left out of the prior's input and get the ``fallback`` (the run's labels of
-  that frame, when there is a run) instead.
+  fewer clicks are left out of the prior's input and get the ``fallback`` instead (with a run:
+  its detector's keypoints on that frame, or the run's stored labels when it has no detector).
 * A click is checked against its leave-one-out prediction: the same frame with that one click
   removed. A residual above ``threshold`` (fraction of the view's box diagonal) flags it; when
   swapping it with its left/right twin brings both twins within the threshold, the flag says so.
@@ -43,7 +43,7 @@ class Flag:
 @dataclass
 class Proposal:
     """Proposals of one frame: ``W`` (V, P, 2) where a joint is not clicked (NaN elsewhere),
-    ``source`` per view ('prior', 'run' or None) and the :class:`Flag` list."""
+    ``source`` per view ('prior', 'detector', 'run' or None) and the :class:`Flag` list."""
 
     W: np.ndarray
     source: list[str | None]
@@ -72,11 +72,13 @@ def propose(
     W: np.ndarray,
     min_view_clicks: int = 3,
     fallback: np.ndarray | None = None,
+    fallback_source: str = "run",
 ) -> Proposal:
     """Proposals for the joints of ``W`` (V, P, 2) not clicked yet.
 
     Views with a known camera get the prior's reprojection (``predict`` may be None: no prior);
-    the others get ``fallback`` (V, P, 2) where given.
+    the others get ``fallback`` (V, P, 2) where given, with ``fallback_source`` as their source
+    (``"detector"``: the run's detector on this frame; ``"run"``: the run's stored labels).
     """
     W = np.asarray(W, np.float32)
     V, P, _ = W.shape
@@ -93,7 +95,7 @@ def propose(
         for v in range(V):
             if source[v] is None and np.isfinite(fb[v]).all(-1).any():
                 out[v] = fb[v]
-                source[v] = "run"
+                source[v] = fallback_source
     out[clicked(W)] = np.nan
     return Proposal(W=out, source=source)
 

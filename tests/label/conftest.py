@@ -75,3 +75,23 @@ def recording_with_run(scene, tmp_path_factory) -> tuple[Path, Path]:
     """(root, run) shared by the tests of one module (the browser tests share one server)."""
     d = tmp_path_factory.mktemp("shared")
     return make_root(scene, d / "rec"), make_run(scene, d / "run")
+
+
+def save_detector(path: Path, skeleton, seed: int = 0, input_size: int = 64) -> Path:
+    """An untrained detector checkpoint for ``skeleton`` at ``path`` (as RUN/detector.ckpt):
+    its keypoints are arbitrary but deterministic, which is all the plumbing tests need."""
+    import torch
+
+    from mbw.models.detector import KeypointDetector
+
+    torch.manual_seed(seed)
+    model = KeypointDetector.from_skeleton(skeleton, backbone="hrnet_tiny_w8", input_size=input_size,
+                                           heatmap_size=input_size // 4)
+    torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, path)
+    return path
+
+
+@pytest.fixture(scope="session")
+def detector_checkpoint():
+    """:func:`save_detector`, for tests."""
+    return save_detector

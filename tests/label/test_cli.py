@@ -61,3 +61,11 @@ def test_port_in_use(capsys, root) -> None:
 @pytest.mark.parametrize("arg", ["--fraction=0", "--port=70000"])
 def test_bad_options(capsys, root, arg) -> None:
     fails(capsys, str(root), arg)
+
+
+def test_run_with_a_detector_of_another_skeleton(capsys, scene, root, run_dir, detector_checkpoint) -> None:
+    from mbw.skeleton import Skeleton
+
+    detector_checkpoint(run_dir / "detector.ckpt", Skeleton.generic(scene[0].num_joints))
+    err = fails(capsys, str(root), "--run", str(run_dir))
+    assert "detector.ckpt" in err and "another skeleton" in err

@@ -177,6 +177,25 @@ def test_review_api(root, run_dir) -> None:
     assert c2.get("/api/review").status_code == 404
 
 
+def test_the_runs_detector_proposes_in_views_not_known_yet(scene, root, run_dir, detector_checkpoint) -> None:
+    sc, _ = scene
+    detector_checkpoint(run_dir / "detector.ckpt", sc.skeleton)
+    c, state = authed(root, run_dir)
+    assert state.detector is not None
+    c.get("/api/frame/12")  # the first display starts the detector
+    s = c.get("/api/suggest/12").json()
+    assert s["source"] == ["detector", "detector"]
+    W = np.array([[[np.nan, np.nan] if p is None else p for p in view] for view in s["W"]], float)
+    np.testing.assert_allclose(W, state.detector.get(12), atol=1e-3)
+    assert np.abs(W - state.run.W[12]).max() > 1.0  # not the run's stored labels
+    v = c.get("/api/frame/12").json()["version"]
+    clicks = [sc.W[12, 0, 0].tolist(), None] + [None] * 18
+    c.put("/api/frame/12", json={"version": v, "W": [clicks, [None] * 20]})
+    s = c.get("/api/suggest/12").json()
+    assert s["W"][0][0] is None and s["W"][0][1] is not None  # a clicked joint is not proposed
+    assert list(state.detector.seconds) == [12]  # detected once
+
+
 def test_videos_instead_of_frame_folders(root) -> None:
     import shutil
 

@@ -289,11 +289,13 @@ async function suggest() {
     fl.appendChild(d);
   }
   const p = r.prior;
+  const byDetector = r.source.map((s, v) => (s === "detector" ? S.info.views[v] : null)).filter((n) => n);
   document.getElementById("prior").textContent =
-    p.state === "ready" ? p.message + "; it proposes the dashed ghost points" :
-    p.state === "training" ? p.message + "..." :
-    p.state === "failed" ? p.message :
-    "shape prior: after " + p.min_frames + " frames labeled in every view (" + S.info.labeled.length + " so far)";
+    (p.state === "ready" ? p.message + "; it proposes the dashed ghost points" :
+     p.state === "training" ? p.message + "..." :
+     p.state === "failed" ? p.message :
+     "shape prior: after " + p.min_frames + " frames labeled in every view (" + S.info.labeled.length + " so far)") +
+    (byDetector.length ? ". " + byDetector.join(", ") + ": the run's detector proposes until 3 joints are clicked" : "");
   redraw();
 }
 
