@@ -9,9 +9,15 @@ start; then ``python -m mbw label ROOT --no-browser`` serves it and Chromium mea
 * click round trip: a click placed (``setPoint``) to the edit saved on disk and the prior's
   suggestions for the frame back and drawn (PUT + GET /api/suggest + redraw), over ``--clicks``.
 
+``--detector`` serves it with ``--run RUN``: a run whose labels are the ground truth (with its
+boxes) and whose ``detector.ckpt`` has conf/zoo_cpu.yaml's detector (hrnet_tiny_w16 at 128x128;
+untrained: the cost does not depend on the weights). The detector then proposes in every view
+with fewer than 3 clicks, run once per frame on its first display: a page load is that first
+display (the detector included); the same frames loaded again are timed too (detections cached).
+
 Prints a table (median, 90th percentile, max, in ms). Targets: page load < 300 ms, click < 100 ms.
 
-    python benchmarks/label.py [--frames 600] [--loads 10] [--clicks 30]
+    python benchmarks/label.py [--frames 600] [--loads 10] [--clicks 30] [--detector]
 """
 
 from __future__ import annotations
@@ -51,6 +57,26 @@ def make_recording(root: Path, frames: int, distinct: int) -> None:
     sc.skeleton.save(root / "skeleton.json")
 
 
+def make_run(run: Path, root: Path, frames: int, distinct: int) -> None:
+    """A finished run on ``root``: ground-truth labels and boxes, an untrained detector."""
+    import torch
+
+    from mbw.io.zoo import make_frames, save_zoo
+    from mbw.models.detector import KeypointDetector
+    from mbw.skeleton import Skeleton
+    from mbw.synth.scene import generate_scene
+
+    sc = generate_scene(views=2, frames=distinct, size=(1280, 720), seed=0)
+    idx = np.arange(frames) % distinct
+    W, box = sc.W[idx].astype(np.float64), sc.box[idx].astype(np.float64)
+    save_zoo(run / "labels", sc.view_names,
+             make_frames(np.full_like(W, np.nan), W_pred=W, bbox=box, confidence=np.ones(W.shape[:2], bool)))
+    torch.manual_seed(0)
+    model = KeypointDetector.from_skeleton(Skeleton.load(root / "skeleton.json"), backbone="hrnet_tiny_w16",
+                                           input_size=128, heatmap_size=32)
+    torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, run / "detector.ckpt")
+
+
 def stats(ms: list[float]) -> str:
     a = np.asarray(ms)
     return f"| {np.median(a):.0f} | {np.percentile(a, 90):.0f} | {a.max():.0f} |"
@@ -62,6 +88,7 @@ def main() -> int:
     ap.add_argument("--distinct", type=int, default=40)
     ap.add_argument("--loads", type=int, default=10)
     ap.add_argument("--clicks", type=int, default=30)
+    ap.add_argument("--detector", action="store_true", help="serve with --run: the run's detector proposes")
     args = ap.parse_args()
 
     from selenium import webdriver
@@ -72,7 +99,11 @@ def main() -> int:
     try:
         root = tmp / "rec"
         make_recording(root, args.frames, args.distinct)
-        proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), "--no-browser"],
+        extra = []
+        if args.detector:
+            make_run(tmp / "run", root, args.frames, args.distinct)
+            extra = ["--run", str(tmp / "run")]
+        proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), "--no-browser", *extra],
                                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
                                 env={**os.environ, "PYTHONUNBUFFERED": "1"})
         url = proc.stdout.readline().strip()
@@ -92,17 +123,17 @@ def main() -> int:
         def shown(frame: int) -> bool:
             return drv.execute_script("return document.body.dataset.frame") == str(frame)
 
-        loads = []
-        frames = np.linspace(args.distinct + 1, args.frames - 1, args.loads + 1).astype(int)
-        for k, f in enumerate(frames):
+        def load(f: int) -> float:
             drv.get(f"{base}/label?frame={f}")
             while not shown(f):
                 time.sleep(0.005)
-            ms = drv.execute_script("return performance.now()")  # since navigation start
-            if k:  # the first load warms the server up
-                loads.append(ms)
+            return drv.execute_script("return performance.now()")  # since navigation start
+
+        frames = np.linspace(args.distinct + 1, args.frames - 1, args.loads + 1).astype(int)
+        loads = [load(f) for f in frames][1:]  # the first load warms the server up
+        sources = drv.execute_script("return S.source")
+        again = [load(f) for f in frames[1:]] if args.detector else []
         clicks = []
-        f = int(frames[-1])
         rng = np.random.default_rng(0)
         for k in range(args.clicks + 1):
             j, v = k % 20, (k // 20) % 2
@@ -122,10 +153,13 @@ def main() -> int:
             proc.terminate()
             proc.wait(30)
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"mbw label, 2 views x {args.frames} frames of 1280x720 JPEG; {status}")
+    print(f"mbw label, 2 views x {args.frames} frames of 1280x720 JPEG; {status}; proposals from {sources}")
     print("| measure | median ms | p90 ms | max ms |")
     print("|---|---|---|---|")
-    print(f"| page load (navigation to frame drawn), {len(loads)} frames " + stats(loads))
+    what = "first display, the run's detector proposing" if args.detector else "navigation to frame drawn"
+    print(f"| page load ({what}), {len(loads)} frames " + stats(loads))
+    if again:
+        print(f"| page load (the same frames again, detections cached), {len(again)} frames " + stats(again))
     print(f"| click round trip (saved + suggestions drawn), {len(clicks)} clicks " + stats(clicks))
     return 0
 

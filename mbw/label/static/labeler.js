@@ -11,7 +11,7 @@ const HIT = 9; // px: how close a press must be to grab a point
 const S = {
   info: null, names: [], bones: [], pairs: [], V: 0, P: 0,
   frames: [], pos: 0, frame: null,
-  W: null, version: null, ghosts: null, flags: [], run: null,
+  W: null, version: null, ghosts: null, source: [], flags: [], run: null,
   cursor: [], active: 0, undo: [], views: [], saving: Promise.resolve(), review: null,
 };
 
@@ -280,6 +280,7 @@ async function suggest() {
   const r = await api("GET", "/api/suggest/" + frame);
   if (frame !== S.frame) return;
   S.ghosts = r.W;
+  S.source = r.source; // per view: "prior", "detector", "run" or null
   S.flags = r.flags;
   const fl = document.getElementById("flags");
   fl.innerHTML = "";
