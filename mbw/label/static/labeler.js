@@ -433,7 +433,7 @@ async function saveSkeleton() {
     const body = { names, bones: parse("#sk-bones"), pairs: parse("#sk-pairs") };
     await api("PUT", "/api/skeleton", body);
     dlg.close();
-    await start(false);
+    await start();
   } catch (e) {
     dlg.querySelector("#sk-error").textContent = e.message;
   }
@@ -465,7 +465,7 @@ function onKey(e) {
   e.preventDefault();
 }
 
-async function start(first) {
+async function start() {
   S.info = await api("GET", "/api/info");
   const sk = S.info.skeleton;
   if (!sk) {
@@ -485,7 +485,7 @@ async function start(first) {
   } else {
     S.frames = S.info.selection.length ? S.info.selection.slice() : [...new Set([0, ...S.info.labeled])].sort((a, b) => a - b);
   }
-  if (first) {
+  if (!S.views.length) { // the first start with a skeleton (on a new recording: after the editor saved it)
     const box = document.getElementById("views");
     S.info.views.forEach((name, v) => S.views.push(new View(box, v, name)));
     S.views[0].el.classList.add("active");
@@ -517,7 +517,7 @@ function setup() {
   };
   const copy = document.getElementById("copy");
   if (copy) copy.onclick = () => navigator.clipboard && navigator.clipboard.writeText(S.review.command);
-  start(true).catch((e) => setStatus(e.message, true));
+  start().catch((e) => setStatus(e.message, true));
 }
 
 setup();
