@@ -1,7 +1,9 @@
 """The app in a real browser: headless Chromium (Debian's ``chromium`` and ``chromium-driver``)
 driven by Selenium through ``python -m mbw label ROOT --run RUN``: label a frame (clicks in
 skeleton order, not visible, undo), accept a suggestion of the shape prior, correct a flagged
-frame in review, and reload. Skipped when Chromium or its driver is not installed."""
+frame in review, reload, zoom and pan (clicks land on the image pixel under the cursor), two tabs
+on one frame (the stale one is refused and reloads), and the skeleton editor on a new recording.
+One browser and one server for the module. Skipped when Chromium or its driver is not installed."""
 
 from __future__ import annotations
 
@@ -26,19 +28,29 @@ if CHROMIUM is None or DRIVER is None:
                 allow_module_level=True)
 webdriver = pytest.importorskip("selenium.webdriver")
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
+from selenium.webdriver.common.actions.wheel_input import ScrollOrigin  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
+from selenium.webdriver.common.keys import Keys  # noqa: E402
+
+
+def serve(*args: str):
+    """Start ``mbw label ARGS --no-browser``: (process, base URL, token)."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", *args, "--no-browser"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    url = proc.stdout.readline().strip()
+    if not (url.startswith("http://127.0.0.1:") and "token=" in url):
+        proc.terminate()
+        raise AssertionError(f"no URL from mbw label: {url!r}")
+    return proc, url.split("/?")[0], url.split("token=")[1]
 
 
 @pytest.fixture(scope="module")
 def server(recording_with_run):
     root, run = recording_with_run
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "mbw", "label", str(root), "--run", str(run), "--no-browser"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    proc, base, token = serve(str(root), "--run", str(run))
     try:
-        url = proc.stdout.readline().strip()
-        assert url.startswith("http://127.0.0.1:") and "token=" in url, url
-        yield url.split("/?")[0], url.split("token=")[1], root
+        yield base, token, root
     finally:
         proc.terminate()
         proc.wait(30)
@@ -82,14 +94,27 @@ def open_frame(drv, base: str, page: str, frame: int) -> None:
     wait(lambda: drv.execute_script("return document.body.dataset.frame") == str(frame))
 
 
-def click_image(drv, view: int, x: float, y: float) -> None:
-    """Click at image pixel (x, y) of ``view``."""
-    canvas = drv.find_elements(By.CSS_SELECTOR, "canvas[data-view]")[view]
+def on_screen(drv, view: int, x: float, y: float) -> tuple[float, float]:
+    """Where image pixel (x, y) of ``view`` is drawn now: CSS pixels from the canvas centre."""
     sx, sy, w, h = drv.execute_script(
         "const v = S.views[arguments[0]]; const [sx, sy] = v.toScreen([arguments[1], arguments[2]]);"
         "const r = v.canvas.getBoundingClientRect(); const k = r.width / v.canvas.width;"
         "return [sx * k, sy * k, r.width, r.height];", view, x, y)
-    ActionChains(drv).move_to_element_with_offset(canvas, sx - w / 2, sy - h / 2).click().perform()
+    return sx - w / 2, sy - h / 2
+
+
+def canvas_of(drv, view: int):
+    return drv.find_elements(By.CSS_SELECTOR, "canvas[data-view]")[view]
+
+
+def click_at(drv, view: int, dx: float, dy: float) -> None:
+    """Click ``(dx, dy)`` CSS pixels from the centre of ``view``'s canvas."""
+    ActionChains(drv).move_to_element_with_offset(canvas_of(drv, view), dx, dy).click().perform()
+
+
+def click_image(drv, view: int, x: float, y: float) -> None:
+    """Click at image pixel (x, y) of ``view``."""
+    click_at(drv, view, *on_screen(drv, view, x, y))
 
 
 def settle(drv) -> None:
@@ -171,3 +196,110 @@ def test_review_correction(server, browser) -> None:
     np.testing.assert_allclose(W[1:], run_w[1:], atol=0.01)
     np.testing.assert_allclose(W[0], run_w[0] + [20 / scale, 0], atol=1.5)
     assert review["command"] in browser.find_element(By.ID, "command").text
+
+
+def screen_scale(drv, view: int) -> float:
+    """CSS pixels per image pixel of ``view`` now."""
+    return drv.execute_script(
+        "const v = S.views[arguments[0]]; return v.scale * v.canvas.getBoundingClientRect().width / v.canvas.width",
+        view)
+
+
+def test_zoom_and_pan_then_click(server, browser) -> None:
+    """The wheel zooms about the cursor and shift-drag pans; a click then lands on the image pixel
+    under the pointer (worked out here from the zoom and pan, not from the page's transform)."""
+    base, _, root = server
+    open_frame(browser, base, "label", 8)
+    a = np.array([60.0, 45.0])
+    dx, dy = on_screen(browser, 0, *a)  # fitted: image pixel a is drawn here
+    s0 = screen_scale(browser, 0)
+    canvas = canvas_of(browser, 0)
+    ActionChains(browser).scroll_from_origin(ScrollOrigin.from_element(canvas, int(dx), int(dy)), 0, -400).perform()
+    wait(lambda: screen_scale(browser, 0) > 1.5 * s0)
+    s1 = screen_scale(browser, 0)
+    click_at(browser, 0, int(dx), int(dy))  # zoomed about the pointer: still pixel a
+    settle(browser)
+    np.testing.assert_allclose(disk(root)[8, 0, 0], a, atol=1.0 / s1 + 0.5)
+    pan = np.array([40, 25])
+    (ActionChains(browser).move_to_element_with_offset(canvas, int(dx), int(dy)).key_down(Keys.SHIFT)
+     .click_and_hold().move_by_offset(20, 12).move_by_offset(20, 13).release().key_up(Keys.SHIFT).perform())
+    click_at(browser, 0, int(dx), int(dy))  # the image moved by `pan` screen pixels under the pointer
+    settle(browser)
+    W = disk(root)[8, 0]
+    np.testing.assert_allclose(W[0], a, atol=1.0 / s1 + 0.5)  # the pan placed nothing
+    np.testing.assert_allclose(W[1], a - pan / s1, atol=1.0 / s1 + 0.5)
+    assert np.isnan(W[2:]).all()
+    browser.find_element(By.TAG_NAME, "body").send_keys("0")  # fit again
+    assert abs(screen_scale(browser, 0) - s0) < 1e-6
+
+
+def test_two_tabs_on_one_frame(server, browser) -> None:
+    """A click in a tab whose copy of the frame is stale is refused (409): the tab says so and
+    shows what is on disk; nothing of the other tab's edit is lost."""
+    base, _, root = server
+    first = browser.current_window_handle
+    open_frame(browser, base, "label", 16)
+    browser.switch_to.new_window("tab")
+    try:
+        open_frame(browser, base, "label", 16)  # the second tab, same frame, same (empty) labels
+        second = browser.current_window_handle
+        browser.switch_to.window(first)
+        click_image(browser, 0, 50.0, 40.0)  # joint 1 in the first tab
+        settle(browser)
+        browser.switch_to.window(second)
+        click_image(browser, 0, 90.0, 70.0)  # joint 1 too, from the stale copy
+        wait(lambda: "another tab" in browser.find_element(By.ID, "status").text)
+        W = disk(root)[16, 0]
+        np.testing.assert_allclose(W[0], [50, 40], atol=1.0)  # not overwritten
+        assert np.isnan(W[1:]).all()
+        shown = browser.execute_script("return S.W[0][0]")
+        np.testing.assert_allclose(shown, [50, 40], atol=1.0)  # the tab reloaded the frame from disk
+        browser.execute_script("S.cursor[0] = 1")
+        click_image(browser, 0, 90.0, 70.0)  # now based on the current version: saved
+        settle(browser)
+        W = disk(root)[16, 0]
+        np.testing.assert_allclose(W[:2], [[50, 40], [90, 70]], atol=1.0)
+    finally:
+        browser.close()
+        browser.switch_to.window(first)
+
+
+def test_skeleton_editor_on_a_new_recording(scene, browser, tmp_path) -> None:
+    """A recording without skeleton.json: the label page opens the editor; a bone naming an unknown
+    joint is refused on the page, then names, a bone and a pair are saved to ROOT/skeleton.json and
+    clicks are labels of that skeleton. (Served as ``localhost``: its own session cookie.)"""
+    from tests.label.conftest import make_root
+
+    root = make_root(scene, tmp_path / "new")
+    (root / "skeleton.json").unlink()
+    proc, base, token = serve(str(root))
+    try:
+        base = base.replace("127.0.0.1", "localhost")
+        browser.get(f"{base}/label?token={token}")
+        dlg = wait(lambda: browser.find_element(By.ID, "skeleton").get_attribute("open") is not None
+                   and browser.find_element(By.ID, "skeleton"))
+        dlg.find_element(By.ID, "sk-names").send_keys("nose\nleft_ear\nright_ear\ntail")
+        dlg.find_element(By.ID, "sk-bones").send_keys("nose - left_ear\nnose - tial")
+        dlg.find_element(By.ID, "sk-save").click()
+        wait(lambda: "unknown joint" in dlg.find_element(By.ID, "sk-error").text)
+        assert not (root / "skeleton.json").exists()
+        bones = dlg.find_element(By.ID, "sk-bones")
+        bones.clear()
+        bones.send_keys("nose - left_ear\nnose - right_ear\nnose - tail")
+        dlg.find_element(By.ID, "sk-pairs").send_keys("left_ear - right_ear")
+        dlg.find_element(By.ID, "sk-save").click()
+        wait(lambda: browser.execute_script("return document.body.dataset.frame") == "0")
+        saved = json.loads((root / "skeleton.json").read_text())
+        assert saved["names"] == ["nose", "left_ear", "right_ear", "tail"]
+        assert saved["bones"] == [[0, 1], [0, 2], [0, 3]] and saved["pairs"] == [[1, 2]]
+        assert browser.find_element(By.ID, "skeleton").get_attribute("open") is None
+        assert [li.text.split("\n")[0] for li in browser.find_elements(By.CSS_SELECTOR, "#joints li")] == [
+            "1. nose", "2. left_ear", "3. right_ear", "4. tail"]
+        click_image(browser, 1, 30.0, 20.0)
+        settle(browser)
+        W = disk(root)
+        assert W.shape == (40, 2, 4, 2)
+        np.testing.assert_allclose(W[0, 1, 0], [30, 20], atol=1.0)
+    finally:
+        proc.terminate()
+        proc.wait(30)
