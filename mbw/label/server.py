@@ -123,10 +123,13 @@ class LabelApp:
         if W is None:
             return {"W": None, "source": [], "flags": [], "prior": self.priors.status()}
         predict = self.priors.predictor()
-        fallback, source = None, "run"
+        fallback, source, detector_error = None, "run", None
         if self.detector is not None and not suggest.known_views(W, self.priors.min_view_clicks).all():
-            fallback, source = self.detector.get(frame), "detector"
-        elif self.run is not None:
+            try:
+                fallback, source = self.detector.get(frame), "detector"
+            except Exception as exc:  # the run's stored labels stand in; the page says why
+                detector_error = f"the run's detector failed on frame {frame} ({type(exc).__name__}: {exc})"
+        if fallback is None and self.run is not None:
             fallback = self.run.W[frame]
         prop = suggest.propose(predict, W, self.priors.min_view_clicks, fallback, source)
         flags: list[suggest.Flag] = []
@@ -141,6 +144,7 @@ class LabelApp:
             "flags": [{"view": f.view, "joint": f.joint, "swap": f.swap, "error": round(f.error, 4),
                        "message": f.message(names)} for f in flags],
             "prior": self.priors.status(),
+            "detector_error": detector_error,
         }
 
 

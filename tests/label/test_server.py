@@ -195,6 +195,13 @@ def test_the_runs_detector_proposes_in_views_not_known_yet(scene, root, run_dir,
     assert s["W"][0][0] is None and s["W"][0][1] is not None  # a clicked joint is not proposed
     assert list(state.detector.seconds) == [12]  # detected once
 
+    def broken(frame: int):
+        raise RuntimeError("no memory")
+
+    state.detector._detect = broken  # a failing detector: the run's stored labels stand in
+    s = c.get("/api/suggest/13").json()
+    assert s["source"] == ["run", "run"] and "no memory" in s["detector_error"]
+
 
 def test_videos_instead_of_frame_folders(root) -> None:
     import shutil

@@ -296,7 +296,8 @@ async function suggest() {
      p.state === "training" ? p.message + "..." :
      p.state === "failed" ? p.message :
      "shape prior: after " + p.min_frames + " frames labeled in every view (" + S.info.labeled.length + " so far)") +
-    (byDetector.length ? ". " + byDetector.join(", ") + ": the run's detector proposes until 3 joints are clicked" : "");
+    (byDetector.length ? ". " + byDetector.join(", ") + ": the run's detector proposes until 3 joints are clicked" : "") +
+    (r.detector_error ? ". " + r.detector_error + "; the run's labels are proposed instead" : "");
   redraw();
 }
 
