@@ -10,8 +10,8 @@ start; then ``python -m mbw label ROOT --no-browser`` serves it and Chromium mea
   suggestions for the frame back and drawn (PUT + GET /api/suggest + redraw), over ``--clicks``.
 
 ``--detector`` serves it with ``--run RUN``: a run whose labels are the ground truth (with its
-boxes) and whose ``detector.ckpt`` has conf/zoo_cpu.yaml's detector (hrnet_tiny_w16 at 128x128;
-untrained: the cost does not depend on the weights). The detector then proposes in every view
+boxes) and whose ``detector.ckpt`` has conf/zoo_cpu.yaml's detector (hrnet_tiny_w16 at 128x128,
+flip test; untrained: the cost does not depend on the weights). The detector then proposes in every view
 with fewer than 3 clicks, run once per frame on its first display: a page load is that first
 display (the detector included); the same frames loaded again are timed too (detections cached).
 
@@ -73,7 +73,7 @@ def make_run(run: Path, root: Path, frames: int, distinct: int) -> None:
              make_frames(np.full_like(W, np.nan), W_pred=W, bbox=box, confidence=np.ones(W.shape[:2], bool)))
     torch.manual_seed(0)
     model = KeypointDetector.from_skeleton(Skeleton.load(root / "skeleton.json"), backbone="hrnet_tiny_w16",
-                                           input_size=128, heatmap_size=32)
+                                           input_size=128, heatmap_size=32, flip_test=True)
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, run / "detector.ckpt")
 
 
