@@ -3,7 +3,8 @@ into ``ROOT/images/CAM_<k>.mp4``; ``python -m mbw label ROOT --no-browser`` star
 would; the skeleton defined, the suggested frames picked and every joint clicked through the app's
 HTTP API the way its page does (one PUT per click, each based on the version the last one
 returned), at the ground-truth positions; then the README's ``mbw fit --config conf/zoo_cpu.yaml
---data.root ROOT`` (at a tiny size) to the end, and the run can be reviewed (``mbw label --run``)."""
+--data.root ROOT`` (at a tiny size) to the end; the run then opens for review (``mbw label --run``)
+with its detector proposing."""
 
 from __future__ import annotations
 
@@ -113,8 +114,15 @@ def test_two_videos_to_a_finished_fit(tmp_path, label_server) -> None:
     np.testing.assert_allclose(out.W_pred[seen], clicked[seen], atol=1e-3)  # the clicks are kept as labels
     assert (run / "detector.ckpt").is_file() and (run / "frames_to_label.csv").is_file()
 
-    # 4. review what it flagged: the run opens in the app
-    from mbw.label.review import load_run
+    # 4. review what it flagged: the run opens in the app, and its detector proposes in views
+    # without clicks (no prior here: it would train on the run's labels in the background)
+    from mbw.cli.label import build_state
+    from mbw.label.priors import PriorService
 
-    results = load_run(run, out.view_names, 30, sc.num_joints)
-    assert results.W.shape == (30, 2, sc.num_joints, 2) and results.rows
+    state = build_state(root, run, priors=PriorService(min_frames=10**6))
+    assert state.run is not None and state.run.rows and state.detector is not None
+    frame = next(i for i in range(30) if i not in frames)
+    proposal = state.proposal(frame)
+    assert proposal["source"] == ["detector", "detector"]
+    assert all(p is not None for view in proposal["W"] for p in view)
+    state.detector.close()
