@@ -10,15 +10,19 @@ Frame ``i`` of a view shows the same instant as frame ``i * r + d`` of the refer
 :func:`sequence_offsets` turns ``d`` into the non-negative per-view frame offsets of
 :class:`~mbw.sequence.MultiViewSequence` (frames skipped at the start of each view).
 
-Estimators (pure functions of 1-D signals):
+Estimators (pure functions of arrays):
 
 * :func:`audio_lag`: cross-correlation of two audio tracks' onset envelopes (a clap, voices)
   by FFT, to the sample; drift from the lags of windows along the tracks (:func:`audio_drift`).
 * :func:`signal_lag`: normalized cross-correlation over integer lags of per-frame signals
   (image motion energy, :func:`motion_energy`), for views without audio.
+* :func:`track_lag`: 2D keypoint tracks of two views, paired frame by frame at each lag, and
+  the lag at which each pair is best explained as one 3D shape seen by two weak-perspective
+  cameras (rank-3 Tomasi-Kanade residual, :func:`shape_residuals`); needs no shared event.
 
-The confidence is the peak's normalized correlation times its margin over the best lag away
-from it (0: no evidence, 1: an unambiguous perfect match).
+For audio and motion the confidence is the peak's normalized correlation times its margin over
+the best lag away from it; for tracks the margin of the second-best valley of the residual
+over the best (:func:`valley_confidence`). 0: no evidence, 1: an unambiguous match.
 """
 
 from __future__ import annotations
@@ -173,6 +177,227 @@ def motion_energy(frames, size: int = 64) -> np.ndarray:
     if len(e) > 1:
         e[0] = e[1]
     return e
+
+
+def shape_residuals(W: np.ndarray, min_joints: int = 5, outlier: float | None = 4.0,
+                    groups: np.ndarray | None = None, rounds: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame of ``W`` (T, V, P, 2) pixels (NaN where missing): how far its views are from
+    showing ONE 3D shape through weak-perspective cameras.
+
+    Returns ``residual`` (T,), the squared error of the rank-3 Tomasi-Kanade factorisation of the
+    frame's views (:func:`mbw.geometry.factorize_views`), and ``energy`` (T,), the squared spread
+    of the same coordinates about each view's centroid (its scale); both over the joints seen in
+    at least two views, NaN where fewer than ``min_joints`` such joints remain (fewer than 5
+    leave the rank-3 fit no freedom to fail). With ``outlier``, a joint whose residual exceeds
+    ``outlier`` times the upper quartile of the joint residuals of its group of frames
+    (``groups`` (T,) int, e.g. one group per lag tried; default one group) is taken for a wrong
+    track, left out, and the frame fitted again (``rounds`` times), keeping ``min_joints`` joints."""
+    import torch
+
+    from mbw.geometry import factorize_views
+
+    W = np.asarray(W, np.float64)
+    min_joints = max(5, min_joints)
+    present = np.isfinite(W).all(-1)  # (T, V, P)
+    usable = present & (present.sum(1, keepdims=True) >= 2)  # (T, V, P)
+    ok = usable.any(1).sum(-1) >= min_joints  # (T,)
+    residual = np.full(len(W), np.nan)
+    energy = np.full(len(W), np.nan)
+    if not ok.any():
+        return residual, energy
+    Wo, mo = W[ok], usable[ok]
+
+    def fit(mask: np.ndarray) -> np.ndarray:  # (T', V, P) -> (T', V, P) squared residual per joint
+        complete = (mask == mask.any(1, keepdims=True)).all()
+        if not complete:  # some joints missing in some views: alternating least squares
+            _, _, _, W_hat = factorize_views(torch.as_tensor(np.where(mask[..., None], Wo, np.nan)), rank=3)
+            d = np.where(mask[..., None], Wo - np.nan_to_num(W_hat.numpy()), 0.0)
+            return (d ** 2).sum(-1)
+        # every used joint in every view: the rank-3 fit of the centred 2V x P matrix is its SVD,
+        # and the residual lies along the left singular vectors beyond the third (Gram matrix)
+        n = np.maximum(mask.sum(-1, keepdims=True), 1)[..., None]  # (T', V, 1, 1)
+        Wz = np.where(mask[..., None], Wo, 0.0)
+        X = np.where(mask[..., None], Wz - Wz.sum(2, keepdims=True) / n, 0.0)  # (T', V, P, 2)
+        X = X.transpose(0, 1, 3, 2).reshape(len(X), -1, X.shape[2])  # (T', 2V, P)
+        _, U = np.linalg.eigh(X @ X.transpose(0, 2, 1))  # ascending: rows beyond rank 3 come first
+        Ur = U[..., : max(0, X.shape[1] - 3)]  # (T', 2V, 2V-3)
+        R = Ur @ (Ur.transpose(0, 2, 1) @ X)  # (T', 2V, P) the part no rank-3 fit explains
+        return (R.reshape(len(X), -1, 2, X.shape[2]) ** 2).sum(2)  # (T', V, P)
+
+    err = fit(mo)
+    for _ in range(rounds if outlier is not None else 0):
+        col = err.sum(1)  # (T', P) per joint, over views
+        used = mo.any(1)
+        g = np.zeros(len(col), int) if groups is None else np.asarray(groups)[ok]
+        thr = np.zeros(len(col))
+        for u in np.unique(g):
+            thr[g == u] = outlier ** 2 * np.quantile(col[g == u][used[g == u]], 0.75)
+        bad = used & (col > thr[:, None])
+        room = used.sum(1) - min_joints  # (T',)
+        order = np.argsort(np.argsort(np.where(bad, -col, np.inf), axis=1), axis=1)  # 0 = worst
+        bad &= order < room[:, None]
+        if not bad.any():
+            break
+        mo = mo & ~bad[:, None, :]
+        err = fit(mo)
+    n = np.maximum(mo.sum(-1, keepdims=True), 1)[..., None]  # (T', V, 1, 1)
+    Wz = np.where(mo[..., None], Wo, 0.0)
+    centred = np.where(mo[..., None], Wz - Wz.sum(2, keepdims=True) / n, 0.0)
+    residual[ok] = np.where(mo, err, 0.0).sum((1, 2))
+    energy[ok] = (centred ** 2).sum((1, 2, 3))
+    return residual, energy
+
+
+def usable_frames(W: np.ndarray, min_joints: int = 5) -> np.ndarray:
+    """(N,) bool: frames of one view's tracks ``W`` (N, P, 2) with at least ``min_joints`` joints."""
+    return np.isfinite(np.asarray(W, np.float64)).all(-1).sum(-1) >= max(5, min_joints)
+
+
+def pair_counts(ref: np.ndarray, other: np.ndarray, max_lag: int, min_joints: int = 5) -> dict[int, int]:
+    """For each lag ``k`` (|k| <= max_lag): how many frames ``i`` of ``other`` and ``i + k`` of
+    ``ref`` (tracks (N, P, 2)) both have ``min_joints`` joints (an upper bound on the frames
+    :func:`track_lag` can compare; cheap, to refuse hopeless input before any work)."""
+    a, b = usable_frames(ref, min_joints), usable_frames(other, min_joints)
+    out = {}
+    for k in range(-max_lag, max_lag + 1):
+        lo, hi = max(0, -k), min(len(b), len(a) - k)
+        out[k] = int((a[lo + k:hi + k] & b[lo:hi]).sum()) if hi > lo else 0
+    return out
+
+
+@dataclass
+class LagCurve:
+    """:func:`track_lag`'s answer: the lag, its confidence, and the cost at every lag tried."""
+
+    lag: int
+    confidence: float
+    lags: np.ndarray  # (L,) int lags tried (with enough paired frames)
+    cost: np.ndarray  # (L,) float residual fraction at each lag
+    frames: np.ndarray  # (L,) int paired frames compared at each lag
+
+
+def valley_confidence(lags: np.ndarray, cost: np.ndarray) -> tuple[int, float]:
+    """The lag of the lowest ``cost`` and a confidence in [0, 1]: how much higher the
+    second-best valley lies, as a fraction of the best valley's depth below the median cost.
+
+    The best valley spans the lags around the minimum until the cost first rises above half way
+    to the median; the second-best valley is the lowest local minimum outside it (or, without
+    one, the lowest cost outside it). 0: another lag explains the data as well; 1: no other
+    lag comes close."""
+    lags, cost = np.asarray(lags), np.asarray(cost, np.float64)
+    b = int(np.argmin(cost))
+    med = float(np.median(cost))
+    depth = med - float(cost[b])
+    if len(cost) < 3 or depth <= 0:
+        return int(lags[b]), 0.0
+    half = cost[b] + depth / 2
+    lo = b
+    while lo > 0 and cost[lo - 1] <= half:
+        lo -= 1
+    hi = b
+    while hi < len(cost) - 1 and cost[hi + 1] <= half:
+        hi += 1
+    outside = np.ones(len(cost), bool)
+    outside[lo:hi + 1] = False
+    if not outside.any():
+        return int(lags[b]), 1.0
+    left = np.concatenate([[np.inf], cost[:-1]])
+    right = np.concatenate([cost[1:], [np.inf]])
+    minima = outside & (cost <= left) & (cost <= right)
+    second = float(cost[minima].min() if minima.any() else cost[outside].min())
+    return int(lags[b]), float(np.clip((second - cost[b]) / depth, 0.0, 1.0))
+
+
+def lag_costs(ref: np.ndarray, other: np.ndarray, lags, min_frames: int = 20, min_joints: int = 5,
+              trim: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cost of each of ``lags`` (see :func:`track_lag`) for tracks ``ref`` (N0, P, 2) and
+    ``other`` (N1, P, 2): (lags tried (L,), cost (L,), paired frames (L,)), leaving out lags
+    with fewer than ``min_frames`` paired frames."""
+    ref, other = np.asarray(ref, np.float64), np.asarray(other, np.float64)
+    a, b = usable_frames(ref, min_joints), usable_frames(other, min_joints)
+    tried, idx = [], []
+    for k in lags:
+        i = np.flatnonzero(b)
+        i = i[(i + k >= 0) & (i + k < len(a))]
+        i = i[a[i + k]]
+        if len(i) >= min_frames:
+            tried.append(int(k))
+            idx.append(i)
+    if not tried:
+        return np.zeros(0, int), np.zeros(0), np.zeros(0, int)
+    i_all = np.concatenate(idx)
+    j_all = np.concatenate([i + k for i, k in zip(idx, tried, strict=True)])
+    groups = np.concatenate([np.full(len(i), n) for n, i in enumerate(idx)])
+    res, en = shape_residuals(np.stack([other[i_all], ref[j_all]], 1), min_joints, groups=groups)
+    cost, frames = [], []
+    for n in range(len(tried)):
+        r, e = res[groups == n], en[groups == n]
+        keep = np.isfinite(r) & (e > 0)
+        r, e = r[keep], e[keep]
+        if trim > 0 and len(r) > 1:
+            order = np.argsort(r / e)[: max(1, int(np.ceil(len(r) * (1 - trim))))]
+            r, e = r[order], e[order]
+        cost.append(float(r.sum() / e.sum()) if len(r) else np.inf)
+        frames.append(len(r))
+    c, f = np.asarray(cost), np.asarray(frames)
+    ok = np.isfinite(c) & (f >= min_frames)
+    return np.asarray(tried)[ok], c[ok], f[ok]
+
+
+def track_lag(ref: np.ndarray, other: np.ndarray, max_lag: int, min_frames: int = 20,
+              min_joints: int = 5, trim: float = 0.1) -> LagCurve:
+    """The lag ``k`` (|k| <= max_lag) for which frame ``i`` of ``other`` and frame ``i + k`` of
+    ``ref`` are best explained as ONE 3D shape per frame seen by two weak-perspective cameras.
+
+    ``ref`` (N0, P, 2) and ``other`` (N1, P, 2) are 2D tracks of the same joints in each view's
+    own frames (pixels, NaN where missing). For each lag the paired frames are factorised at
+    rank 3 (:func:`shape_residuals`); the cost is the summed residual over the summed spread of
+    the paired frames (the worst ``trim`` fraction of frames by their own residual fraction
+    left out, so a few wrong tracks do not decide). At a wrong lag the two views show different
+    poses, which no single shape explains; rigid motion between the instants does not count, so
+    it is the animal's articulation that decides, and a repeating gait shows as further valleys
+    one stride apart (the confidence, :func:`valley_confidence`, says how clearly the best wins).
+    Lags with fewer than ``min_frames`` paired frames are not tried; ``k`` is the offset ``d``
+    of the module docstring."""
+    L, c, f = lag_costs(ref, other, range(-max_lag, max_lag + 1), min_frames, min_joints, trim)
+    if not len(L):
+        return LagCurve(0, 0.0, L, c, f)
+    lag, conf = valley_confidence(L, c)
+    return LagCurve(lag, conf, L, c, f)
+
+
+def track_offsets(views: Sequence[np.ndarray], max_lag: int, min_frames: int = 20, min_joints: int = 5,
+                  radius: int = 2) -> tuple[list[int], list[LagCurve]]:
+    """Offsets ``d`` of views 1.. against view 0 from their tracks (each (N_v, P, 2)).
+
+    Each view is first matched to view 0 alone (:func:`track_lag`). With three or more views the
+    offsets are then chosen together within ``radius`` frames of those: the combination with the
+    least summed cost over every pair of views (view ``l`` against view ``k`` at lag
+    ``d_l - d_k``), so the pairs without the reference vote too. Returns the offsets and each
+    view's curve against view 0 (its confidence)."""
+    curves = [track_lag(views[0], v, max_lag, min_frames, min_joints) for v in views[1:]]
+    d0 = [c.lag for c in curves]
+    if len(views) < 3 or not all(len(c.lags) for c in curves):
+        return d0, curves
+    import itertools
+
+    def table(lags: np.ndarray, cost: np.ndarray) -> dict[int, float]:
+        return {int(k): float(x) for k, x in zip(lags, cost, strict=True)}
+
+    pair = {(0, k + 1): table(c.lags, c.cost) for k, c in enumerate(curves)}
+    for k, m in itertools.combinations(range(1, len(views)), 2):
+        centre = d0[m - 1] - d0[k - 1]
+        L, c, _ = lag_costs(views[k], views[m], range(centre - 2 * radius, centre + 2 * radius + 1),
+                            min_frames, min_joints)
+        if len(L):
+            pair[(k, m)] = table(L, c)
+    best, best_cost = d0, np.inf
+    for combo in itertools.product(*(range(d - radius, d + radius + 1) for d in d0)):
+        d = (0, *combo)
+        total = sum(t.get(d[m] - d[k], np.inf) for (k, m), t in pair.items())
+        if total < best_cost:
+            best, best_cost = list(combo), total
+    return [int(x) for x in best], curves
 
 
 # -- the sync file -------------------------------------------------------------------------------

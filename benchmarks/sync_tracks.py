@@ -1,0 +1,79 @@
+"""Sync from 2D tracks (``mbw sync --tracks``): offset error per view on synthetic scenes.
+
+For each seed a quadruped scene (3 handheld views, perspective cameras) is generated; each view's
+recording starts a random number of frames into the scene (0..``--max-start``), so views differ
+in length and offset. Its 2D tracks are the ground truth with Gaussian noise, joints the view
+does not see (occluded, off-image) and a random fraction of the rest missing, and optionally a
+fraction replaced by gross outliers (anywhere in the image). :func:`mbw.sync.track_lag` then
+estimates each view's offset against CAM_1 over +-half the shortest view, and :func:`mbw.sync.track_offsets`
+refines them together, as ``mbw sync`` does.
+Prints one row per view and a summary (exact, within one frame, median confidence of the exact
+and of the wrong estimates).
+
+``python benchmarks/sync_tracks.py [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from mbw.cli.sync import MIN_TRACK_FRAMES
+from mbw.synth import generate_scene
+from mbw.sync import track_offsets
+
+
+def view_tracks(W: np.ndarray, visible: np.ndarray, size: tuple[int, int], rng: np.random.Generator,
+                noise: float, missing: float, outliers: float) -> np.ndarray:
+    """(N, P, 2) tracks of one view from its ground truth ``W`` (N, P, 2) and ``visible`` (N, P)."""
+    out = W.astype(np.float64) + rng.normal(0.0, noise, W.shape)
+    out[~visible | (rng.random(visible.shape) < missing)] = np.nan
+    bad = np.isfinite(out).all(-1) & (rng.random(visible.shape) < outliers)
+    out[bad] = rng.uniform((0, 0), size, (int(bad.sum()), 2))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--size", default="320x240")
+    ap.add_argument("--noise", type=float, default=2.0, help="track noise, pixels (sd)")
+    ap.add_argument("--missing", type=float, default=0.2, help="fraction of visible joints dropped")
+    ap.add_argument("--outliers", type=float, default=0.0, help="fraction of joints moved anywhere")
+    ap.add_argument("--max-start", type=int, default=30, help="latest start of a view, frames")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    size = tuple(int(x) for x in args.size.split("x"))
+    print(f"{args.frames} frames, {size[0]}x{size[1]}, noise {args.noise:g} px, {args.missing:.0%} missing, "
+          f"{args.outliers:.0%} outliers")
+    print("| seed | view | true offset | estimated | error | confidence |")
+    print("|---|---|---|---|---|---|")
+    errors, confs, t0 = [], [], time.perf_counter()
+    for seed in range(args.seeds):
+        scene = generate_scene(views=3, frames=args.frames, size=size, seed=seed)
+        rng = np.random.default_rng(1000 + seed)
+        starts = rng.integers(0, args.max_start + 1, 3)
+        tracks = [view_tracks(scene.W[s:, v], scene.visible[s:, v], size, rng, args.noise, args.missing,
+                              args.outliers) for v, s in enumerate(starts)]
+        max_lag = min(len(t) for t in tracks) // 2
+        offsets, curves = track_offsets(tracks, max_lag, min_frames=MIN_TRACK_FRAMES)
+        for v in (1, 2):
+            true = int(starts[v] - starts[0])  # frame i of view v is frame i + d of CAM_1
+            d, conf = offsets[v - 1], curves[v - 1].confidence
+            errors.append(d - true)
+            confs.append(conf)
+            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} |")
+    e, c = np.abs(np.asarray(errors)), np.asarray(confs)
+    wrong = c[e > 1]
+    print(f"\nexact {int((e == 0).sum())}/{len(e)}, within one frame {int((e <= 1).sum())}/{len(e)}; "
+          f"median confidence {np.median(c[e <= 1]) if (e <= 1).any() else float('nan'):.2f} within one frame, "
+          f"{np.median(wrong) if len(wrong) else float('nan'):.2f} when off by more; "
+          f"{(time.perf_counter() - t0) / len(e):.1f} s per view")
+
+
+if __name__ == "__main__":
+    main()
