@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from mbw.cli.sync import MIN_TRACK_FRAMES
-from mbw.synth import generate_scene
 from mbw.sync import track_offsets
+from mbw.synth import generate_scene
 
 
 def view_tracks(W: np.ndarray, visible: np.ndarray, size: tuple[int, int], rng: np.random.Generator,
