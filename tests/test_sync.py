@@ -96,3 +96,102 @@ def test_sync_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     (tmp_path / "c.json").write_text("[1, 2]")
     with pytest.raises(InputError, match=r"c.json: not a sync file"):
         load_sync(tmp_path / "c.json")
+
+
+# -- sync from 2D tracks -----------------------------------------------------------------------
+
+
+def _scene_tracks(seed: int, starts: tuple[int, ...], frames: int = 150, noise: float = 1.0,
+                  missing: float = 0.15) -> list[np.ndarray]:
+    """Each view's 2D tracks of a synthetic scene in its own frame numbers: view ``v`` starts
+    ``starts[v]`` frames into the scene; ground truth plus noise, unseen and some other joints NaN."""
+    from mbw.synth import generate_scene
+
+    scene = generate_scene(views=len(starts), frames=frames, size=(320, 240), seed=seed)
+    rng = np.random.default_rng(seed)
+    out = []
+    for v, s in enumerate(starts):
+        W = scene.W[s:, v].astype(np.float64) + rng.normal(0.0, noise, scene.W[s:, v].shape)
+        W[~scene.visible[s:, v] | (rng.random(scene.visible[s:, v].shape) < missing)] = np.nan
+        out.append(W)
+    return out
+
+
+def test_shape_residuals_small_for_one_shape_large_for_two() -> None:
+    from mbw.sync import shape_residuals
+
+    rng = np.random.default_rng(4)
+    S = rng.normal(size=(2, 12, 3))  # two different poses
+    R = [np.linalg.qr(rng.normal(size=(3, 3)))[0][:2] for _ in range(2)]  # two weak-perspective cameras
+    same = np.stack([np.stack([40 * S[0] @ R[0].T, 55 * S[0] @ R[1].T + 7])], 0)  # (1, 2, 12, 2)
+    mixed = np.stack([np.stack([40 * S[0] @ R[0].T, 55 * S[1] @ R[1].T + 7])], 0)
+    r_same, e_same = shape_residuals(same)
+    r_mixed, e_mixed = shape_residuals(mixed)
+    assert r_same[0] / e_same[0] < 1e-20 and r_mixed[0] / e_mixed[0] > 1e-3
+    few = same.copy()
+    few[:, 1, 4:] = np.nan  # 4 joints in both views leave a rank-3 fit nothing to test
+    assert np.isnan(shape_residuals(few)[0][0])
+
+
+def test_shape_residuals_gram_path_matches_the_factorisation() -> None:
+    """Joints missing in one view leave the fit (two views): the fast path equals factorize_views."""
+    import torch
+
+    from mbw.geometry import factorize_views
+    from mbw.sync import shape_residuals
+
+    rng = np.random.default_rng(5)
+    W = rng.normal(size=(30, 2, 12, 2)) * 30
+    W[rng.random((30, 2, 12)) < 0.2] = np.nan
+    res, _ = shape_residuals(W, outlier=None)
+    both = np.isfinite(W).all(-1).all(1)
+    Wm = np.where(both[:, None, :, None], W, np.nan)
+    _, _, _, W_hat = factorize_views(torch.as_tensor(Wm), rank=3)
+    ref = np.nansum((Wm - W_hat.numpy()) ** 2, axis=(1, 2, 3))
+    ok = np.isfinite(res)
+    assert ok.sum() > 20
+    np.testing.assert_allclose(res[ok], ref[ok], rtol=1e-8, atol=1e-8)
+
+
+def test_valley_confidence_is_the_margin_of_the_second_valley() -> None:
+    from mbw.sync import valley_confidence
+
+    lags = np.arange(-10, 11)
+    cost = np.ones(21)
+    cost[12], cost[11], cost[13] = 0.2, 0.6, 0.6  # best valley at lag 2
+    cost[3] = 0.5  # a second valley at lag -7, halfway down
+    lag, conf = valley_confidence(lags, cost)
+    assert lag == 2 and conf == pytest.approx(0.375)  # (0.5 - 0.2) / (median 1 - 0.2)
+    cost[3] = 0.2 + 1e-9
+    assert valley_confidence(lags, cost)[1] < 1e-6  # two equal valleys: no confidence
+    assert valley_confidence(lags, np.ones(21))[1] == 0.0
+
+
+@pytest.mark.parametrize(("seed", "starts"), [(0, (4, 10, 0)), (1, (12, 0, 5))])
+def test_track_offsets_are_exact_on_a_synthetic_scene(seed: int, starts: tuple[int, ...]) -> None:
+    """Noisy 2D tracks with missing joints; views started at different frames (no shared event)."""
+    from mbw.sync import pair_counts, track_lag, track_offsets
+
+    views = _scene_tracks(seed, starts)
+    truth = [s - starts[0] for s in starts[1:]]  # frame i of view v is frame i + d of CAM_1
+    offsets, curves = track_offsets(views, max_lag=40)
+    assert offsets == truth
+    assert all(c.confidence > 0.1 for c in curves)
+    alone = track_lag(views[0], views[1], max_lag=40)
+    assert abs(alone.lag - truth[0]) <= 1 and len(alone.lags) == 81
+    assert max(pair_counts(views[0], views[1], 40).values()) >= 100
+
+
+def test_track_lag_on_real_data_shifted(shared_data: Path) -> None:
+    """Cheetah (AcinoSet, 6 synchronized GoPros, lens distortion): CAM_2 and CAM_4 cut to start
+    late/early by known frames; their ground-truth 2D as tracks."""
+    from mbw.io.zoo import load_zoo
+    from mbw.sync import track_offsets
+
+    W = load_zoo(shared_data / "Cheetah").W_gt[:300].astype(np.float64)  # (N, 6, 20, 2)
+    rng = np.random.default_rng(0)
+    W = W + rng.normal(0.0, 1.0, W.shape)
+    views = [W[9:, 0], W[:, 1], W[17:, 3]]  # CAM_1 starts 9 frames in, CAM_4 17 frames in
+    offsets, curves = track_offsets(views, max_lag=60)
+    assert offsets == [-9, 8]
+    assert all(c.confidence > 0.1 for c in curves)

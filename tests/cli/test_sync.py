@@ -1,6 +1,6 @@
 """``mbw sync`` on synthetic scenes with known offsets: H.264 videos sharing a clap on their audio
 tracks (offsets exact), frame folders without audio where one view starts late (motion energy,
-within one frame), and the DataModule taking the result as ``--data.sync``."""
+within one frame; 2D tracks, exact), and the DataModule taking the result as ``--data.sync``."""
 
 from __future__ import annotations
 
@@ -120,3 +120,109 @@ def test_bad_sync_inputs_are_one_line(scene, tmp_path, capsys) -> None:
     assert main(["sync", str(tmp_path / "one"), "--out", str(tmp_path / "s.json")]) == 2
     assert "needs at least two views" in capsys.readouterr().err
     assert not (tmp_path / "s.json").exists()
+
+
+# -- from 2D tracks ------------------------------------------------------------------------------
+
+STARTS = {1: 4, 2: 10, 3: 0}  # view k's recording starts STARTS[k] frames into the scene
+
+
+@pytest.fixture(scope="module")
+def tracked(tmp_path_factory) -> tuple[Path, np.ndarray]:
+    """Frame folders whose views start at STARTS (CAM_2 6 frames late, CAM_3 4 early) and the
+    views' 2D tracks in their own frame numbers: a 320x240 scene's ground truth plus 1 px noise,
+    unseen and 15% of the other joints missing. The tracks method never reads the images, so the
+    frames are one small image repeated (the frame counts are what matter)."""
+    from mbw.synth import generate_scene
+
+    scene = generate_scene(views=3, frames=150, size=(320, 240), seed=0)
+    rng = np.random.default_rng(0)
+    root = tmp_path_factory.mktemp("tracked") / "root"
+    frame = root / "frame.png"
+    root.mkdir()
+    cv2.imwrite(str(frame), np.full((24, 32, 3), 90, np.uint8))
+    n = scene.num_frames
+    W = np.full((n, 3, scene.num_joints, 2), np.nan, np.float32)  # own frame numbers, padded
+    for k, start in STARTS.items():
+        d = root / "images" / f"CAM_{k}"
+        d.mkdir(parents=True)
+        for j in range(n - start):
+            shutil.copyfile(frame, d / f"{j:04d}.png")
+        w = scene.W[start:, k - 1] + rng.normal(0.0, 1.0, scene.W[start:, k - 1].shape)
+        w[~scene.visible[start:, k - 1] | (rng.random(scene.visible[start:, k - 1].shape) < 0.15)] = np.nan
+        W[: n - start, k - 1] = w
+    frame.unlink()
+    scene.skeleton.save(root / "skeleton.json")
+    return root, W
+
+
+def _write_tracks(out: Path, W: np.ndarray, manual_every: int = 0) -> Path:
+    """An MBW-Zoo annot/ folder: W as W_Predictions (W_GT on every ``manual_every``-th frame)."""
+    from mbw.io.zoo import make_frames, save_zoo
+
+    gt = np.full_like(W, np.nan)
+    if manual_every:
+        gt[::manual_every] = W[::manual_every]
+    save_zoo(out, [f"CAM_{k + 1}" for k in range(W.shape[1])], make_frames(gt, W_pred=W))
+    return out
+
+
+def test_tracks_give_exact_offsets_on_frame_folders(tracked, tmp_path, capsys) -> None:
+    root, W = tracked
+    tracks = _write_tracks(tmp_path / "track-out" / "annot", W).parent  # as mbw track --output writes it
+    assert main(["sync", str(root), "--tracks", str(tracks), "--out", str(tmp_path / "sync.json")]) == 0
+    doc = json.loads((tmp_path / "sync.json").read_text())
+    assert doc["offsets"] == {"CAM_2": 6, "CAM_3": -4}
+    assert set(doc["method"].values()) == {"tracks"} and all(c > 0.1 for c in doc["confidence"].values())
+    assert "| CAM_3 | -4 |" in capsys.readouterr().out
+
+
+def test_tracks_from_the_labels_in_root_annot_are_used_automatically(tracked, tmp_path) -> None:
+    """An imported DeepLabCut project: every frame has machine labels, a few have manual ones."""
+    root, W = tracked
+    mine = tmp_path / "root"
+    shutil.copytree(root, mine, symlinks=True)
+    _write_tracks(mine / "annot", W, manual_every=25)
+    assert main(["sync", str(mine), "--out", str(tmp_path / "sync.json")]) == 0
+    doc = json.loads((tmp_path / "sync.json").read_text())
+    assert doc["offsets"] == {"CAM_2": 6, "CAM_3": -4} and set(doc["method"].values()) == {"tracks"}
+
+
+def test_tracks_from_a_run_are_shifted_back_to_each_views_frames(tracked, tmp_path) -> None:
+    """RUN/labels are in the run's aligned frames (sources.json: the offsets it used)."""
+    root, W = tracked
+    run = tmp_path / "run"
+    offs = [0, 3, 0]  # the run skipped CAM_2's first 3 frames
+    aligned = np.full_like(W, np.nan)
+    for v, o in enumerate(offs):
+        aligned[: len(W) - o, v] = W[o:, v]
+    _write_tracks(run / "labels", aligned)
+    used = {f"CAM_{v + 1}": o for v, o in enumerate(offs)}
+    (run / "labels" / "sources.json").write_text(json.dumps({"offsets": used}))
+    assert main(["sync", str(root), "--tracks", str(run), "--out", str(tmp_path / "sync.json")]) == 0
+    assert json.loads((tmp_path / "sync.json").read_text())["offsets"] == {"CAM_2": 6, "CAM_3": -4}
+
+
+def test_bad_tracks_are_one_line_naming_the_file(tracked, tmp_path, capsys) -> None:
+    root, W = tracked
+    out = tmp_path / "s.json"
+    wrong = _write_tracks(tmp_path / "wrong" / "annot", W[:, :, :-1])  # one joint fewer than the skeleton
+    assert main(["sync", str(root), "--tracks", str(wrong), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(wrong / "CAM_1.pkl") in err and "skeleton mismatch" in err and "\n" not in err
+    sparse = np.full_like(W, np.nan)
+    sparse[::30] = W[::30]  # manual labels only, on 5 frames of each view
+    few = _write_tracks(tmp_path / "few" / "annot", sparse)
+    assert main(["sync", str(root), "--tracks", str(few), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(few / "CAM_2.pkl") in err and "too few overlapping labeled frames" in err and "\n" not in err
+    assert main(["sync", str(root), "--tracks", str(few), "--method", "audio", "--out", str(out)]) == 2
+    assert "--tracks is for --method tracks" in capsys.readouterr().err
+    assert not out.exists()
+    # automatic: sparse labels in ROOT/annot are not enough, so image motion is used, and said
+    mine = tmp_path / "root"
+    shutil.copytree(root, mine, symlinks=True)
+    _write_tracks(mine / "annot", sparse)
+    assert main(["sync", str(mine), "--out", str(out)]) == 0
+    assert "not syncing from the labels" in capsys.readouterr().out
+    assert set(json.loads(out.read_text())["method"].values()) == {"motion"}
