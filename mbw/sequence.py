@@ -2,8 +2,10 @@
 
 Frame ``t`` of view ``v`` is frame ``t + offsets[v]`` of that view's source, so per-view
 offsets align cameras that started recording at different times and ``num_frames`` trims all
-views to a common length. Also :func:`validate_labels`, which checks a label array against
-the sequence before any heavy work.
+views to a common length. Cameras whose clocks drift (or run at other frame rates) take a
+``frame_index`` instead: frame ``t`` of view ``v`` is source frame ``frame_index[v][t]``
+(:func:`mbw.sync.frame_indices` builds it from a ``sync.json``). Also :func:`validate_labels`,
+which checks a label array against the sequence before any heavy work.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class MultiViewSequence:
         view_names: Sequence[str] | None = None,
         offsets: Sequence[int] | None = None,
         num_frames: int | None = None,
+        frame_index: Sequence[np.ndarray] | None = None,
     ) -> None:
         self.sources: list[FrameSource] = list(sources)
         v = len(self.sources)
@@ -40,7 +43,10 @@ class MultiViewSequence:
         if len(set(names)) != v:
             raise ValueError(f"view names must be unique, got {names}")
         self._view_names = names
-        aligned = offsets is not None or num_frames is not None
+        trim = None
+        if frame_index is not None:  # it sets the frames; num_frames then only shortens it
+            trim, num_frames, offsets = num_frames, None, None
+        aligned = offsets is not None or num_frames is not None or frame_index is not None
         offs = [0] * v if offsets is None else [int(o) for o in offsets]
         if len(offs) != v:
             raise InputError(self.sources[0].path.parent, f"{len(offs)} offsets given for {v} views")
@@ -74,6 +80,30 @@ class MultiViewSequence:
                 "(frames to skip at the start of each view) and/or num_frames to align and trim them",
             )
         self._num_frames = n
+        self.frame_index: list[np.ndarray] | None = None
+        if frame_index is not None:
+            if trim is not None and not 0 < int(trim) <= min(len(ix) for ix in frame_index):
+                raise InputError(self.sources[0].path, f"num_frames={trim} but the frame index has "
+                                 f"{min(len(ix) for ix in frame_index)} frames")
+            self._set_frame_index([np.asarray(ix)[:trim] for ix in frame_index])
+
+    def _set_frame_index(self, frame_index: Sequence[np.ndarray]) -> None:
+        index = [np.asarray(ix, np.int64).reshape(-1) for ix in frame_index]
+        if len(index) != self.num_views or len({len(ix) for ix in index}) != 1 or not len(index[0]):
+            raise ValueError(f"frame_index needs one equally long, non-empty index per view ({self.num_views})")
+        for src, name, ix in zip(self.sources, self._view_names, index, strict=True):
+            if ix.min() < 0 or ix.max() >= len(src):
+                raise InputError(src.path, f"view {name}: frame index {int(ix.max())} beyond its {len(src)} frames"
+                                 if ix.max() >= len(src) else f"view {name}: negative frame index")
+        self.frame_index = index
+        self.offsets = [int(ix[0]) for ix in index]
+        self._num_frames = len(index[0])
+
+    def source_index(self, view: int, index: int) -> int:
+        """The frame of ``view``'s source shown as frame ``index`` of the sequence."""
+        if self.frame_index is not None:
+            return int(self.frame_index[view][index])
+        return index + self.offsets[view]
 
     # -- shape ---------------------------------------------------------------------------
     @property
@@ -101,7 +131,7 @@ class MultiViewSequence:
             raise IndexError(f"view {view} out of range for {self.num_views} views")
         if not 0 <= index < self._num_frames:
             raise IndexError(f"frame {index} out of range for {self._num_frames} frames")
-        return self.sources[view][index + self.offsets[view]]
+        return self.sources[view][self.source_index(view, index)]
 
     def __repr__(self) -> str:
         return (
@@ -124,6 +154,7 @@ class MultiViewSequence:
         offsets: Sequence[int] | None = None,
         num_frames: int | None = None,
         view_names: Sequence[str] | None = None,
+        frame_index: Sequence[np.ndarray] | None = None,
     ) -> MultiViewSequence:
         """One view per path (a folder of images or a video file).
 
@@ -137,7 +168,7 @@ class MultiViewSequence:
             unique = len(set(stems)) == len(stems)
             view_names = stems if unique else [f"CAM_{k + 1}" for k in range(len(files))]
         sources = [open_source(p) for p in files]
-        return cls(sources, view_names, offsets=offsets, num_frames=num_frames)
+        return cls(sources, view_names, offsets=offsets, num_frames=num_frames, frame_index=frame_index)
 
     @classmethod
     def from_folder(
@@ -146,6 +177,7 @@ class MultiViewSequence:
         offsets: Sequence[int] | None = None,
         num_frames: int | None = None,
         view_names: Sequence[str] | None = None,
+        frame_index: Sequence[np.ndarray] | None = None,
     ) -> MultiViewSequence:
         """Views from ``images_dir/CAM_<k>/`` image folders or ``images_dir/CAM_<k>.mp4|avi|mov``.
 
@@ -175,7 +207,8 @@ class MultiViewSequence:
             for n in names:
                 if n not in found:
                     raise InputError(root / n, f"view folder (or {n}.mp4/.avi/.mov video) not found")
-        return cls([open_source(found[n]) for n in names], names, offsets=offsets, num_frames=num_frames)
+        return cls([open_source(found[n]) for n in names], names, offsets=offsets, num_frames=num_frames,
+                   frame_index=frame_index)
 
 
 def validate_labels(

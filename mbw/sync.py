@@ -8,7 +8,8 @@ Convention (the ``sync.json`` file of ``mbw sync``)::
 Frame ``i`` of a view shows the same instant as frame ``i * r + d`` of the reference view
 (``r`` = 1 without drift), so ``d > 0`` means the view started ``d`` frames after the reference.
 :func:`sequence_offsets` turns ``d`` into the non-negative per-view frame offsets of
-:class:`~mbw.sequence.MultiViewSequence` (frames skipped at the start of each view).
+:class:`~mbw.sequence.MultiViewSequence` (frames skipped at the start of each view), and
+:func:`frame_indices` ``d`` and ``r`` into its per-view frame index (drift applied).
 
 Estimators (pure functions of arrays):
 
@@ -421,6 +422,8 @@ def load_sync(path: str | os.PathLike) -> SyncResult:
             raise ValueError("offsets must be whole frames")
         rate = {str(k): float(v) for k, v in (doc.get("rate") or {}).items()}
         conf = {str(k): float(v) for k, v in (doc.get("confidence") or {}).items()}
+        if any(not (np.isfinite(r) and r > 0) for r in rate.values()):
+            raise ValueError("rates must be positive numbers")
     except (TypeError, ValueError) as exc:
         raise InputError(path, f"invalid sync file ({exc})") from None
     return SyncResult(reference=str(doc.get("reference", "")), offsets=offsets, rate=rate, confidence=conf,
@@ -442,12 +445,66 @@ def sequence_offsets(sync: SyncResult, view_names: Sequence[str], path: str | os
     return [base - x for x in d]
 
 
+def frame_indices(sync: SyncResult, view_names: Sequence[str], lengths: Sequence[int],
+                  path: str | os.PathLike | None = None) -> list[np.ndarray]:
+    """Per view (N,) int: the source frame shown as aligned frame ``t``, drift included.
+
+    The aligned frames follow the reference's clock: aligned frame ``t`` is the reference's frame
+    ``j = t + base`` (``base`` the largest offset ``d``, as in :func:`sequence_offsets`), and
+    view ``k``'s frame ``round((j - d_k) / r_k)``, the one that shows that instant (frame ``i``
+    of view ``k`` shows the instant of reference frame ``r_k * i + d_k``). ``N`` is the number
+    of aligned frames every view (``lengths[v]`` frames) has. With every rate 1 this is
+    ``t + sequence_offsets(...)[v]``."""
+    offs = sequence_offsets(sync, view_names, path)
+    ref = view_names.index(sync.reference) if sync.reference in view_names else 0
+    base = offs[ref]
+    j = np.arange(base, max(base, int(lengths[ref])))  # the reference's frames
+    index, n = [], None
+    for v, name in enumerate(view_names):
+        r = 1.0 if v == ref else float(sync.rate.get(name, 1.0))
+        if not (np.isfinite(r) and r > 0):
+            raise InputError(path, f"rate of view {name} must be a positive number, got {r}")
+        d = base - offs[v]
+        ix = np.floor((j - d) / r + 0.5).astype(np.int64)
+        count = int(np.searchsorted(ix, int(lengths[v])))  # ix is non-decreasing
+        index.append(ix)
+        n = count if n is None else min(n, count)
+    if not n or n <= 0:
+        counts = ", ".join(f"{name}: {c}" for name, c in zip(view_names, lengths, strict=True))
+        raise InputError(path, f"after these offsets no frame is seen by every view (frames {counts})")
+    return [ix[:n] for ix in index]
+
+
+def align_labels(W: np.ndarray, frame_index: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Labels in each view's own frame numbers ``W`` (N, V, P, 2) -> aligned frames
+    (T, V, P, 2), where aligned frame ``t`` of view ``v`` is its frame ``frame_index[v][t]``;
+    and (V,) int: each view's labeled frames inside its aligned span that no aligned frame shows
+    (a faster or drifting clock skips them; labels before or after the span are simply out)."""
+    W = np.asarray(W, np.float32)
+    T = len(frame_index[0])
+    out = np.full((T, *W.shape[1:]), np.nan, np.float32)
+    skipped = np.zeros(W.shape[1], np.int64)
+    for v, ix in enumerate(frame_index):
+        ix = np.asarray(ix, np.int64)
+        inside = ix < len(W)
+        out[inside, v] = W[ix[inside], v]
+        labeled = np.flatnonzero(np.isfinite(W[:, v]).all(-1).any(-1))
+        span = labeled[(labeled >= ix[0]) & (labeled <= ix[-1])]
+        skipped[v] = int((~np.isin(span, ix)).sum())
+    return out, skipped
+
+
 def shift_labels(W: np.ndarray, offsets: Sequence[int], num_frames: int) -> np.ndarray:
     """Labels in each view's own frame numbers ``W`` (N, V, P, 2) -> aligned frames
     (num_frames, V, P, 2): aligned frame ``t`` of view ``v`` is its frame ``t + offsets[v]``."""
-    W = np.asarray(W, np.float32)
-    out = np.full((num_frames, *W.shape[1:]), np.nan, np.float32)
-    for v, o in enumerate(offsets):
-        src = W[int(o):int(o) + num_frames, v]
-        out[:len(src), v] = src
-    return out
+    return align_labels(W, [int(o) + np.arange(num_frames) for o in offsets])[0]
+
+
+def warn_skipped(skipped: np.ndarray, view_names: Sequence[str], source: str | os.PathLike) -> None:
+    """One line on stderr per view whose labeled frames the aligned frames skip (:func:`align_labels`)."""
+    import sys
+
+    for name, k in zip(view_names, np.asarray(skipped), strict=True):
+        if k:
+            print(f"mbw: warning: {source}: {int(k)} labeled frame(s) of {name} fall between the aligned frames "
+                  "(its clock runs faster than the reference's) and are not used", file=sys.stderr)

@@ -11,8 +11,10 @@ import pytest
 from mbw.errors import InputError
 from mbw.sync import (
     SyncResult,
+    align_labels,
     audio_drift,
     audio_lag,
+    frame_indices,
     load_sync,
     save_sync,
     sequence_offsets,
@@ -85,6 +87,26 @@ def test_sequence_offsets_and_shifted_labels() -> None:
         sequence_offsets(sync, ["CAM_1", "CAM_9"])
 
 
+def test_frame_indices_apply_offsets_and_rates() -> None:
+    sync = SyncResult(reference="CAM_1", offsets={"CAM_2": 4, "CAM_3": -2})
+    index = frame_indices(sync, ["CAM_1", "CAM_2", "CAM_3"], [100, 100, 100])
+    assert [int(ix[0]) for ix in index] == sequence_offsets(sync, ["CAM_1", "CAM_2", "CAM_3"])
+    assert len(index[0]) == 94 and all(np.array_equal(np.diff(ix), np.ones(93)) for ix in index)
+    # CAM_2's frame i shows CAM_1's frame 1.02 i + 4 (its clock runs 2% slow); CAM_3 films at 60 fps
+    sync.rate = {"CAM_2": 1.02, "CAM_3": 0.5}
+    index = frame_indices(sync, ["CAM_1", "CAM_2", "CAM_3"], [100, 100, 300])
+    j = index[0]  # CAM_1's frames, from 4
+    assert j[0] == 4 and len(j) == 96
+    np.testing.assert_array_equal(index[1], np.floor((j - 4) / 1.02 + 0.5))
+    np.testing.assert_array_equal(index[2], 2 * (j + 2))
+    assert index[1][-1] == 93  # CAM_1's last frame 99 is CAM_2's (99 - 4) / 1.02 = 93.1
+    W = np.zeros((300, 3, 1, 2), np.float32)
+    out, skipped = align_labels(W, index)
+    assert out.shape == (96, 3, 1, 2) and skipped.tolist() == [0, 0, 95]  # slow clock: repeats; 60 fps: skips
+    with pytest.raises(InputError, match="no frame is seen by every view"):
+        frame_indices(SyncResult("CAM_1", {"CAM_2": 50}), ["CAM_1", "CAM_2"], [40, 40])
+
+
 def test_sync_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     res = SyncResult("CAM_1", {"CAM_2": -3}, {"CAM_2": 1.0001}, {"CAM_2": 0.9}, {"CAM_2": "audio"})
     save_sync(res, tmp_path / "s.json")
@@ -93,6 +115,9 @@ def test_sync_file_round_trip_and_bad_files(tmp_path: Path) -> None:
     (tmp_path / "b.json").write_text('{"offsets": {"CAM_2": 1.5}}')
     with pytest.raises(InputError, match=r"b.json: invalid sync file"):
         load_sync(tmp_path / "b.json")
+    (tmp_path / "r.json").write_text('{"offsets": {"CAM_2": 1}, "rate": {"CAM_2": -1}}')
+    with pytest.raises(InputError, match=r"r.json: invalid sync file \(rates must be positive"):
+        load_sync(tmp_path / "r.json")
     (tmp_path / "c.json").write_text("[1, 2]")
     with pytest.raises(InputError, match=r"c.json: not a sync file"):
         load_sync(tmp_path / "c.json")

@@ -25,8 +25,9 @@ class DeepLabCutDataModule(MultiViewKeypointDataModule):
         labels: one DeepLabCut CSV per view, in the same order.
         skeleton: optional skeleton JSON (names must match the CSV bodyparts).
         offsets: per-view frame offsets.
-        sync: a ``sync.json`` from ``mbw sync`` instead of ``offsets`` (view names are the videos'
-            stems, or ``CAM_1..``); the CSVs' frame numbers are each view's own and are shifted.
+        sync: a ``sync.json`` from ``mbw sync`` instead of ``offsets``, drift included (view names are
+            the videos' stems, or ``CAM_1..``); the CSVs' frame numbers are each view's own and are
+            moved to the aligned frames.
         **kwargs: see :class:`~mbw.datamodules.base.MultiViewKeypointDataModule`.
     """
 
@@ -42,11 +43,12 @@ class DeepLabCutDataModule(MultiViewKeypointDataModule):
         self.videos, self.label_files, self.skeleton_file, self.offsets = videos, labels, skeleton, offsets
 
     def load_sequence(self) -> MultiViewSequence:
-        if self.sync is not None and self.offsets is None:
-            from mbw.sync import load_sync, sequence_offsets
+        if self.sync is not None and self.offsets is None:  # offsets and drift from the sync file
+            from mbw.sync import frame_indices, load_sync
 
-            names = MultiViewSequence.from_paths(self.videos, offsets=[0] * len(self.videos)).view_names
-            self.offsets = sequence_offsets(load_sync(self.sync), names, self.sync)
+            raw = MultiViewSequence.from_paths(self.videos, offsets=[0] * len(self.videos))
+            index = frame_indices(load_sync(self.sync), raw.view_names, [len(s) for s in raw.sources], self.sync)
+            return MultiViewSequence(raw.sources, raw.view_names, frame_index=index)
         return MultiViewSequence.from_paths(self.videos, offsets=self.offsets)
 
     def load_skeleton(self) -> Skeleton:
@@ -58,16 +60,31 @@ class DeepLabCutDataModule(MultiViewKeypointDataModule):
     def load_manual_labels(self) -> tuple[np.ndarray, np.ndarray]:
         seq = self.load_sequence() if self.sequence is None else self.sequence
         n = seq.num_frames
-        shift = seq.offsets if self.sync is not None else [0] * seq.num_views
         W = np.full((n, len(self.label_files), self.num_joints, 2), np.nan, np.float32)
+        skipped = np.zeros(len(self.label_files), np.int64)
         for v, path in enumerate(self.label_files):
             Wv, _, _, index = read_dlc_csv(path, self.skeleton)
+            if seq.frame_index is not None:  # from the sync file: the CSV's frames are the view's own
+                ix = seq.frame_index[v]
+                aligned = {int(i): t for t, i in reversed(list(enumerate(ix)))}
             for row, name in enumerate(index):
-                f = frame_number(name, path) - shift[v]
-                if f >= n:
-                    raise InputError(path, f"row {name!r} is frame {f}, beyond the video's {n} frames")
+                own = frame_number(name, path)
+                if seq.frame_index is not None:
+                    if own >= len(seq.sources[v]):
+                        raise InputError(path, f"row {name!r} is frame {own}, beyond the video's "
+                                         f"{len(seq.sources[v])} frames")
+                    f = aligned.get(own, -1)
+                    skipped[v] += int(f < 0 and ix[0] <= own <= ix[-1])
+                else:
+                    f = own
+                    if f >= n:
+                        raise InputError(path, f"row {name!r} is frame {f}, beyond the video's {n} frames")
                 if f >= 0:
                     W[f, v] = Wv[row]
+        if skipped.any():
+            from mbw.sync import warn_skipped
+
+            warn_skipped(skipped, seq.view_names, self.label_source())
         return W, np.any(np.all(np.isfinite(W), axis=-1), axis=-1)
 
     def label_source(self) -> str:

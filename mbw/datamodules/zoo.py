@@ -32,9 +32,9 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
             named ``j0..``.
         offsets: per-view frame offsets, for views whose recordings start at different times
             (the labels in ``annot/`` are then in the aligned frame numbers).
-        sync: a ``sync.json`` from ``mbw sync`` instead of ``offsets``: the offsets come from it and
-            the labels in ``annot/`` are in each view's own frame numbers (as ``mbw import`` writes
-            them), shifted to the aligned frames here.
+        sync: a ``sync.json`` from ``mbw sync`` instead of ``offsets``: the offsets and rates (drift)
+            come from it (:func:`mbw.sync.frame_indices`) and the labels in ``annot/`` are in each
+            view's own frame numbers (as ``mbw import`` writes them), moved to the aligned frames here.
         num_frames: use only this many frames (after the offsets).
         **kwargs: see :class:`~mbw.datamodules.base.MultiViewKeypointDataModule`.
     """
@@ -85,24 +85,33 @@ class MBWZooDataModule(MultiViewKeypointDataModule):
 
     def load_sequence(self) -> MultiViewSequence:
         self.check_layout()
-        if self.sync is not None and self.offsets is None:
-            from mbw.sync import load_sync, sequence_offsets
+        if self.sync is not None and self.offsets is None:  # offsets and drift from the sync file
+            from mbw.sync import frame_indices, load_sync
 
-            self.offsets = sequence_offsets(load_sync(self.sync), list(self.zoo.view_names), self.sync)
+            raw = MultiViewSequence.from_folder(self.root / "images", offsets=[0] * self.zoo.num_views)
+            self._check_views(raw)
+            index = frame_indices(load_sync(self.sync), raw.view_names, [len(s) for s in raw.sources], self.sync)
+            return MultiViewSequence(raw.sources, raw.view_names, frame_index=index,
+                                     num_frames=self.num_frames_limit)
         seq = MultiViewSequence.from_folder(self.root / "images", offsets=self.offsets,
                                             num_frames=self.num_frames_limit)
+        self._check_views(seq)
+        return seq
+
+    def _check_views(self, seq: MultiViewSequence) -> None:
         if list(seq.view_names) != list(self.zoo.view_names):
             raise InputError(self.root, f"views in images/ {list(seq.view_names)} do not match "
                              f"views in annot/ {list(self.zoo.view_names)}")
-        return seq
 
     def load_manual_labels(self) -> tuple[np.ndarray, np.ndarray]:
         W = self.zoo.W_gt
         if self.sync is not None:
-            from mbw.sync import shift_labels
+            from mbw.sync import align_labels, warn_skipped
 
             seq = self.sequence if self.sequence is not None else self.load_sequence()
-            W = shift_labels(W, seq.offsets, seq.num_frames)
+            assert seq.frame_index is not None
+            W, skipped = align_labels(W, seq.frame_index)
+            warn_skipped(skipped, seq.view_names, self.annot_dir)
         if self.num_frames_limit is not None:
             W = W[: self.num_frames_limit]
         manual = np.isfinite(W).all(-1).any(-1)

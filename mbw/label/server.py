@@ -209,7 +209,7 @@ def create_app(state: LabelApp) -> Starlette:
         src = state.seq.sources[v]
         headers = {"Cache-Control": "private, max-age=3600"}
         if width is None and isinstance(src, ImageFolderSource):
-            return FileResponse(src.files[i + state.seq.offsets[v]], headers=headers)
+            return FileResponse(src.files[state.seq.source_index(v, i)], headers=headers)
         img = await run_in_threadpool(state.frames.frame, v, i)
         if width is not None:
             try:

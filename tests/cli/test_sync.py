@@ -111,6 +111,70 @@ def test_datamodule_applies_the_sync_file(scene, tmp_path) -> None:
     np.testing.assert_array_equal(dm.W_manual[:, 1], zoo.W_gt[5:, 1])  # labels follow their frames
 
 
+def _drifting_root(scene: Path, out: Path, rate: float, d: int) -> tuple[Path, np.ndarray, np.ndarray]:
+    """CAM_1 as rendered; CAM_2's own frame i shows the scene's frame round(rate * i + d) (a
+    clock running slow against CAM_1's, started d frames late). Dense labels (the ground truth)
+    in each view's own frame numbers. Returns the root, the ground truth W and CAM_2's instants."""
+    from mbw.io.zoo import make_frames, save_zoo
+
+    out.mkdir(parents=True)
+    shutil.copytree(scene / "images" / "CAM_1", out / "images" / "CAM_1")
+    gt = np.load(scene / "ground_truth.npz")["W"][:, :2]  # (N, 2, P, 2)
+    files = sorted((scene / "images" / "CAM_2").iterdir())
+    shows = np.floor(rate * np.arange(N) + d + 0.5).astype(int)
+    shows = shows[shows < N]
+    (out / "images" / "CAM_2").mkdir()
+    for i, s in enumerate(shows):
+        shutil.copyfile(files[s], out / "images" / "CAM_2" / f"{i:04d}{files[s].suffix}")
+    W = np.full_like(gt, np.nan)
+    W[:, 0] = gt[:, 0]
+    W[: len(shows), 1] = gt[shows, 1]
+    save_zoo(out / "annot", ["CAM_1", "CAM_2"], make_frames(W))
+    shutil.copyfile(scene / "skeleton.json", out / "skeleton.json")
+    return out, gt, shows
+
+
+def test_datamodules_apply_the_rate_of_the_sync_file(scene, tmp_path) -> None:
+    """CAM_2 drifts 5% against CAM_1: with the rate, aligned frame t of CAM_2 shows CAM_1's
+    instant t (to the frame) and its labels follow; with the offset alone it would be 4 frames off."""
+    from mbw.datamodules.dlc import DeepLabCutDataModule
+    from mbw.datamodules.zoo import MBWZooDataModule
+    from mbw.io.dlc import write_dlc_csv
+    from mbw.io.zoo import load_zoo
+
+    root, gt, shows = _drifting_root(scene, tmp_path / "drift", rate=1.05, d=3)
+    (tmp_path / "sync.json").write_text(json.dumps({"offsets": {"CAM_2": 3}, "rate": {"CAM_2": 1.05}}))
+    dm = MBWZooDataModule(root=root, sync=str(tmp_path / "sync.json"))
+    dm.setup()
+    seq = dm.sequence
+    t = np.arange(seq.num_frames)
+    assert seq.offsets == [3, 0] and seq.num_frames == 87  # CAM_1 frames 3..89
+    instant = shows[seq.frame_index[1]]  # the scene frame CAM_2 shows at aligned t
+    np.testing.assert_array_equal(seq.frame_index[0], t + 3)
+    assert np.abs(instant - (t + 3)).max() <= 1
+    assert np.abs(shows[np.minimum(t, len(shows) - 1)] - (t + 3)).max() >= 4  # offsets only: drifted
+    np.testing.assert_array_equal(seq.frame(1, 60), _frames(scene, 2)[instant[60]])
+    np.testing.assert_allclose(dm.W_manual[:, 1], gt[instant, 1], atol=1e-4)  # labels follow their frames
+    np.testing.assert_allclose(dm.W_manual[:, 0], gt[t + 3, 0], atol=1e-4)
+
+    # DeepLabCut CSVs in each view's own frame numbers, on frame folders: the same alignment
+    zoo = load_zoo(root / "annot")
+    names = list(zoo.view_names)
+    csvs = []
+    for v, name in enumerate(names):
+        csvs.append(str(tmp_path / f"{name}.csv"))
+        rows = np.flatnonzero(np.isfinite(zoo.W_gt[:, v]).all(-1).any(-1))[::7]  # a few labeled frames
+        write_dlc_csv(csvs[-1], zoo.W_gt[rows, v], None, [f"j{k}" for k in range(zoo.num_joints)],
+                      index=[f"labeled-data/{name}/img{r:04d}.png" for r in rows])
+    dlc = DeepLabCutDataModule(videos=[str(root / "images" / n) for n in names], labels=csvs,
+                               sync=str(tmp_path / "sync.json"))
+    dlc.setup()
+    np.testing.assert_array_equal(dlc.sequence.frame_index[1], seq.frame_index[1])
+    got = np.isfinite(dlc.W_manual[:, 1]).all(-1).any(-1)
+    assert got.sum() >= 8
+    np.testing.assert_allclose(dlc.W_manual[got, 1], gt[instant[got], 1], atol=1e-2)
+
+
 def test_bad_sync_inputs_are_one_line(scene, tmp_path, capsys) -> None:
     assert main(["sync", str(scene), "--method", "audio", "--out", str(tmp_path / "s.json")]) == 2
     err = capsys.readouterr().err.strip()
