@@ -10,7 +10,12 @@ refines them together, as ``mbw sync`` does.
 Prints one row per view and a summary (exact, within one frame, median confidence of the exact
 and of the wrong estimates).
 
-``python benchmarks/sync_tracks.py [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]``
+With ``--shared DIR`` (the real sequences of ``/work/shared/data/multiview-keypoints``), the same
+on Cheetah (6 synchronized GoPros) and Monkey (3 views, frames missing): the first ``--frames``
+frames of every view, each view cut to start at a random frame, its ground-truth 2D plus noise.
+
+``python benchmarks/sync_tracks.py [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]
+[--shared DIR]``
 """
 
 from __future__ import annotations
@@ -36,6 +41,23 @@ def view_tracks(W: np.ndarray, visible: np.ndarray, size: tuple[int, int], rng: 
     return out
 
 
+def cases(args: argparse.Namespace, size: tuple[int, int]):
+    """(label, W (N, V, P, 2), visible (N, V, P)) per trial: synthetic seeds, or real sets."""
+    if args.shared is None:
+        for seed in range(args.seeds):
+            scene = generate_scene(views=3, frames=args.frames, size=size, seed=seed)
+            yield seed, scene.W, scene.visible
+        return
+    from pathlib import Path
+
+    from mbw.io.zoo import load_zoo
+
+    for name in ("Cheetah", "Monkey"):
+        W = load_zoo(Path(args.shared) / name).W_gt[: args.frames]
+        for trial in range(args.seeds):
+            yield f"{name} {trial}", W, np.isfinite(W).all(-1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=8)
@@ -45,28 +67,34 @@ def main() -> None:
     ap.add_argument("--missing", type=float, default=0.2, help="fraction of visible joints dropped")
     ap.add_argument("--outliers", type=float, default=0.0, help="fraction of joints moved anywhere")
     ap.add_argument("--max-start", type=int, default=30, help="latest start of a view, frames")
+    ap.add_argument("--max-offset", type=int, default=None, help="search +-this (default: half the shortest view)")
+    ap.add_argument("--shared", default=None, help="folder with Cheetah/ and Monkey/: real sequences instead")
     args = ap.parse_args()
     torch.set_num_threads(1)
     size = tuple(int(x) for x in args.size.split("x"))
-    print(f"{args.frames} frames, {size[0]}x{size[1]}, noise {args.noise:g} px, {args.missing:.0%} missing, "
+    where = args.shared or f"synthetic {size[0]}x{size[1]}"
+    print(f"{where}: {args.frames} frames, noise {args.noise:g} px, {args.missing:.0%} missing, "
           f"{args.outliers:.0%} outliers")
     print("| seed | view | true offset | estimated | error | confidence |")
     print("|---|---|---|---|---|---|")
     errors, confs, t0 = [], [], time.perf_counter()
-    for seed in range(args.seeds):
-        scene = generate_scene(views=3, frames=args.frames, size=size, seed=seed)
-        rng = np.random.default_rng(1000 + seed)
-        starts = rng.integers(0, args.max_start + 1, 3)
-        tracks = [view_tracks(scene.W[s:, v], scene.visible[s:, v], size, rng, args.noise, args.missing,
+    for trial, (seed, W, visible) in enumerate(cases(args, size)):
+        views = W.shape[1]
+        rng = np.random.default_rng(1000 + trial)
+        starts = rng.integers(0, args.max_start + 1, views)
+        tracks = [view_tracks(W[s:, v], visible[s:, v], size, rng, args.noise, args.missing,
                               args.outliers) for v, s in enumerate(starts)]
-        max_lag = min(len(t) for t in tracks) // 2
+        max_lag = args.max_offset or min(len(t) for t in tracks) // 2
         offsets, curves = track_offsets(tracks, max_lag, min_frames=MIN_TRACK_FRAMES)
-        for v in (1, 2):
+        for v in range(1, views):
             true = int(starts[v] - starts[0])  # frame i of view v is frame i + d of CAM_1
             d, conf = offsets[v - 1], curves[v - 1].confidence
+            if not len(curves[v - 1].lags):  # mbw sync refuses these tracks (too few overlapping frames)
+                print(f"| {seed} | CAM_{v + 1} | {true:+d} | too few paired frames | | |", flush=True)
+                continue
             errors.append(d - true)
             confs.append(conf)
-            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} |")
+            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} |", flush=True)
     e, c = np.abs(np.asarray(errors)), np.asarray(confs)
     wrong = c[e > 1]
     print(f"\nexact {int((e == 0).sum())}/{len(e)}, within one frame {int((e <= 1).sum())}/{len(e)}; "
