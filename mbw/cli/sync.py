@@ -28,6 +28,8 @@ from mbw.errors import InputError
 AUDIO_RATE = 8000
 #: frames of two views with >= 5 joints each that a lag must pair to be tried
 MIN_TRACK_FRAMES = 20
+#: machine labels less likely than this are left out of the tracks (DeepLabCut's default pcutoff)
+PCUTOFF = 0.6
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tracks", type=Path, default=None, metavar="PATH",
                         help="2D tracks to sync from: an MBW-Zoo folder or its annot/ (e.g. mbw track --output, "
                         "mbw import of DeepLabCut machine labels) or a run directory (RUN/labels)")
+    parser.add_argument("--pcutoff", type=float, default=PCUTOFF, metavar="P",
+                        help=f"tracks: leave out machine labels with a likelihood below P (default {PCUTOFF})")
     parser.add_argument("--max-offset", type=int, default=None, metavar="FRAMES",
                         help="largest offset to consider (default: half the shortest view)")
     parser.add_argument("--max-frames", type=int, default=3000, metavar="N",
@@ -54,12 +58,13 @@ class Tracks:
     files: list[Path]  # per view: the file its tracks came from (named in messages)
 
 
-def load_tracks(path: Path, root: Path | None = None) -> Tracks:
+def load_tracks(path: Path, root: Path | None = None, pcutoff: float = PCUTOFF) -> Tracks:
     """Tracks from an MBW-Zoo folder, its ``annot/`` or a run directory (``RUN/labels``): the
-    manual label of a sample where it has one, else its ``W_Predictions``. A skeleton that
-    differs from ``root``'s (``skeleton.json`` names, or the joint count of ``root/annot``) is
-    an InputError naming the tracks file."""
-    from mbw.io.zoo import load_zoo, view_files
+    manual label of a sample where it has one, else its ``W_Predictions`` without the joints
+    whose ``likelihood`` (imported DeepLabCut/SLEAP scores, a run's) is below ``pcutoff``. A
+    skeleton that differs from ``root``'s (``skeleton.json`` names, or the joint count of
+    ``root/annot``) is an InputError naming the tracks file."""
+    from mbw.io.zoo import KEY_LIKELIHOOD, load_zoo, view_files
     from mbw.skeleton import Skeleton
 
     path = Path(path)
@@ -71,7 +76,16 @@ def load_tracks(path: Path, root: Path | None = None) -> Tracks:
     zoo = load_zoo(annot)
     W = zoo.W_gt.copy()
     if zoo.W_pred is not None:
-        W = np.where(zoo.manual[..., None, None], W, zoo.W_pred)
+        pred = zoo.W_pred.copy()
+        for v, frames in enumerate(zoo.frames):
+            for i, f in enumerate(frames):
+                lik = f.get(KEY_LIKELIHOOD)
+                if lik is None:
+                    continue
+                lik = np.asarray(lik, np.float64).reshape(-1)
+                if lik.shape == (zoo.num_joints,):
+                    pred[i, v, ~(lik >= pcutoff)] = np.nan
+        W = np.where(zoo.manual[..., None, None], W, pred)
     offsets = [0] * zoo.num_views
     if is_run and (annot / "sources.json").exists():
         from mbw.io.jsonfile import read_json
@@ -170,6 +184,8 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
         return res
     if callable(tracks) and method in ("auto", "tracks"):
         tracks = tracks()
+    if method == "tracks" and not isinstance(tracks, Tracks):
+        raise ValueError("method='tracks' needs tracks (load_tracks)")
     if isinstance(tracks, Tracks) and method in ("auto", "tracks"):
         views = _track_views(tracks, seq, max_lag)
         offsets, curves = track_offsets(views, max_lag, min_frames=MIN_TRACK_FRAMES)
@@ -208,17 +224,17 @@ def run(args: argparse.Namespace) -> int:
     method = "tracks" if args.tracks is not None else args.method
     tracks: Tracks | Callable[[], Tracks | None] | None = None
     if args.tracks is not None:
-        tracks = load_tracks(args.tracks, root)
+        tracks = load_tracks(args.tracks, root, args.pcutoff)
         _track_views(tracks, seq, max_lag)  # bad tracks stop here, before any work
     elif method == "tracks":
         if not (root / "annot").is_dir():
             raise InputError(root / "annot", "no labels to sync from: give --tracks PATH")
-        tracks = load_tracks(root / "annot", root)
+        tracks = load_tracks(root / "annot", root, args.pcutoff)
         _track_views(tracks, seq, max_lag)
     elif method == "auto" and (root / "annot").is_dir():
         def own_labels() -> Tracks | None:  # only when the views have no audio
             try:
-                found = load_tracks(root / "annot", root)
+                found = load_tracks(root / "annot", root, args.pcutoff)
                 _track_views(found, seq, max_lag)
             except InputError as exc:
                 print(f"mbw: not syncing from the labels ({exc}); using image motion")

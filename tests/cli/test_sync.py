@@ -220,14 +220,20 @@ def tracked(tmp_path_factory) -> tuple[Path, np.ndarray]:
     return root, W
 
 
-def _write_tracks(out: Path, W: np.ndarray, manual_every: int = 0) -> Path:
-    """An MBW-Zoo annot/ folder: W as W_Predictions (W_GT on every ``manual_every``-th frame)."""
-    from mbw.io.zoo import make_frames, save_zoo
+def _write_tracks(out: Path, W: np.ndarray, manual_every: int = 0, likelihood: np.ndarray | None = None) -> Path:
+    """An MBW-Zoo annot/ folder: W as W_Predictions (W_GT on every ``manual_every``-th frame),
+    with a per-joint ``likelihood`` (N, V, P) as ``mbw import`` writes it."""
+    from mbw.io.zoo import KEY_LIKELIHOOD, make_frames, save_zoo
 
     gt = np.full_like(W, np.nan)
     if manual_every:
         gt[::manual_every] = W[::manual_every]
-    save_zoo(out, [f"CAM_{k + 1}" for k in range(W.shape[1])], make_frames(gt, W_pred=W))
+    frames = make_frames(gt, W_pred=W)
+    if likelihood is not None:
+        for v, view in enumerate(frames):
+            for i, f in enumerate(view):
+                f[KEY_LIKELIHOOD] = likelihood[i, v].astype(np.float64)
+    save_zoo(out, [f"CAM_{k + 1}" for k in range(W.shape[1])], frames)
     return out
 
 
@@ -242,11 +248,16 @@ def test_tracks_give_exact_offsets_on_frame_folders(tracked, tmp_path, capsys) -
 
 
 def test_tracks_from_the_labels_in_root_annot_are_used_automatically(tracked, tmp_path) -> None:
-    """An imported DeepLabCut project: every frame has machine labels, a few have manual ones."""
+    """An imported DeepLabCut project: every frame has machine labels, a few have manual ones;
+    5% of the machine labels jumped to the background, with a low likelihood (left out)."""
     root, W = tracked
     mine = tmp_path / "root"
     shutil.copytree(root, mine, symlinks=True)
-    _write_tracks(mine / "annot", W, manual_every=25)
+    rng = np.random.default_rng(1)
+    wrong = np.isfinite(W).all(-1) & (rng.random(W.shape[:3]) < 0.05)
+    W = W.copy()
+    W[wrong] = rng.uniform((0, 0), (320, 240), (int(wrong.sum()), 2))
+    _write_tracks(mine / "annot", W, manual_every=25, likelihood=np.where(wrong, 0.1, 0.95))
     assert main(["sync", str(mine), "--out", str(tmp_path / "sync.json")]) == 0
     doc = json.loads((tmp_path / "sync.json").read_text())
     assert doc["offsets"] == {"CAM_2": 6, "CAM_3": -4} and set(doc["method"].values()) == {"tracks"}
