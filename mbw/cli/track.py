@@ -1,8 +1,9 @@
 """``mbw track``: propagate the manual labels of an MBW-Zoo folder through its video with flow.
 
-Reads ``INPUT/images/CAM_<k>/`` (or ``CAM_<k>.mp4``) and ``INPUT/annot/CAM_<k>.pkl`` (manual
-labels in ``W_GT``) and writes ``OUTPUT/annot/CAM_<k>.pkl`` with every input key untouched plus
-``W_Predictions`` (candidates for every frame, NaN where the forward-backward check failed),
+Reads ``INPUT/images/CAM_<k>/`` (or ``CAM_<k>.mp4``; views may differ in length, as recordings
+started by hand do before ``mbw sync``) and ``INPUT/annot/CAM_<k>.pkl`` (manual labels in
+``W_GT``, each view's own frame numbers) and writes ``OUTPUT/annot/CAM_<k>.pkl`` with every
+input key untouched plus ``W_Predictions`` (candidates for every frame, NaN where the forward-backward check failed),
 ``confidence`` (True on manual frames and where every joint has a candidate) and ``BBox``
 (padded candidate boxes, smoothed over time). The input folder is never written.
 """
@@ -17,7 +18,7 @@ import numpy as np
 
 from mbw.errors import InputError
 from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_W_PRED, is_view_name
-from mbw.tracking import FlowConfig
+from mbw.tracking import FlowConfig, TrackResult
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -123,18 +124,32 @@ def run(args: argparse.Namespace) -> int:
     annot = inp / "annot"
     zoo = load_zoo(annot)
     _check_no_extra_views(inp / "images", annot, zoo.view_names)
-    seq = MultiViewSequence.from_folder(inp / "images", view_names=zoo.view_names, num_frames=None)
-    if seq.num_frames != zoo.num_frames:
+    # views may differ in length (cameras started by hand, not yet synced: mbw sync uses these tracks)
+    seq = MultiViewSequence.from_folder(inp / "images", view_names=zoo.view_names,
+                                        offsets=[0] * len(zoo.view_names))
+    lengths = [len(s) for s in seq.sources]
+    if max(lengths) != zoo.num_frames:
         raise InputError(
             inp / "images",
-            f"the videos have {seq.num_frames} frames but the annotations list {zoo.num_frames}",
+            f"the longest video has {max(lengths)} frames but the annotations list {zoo.num_frames}",
         )
     manual = zoo.manual
-    validate_labels(seq, zoo.W_gt, manual, annot)
-
     W_manual = np.where(manual[..., None, None], zoo.W_gt, np.nan).astype(np.float32)
-    result = propagate(seq, W_manual, manual, flow_config(args), cache_dir=args.cache_dir,
-                       progress=not args.no_progress)
+    if len(set(lengths)) == 1:
+        validate_labels(seq, zoo.W_gt, manual, annot)
+        result = propagate(seq, W_manual, manual, flow_config(args), cache_dir=args.cache_dir,
+                           progress=not args.no_progress)
+    else:  # each view on its own (flow never crosses views)
+        W_all = np.full(W_manual.shape, np.nan, np.float32)
+        fb, dist = np.full(W_manual.shape[:3], np.nan), np.full(manual.shape, np.inf)
+        for v, (src, name) in enumerate(zip(seq.sources, seq.view_names, strict=True)):
+            one = MultiViewSequence([src], [name])
+            n = lengths[v]
+            validate_labels(one, zoo.W_gt[:, v:v + 1], manual[:, v:v + 1], annot)
+            part = propagate(one, W_manual[:n, v:v + 1], manual[:n, v:v + 1], flow_config(args),
+                             cache_dir=args.cache_dir, progress=not args.no_progress)
+            W_all[:n, v], fb[:n, v], dist[:n, v] = part.W[:, 0], part.fb_error[:, 0], part.distance[:, 0]
+        result = TrackResult(W=W_all, fb_error=fb, distance=dist)
     sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
     box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)
     valid = result.valid  # (N, V, P)

@@ -301,3 +301,28 @@ def test_bad_tracks_are_one_line_naming_the_file(tracked, tmp_path, capsys) -> N
     assert main(["sync", str(mine), "--out", str(out)]) == 0
     assert "not syncing from the labels" in capsys.readouterr().out
     assert set(json.loads(out.read_text())["method"].values()) == {"motion"}
+
+
+def test_flow_tracks_of_mbw_track_sync_views_of_different_lengths(tmp_path, capsys) -> None:
+    """The whole route without audio: rendered frame folders whose views start at STARTS (so
+    they differ in length), manual labels on 10% of each view's own frames, ``mbw track`` (LK
+    flow, each view on its own) and ``mbw sync --tracks`` on its output."""
+    from mbw.io.zoo import make_frames, save_zoo
+    from mbw.synth import generate_scene
+
+    scene = generate_scene(views=3, frames=150, size=(192, 144), seed=0, label_fraction=0.1)
+    root, n = tmp_path / "root", scene.num_frames
+    W = np.full((n, 3, scene.num_joints, 2), np.nan, np.float32)  # manual labels, own frame numbers
+    for k, start in STARTS.items():
+        d = root / "images" / f"CAM_{k}"
+        d.mkdir(parents=True)
+        for j in range(n - start):
+            cv2.imwrite(str(d / f"{j:04d}.png"), cv2.cvtColor(scene.render(start + j, k - 1), cv2.COLOR_RGB2BGR))
+        W[: n - start, k - 1] = scene.W_manual[start:, k - 1]
+    save_zoo(root / "annot", scene.view_names, make_frames(W))
+    scene.skeleton.save(root / "skeleton.json")
+    assert main(["track", "--input", str(root), "--output", str(tmp_path / "tracked"), "--no-progress"]) == 0
+    assert main(["sync", str(root), "--tracks", str(tmp_path / "tracked"), "--out", str(tmp_path / "s.json")]) == 0
+    doc = json.loads((tmp_path / "s.json").read_text())
+    assert abs(doc["offsets"]["CAM_2"] - 6) <= 1 and abs(doc["offsets"]["CAM_3"] + 4) <= 1  # exact when measured
+    assert set(doc["method"].values()) == {"tracks"}
