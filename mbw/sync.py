@@ -226,13 +226,14 @@ def shape_residuals(W: np.ndarray, min_joints: int = 5, outlier: float | None = 
         return (R.reshape(len(X), -1, 2, X.shape[2]) ** 2).sum(2)  # (T', V, P)
 
     err = fit(mo)
+    factor = 0.0 if outlier is None else float(outlier) ** 2
     for _ in range(rounds if outlier is not None else 0):
         col = err.sum(1)  # (T', P) per joint, over views
         used = mo.any(1)
         g = np.zeros(len(col), int) if groups is None else np.asarray(groups)[ok]
         thr = np.zeros(len(col))
         for u in np.unique(g):
-            thr[g == u] = outlier ** 2 * np.quantile(col[g == u][used[g == u]], 0.75)
+            thr[g == u] = factor * np.quantile(col[g == u][used[g == u]], 0.75)
         bad = used & (col > thr[:, None])
         room = used.sum(1) - min_joints  # (T',)
         order = np.argsort(np.argsort(np.where(bad, -col, np.inf), axis=1), axis=1)  # 0 = worst
