@@ -28,6 +28,9 @@ from mbw.errors import InputError
 AUDIO_RATE = 8000
 #: frames of two views with >= 5 joints each that a lag must pair to be tried
 MIN_TRACK_FRAMES = 20
+#: below this confidence an offset is flagged for a check by eye; for tracks from
+#: docs/benchmarks.md (without gross track errors right offsets came with 0.07 and up, a wrong one 0.04)
+LOW_CONFIDENCE = {"audio": 0.2, "motion": 0.2, "tracks": 0.1}
 #: machine labels less likely than this are left out of the tracks (DeepLabCut's default pcutoff)
 PCUTOFF = 0.6
 
@@ -244,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
     res = estimate(seq, method, args.max_offset, args.max_frames, tracks=tracks)
     save_sync(res, args.out)
     print(res.table())
-    low = [n for n, c in res.confidence.items() if not c >= 0.2]
+    low = [n for n, c in res.confidence.items() if not c >= LOW_CONFIDENCE.get(res.method.get(n, ''), 0.2)]
     if low:
         print(f"mbw: low confidence for {', '.join(low)}: check those offsets by eye")
     print(f"mbw: wrote {args.out}; train with --data.sync {args.out}")
