@@ -14,6 +14,7 @@ label is within 5% of the true box diagonal of the truth. It prints
   to the accepted joints: their precision and their coverage of the right visible joints.
 
     python benchmarks/likelihood.py --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
+        --detector /tmp/demo-s0:1=ITER1.ckpt \\
         --scenes $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1 $MBW_CACHE/synth-2_v2_n300_320x240_s1_lf0.015_cn1
 """
 
@@ -26,16 +27,36 @@ from pathlib import Path
 import numpy as np
 
 
-def joints_of(run: Path, scene: Path) -> list[dict[str, np.ndarray]]:
+def detector_confidence(ckpt: Path, scene: Path, box: np.ndarray) -> np.ndarray:
+    """(N, V, P) heatmap confidence of a detector checkpoint's predictions of every sample of the
+    scene, cropped at ``box`` (the boxes the iteration predicted at: the previous iteration's)."""
+    from mbw.datamodules import MBWZooDataModule
+    from mbw.inference import predict_keypoints
+    from mbw.models.detector import load_detector
+    from mbw.sequence import all_samples
+
+    dm = MBWZooDataModule(root=scene)
+    dm.setup("fit")
+    seq = dm.sequence
+    model = load_detector(ckpt, dm.skeleton)
+    _, conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, progress=False)
+    return conf
+
+
+def joints_of(run: Path, scene: Path, detectors: dict[int, Path] | None = None) -> list[dict[str, np.ndarray]]:
     """Per iteration of ``run``: flat arrays of the labeled joints that are not manual: ratio
-    (residual / threshold), confidence (NaN without a heatmap), right, trusted, visible."""
+    (residual / threshold), confidence (NaN without a heatmap), right, trusted, visible. The
+    confidence comes from ``iter_XX/candidates.npz``, or for a run written before those, from
+    ``detectors[k]``, the checkpoint of iteration k's detector, run again."""
     from mbw.boxes import box_diagonal
     from mbw.labels import LabelSet, Source
 
     gt = np.load(scene / "ground_truth.npz")
     out = []
+    prev_box = None
     for it in sorted((run / "iterations").glob("iter_*")):
         labels = LabelSet.load(it / "labels.npz")
+        k = int(it.name[5:])
         n = labels.num_frames
         W_gt, vis = gt["W"][:n].astype(np.float64), gt["visible"][:n]
         diag = box_diagonal(W_gt)
@@ -43,12 +64,15 @@ def joints_of(run: Path, scene: Path) -> list[dict[str, np.ndarray]]:
         thr = float(labels.meta.get("threshold", np.nan))
         conf = np.full(labels.score.shape, np.nan)
         cpath = it / "candidates.npz"
+        det = (labels.source == Source.DETECTOR)[..., None]
         if cpath.is_file():
             with np.load(cpath) as c:
-                det = (labels.source == Source.DETECTOR)[..., None]
                 conf = np.where(det, c["confidence"], np.nan)
+        elif detectors and k in detectors and prev_box is not None:
+            conf = np.where(det, detector_confidence(detectors[k], scene, prev_box), np.nan)
+        prev_box = labels.box
         keep = labels.mask & ~labels.manual[..., None]
-        out.append({"iteration": np.array(int(it.name[5:])), "ratio": (labels.score / thr)[keep],
+        out.append({"iteration": np.array(k), "ratio": (labels.score / thr)[keep],
                     "confidence": conf[keep], "right": right[keep], "trusted": labels.trusted[keep],
                     "visible": vis[keep], "likelihood": labels.likelihood[keep]})
     return out
@@ -59,14 +83,21 @@ def main() -> None:
     p.add_argument("--runs", type=Path, nargs="+", required=True, help="finished runs on synthetic scenes")
     p.add_argument("--scenes", type=Path, nargs="+", required=True, help="each run's scene folder")
     p.add_argument("--fit", type=Path, nargs="*", default=[], help="runs (among --runs) to fit the model on")
+    p.add_argument("--detector", nargs="*", default=[], metavar="RUN:K=CKPT",
+                   help="for a run without candidates.npz: the checkpoint of its iteration K's detector")
     args = p.parse_args()
+    detectors: dict[Path, dict[int, Path]] = {}
+    for spec in args.detector:
+        run_k, ckpt = spec.split("=", 1)
+        run_s, k = run_k.rsplit(":", 1)
+        detectors.setdefault(Path(run_s), {})[int(k)] = Path(ckpt)
     if len(args.runs) != len(args.scenes):
         p.error("give one --scenes folder per run")
 
     from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood
     from mbw.metrics import average_precision
 
-    data = {run: joints_of(run, scene) for run, scene in zip(args.runs, args.scenes, strict=True)}
+    data = {run: joints_of(run, scene, detectors.get(run)) for run, scene in zip(args.runs, args.scenes, strict=True)}
     cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]]) for k in ("ratio", "confidence", "right")}
     model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"]) if args.fit else LikelihoodModel()
     print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
@@ -96,6 +127,19 @@ def main() -> None:
             for floor in (0.0, 0.2, 0.3, 0.4, 0.5, 0.6):
                 acc = d["trusted"] & ~(d["confidence"] < floor)
                 print(f"| {run.name} | {int(d['iteration'])} | {floor:.1f} | {acc.sum()} "
+                      f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
+
+    print("\n| run | iteration | every detected joint with likelihood >= | joints | precision "
+          "| coverage of right visible |\n|---|---|---|---|---|---|")
+    for run, its in data.items():
+        for d in its:
+            if not np.isfinite(d["confidence"]).any():
+                continue
+            good = d["right"] & d["visible"]
+            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["confidence"])
+            for t in (0.5, 0.7, 0.8, 0.9, 0.95):
+                acc = lik >= t
+                print(f"| {run.name} | {int(d['iteration'])} | {t:.2f} | {acc.sum()} "
                       f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
 
 

@@ -23,13 +23,14 @@ _MIN_RATIO = 1e-3
 class LikelihoodModel:
     """``P(right) = sigmoid(bias + residual * log(ratio) + confidence * heatmap)`` for detections,
     ``sigmoid(flow_bias + flow_residual * log(ratio))`` for joints without a heatmap (flow tracks,
-    earlier labels). Coefficients from ``benchmarks/likelihood.py`` (docs/benchmarks.md)."""
+    earlier labels). The defaults are fitted by ``benchmarks/likelihood.py`` on iterations 0 and 1
+    of the demo (scene seed 0; docs/benchmarks.md, "Per-joint likelihood")."""
 
-    bias: float = 0.0
-    residual: float = -1.0
-    confidence: float = 4.0
-    flow_bias: float = 1.0
-    flow_residual: float = -1.0
+    bias: float = -3.583
+    residual: float = -0.389
+    confidence: float = 4.961
+    flow_bias: float = 1.774
+    flow_residual: float = -0.478
 
     def __call__(self, ratio: np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
         """(...) residual ratios and heatmap peaks (NaN: no heatmap) -> (...) float32 in (0, 1),

@@ -37,6 +37,9 @@ class SelectConfig:
             pass at 1.0).
         min_confidence: a detected joint is rejected when its heatmap peak is below this (0: the
             heatmap is not used).
+        min_likelihood: a joint is rejected when its likelihood (:mod:`mbw.likelihood`) is below
+            this (0: not used). With ``partial`` this is a per-joint selection: each joint in or
+            out on its own evidence, the sample's only through its count of good joints.
         partial: a sample the filter rejects still enters the labeled set with its accepted joints
             when at least ``min_joint_fraction`` of them pass the joint rules.
         likelihood: the per-joint likelihood written with the labels (:mod:`mbw.likelihood`).
@@ -47,6 +50,7 @@ class SelectConfig:
     min_joint_fraction: float = 0.5
     joint_factor: float = 1.0
     min_confidence: float = 0.0
+    min_likelihood: float = 0.0
     partial: bool = False
     likelihood: LikelihoodModel = field(default_factory=LikelihoodModel)
 
@@ -76,6 +80,8 @@ def joint_decisions(cand: Candidate, config: SelectConfig) -> tuple[np.ndarray, 
     if cand.confidence is not None and config.min_confidence > 0:
         with np.errstate(invalid="ignore"):
             ok &= ~(cand.confidence < config.min_confidence)
+    if config.min_likelihood > 0:
+        ok &= joint_likelihood(cand, config.likelihood) >= config.min_likelihood
     p = max(1, present.shape[-1])
     enough = ok.sum(-1) >= np.ceil(config.min_joint_fraction * p - 1e-9)
     return ok, enough

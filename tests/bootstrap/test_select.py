@@ -126,3 +126,22 @@ def test_joints_are_decided_one_by_one_and_manual_joints_are_always_accepted():
     want = LikelihoodModel()(np.float64(0.01 / 0.05), np.float64(0.9))
     np.testing.assert_allclose(lik[2, 1, 0], want, rtol=1e-6)
     assert ((lik[1:] > 0) & (lik[1:] < 1))[np.isfinite(lik[1:])].all()
+
+
+def test_per_joint_selection_by_likelihood_takes_each_joint_on_its_own_evidence():
+    from mbw.labels import JointState
+
+    prev = _prev()
+    n, v, p = 4, 2, 3
+    W = np.full((n, v, p, 2), 10.0, np.float32)
+    residual = np.full((n, v, p), 0.01, np.float32)
+    residual[1, 0, 1] = 0.5  # far off the prior
+    conf = np.full((n, v, p), 0.95, np.float32)
+    conf[2, 1, :2] = 0.2  # two weak heatmap peaks: a sample with too few good joints left
+    cand = Candidate(W=W, source=Source.DETECTOR, W_hat=W, score=residual.max(-1), residual=residual,
+                     accept=residual.max(-1) <= 0.05, threshold=0.05, confidence=conf)
+    out = select_labels(prev, [cand], SelectConfig(min_likelihood=0.7, partial=True, joint_factor=100.0))
+    assert out.accepted[1, 0] and list(out.joint[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
+                                                            JointState.ACCEPTED]
+    assert not out.accepted[2, 1] and (out.joint[2, 1] == JointState.REJECTED).all()
+    assert out.accepted[3].all() and (out.likelihood[3] >= 0.7).all()
