@@ -18,9 +18,19 @@ skeleton, and prints, all normalised by the true box diagonal:
 * with ``--confidence``: the run's final detector (``RUN/detector.ckpt``) predicts every sample
   again, and how well its per-joint heatmap confidence flags its own joints that are more than
   5% off (precision and recall of dropping the least confident, and average precision), against
-  the run's per-joint prior residual flagging such joints in the iteration's accepted pseudo-labels.
+  the run's per-joint prior residual flagging such joints in the iteration's accepted pseudo-labels;
+* with ``--hypotheses``: whether the correction stage (:mod:`mbw.bootstrap.correct`) can fix the
+  gross joints (more than 5% off). On the final detector's predictions of every sample, and with
+  ``--detector1 CKPT`` (iteration 1's detector) on iteration 1's accepted pseudo-labels: how often
+  each kind of hypothesis (top-1 peak, top-2/3 peaks, the mirrored pass, the flow track, the prior's
+  leave-one-out prediction, the left/right twin) lies within 5% of the truth where the label is
+  gross, and what the corrected labels score (PCK AUC, share more than 5% off, kept joints'
+  precision and coverage) for the full correction and with one part switched off. The prior is
+  fitted as the run fits it (the run's prior settings, manual labels trusted).
 
     python benchmarks/error_analysis.py --run /tmp/demo --prior --confidence \\
+        --scene $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1
+    python benchmarks/error_analysis.py --run /tmp/demo --hypotheses --detector1 /tmp/epoch002.ckpt \\
         --scene $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1
 """
 
@@ -51,6 +61,13 @@ def main() -> None:
     p.add_argument("--prior-steps", type=int, default=800)
     p.add_argument("--confidence", action="store_true",
                    help="also rate the final detector's confidence as a flag of wrong joints")
+    p.add_argument("--hypotheses", action="store_true",
+                   help="also measure the hypotheses and the correction of gross joints")
+    p.add_argument("--detector1", type=Path, default=None,
+                   help="with --hypotheses: iteration 1's detector checkpoint (the run keeps only the last "
+                        "epoch's), to correct iteration 1's accepted pseudo-labels")
+    p.add_argument("--detector", type=Path, default=None, help="with --hypotheses: default RUN/detector.ckpt")
+    p.add_argument("--k", type=int, default=3, help="heatmap peaks per joint")
     args = p.parse_args()
 
     from mbw.boxes import box_diagonal
@@ -153,6 +170,160 @@ def main() -> None:
               f"{bad.mean():.3f} |")
         ap = average_precision(res, bad_labels)
         print(f"| accepted pseudo-labels' prior residual (high first) | {ap:.3f} | {bad_labels.mean():.3f} |")
+
+    if args.hypotheses:
+        hypothesis_analysis(args, labels, sk, W_gt, diag)
+
+
+def _run_prior_config(run: Path):
+    """The run's prior settings (its saved LightningCLI config), else the defaults."""
+    import yaml
+
+    from mbw.prior import PriorConfig
+
+    cfg = run / "lightning_logs" / "version_0" / "config.yaml"
+    if cfg.is_file():
+        d = yaml.safe_load(cfg.read_text())
+        return PriorConfig.from_dict(d["bootstrap"]["prior"])
+    return PriorConfig(seed=0)
+
+
+def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, diag: np.ndarray) -> None:
+    """``--hypotheses``: see the module docstring."""
+    import time
+
+    import torch
+
+    from mbw.bootstrap.correct import CorrectConfig, Decision, correct, hypothesis_set, leave_one_out, limb_chains
+    from mbw.datamodules import MBWZooDataModule
+    from mbw.inference import predict_hypotheses, predict_keypoints
+    from mbw.labels import LabelSet
+    from mbw.metrics import pck_auc
+    from mbw.models.detector import load_detector
+    from mbw.prior import ShapePriorFilter
+    from mbw.sequence import all_samples
+
+    torch.set_num_threads(1)
+    dm = MBWZooDataModule(root=args.scene)
+    dm.setup("fit")
+    seq = dm.sequence
+    samples = all_samples(seq.num_frames, seq.num_views)
+    manual = labels.manual
+    W_manual = labels.W  # manual samples are bit-identical in every iteration's labels
+    tracks = sorted((args.run / "cache").glob("tracks-*.npz"))
+    W_flow = np.load(tracks[0])["W"].astype(np.float32) if tracks else None
+    perm = sk.flip_permutation()
+    chains = limb_chains(sk.pairs, sk.bones)
+    prior_cfg = _run_prior_config(args.run)
+    N = labels.num_frames
+
+    def case(title: str, ckpt: Path, box: np.ndarray, candidate: np.ndarray | None, where: np.ndarray) -> None:
+        t0 = time.perf_counter()
+        model = load_detector(ckpt, dm.skeleton)
+        Wd, _ = predict_keypoints(model, seq, samples, box, progress=False)
+        hyp = predict_hypotheses(model, seq, samples, box, k=args.k, progress=False)
+        cand = (Wd if candidate is None else candidate).astype(np.float32)
+        cand = np.where(manual[..., None, None], W_manual, cand)
+        flt = ShapePriorFilter(prior_cfg).fit(np.where(manual[..., None, None], W_manual, Wd), manual)
+
+        def reproject(W: np.ndarray) -> np.ndarray:
+            return flt.predict(W)["W_hat"]
+
+        loo = leave_one_out(reproject, cand)
+        t_setup = time.perf_counter() - t0
+        err = np.linalg.norm(cand - W_gt, axis=-1) / diag[..., None]  # (N, V, P)
+        sel = where[..., None] & np.isfinite(err)  # (N, V, P) the joints this case is about
+        gross = sel & (err > 0.05)
+        print(f"\n#### {title}\n\n{int(sel.sum())} joints, {gross.sum() / max(1, sel.sum()):.3f} more than 5% off "
+              f"(setup: detector passes, prior fit, leave-one-out predictions: {t_setup:.0f} s)")
+
+        def near(xy: np.ndarray | None) -> np.ndarray:  # (N, V, P, K, 2) -> (N, V, P) any within 5%
+            if xy is None:
+                return np.zeros(err.shape, bool)
+            d = np.linalg.norm(xy - W_gt[..., None, :], axis=-1) / diag[..., None, None]
+            return (np.nan_to_num(d, nan=np.inf) <= 0.05).any(-1)
+
+        kinds = {
+            "top-1 peak": near(hyp.xy[..., :1, :]),
+            "top-2/3 peaks": near(hyp.xy[..., 1:, :]),
+            "mirrored pass, top-1": near(None if hyp.xy_flip is None else hyp.xy_flip[..., :1, :]),
+            "mirrored pass, any of top-3": near(hyp.xy_flip),
+            "flow track": near(None if W_flow is None else W_flow[:N, ..., None, :]),
+            "prior's leave-one-out prediction": near(loo[..., None, :]),
+            "left/right twin's label": near(cand[:, :, perm][..., None, :]),
+        }
+        kinds["any of these"] = np.any(list(kinds.values()), 0)
+        kinds["any but the prior's"] = np.any([v for k, v in kinds.items()
+                                               if k not in ("prior's leave-one-out prediction", "any of these")], 0)
+        print(f"\n| hypothesis within 5% of the truth | share of the {int(gross.sum())} gross joints | "
+              "of the visible ones | of the occluded ones |\n|---|---|---|---|")
+        vis = np.load(args.scene / "ground_truth.npz")["visible"][:N].astype(bool)
+        for name, ok in kinds.items():
+            g = ok[gross]
+            print(f"| {name} | {g.mean():.3f} | {ok[gross & vis].mean():.3f} | {ok[gross & ~vis].mean():.3f} |")
+
+        print("\n| the prior's prediction of a joint | median error | within 5% |\n|---|---|---|")
+        for name, W in (("reprojection, from the true joints", reproject(W_gt.astype(np.float32))),
+                        ("leave-one-out, from the true joints", leave_one_out(reproject, W_gt.astype(np.float32))),
+                        ("reprojection, from the labels", reproject(cand)),
+                        ("leave-one-out, from the labels", loo)):
+            e = (np.linalg.norm(W - W_gt, axis=-1) / diag[..., None])[sel]
+            print(f"| {name} | {np.median(e):.3f} | {(e <= 0.05).mean():.3f} |")
+
+        base = hypothesis_set(cand, hyp.xy, hyp.value, hyp.xy_flip, hyp.value_flip, W_flow[:N] if W_flow is not None
+                              else None, None, perm)
+        variants = {
+            "full correction": (CorrectConfig(), True, chains),
+            "without the prior's prediction as a hypothesis": (CorrectConfig(), False, chains),
+            "without the swap test": (CorrectConfig(), True, []),
+            "without the motion cost (no Viterbi)": (CorrectConfig(motion_weight=0.0), True, chains),
+            "one round": (CorrectConfig(rounds=1), True, chains),
+        }
+        print("\n| labels | PCK AUC (0-0.2) | joints > 5% off | kept joints | kept joints > 5% off | "
+              "gross fixed | good broken | s |\n|---|---|---|---|---|---|---|---|")
+
+        def row(name: str, W: np.ndarray, kept: np.ndarray, seconds: float) -> None:
+            e = np.linalg.norm(W - W_gt, axis=-1) / diag[..., None]
+            auc = pck_auc(W, W_gt, diag, mask=np.broadcast_to(where[..., None], err.shape))
+            bad = e > 0.05
+            print(f"| {name} | {auc:.4f} | {bad[sel].mean():.3f} | {kept[sel].mean():.3f} | "
+                  f"{bad[sel & kept].mean():.3f} | {(~bad & gross).sum() / max(1, gross.sum()):.3f} | "
+                  f"{(bad & sel & ~gross).sum() / max(1, (sel & ~gross).sum()):.3f} | {seconds:.0f} |")
+
+        row("as labeled (no correction)", cand, np.isfinite(cand).all(-1), 0)
+        for name, (cfg, prior_kind, ch) in variants.items():
+            t1 = time.perf_counter()
+            res = correct(base, reproject, ch, cfg, prior_kind=prior_kind)
+            sec = time.perf_counter() - t1
+            kept = res.decision != Decision.REJECTED
+            kept = np.where(manual[..., None], True, kept)
+            W = np.where(manual[..., None, None], W_manual, np.where(kept[..., None], res.W, cand))
+            row(name + " (rejected joints as labeled)", W, kept, sec)
+            if name == "full correction":
+                dec = res.decision[sel]
+                print("| ... decisions: " + ", ".join(f"{Decision(c).name.lower()} {float((dec == c).mean()):.3f}"
+                                                       for c in Decision) + " | | | | | | | |")
+        best = np.where(kinds["any of these"][..., None], _closest(base, loo, W_gt), cand)
+        row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
+
+    last = LabelSet.load(sorted((args.run / "iterations").glob("iter_*"))[-1] / "labels.npz")
+    case("The final detector's predictions of all samples", args.detector or args.run / "detector.ckpt", last.box, None,
+         np.ones(manual.shape, bool) & ~manual)
+    if args.detector1 is not None:
+        it0 = LabelSet.load(args.run / "iterations" / "iter_00" / "labels.npz")
+        it1 = LabelSet.load(args.run / "iterations" / "iter_01" / "labels.npz")
+        model = load_detector(args.detector1, dm.skeleton)
+        Wd1, _ = predict_keypoints(model, seq, samples, it0.box, progress=False)
+        cand = np.where(it1.accepted[..., None, None], it1.W, Wd1)
+        case("Iteration 1's accepted pseudo-labels (with iteration 1's detector)", args.detector1, it0.box, cand,
+             it1.accepted & ~manual)
+
+
+def _closest(hyp, loo: np.ndarray, W_gt: np.ndarray) -> np.ndarray:
+    """(N, V, P, 2) the hypothesis (or the prior's prediction) nearest the truth."""
+    xy = np.concatenate([hyp.xy, loo[..., None, :]], -2)
+    d = np.nan_to_num(np.linalg.norm(xy - W_gt[..., None, :], axis=-1), nan=np.inf)
+    return np.take_along_axis(xy, d.argmin(-1)[..., None, None], -2)[..., 0, :]
 
 
 if __name__ == "__main__":
