@@ -194,10 +194,10 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
 
     import torch
 
-    from mbw.bootstrap.correct import CorrectConfig, Decision, correct, hypothesis_set, leave_one_out, limb_chains
+    from mbw.bootstrap.correct import CorrectConfig, correct, hypothesis_set, leave_one_out, limb_chains
     from mbw.datamodules import MBWZooDataModule
     from mbw.inference import predict_hypotheses, predict_keypoints
-    from mbw.labels import LabelSet
+    from mbw.labels import JointState, LabelSet
     from mbw.metrics import pck_auc
     from mbw.models.detector import load_detector
     from mbw.prior import ShapePriorFilter
@@ -295,14 +295,13 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
             t1 = time.perf_counter()
             res = correct(base, reproject, ch, cfg, prior_kind=prior_kind)
             sec = time.perf_counter() - t1
-            kept = res.decision != Decision.REJECTED
-            kept = np.where(manual[..., None], True, kept)
-            W = np.where(manual[..., None, None], W_manual, np.where(kept[..., None], res.W, cand))
-            row(name + " (rejected joints as labeled)", W, kept, sec)
+            kept = np.isin(res.decision, (JointState.ACCEPTED, JointState.CORRECTED)) | manual[..., None]
+            W = np.where(manual[..., None, None], W_manual, res.W)  # rejected joints keep their label
+            row(name, W, kept, sec)
             if name == "full correction":
                 dec = res.decision[sel]
-                print("| ... decisions: " + ", ".join(f"{Decision(c).name.lower()} {float((dec == c).mean()):.3f}"
-                                                       for c in Decision) + " | | | | | | | |")
+                print("| ... decisions: " + ", ".join(f"{JointState(c).name.lower()} {float((dec == c).mean()):.3f}"
+                                                       for c in JointState if c) + " | | | | | | | |")
         best = np.where(kinds["any of these"][..., None], _closest(base, loo, W_gt), cand)
         row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
 

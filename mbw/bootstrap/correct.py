@@ -17,8 +17,9 @@ removed). All distances are fractions of the sample's box diagonal.
    consecutive frames. A reject state (a fixed cost, free to enter and leave) wins where no
    hypothesis is consistent.
 3. :func:`correct` runs both, with ``rounds`` of recomputing the leave-one-out predictions from
-   the corrected joints, and returns the corrected ``W``, a :class:`Decision` per joint and the
-   chosen hypothesis' distance to the prior's prediction (its cost).
+   the corrected joints, and returns the corrected ``W``, a decision per joint
+   (:class:`mbw.labels.JointState`: accepted, corrected, rejected) and the chosen hypothesis'
+   distance to the prior's prediction (its cost).
 """
 
 from __future__ import annotations
@@ -31,9 +32,10 @@ from enum import IntEnum
 import numpy as np
 
 from mbw.boxes import box_diagonal
+from mbw.labels import JointState
 
 __all__ = [
-    "CorrectConfig", "CorrectionResult", "Decision", "HypothesisSet", "Kind", "choose", "correct",
+    "CorrectConfig", "CorrectionResult", "HypothesisSet", "Kind", "choose", "correct",
     "hypothesis_set", "leave_one_out", "limb_chains", "swap_test", "viterbi",
 ]
 
@@ -43,7 +45,7 @@ Reproject = Callable[[np.ndarray], np.ndarray]
 class Kind(IntEnum):
     """Where a hypothesis comes from."""
 
-    CANDIDATE = 0  # the candidate label itself (e.g. the flip-averaged detection)
+    CANDIDATE = 0  # the candidate label itself (e.g. the flip-averaged detection; after a chain swap, swapped)
     PEAK = 1  # the crop's highest heatmap peak
     PEAK_LOW = 2  # the crop's 2nd..k-th peaks
     FLIP = 3  # the mirrored crop's highest peak
@@ -51,14 +53,6 @@ class Kind(IntEnum):
     FLOW = 5  # the flow track
     TWIN = 6  # the left/right twin's candidate (a single-joint swap)
     PRIOR = 7  # the prior's prediction from the other views and the rest of the skeleton
-
-
-class Decision(IntEnum):
-    """What :func:`correct` did with a joint."""
-
-    ACCEPTED = 0  # the candidate is kept (the chosen hypothesis is within ``same`` of it)
-    CORRECTED = 1  # another hypothesis replaces it (or fills a missing joint)
-    REJECTED = 2  # no hypothesis is consistent: the joint is left out (NaN)
 
 
 @dataclass
@@ -110,8 +104,13 @@ class HypothesisSet:
 class CorrectionResult:
     """What :func:`correct` returns."""
 
-    W: np.ndarray  # (N, V, P, 2) corrected joints, NaN where rejected
-    decision: np.ndarray  # (N, V, P) int8 :class:`Decision`
+    #: (N, V, P, 2) corrected joints; a rejected joint keeps its candidate (the best guess, not to
+    #: be trusted), a joint without any hypothesis is NaN
+    W: np.ndarray
+    #: (N, V, P) int8 :class:`mbw.labels.JointState`: ACCEPTED (the chosen hypothesis is within
+    #: ``same`` of the candidate), CORRECTED (another hypothesis replaces it or fills a missing
+    #: joint), REJECTED (no hypothesis is consistent), NONE (no hypothesis at all)
+    decision: np.ndarray
     cost: np.ndarray  # (N, V, P) float32 distance of the final joint to the prior's prediction (NaN: none)
     choice: np.ndarray  # (N, V, P) int16 index of the chosen hypothesis, -1 where rejected
     kind: np.ndarray  # (N, V, P) int8 :class:`Kind` of the chosen hypothesis, -1 where rejected
@@ -353,11 +352,12 @@ def correct(hyp: HypothesisSet, reproject: Reproject, chains: list[list[tuple[in
         picked = np.take_along_axis(h.xy, np.maximum(choice, 0)[..., None, None], 3)[..., 0, :]
         current = np.where((choice >= 0)[..., None], picked, W).astype(np.float32)
         kinds = np.where(choice >= 0, h.kind[np.maximum(choice, 0)], -1)
-    current = np.where((choice >= 0)[..., None], current, np.nan).astype(np.float32)
+    none = ~np.isfinite(base.xy).all(-1).any(-1)  # (N, V, P) not a single hypothesis
     cost = np.take_along_axis(dist, np.maximum(choice, 0)[..., None], 3)[..., 0]
     cost = np.where(choice >= 0, cost, np.take_along_axis(dist, np.zeros_like(choice)[..., None], 3)[..., 0])
     same = np.linalg.norm(current - cand, axis=-1) <= cfg.same * diag[..., None]
-    decision = np.where(choice < 0, Decision.REJECTED, np.where(same, Decision.ACCEPTED, Decision.CORRECTED))
+    decision = np.where(none, JointState.NONE, np.where(choice < 0, JointState.REJECTED,
+                                                        np.where(same, JointState.ACCEPTED, JointState.CORRECTED)))
     return CorrectionResult(W=current, decision=decision.astype(np.int8), cost=cost.astype(np.float32),
                             choice=choice.astype(np.int16), kind=kinds.astype(np.int8), swapped=swapped,
                             chains=chains)

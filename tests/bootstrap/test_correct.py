@@ -8,7 +8,6 @@ import numpy as np
 
 from mbw.bootstrap.correct import (
     CorrectConfig,
-    Decision,
     Kind,
     choose,
     correct,
@@ -19,6 +18,7 @@ from mbw.bootstrap.correct import (
     viterbi,
 )
 from mbw.filters import TriangulationFilter
+from mbw.labels import JointState
 
 PAIRS = ((1, 2), (3, 4), (5, 6))  # ears; a leg: hips, paws
 BONES = ((0, 1), (0, 2), (0, 3), (0, 4), (3, 5), (4, 6), (0, 7))
@@ -106,11 +106,11 @@ def test_a_wrong_top1_peak_is_replaced_by_the_right_top2_when_the_other_views_ag
     value = np.broadcast_to(np.array([0.9, 0.4], np.float32), peaks.shape[:-1])
     hyp = hypothesis_set(wrong, peaks=peaks, peak_value=value)
     res = correct(hyp, reproject, limb_chains(PAIRS, BONES), prior_kind=False)
-    assert res.decision[6, 0, 7] == Decision.CORRECTED and res.kind[6, 0, 7] == Kind.PEAK_LOW
+    assert res.decision[6, 0, 7] == JointState.CORRECTED and res.kind[6, 0, 7] == Kind.PEAK_LOW
     assert np.abs(res.W[6, 0, 7] - W[6, 0, 7]).max() < 0.5
     others = np.ones(res.decision.shape, bool)
     others[6, 0, 7] = False
-    assert (res.decision[others] == Decision.ACCEPTED).all()
+    assert (res.decision[others] == JointState.ACCEPTED).all()
     assert np.allclose(res.W[others], wrong[others])
     assert res.cost[6, 0, 7] < 0.01 and not res.swapped.any()
 
@@ -122,17 +122,17 @@ def test_a_joint_with_no_consistent_hypothesis_is_rejected_or_taken_from_the_pri
     peaks = np.stack([off, off + (0, 20.0)], -2)  # both peaks wrong as well
     hyp = hypothesis_set(off, peaks=peaks, peak_value=np.full(peaks.shape[:-1], 0.8, np.float32))
     res = correct(hyp, reproject, prior_kind=False)
-    assert res.decision[3, 2, 5] == Decision.REJECTED and np.isnan(res.W[3, 2, 5]).all()
+    assert res.decision[3, 2, 5] == JointState.REJECTED and np.array_equal(res.W[3, 2, 5], off[3, 2, 5])
     assert res.cost[3, 2, 5] > 0.1
     # every other joint is kept as it was; the same joint's other views may go with it (their
     # prediction leans on the wrong view), but none is moved
     others = np.ones(res.decision.shape, bool)
     others[3, :, 5] = False
-    assert (res.decision[others] == Decision.ACCEPTED).all()
-    assert (res.decision[3, :2, 5] != Decision.CORRECTED).all()
+    assert (res.decision[others] == JointState.ACCEPTED).all()
+    assert (res.decision[3, :2, 5] != JointState.CORRECTED).all()
     # with the prior's prediction as a hypothesis, a sample the prior explains gets it
     res = correct(hyp, reproject, prior_kind=True)
-    assert res.decision[3, 2, 5] == Decision.CORRECTED and res.kind[3, 2, 5] == Kind.PRIOR
+    assert res.decision[3, 2, 5] == JointState.CORRECTED and res.kind[3, 2, 5] == Kind.PRIOR
     assert np.abs(res.W[3, 2, 5] - W[3, 2, 5]).max() < 0.5
     # the leave-one-out prediction of a joint does not see that joint
     loo = leave_one_out(reproject, off)
