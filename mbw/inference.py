@@ -57,12 +57,13 @@ def predict_keypoints(
     samples = np.asarray(samples, np.int64).reshape(-1, 2)
     if len(samples) == 0:
         return W, conf
-    for batch in _batches(model, seq, samples, box, batch_size, num_workers, progress):
-        with _autocast(model.device):
-            out = model.predict_step(batch, 0)
-        f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
-        W[f, vw] = out["keypoints"].float().cpu().numpy()
-        conf[f, vw] = out["confidence"].float().cpu().numpy()
+    with contextlib.closing(_batches(model, seq, samples, box, batch_size, num_workers, progress)) as batches:
+        for batch in batches:
+            with _autocast(model.device):
+                out = model.predict_step(batch, 0)
+            f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
+            W[f, vw] = out["keypoints"].float().cpu().numpy()
+            conf[f, vw] = out["confidence"].float().cpu().numpy()
     return W, conf
 
 
@@ -73,7 +74,7 @@ def _autocast(device: torch.device) -> contextlib.AbstractContextManager:
 def _batches(model: KeypointDetector, seq, samples: np.ndarray, box: np.ndarray, batch_size: int, num_workers: int,
              progress: bool) -> Iterator[CropBatch]:
     """Crops of ``samples`` on the model's device, batched, with the model in eval mode (its mode is
-    restored after the last batch)."""
+    restored after the last batch, or when the generator is closed)."""
     hp = model.hp
     ds = KeypointCropDataset(
         seq,
@@ -153,13 +154,14 @@ def predict_hypotheses(
         img = torch.einsum("bpkj,bij->bpki", c, A[:, :, :2]) + A[:, None, None, :, 2]
         return img.cpu().numpy(), pv.cpu().numpy()
 
-    for batch in _batches(model, seq, samples, box, batch_size, num_workers, progress):
-        images, A = batch["image"], batch["affine"].float()  # A: (B, 2, 3) crop -> image
-        f, vw = batch["frame"].cpu().numpy(), batch["view"].cpu().numpy()
-        with _autocast(model.device):
-            hm = model(images)
-            hm_f = model(images.flip(-1)).flip(-1)[:, perm] if pairs else None
-        xy[f, vw], val[f, vw] = to_image(hm, A)
-        if hm_f is not None and xy_f is not None and val_f is not None:
-            xy_f[f, vw], val_f[f, vw] = to_image(hm_f, A)
+    with contextlib.closing(_batches(model, seq, samples, box, batch_size, num_workers, progress)) as batches:
+        for batch in batches:
+            images, A = batch["image"], batch["affine"].float()  # A: (B, 2, 3) crop -> image
+            f, vw = batch["frame"].cpu().numpy(), batch["view"].cpu().numpy()
+            with _autocast(model.device):
+                hm = model(images)
+                hm_f = model(images.flip(-1)).flip(-1)[:, perm] if pairs else None
+            xy[f, vw], val[f, vw] = to_image(hm, A)
+            if hm_f is not None and xy_f is not None and val_f is not None:
+                xy_f[f, vw], val_f[f, vw] = to_image(hm_f, A)
     return Hypotheses(xy, val, xy_f, val_f)
