@@ -279,15 +279,16 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
             "without the motion cost (no Viterbi)": (CorrectConfig(motion_weight=0.0), True, chains),
             "one round": (CorrectConfig(rounds=1), True, chains),
         }
-        print("\n| labels | PCK AUC (0-0.2) | joints > 5% off | kept joints | kept joints > 5% off | "
-              "gross fixed | good broken | s |\n|---|---|---|---|---|---|---|---|")
+        print("\n| labels | PCK AUC (0-0.2) | joints > 5% off | > 10% off | kept joints | kept joints > 5% off | "
+              "gross fixed | good broken | s |\n|---|---|---|---|---|---|---|---|---|")
 
         def row(name: str, W: np.ndarray, kept: np.ndarray, seconds: float) -> None:
             e = np.linalg.norm(W - W_gt, axis=-1) / diag[..., None]
             auc = pck_auc(W, W_gt, diag, mask=np.broadcast_to(where[..., None], err.shape))
             bad = e > 0.05
-            print(f"| {name} | {auc:.4f} | {bad[sel].mean():.3f} | {kept[sel].mean():.3f} | "
-                  f"{bad[sel & kept].mean():.3f} | {(~bad & gross).sum() / max(1, gross.sum()):.3f} | "
+            print(f"| {name} | {auc:.4f} | {bad[sel].mean():.3f} | {(e > 0.1)[sel].mean():.3f} | "
+                  f"{kept[sel].mean():.3f} | {bad[sel & kept].mean():.3f} | "
+                  f"{(~bad & gross).sum() / max(1, gross.sum()):.3f} | "
                   f"{(bad & sel & ~gross).sum() / max(1, (sel & ~gross).sum()):.3f} | {seconds:.0f} |")
 
         row("as labeled (no correction)", cand, np.isfinite(cand).all(-1), 0)
@@ -301,7 +302,7 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
             if name == "full correction":
                 dec = res.decision[sel]
                 print("| ... decisions: " + ", ".join(f"{JointState(c).name.lower()} {float((dec == c).mean()):.3f}"
-                                                       for c in JointState if c) + " | | | | | | | |")
+                                                       for c in JointState if c) + " | | | | | | | | |")
         best = np.where(kinds["any of these"][..., None], _closest(base, loo, W_gt), cand)
         row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
 
