@@ -194,7 +194,7 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
 
     import torch
 
-    from mbw.bootstrap.correct import CorrectConfig, correct, hypothesis_set, leave_one_out, limb_chains
+    from mbw.bootstrap.correct import CorrectConfig, Kind, correct, hypothesis_set, leave_one_out, limb_chains
     from mbw.datamodules import MBWZooDataModule
     from mbw.inference import predict_hypotheses, predict_keypoints
     from mbw.labels import JointState, LabelSet
@@ -273,11 +273,15 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         base = hypothesis_set(cand, hyp.xy, hyp.value, hyp.xy_flip, hyp.value_flip, W_flow[:N] if W_flow is not None
                               else None, None, perm)
         variants = {
-            "full correction": (CorrectConfig(), True, chains),
-            "without the prior's prediction as a hypothesis": (CorrectConfig(), False, chains),
-            "without the swap test": (CorrectConfig(), True, []),
-            "without the motion cost (no Viterbi)": (CorrectConfig(motion_weight=0.0), True, chains),
-            "one round": (CorrectConfig(rounds=1), True, chains),
+            "full correction (defaults)": (CorrectConfig(), False, chains),
+            "with the prior's prediction as a hypothesis": (CorrectConfig(), True, chains),
+            "without the swap test": (CorrectConfig(), False, []),
+            "without the motion cost (no Viterbi)": (CorrectConfig(motion_weight=0.0), False, chains),
+            "one round": (CorrectConfig(rounds=1), False, chains),
+            "reject cost 0.1 (more rejections)": (CorrectConfig(reject_cost=0.1), False, chains),
+            "no corrections, only rejections (reject cost 0.1)": (
+                CorrectConfig(kind_cost={k.name: 0.0 if k == Kind.CANDIDATE else 1.0 for k in Kind}, reject_cost=0.1),
+                False, []),
         }
         print("\n| labels | PCK AUC (0-0.2) | joints > 5% off | > 10% off | kept joints | kept joints > 5% off | "
               "gross fixed | good broken | s |\n|---|---|---|---|---|---|---|---|---|")
@@ -299,7 +303,7 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
             kept = np.isin(res.decision, (JointState.ACCEPTED, JointState.CORRECTED)) | manual[..., None]
             W = np.where(manual[..., None, None], W_manual, res.W)  # rejected joints keep their label
             row(name, W, kept, sec)
-            if name == "full correction":
+            if name == "full correction (defaults)":
                 dec = res.decision[sel]
                 print("| ... decisions: " + ", ".join(f"{JointState(c).name.lower()} {float((dec == c).mean()):.3f}"
                                                        for c in JointState if c) + " | | | | | | | | |")

@@ -83,7 +83,7 @@ class CorrectConfig:
     })
     motion_weight: float = 0.5
     motion_cap: float = 0.3
-    reject_cost: float = 0.1
+    reject_cost: float = 0.15
     prior_fit_weight: float = 1.0
     same: float = 0.01
     swap_ratio: float = 0.6
@@ -310,12 +310,13 @@ def choose(hyp: HypothesisSet, W_prior: np.ndarray, diag: np.ndarray,
 
 
 def correct(hyp: HypothesisSet, reproject: Reproject, chains: list[list[tuple[int, int]]] | None = None,
-            config: CorrectConfig | None = None, prior_kind: bool = True) -> CorrectionResult:
+            config: CorrectConfig | None = None, prior_kind: bool = False) -> CorrectionResult:
     """Swap test, then ``rounds`` of choosing per joint (see the module docstring).
 
     Args:
         hyp: hypotheses from :func:`hypothesis_set` (without the PRIOR kind: it is added here from
-            :func:`leave_one_out` each round when ``prior_kind``).
+            :func:`leave_one_out` each round when ``prior_kind``; off by default, since on the demo
+            the prior's predictions are too imprecise to place a joint: docs/benchmarks.md).
         reproject: the prior, (M, V, P, 2) -> (M, V, P, 2) reprojection.
         chains: from :func:`limb_chains`; None or empty: no swap test.
     """
