@@ -311,8 +311,11 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
 
     last = LabelSet.load(sorted((args.run / "iterations").glob("iter_*"))[-1] / "labels.npz")
-    case("The final detector's predictions of all samples", args.detector or args.run / "detector.ckpt", last.box, None,
-         np.ones(manual.shape, bool) & ~manual)
+    final = args.detector or args.run / "detector.ckpt"
+    if final.is_file():
+        case("The final detector's predictions of all samples", final, last.box, None, ~manual)
+    else:
+        print(f"\n(no {final}: the run has not finished; only iteration 1 is analysed)")
     if args.detector1 is not None:
         it0 = LabelSet.load(args.run / "iterations" / "iter_00" / "labels.npz")
         it1 = LabelSet.load(args.run / "iterations" / "iter_01" / "labels.npz")
