@@ -194,7 +194,15 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
 
     import torch
 
-    from mbw.bootstrap.correct import CorrectConfig, Kind, correct, hypothesis_set, leave_one_out, limb_chains
+    from mbw.bootstrap.correct import (
+        CorrectConfig,
+        Kind,
+        correct,
+        hypothesis_set,
+        leave_one_out,
+        limb_chains,
+        swap_test,
+    )
     from mbw.datamodules import MBWZooDataModule
     from mbw.inference import predict_hypotheses, predict_keypoints
     from mbw.labels import JointState, LabelSet
@@ -269,6 +277,33 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
                         ("leave-one-out, from the labels", loo)):
             e = (np.linalg.norm(W - W_gt, axis=-1) / diag[..., None])[sel]
             print(f"| {name} | {np.median(e):.3f} | {(e <= 0.05).mean():.3f} |")
+
+        # the swap test's view of the chains that really are swapped in one view
+        R = reproject(cand)
+        _, swapped = swap_test(cand, chains, reproject)
+        n_true = n_kept = 0
+        ratios = []
+        for c, chain in enumerate(chains):
+            joints = sorted({j for pr in chain for j in pr})
+            cp = np.arange(len(perm))
+            for a, b in chain:
+                cp[a], cp[b] = b, a
+            for v in range(cand.shape[1]):
+                Ws = cand.copy()
+                Ws[:, v] = cand[:, v][:, cp]
+                e0 = (np.linalg.norm(cand[:, v][:, joints] - W_gt[:, v][:, joints], axis=-1) / diag[:, v, None])
+                e1 = (np.linalg.norm(Ws[:, v][:, joints] - W_gt[:, v][:, joints], axis=-1) / diag[:, v, None])
+                really = where[:, v] & (e0.mean(-1) > 0.05) & (e1.mean(-1) < 0.5 * e0.mean(-1))
+                Rs = reproject(Ws)
+                before = np.nanmean(np.linalg.norm(cand[:, :, joints] - R[:, :, joints], axis=-1), (1, 2))
+                after = np.nanmean(np.linalg.norm(Ws[:, :, joints] - Rs[:, :, joints], axis=-1), (1, 2))
+                n_true += int(really.sum())
+                n_kept += int((really & swapped[:, v, c]).sum())
+                ratios.append((after / before)[really])
+        r = np.concatenate(ratios) if ratios else np.zeros(0)
+        print(f"\nchains (a whole limb's left/right pairs) really swapped in one view: {n_true} of "
+              f"{int(where.sum()) * len(chains)} (sample, chain); the swap test keeps {n_kept} of them; the prior's "
+              f"residual after swapping them back / before: median {np.median(r) if r.size else np.nan:.2f}")
 
         base = hypothesis_set(cand, hyp.xy, hyp.value, hyp.xy_flip, hyp.value_flip, W_flow[:N] if W_flow is not None
                               else None, None, perm)
