@@ -10,7 +10,7 @@ so neither imports the other. Used by the bootstrap loop, ``mbw predict`` and th
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Generator
 from dataclasses import dataclass
 from typing import cast
 
@@ -72,7 +72,7 @@ def _autocast(device: torch.device) -> contextlib.AbstractContextManager:
 
 
 def _batches(model: KeypointDetector, seq, samples: np.ndarray, box: np.ndarray, batch_size: int, num_workers: int,
-             progress: bool) -> Iterator[CropBatch]:
+             progress: bool) -> Generator[CropBatch, None, None]:
     """Crops of ``samples`` on the model's device, batched, with the model in eval mode (its mode is
     restored after the last batch, or when the generator is closed)."""
     hp = model.hp

@@ -325,7 +325,7 @@ def correct(hyp: HypothesisSet, reproject: Reproject, chains: list[list[tuple[in
     N, V, P, _ = cand.shape
     chains = chains or []
     W, swapped = swap_test(cand, chains, reproject, cfg) if chains else (cand.copy(), np.zeros((N, V, 0), bool))
-    if chains:  # the swapped candidate is hypothesis 0; the original stays one of the others
+    if chains:  # the swapped candidate is hypothesis 0; the original stays one of the others (kind TWIN)
         perm_joint = np.broadcast_to(np.arange(P), (N, V, P)).copy()
         for c, chain in enumerate(chains):
             for a, b in chain:
@@ -338,7 +338,6 @@ def correct(hyp: HypothesisSet, reproject: Reproject, chains: list[list[tuple[in
                                                                             hyp.kind)]).astype(np.int8))
     base = hyp
     current = W
-    choice, dist, kinds, diag = np.zeros((N, V, P), np.int64), np.zeros((N, V, P, 1)), np.zeros((N, V, P)), None
     for _ in range(max(1, cfg.rounds)):
         # the last round's choices; a rejected joint keeps its candidate here, so that removing it
         # does not leave its other views without a prediction
