@@ -67,6 +67,9 @@ def main() -> None:
                    help="with --hypotheses: iteration 1's detector checkpoint (the run keeps only the last "
                         "epoch's), to correct iteration 1's accepted pseudo-labels")
     p.add_argument("--detector", type=Path, default=None, help="with --hypotheses: default RUN/detector.ckpt")
+    p.add_argument("--box-iteration", type=int, default=None,
+                   help="with --hypotheses: the iteration whose boxes the detector's crops use (default: the last; "
+                        "iteration k's detector predicted with iteration k-1's boxes)")
     p.add_argument("--k", type=int, default=3, help="heatmap peaks per joint")
     args = p.parse_args()
 
@@ -345,10 +348,13 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         best = np.where(kinds["any of these"][..., None], _closest(base, loo, W_gt), cand)
         row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
 
-    last = LabelSet.load(sorted((args.run / "iterations").glob("iter_*"))[-1] / "labels.npz")
+    its = sorted((args.run / "iterations").glob("iter_*"))
+    box_it = its[-1] if args.box_iteration is None else args.run / "iterations" / f"iter_{args.box_iteration:02d}"
+    last = LabelSet.load(box_it / "labels.npz")
     final = args.detector or args.run / "detector.ckpt"
     if final.is_file():
-        case("The final detector's predictions of all samples", final, last.box, None, ~manual)
+        title = "The final detector's" if args.detector is None else f"{final.name}'s"
+        case(f"{title} predictions of all samples (boxes of {box_it.name})", final, last.box, None, ~manual)
     else:
         print(f"\n(no {final}: the run has not finished; only iteration 1 is analysed)")
     if args.detector1 is not None:
