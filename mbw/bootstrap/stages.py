@@ -7,7 +7,7 @@ knows about the others' internals, and none writes files.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
 from lightning.pytorch.loggers import Logger
@@ -20,6 +20,11 @@ from mbw.labels import LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
 from mbw.tracking import FlowConfig
+
+if TYPE_CHECKING:
+    from mbw.bootstrap.correct import CorrectConfig
+    from mbw.inference import Hypotheses
+    from mbw.skeleton import Skeleton
 
 
 @dataclass
@@ -103,7 +108,7 @@ def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, b
 
 
 def predict_detector_hypotheses(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray,
-                                batch_size: int, k: int = 3, progress: bool = True):
+                                batch_size: int, k: int = 3, progress: bool = True) -> Hypotheses:
     """The top-``k`` heatmap peaks of every joint of every sample of ``dm``, the crop and its mirror
     image apart (:class:`mbw.inference.Hypotheses`)."""
     from mbw.inference import predict_hypotheses
@@ -115,8 +120,9 @@ def predict_detector_hypotheses(model: KeypointDetector, dm: MultiViewKeypointDa
                               batch_size=batch_size, progress=progress)
 
 
-def correct_candidates(prior: OutlierFilter, W: np.ndarray, manual: np.ndarray, skeleton, hypotheses=None,
-                       W_flow: np.ndarray | None = None, config=None):
+def correct_candidates(prior: OutlierFilter, W: np.ndarray, manual: np.ndarray, skeleton: Skeleton,
+                       hypotheses: Hypotheses | None = None, W_flow: np.ndarray | None = None,
+                       config: CorrectConfig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Correct single joints of candidates ``W`` (N, V, P, 2) (:func:`mbw.bootstrap.correct.correct`).
 
     Hypotheses per joint: the candidate, ``hypotheses``' peaks (an :class:`mbw.inference.Hypotheses`
