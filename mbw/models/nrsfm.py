@@ -198,15 +198,18 @@ class NRSfMPrior(L.LightningModule):
         return cast(NRSfMHParams, self.hparams)
 
     # ------------------------------------------------------------------ core
-    def encode(self, w: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
-        """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K), R (B, V, 3, 2)."""
+    def encode(self, w: Tensor, mask: Tensor) -> Tensor:
+        """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K).
+
+        The 'gram' head reads the code from the blocks' Gram matrix and never needs the
+        rotation factorisation (the power iterations were a third of a training step)."""
         B, V, P, _ = w.shape
-        psi = self.encoder(w.reshape(B * V, P, 2), mask.reshape(B * V, P))  # (BV, k, 3, 2)
-        code, r = factorize_code(psi)
         if self.gram_head is not None:
-            M = psi.reshape(B * V, psi.shape[1], 6)
-            code = self.gram_head((M @ M.transpose(-1, -2)).reshape(B * V, -1))  # (BV, K)
-        return code.reshape(B, V, -1), r.reshape(B, V, 3, 2)
+            M = self.encoder.blocks(w.reshape(B * V, P, 2), mask.reshape(B * V, P))  # (BV, 6, k)
+            code = self.gram_head((M.transpose(1, 2) @ M).reshape(B * V, -1))  # (BV, K)
+        else:
+            code, _ = factorize_code(self.encoder(w.reshape(B * V, P, 2), mask.reshape(B * V, P)))
+        return code.reshape(B, V, -1)
 
     def _cameras(
         self, S: Tensor, w: Tensor, mask: Tensor, iters: int | None = None
@@ -258,7 +261,7 @@ class NRSfMPrior(L.LightningModule):
         """One pass: W (B, V, P, 2) pixels (NaN where missing) -> :class:`NRSfMOutput`."""
         mask = torch.isfinite(W).all(-1)  # (B, V, P)
         w, centre, scale = normalize_2d(W, mask)
-        view_code, _ = self.encode(w, mask)
+        view_code = self.encode(w, mask)
         present = mask.any(-1).to(W.dtype)  # (B, V)
         vw = present if view_weight is None else view_weight * present
         code = pool_views(view_code, vw)
@@ -276,7 +279,7 @@ class NRSfMPrior(L.LightningModule):
         """
         mask = torch.isfinite(W).all(-1)
         w, centre, scale = normalize_2d(W, mask)
-        view_code, _ = self.encode(w, mask)
+        view_code = self.encode(w, mask)
         present = mask.any(-1).to(W.dtype)
         vw = present
         c = self.hp.loss_scale
@@ -356,7 +359,7 @@ class NRSfMPrior(L.LightningModule):
         keep = mask & (torch.rand_like(w[..., 0]) >= hp.joint_dropout)
         keep = torch.where(keep.any(-1, keepdim=True), keep, mask)
         w_in = (w + hp.noise * torch.randn_like(w)) * keep.unsqueeze(-1)
-        view_code, _ = self.encode(w_in, keep)
+        view_code = self.encode(w_in, keep)
         present = mask.any(-1)
         vkeep = present & (torch.rand_like(weight) >= hp.view_dropout)
         vkeep = torch.where(vkeep.any(-1, keepdim=True), vkeep, present)
@@ -397,7 +400,8 @@ class NRSfMPrior(L.LightningModule):
         )
 
     def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
-        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay)
+        # fused: one kernel per step instead of ~10 small ops per parameter (deterministic)
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay, fused=True)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(
             opt, T_max=max(1, self.hp.lr_decay_steps), eta_min=0.05 * self.hp.lr
         )

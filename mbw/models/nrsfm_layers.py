@@ -100,14 +100,25 @@ class BlockSparseEncoder(nn.Module):
 
     def forward(self, w: Tensor, mask: Tensor) -> Tensor:
         """w (B, P, 2) normalised (zero where missing), mask (B, P) bool -> (B, k_n, 3, 2)."""
+        B, k = w.shape[0], self.dims[-1]
+        return self.blocks(w, mask).reshape(B, 2, 3, k).permute(0, 3, 2, 1)
+
+    def blocks(self, w: Tensor, mask: Tensor) -> Tensor:
+        """The bottleneck blocks as (B, 6, k_n): entry ``[b, 3 c + a, k]`` is block k's (a, c).
+
+        Same as :meth:`forward` in the layout the layers compute in: every dictionary layer
+        is then one plain matrix product over (B * 6, k_i) and a block's norm a sum over dim 1
+        (no permuted copies; the batched einsums were most of the encoder's time)."""
+        B, P, _ = w.shape
         m = mask.to(w.dtype)
-        x = w * m.unsqueeze(-1)
-        psi = torch.einsum("bpc,pak->bkac", x, self.d1)  # (B, k1, 3, 2)
+        x = (w * m.unsqueeze(-1)).transpose(1, 2).reshape(B * 2, P)
+        psi = (x @ self.d1.reshape(P, -1)).reshape(B, 6, -1)  # (B, 6, k1)
         gain = torch.exp(self.mask_gain(1.0 - m).clamp(-5, 5))  # (B, k1): 1 when all present
-        psi = psi * gain[..., None, None]
+        psi = psi * gain.unsqueeze(1)
         for d, raw in zip(self.dicts, self.raw_thresholds, strict=True):
-            psi = block_shrink(psi, nn.functional.softplus(raw))
-            psi = torch.einsum("bjac,jk->bkac", psi, d)  # (B, k_{i+1}, 3, 2)
+            norm = (psi * psi).sum(1).add(1e-9).sqrt()  # (B, k_i), as in block_shrink
+            psi = psi * (torch.relu(norm - nn.functional.softplus(raw)) / norm).unsqueeze(1)
+            psi = psi @ d  # (B, 6, k_{i+1})
         return psi
 
 
