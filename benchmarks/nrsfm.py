@@ -224,8 +224,9 @@ def run_set(
                     protect=trusted)
         evalmask = present & ~trusted
         row = {**base, "regime": regime}
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF).ru_utime
         flt = ShapePriorFilter(cfg).fit(c.W, trusted)
+        row["train_cpu_s"] = resource.getrusage(resource.RUSAGE_SELF).ru_utime - cpu0  # fit, user CPU
         res = flt.score(c.W)
         out = flt.predict(c.W)
         row["train_s"] = flt.train_seconds
@@ -295,13 +296,13 @@ def run_set(
 COLUMNS_3D = [
     "set", "views", "trusted %", "seed", "PA prior", "PA trusted prior", "PA other prior", "flip rate prior",
     "PA const", "PA TK", "PA LR6", "PA LR9", "PA LR30", "PA tri", "reproj med", "reproj mean", "reproj LR30",
-    "train_s",
+    "train_s", "train_cpu_s",
 ]
 COLUMNS_OUT = [
     "set", "views", "trusted %", "seed", "regime", "outliers", "AP prior", "AP tri", "AP TK", "AP MVPCA",
     "AP LR6", "AP LR9", "AP LR9 std", "AP LR30 3D", "cov@p95 prior", "cov@p95 LR9", "cov@p95 LR30 3D",
     "accepted", "clean accepted",
-    "acc precision", "reproj acc med", "PA prior", "threshold", "train_s",
+    "acc precision", "reproj acc med", "PA prior", "threshold", "train_s", "train_cpu_s",
 ]
 
 
@@ -310,8 +311,8 @@ def _cell(k: str, v) -> str:
         v = float(v)
     if not isinstance(v, float):
         return str(v)
-    if k.startswith(("PA", "train_s", "reproj", "trusted %")):
-        return f"{v:.1f}" if k.startswith(("PA", "train_s", "trusted %")) else f"{v:.2f}"
+    if k.startswith(("PA", "train_", "reproj", "trusted %")):
+        return f"{v:.1f}" if k.startswith(("PA", "train_", "trusted %")) else f"{v:.2f}"
     return f"{v:.3f}"
 
 
