@@ -202,7 +202,7 @@ class NRSfMPrior(L.LightningModule):
         """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K).
 
         The 'gram' head reads the code from the blocks' Gram matrix and never needs the
-        rotation factorisation (the power iterations were a third of a training step)."""
+        rotation factorisation (its power iterations were about a quarter of a training step)."""
         B, V, P, _ = w.shape
         if self.gram_head is not None:
             M = self.encoder.blocks(w.reshape(B * V, P, 2), mask.reshape(B * V, P))  # (BV, 6, k)

@@ -108,7 +108,7 @@ class BlockSparseEncoder(nn.Module):
 
         Same as :meth:`forward` in the layout the layers compute in: every dictionary layer
         is then one plain matrix product over (B * 6, k_i) and a block's norm a sum over dim 1
-        (no permuted copies; the batched einsums were most of the encoder's time)."""
+        (no permuted copies of the blocks around batched products)."""
         B, P, _ = w.shape
         m = mask.to(w.dtype)
         x = (w * m.unsqueeze(-1)).transpose(1, 2).reshape(B * 2, P)

@@ -11,6 +11,8 @@ import torch
 
 from mbw.models.nrsfm import NRSfMPrior, robust_loss
 from mbw.models.nrsfm_layers import (
+    BlockSparseEncoder,
+    block_shrink,
     denormalize_2d,
     factorize_code,
     normalize_2d,
@@ -108,6 +110,28 @@ def test_roll_and_mirror_equivariance(model: NRSfMPrior) -> None:
         o1, o2 = model(W), model(W2)
         assert torch.allclose(o1.view_code, o2.view_code, atol=1e-4)
         assert torch.allclose(o2.W_hat[:, 0], o1.W_hat[:, 0] @ M.T + 17.0, atol=1e-2)
+
+
+def test_encoder_blocks_follow_the_block_sparse_definition() -> None:
+    """blocks() (the (B, 6, k) layout the layers compute in) is the definition: layer 1
+    Psi[k] = sum_p D1[p, :, k] w[p, :] (times the mask gain), then block shrink and
+    Psi_{i+1}[k] = sum_j D[j, k] Psi_i[j]; forward() is the same in (B, k, 3, 2)."""
+    torch.manual_seed(2)
+    enc = BlockSparseEncoder(7, [12, 8, 5]).double()
+    with torch.no_grad():
+        for raw in enc.raw_thresholds:
+            raw.normal_()
+        enc.mask_gain.weight.normal_()
+    w = torch.randn(4, 7, 2, dtype=torch.float64)
+    mask = torch.rand(4, 7) > 0.3
+    m = mask.double()
+    psi = torch.einsum("bpc,pak->bkac", w * m[..., None], enc.d1)
+    psi = psi * torch.exp(enc.mask_gain(1.0 - m).clamp(-5, 5))[..., None, None]
+    for d, raw in zip(enc.dicts, enc.raw_thresholds, strict=True):
+        psi = torch.einsum("bjac,jk->bkac", block_shrink(psi, torch.nn.functional.softplus(raw)), d)
+    assert torch.allclose(enc(w, mask), psi, atol=1e-12)
+    flat = enc.blocks(w, mask)  # (B, 6, k): entry 3 c + a is (a, c)
+    assert torch.allclose(flat.reshape(4, 2, 3, 5).permute(0, 3, 2, 1), psi, atol=1e-12)
 
 
 def test_factorize_code_recovers_rank_one() -> None:
