@@ -14,7 +14,8 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
   prior:
     seed: 0
     # the 2-core CPU configs keep the smaller prior they were measured with (42k parameters, 800
-    # steps: docs/benchmarks.md); the default is larger (better 3D on real motion, ~4x slower)
+    # steps); the default is larger (better 3D on real motion) and a fit of its 4000 steps takes
+    # ~8x the CPU of these 800; its final numbers in the loop are not measured (docs/benchmarks.md)
     model:
       dims: [96, 48, 24]
       bottleneck: 8
