@@ -98,8 +98,10 @@ def main() -> None:
     from mbw.metrics import average_precision
 
     data = {run: joints_of(run, scene, detectors.get(run)) for run, scene in zip(args.runs, args.scenes, strict=True)}
-    cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]]) for k in ("ratio", "confidence", "right")}
-    model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"]) if args.fit else LikelihoodModel()
+    model = LikelihoodModel()
+    if args.fit:
+        cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]]) for k in ("ratio", "confidence", "right")}
+        model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"])
     print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
           + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
 
