@@ -130,9 +130,13 @@ def build_cases(tmp: Path, scene: Path, lift_in: Path) -> dict[str, Case]:
     shutil.copytree(d / "images" / "CAM_2", d / "images" / "CAM_3")
     track("track_extra_view_images", d, "CAM_3", "annot")
 
+    # views of different lengths are tracked each on its own (before mbw sync), but a manual label
+    # on a frame beyond its view's end is refused
     d = _copy(scene, tmp / "t_frames_images")
-    sorted((d / "images" / "CAM_2").glob("*.jpg"))[-1].unlink()
-    track("track_frame_count_images", d, d / "images" / "CAM_2", "different frame counts")
+    last = max(i for i, f in enumerate(read_view(d / "annot" / "CAM_2.pkl")) if np.isfinite(f["W_GT"]).any())
+    for img in sorted((d / "images" / "CAM_2").glob("*.jpg"))[last:]:
+        img.unlink()
+    track("track_frame_count_images", d, d / "annot", "is labeled but the video has only")
 
     d = _copy(scene, tmp / "t_frames_annot")
     _edit_view(d / "annot" / "CAM_2.pkl", lambda fr: fr[:-3])
