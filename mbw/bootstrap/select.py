@@ -3,9 +3,10 @@
 Pure numpy. Given the previous labeled set and one or more candidate sets (flow tracks,
 detector predictions, the previous labels themselves) each scored by an outlier filter,
 :func:`select_labels` picks, per (frame, view), the accepted candidate with the lowest score,
-then decides per joint: a joint is accepted when its residual under the prior is within the
-filter's threshold and the detector's heatmap confidence (where there is one) is high enough,
-else rejected (kept in ``W`` as the best guess, not trained on). Accepted joints are denoised
+then decides per joint (:class:`SelectConfig`: by default a joint is accepted when its residual
+under the prior is within the filter's threshold; a heatmap floor and a likelihood floor are
+options), else rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a
+likelihood (:mod:`mbw.likelihood`). Accepted joints are denoised
 (replaced by the prior's reprojection). Manual labels are always kept, bit for bit, all joints
 accepted.
 """
