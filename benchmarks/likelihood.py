@@ -100,7 +100,8 @@ def main() -> None:
     data = {run: joints_of(run, scene, detectors.get(run)) for run, scene in zip(args.runs, args.scenes, strict=True)}
     model = LikelihoodModel()
     if args.fit:
-        cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]]) for k in ("ratio", "confidence", "right")}
+        cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]])
+               for k in ("ratio", "confidence", "right")}
         model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"])
     print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
           + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
