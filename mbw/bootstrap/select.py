@@ -70,9 +70,11 @@ class Candidate:
     confidence: np.ndarray | None = None  # (N, V, P) heatmap peak of a detection in [0, 1]; None: no heatmap
 
 
-def joint_decisions(cand: Candidate, config: SelectConfig) -> tuple[np.ndarray, np.ndarray]:
+def joint_decisions(cand: Candidate, config: SelectConfig, likelihood: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Per-joint accept of one candidate set: (N, V, P) bool, and (N, V) bool whether the sample
-    has enough accepted joints to enter the labeled set (see :class:`SelectConfig`)."""
+    has enough accepted joints to enter the labeled set (see :class:`SelectConfig`).
+    ``likelihood``: the candidate's :func:`joint_likelihood`, when the caller has it already."""
     present = np.isfinite(cand.W).all(-1)
     ok = present.copy()
     if np.isfinite(cand.threshold):
@@ -82,7 +84,9 @@ def joint_decisions(cand: Candidate, config: SelectConfig) -> tuple[np.ndarray, 
         with np.errstate(invalid="ignore"):
             ok &= ~(cand.confidence < config.min_confidence)
     if config.min_likelihood > 0:
-        ok &= joint_likelihood(cand, config.likelihood) >= config.min_likelihood
+        if likelihood is None:
+            likelihood = joint_likelihood(cand, config.likelihood)
+        ok &= likelihood >= config.min_likelihood
     p = max(1, present.shape[-1])
     enough = ok.sum(-1) >= np.ceil(config.min_joint_fraction * p - 1e-9)
     return ok, enough
@@ -112,7 +116,8 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         present = np.isfinite(cand.W).all(-1)
         enough = present.mean(-1) >= config.min_joint_fraction
         s = np.where(np.isfinite(cand.score), cand.score, np.inf)
-        joint_ok, enough_ok = joint_decisions(cand, config)
+        lik = joint_likelihood(cand, config.likelihood)
+        joint_ok, enough_ok = joint_decisions(cand, config, lik)
         ok = (cand.accept | config.partial) & enough & enough_ok
         # an accepted candidate beats any rejected one; among equals the lower score wins
         lower = s < best
@@ -126,7 +131,7 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         accepted[better] = ok[better]
         state = np.where(present, np.where(trusted, JointState.ACCEPTED, JointState.REJECTED), JointState.NONE)
         joint[better] = state[better]
-        likelihood[better] = joint_likelihood(cand, config.likelihood)[better]
+        likelihood[better] = lik[better]
         src = np.broadcast_to(np.asarray(cand.source, np.int8), (n, v))
         source[better] = src[better]
         best[better] = s[better]
