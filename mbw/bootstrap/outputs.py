@@ -162,7 +162,7 @@ def final_likelihood(labels: LabelSet) -> np.ndarray:
     """(N, V, P) the likelihood written with the final labels: the label set's per-joint one; for
     a joint without (a label set from before per-joint likelihoods) the sample's, from its
     residual (1 at zero, 0.5 at the threshold); NaN where the joint is missing."""
-    from mbw.io.interchange import likelihood_from_residual
+    from mbw.likelihood import likelihood_from_residual
 
     lik_sample = likelihood_from_residual(sample_scores(labels.score), labels.meta.get("threshold"), labels.accepted)
     lik = np.where(np.isfinite(labels.likelihood), labels.likelihood, lik_sample[..., None])

@@ -24,10 +24,8 @@ import numpy as np
 from mbw.errors import InputError
 from mbw.io.atomic import default_mode
 from mbw.io.zoo import KEY_LIKELIHOOD, load_zoo, make_frames, save_zoo
+from mbw.likelihood import likelihood_from_residual
 from mbw.skeleton import Skeleton
-
-#: likelihood of a sample whose residual under the prior equals the acceptance threshold
-LIKELIHOOD_AT_THRESHOLD = 0.5
 
 
 def _unset() -> np.ndarray:
@@ -182,18 +180,6 @@ def _pad(S: np.ndarray, n: int) -> np.ndarray:
 # -- export: from a run directory ----------------------------------------------------------------
 
 
-def likelihood_from_residual(residual: np.ndarray, threshold: float | None, accepted: np.ndarray) -> np.ndarray:
-    """A likelihood in (0, 1] from a residual under the prior (lower is better): 1 at zero, 0.5 at
-    the acceptance ``threshold``, halving with every further threshold; without a threshold the
-    accept flag (1 or 0)."""
-    residual = np.asarray(residual, np.float64)
-    if threshold is None or not np.isfinite(threshold) or threshold <= 0:
-        return np.asarray(accepted, np.float32)
-    with np.errstate(invalid="ignore"):
-        lik = LIKELIHOOD_AT_THRESHOLD ** (np.clip(residual, 0, None) / threshold)
-    return np.where(np.isfinite(lik), lik, np.asarray(accepted, np.float64)).astype(np.float32)
-
-
 def _threshold(run: Path) -> float | None:
     its = sorted((run / "iterations").glob("iter_*/metrics.json"))
     if not its:
@@ -212,7 +198,7 @@ def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
 
     The likelihood is each joint's (``likelihood`` in the labels, written by ``mbw fit``: see
     :mod:`mbw.likelihood`); for a run from before per-joint likelihoods, the sample's residual under
-    the prior (:func:`likelihood_from_residual`), the same for all its joints. 1 for manual labels.
+    the prior (:func:`mbw.likelihood.likelihood_from_residual`), the same for all its joints. 1 for manual labels.
     """
     run = Path(run)
     labels = run / "labels"
