@@ -10,7 +10,8 @@ JSON of every iteration (``RUN/iterations/iter_XX/metrics.json``). Three groups:
   (``tomasi_kanade``, ``triangulation`` with the scene's true cameras, ``none``): final PCK AUC,
   PCK@0.05, accepted precision, labeled fraction, PA-MPJPE, wall time, and the PCK AUC of every
   iteration (does iteration K beat iteration 1?);
-* ``views``: prior only, 2 vs 3 views and 1% vs 2% labels;
+* ``views``: 2 vs 3 views and 1% vs 2% labels (``--combos``), the prior or (``--views-filters``) any
+  filter;
 * ``scaling``: prior only, 300 / 600 / 1200 frames: wall time per stage, time per frame and
   peak memory, to check that growth is at most linear.
 
@@ -19,7 +20,9 @@ report) and the grid, so the whole benchmark fits a shared 2-core CPU in well un
 A failed run is kept as a row with its exit code and the last error line of its log.
 
 Usage: ``python benchmarks/pipeline.py [--quick] [--only filters|views|scaling]
-[--filters prior none] [--out-dir DIR] [--threads 1] [--timeout 1800]``. Prints markdown tables.
+[--filters prior none] [--scene-seeds 0 1 2] [--views-filters prior none] [--combos 3x0.015 2x0.02]
+[--config conf/demo_human.yaml] [--out-dir DIR] [--threads 1] [--timeout 1800] [-- MORE FIT ARGS]``.
+Prints markdown tables (with several scene seeds, a mean row per filter).
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ class Spec:
     frames: int = 300
     label_fraction: float = 0.015
     filter: str = "prior"
+    scene_seed: int = 0
 
 
 @dataclass
@@ -86,12 +90,13 @@ def quick_overrides() -> list[str]:
     ]
 
 
-def command(spec: Spec, run_dir: Path, quick: bool) -> list[str]:
-    cmd = [sys.executable, "-m", "mbw", "fit", "--config", str(REPO / "conf" / "demo.yaml"),
+def command(spec: Spec, run_dir: Path, quick: bool, config: Path, extra: list[str]) -> list[str]:
+    cmd = [sys.executable, "-m", "mbw", "fit", "--config", str(config),
            "--trainer.default_root_dir", str(run_dir), "--trainer.enable_progress_bar", "false",
            f"{CB}filter", spec.filter, f"{DATA}views", str(spec.views),
-           f"{DATA}frames", str(spec.frames), f"{DATA}label_fraction", str(spec.label_fraction)]
-    return cmd + (quick_overrides() if quick else [])
+           f"{DATA}frames", str(spec.frames), f"{DATA}label_fraction", str(spec.label_fraction),
+           f"{DATA}scene_seed", str(spec.scene_seed)]
+    return cmd + (quick_overrides() if quick else []) + extra
 
 
 def last_error_line(log: Path) -> str:
@@ -117,7 +122,8 @@ def read_iterations(run_dir: Path) -> list[dict[str, Any]]:
     return out
 
 
-def run_one(spec: Spec, out_dir: Path, quick: bool, threads: int, timeout: float) -> Result:
+def run_one(spec: Spec, out_dir: Path, quick: bool, threads: int, timeout: float, config: Path,
+            extra: list[str]) -> Result:
     """Run one ``mbw fit`` child; wall time and its own peak RSS from ``os.wait4``."""
     run_dir = out_dir / spec.name
     if (run_dir / "iterations").exists():
@@ -126,7 +132,7 @@ def run_one(spec: Spec, out_dir: Path, quick: bool, threads: int, timeout: float
     log = out_dir / f"{spec.name}.log"
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     env.setdefault("MBW_CACHE", str(out_dir / "scene_cache"))
-    cmd = command(spec, run_dir, quick)
+    cmd = command(spec, run_dir, quick, config, extra)
     print(f"[pipeline] {spec.name}: {' '.join(cmd[1:])}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     with open(log, "w") as fh:
@@ -161,18 +167,35 @@ def status(r: Result) -> str:
     return "ok" if r.ok else f"FAILED rc={r.rc}: {r.error}"
 
 
+def mean_of(results: list[Result], key: str) -> float:
+    """Mean of a final metric over the runs that finished (NaN if none did)."""
+    vals = [float(r.final[key]) for r in results if r.ok and r.final.get(key) is not None]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
 def table_filters(results: list[Result]) -> str:
+    """One row per run, then (with several scene seeds) one mean row per filter."""
     n_iter = max((len(r.iterations) for r in results), default=0)
-    head = ["filter", "PCK AUC", "PCK@0.05", "accepted precision", "labeled fraction",
+    head = ["filter", "scene seed", "PCK AUC", "PCK@0.05", "accepted precision", "labeled fraction",
             "PA-MPJPE", "wall (s)"] + [f"AUC it{k}" for k in range(n_iter)] + ["status"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
         f = r.final
         aucs = [fmt(m.get("pck_auc")) for m in r.iterations] + ["-"] * (n_iter - len(r.iterations))
         rows.append("| " + " | ".join([
-            r.spec.filter, fmt(f.get("pck_auc")), fmt(f.get("pck@0.05")),
+            r.spec.filter, str(r.spec.scene_seed), fmt(f.get("pck_auc")), fmt(f.get("pck@0.05")),
             fmt(f.get("accepted_precision")), fmt(f.get("labeled_fraction")),
             fmt(f.get("pa_mpjpe"), "{:.4f}"), fmt(r.wall_s, "{:.0f}"), *aucs, status(r)]) + " |")
+    seeds = sorted({r.spec.scene_seed for r in results})
+    if len(seeds) > 1:
+        for name in dict.fromkeys(r.spec.filter for r in results):
+            rs = [r for r in results if r.spec.filter == name]
+            n_ok = sum(r.ok for r in rs)
+            rows.append("| " + " | ".join([
+                f"**{name}, mean**", f"{n_ok} of {len(rs)}", fmt(mean_of(rs, "pck_auc")),
+                fmt(mean_of(rs, "pck@0.05")), fmt(mean_of(rs, "accepted_precision")),
+                fmt(mean_of(rs, "labeled_fraction")), fmt(mean_of(rs, "pa_mpjpe"), "{:.4f}"),
+                fmt(float(np.mean([r.wall_s for r in rs])), "{:.0f}"), *["-"] * n_iter, ""]) + " |")
     return "\n".join(rows)
 
 
@@ -186,7 +209,7 @@ def manual_frames(r: Result) -> int | str:
 
 
 def table_views(results: list[Result]) -> str:
-    head = ["views", "labels", "manual frames", "PCK AUC", "PCK@0.05", "accepted precision",
+    head = ["views", "labels", "filter", "scene seed", "manual frames", "PCK AUC", "PCK@0.05", "accepted precision",
             "labeled fraction", "PA-MPJPE", "AUC it1 -> itK", "wall (s)", "status"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
@@ -194,7 +217,7 @@ def table_views(results: list[Result]) -> str:
         it1 = r.iterations[1].get("pck_auc") if len(r.iterations) > 1 else None
         trend = f"{fmt(it1)} -> {fmt(f.get('pck_auc'))}" if it1 is not None else "-"
         rows.append("| " + " | ".join([
-            str(s.views), f"{100 * s.label_fraction:g}%", str(manual_frames(r)),
+            str(s.views), f"{100 * s.label_fraction:g}%", s.filter, str(s.scene_seed), str(manual_frames(r)),
             fmt(f.get("pck_auc")), fmt(f.get("pck@0.05")), fmt(f.get("accepted_precision")),
             fmt(f.get("labeled_fraction")), fmt(f.get("pa_mpjpe"), "{:.4f}"), trend,
             fmt(r.wall_s, "{:.0f}"), status(r)]) + " |")
@@ -226,15 +249,23 @@ def table_scaling(results: list[Result]) -> str:
     return "\n".join(rows)
 
 
-def grid(group: str, filters: list[str]) -> list[Spec]:
+def grid(group: str, filters: list[str], seeds: list[int], views_filters: list[str],
+         combos: list[tuple[int, float]]) -> list[Spec]:
+    """The runs of one group, for every scene seed."""
     if group == "filters":
-        return [Spec(f"filters_{f}", filter=f) for f in filters]
+        return [Spec(f"filters_{f}_s{k}", filter=f, scene_seed=k) for k in seeds for f in filters]
     if group == "views":
-        combos = [(2, 0.01), (2, 0.02), (3, 0.01), (3, 0.02)]
-        return [Spec(f"views_{v}v_{round(100 * lf)}pct", views=v, label_fraction=lf) for v, lf in combos]
+        return [Spec(f"views_{v}v_{round(1000 * lf)}pm_{f}_s{k}", views=v, label_fraction=lf, filter=f, scene_seed=k)
+                for k in seeds for v, lf in combos for f in views_filters]
     if group == "scaling":
         return [Spec(f"scaling_{n}", frames=n) for n in (300, 600, 1200)]
     raise ValueError(group)
+
+
+def parse_combo(text: str) -> tuple[int, float]:
+    """'3x0.015' -> (3 views, 1.5% labels)."""
+    v, lf = text.lower().split("x")
+    return int(v), float(lf)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -248,6 +279,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="run directories and logs go here (must not hold earlier runs)")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")
     p.add_argument("--timeout", type=float, default=1800.0, help="seconds per run before it is killed")
+    p.add_argument("--scene-seeds", type=int, nargs="+", default=[0], help="scene seeds of every group (default 0)")
+    p.add_argument("--views-filters", nargs="+", choices=FILTERS, default=["prior"],
+                   help="filters compared in the views group (default the prior only)")
+    p.add_argument("--combos", type=parse_combo, nargs="+", default=[(2, 0.01), (2, 0.02), (3, 0.01), (3, 0.02)],
+                   metavar="VIEWSxLABELS", help="the views group's settings (default 2x0.01 2x0.02 3x0.01 3x0.02)")
+    p.add_argument("--config", type=Path, default=REPO / "conf" / "demo.yaml",
+                   help="base config of every run (default conf/demo.yaml; conf/demo_human.yaml for the person)")
+    p.add_argument("extra", nargs="*", help="more mbw fit arguments for every run (after --)")
     args = p.parse_args(argv)
     groups = args.only or ["filters", "views", "scaling"]
     out_dir = args.out_dir.resolve()
@@ -255,21 +294,23 @@ def main(argv: list[str] | None = None) -> int:
     done: dict[tuple, Result] = {}  # identical settings are run once (e.g. 2 views, 300 frames, prior)
 
     def run(spec: Spec) -> Result:
-        key = (spec.views, spec.frames, spec.label_fraction, spec.filter)
+        key = (spec.views, spec.frames, spec.label_fraction, spec.filter, spec.scene_seed)
         if key not in done:
-            done[key] = run_one(spec, out_dir, args.quick, args.threads, args.timeout)
+            done[key] = run_one(spec, out_dir, args.quick, args.threads, args.timeout, args.config.resolve(),
+                                args.extra)
         return done[key]
 
     t0 = time.perf_counter()
     tables = []
     for group in groups:
-        results = [run(s) for s in grid(group, args.filters)]
+        results = [run(s) for s in grid(group, args.filters, args.scene_seeds, args.views_filters, args.combos)]
         render = {"filters": table_filters, "views": table_views, "scaling": table_scaling}[group]
         tables.append(f"### {group}\n\n{render(results)}\n")
         print(tables[-1], flush=True)
     print(f"total wall time {time.perf_counter() - t0:.0f} s; quick overrides: "
           f"{' '.join(quick_overrides()) if args.quick else 'none (conf/demo.yaml as is)'}; "
-          f"OMP_NUM_THREADS={args.threads}", flush=True)
+          f"OMP_NUM_THREADS={args.threads}; config {args.config}; extra: {' '.join(args.extra) or 'none'}",
+          flush=True)
     ok = all(r.ok for r in done.values())
     return 0 if ok else 1
 
