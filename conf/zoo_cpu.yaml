@@ -11,9 +11,10 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
   iterations: 2
   epochs_per_iteration: 3
   prior:
-    # the 2-core CPU configs keep the smaller prior they were measured with (42k parameters, 800
-    # steps); the default is larger (better 3D on real motion) and a fit of its 4000 steps takes
-    # ~8x the CPU of these 800; its final numbers in the loop are not measured (docs/benchmarks.md)
+    # the loop keeps the smaller prior (42k parameters, 800 steps): the default (378k, 4000 steps;
+    # better 3D for `mbw lift`) was measured in this demo at PCK AUC 0.756 against 0.763 and
+    # 13.5 minutes against 9 on the 2-core CPU: on the detector's candidates it accepts more wrong
+    # joints (docs/benchmarks.md, "The loop (demo)")
     model:
       dims: [96, 48, 24]
       bottleneck: 8
