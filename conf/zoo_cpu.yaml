@@ -12,7 +12,7 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
   epochs_per_iteration: 3
   prior:
     # the loop keeps the smaller prior (42k parameters, 800 steps): the default (378k, 4000 steps;
-    # better 3D for `mbw lift`) was measured in this demo at PCK AUC 0.756 against 0.763 and
+    # better 3D for `mbw lift`) was measured in the demo (conf/demo.yaml) at PCK AUC 0.756 against 0.763 and
     # 13.5 minutes against 9 on the 2-core CPU: on the detector's candidates it accepts more wrong
     # joints (docs/benchmarks.md, "The loop (demo)")
     model:
