@@ -51,9 +51,9 @@ class Spec:
     """One ``mbw fit`` run: a name (its run directory) and its scene/filter settings."""
 
     name: str
-    views: int = 2
-    frames: int = 300
-    label_fraction: float = 0.015
+    views: int | None = None  # None: the config's (conf/demo.yaml: 2 views, 300 frames, 1.5%)
+    frames: int | None = None
+    label_fraction: float | None = None
     filter: str = "prior"
     scene_seed: int = 0
 
@@ -93,9 +93,10 @@ def quick_overrides() -> list[str]:
 def command(spec: Spec, run_dir: Path, quick: bool, config: Path, extra: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "mbw", "fit", "--config", str(config),
            "--trainer.default_root_dir", str(run_dir), "--trainer.enable_progress_bar", "false",
-           f"{CB}filter", spec.filter, f"{DATA}views", str(spec.views),
-           f"{DATA}frames", str(spec.frames), f"{DATA}label_fraction", str(spec.label_fraction),
-           f"{DATA}scene_seed", str(spec.scene_seed)]
+           f"{CB}filter", spec.filter, f"{DATA}scene_seed", str(spec.scene_seed)]
+    for key, value in (("views", spec.views), ("frames", spec.frames), ("label_fraction", spec.label_fraction)):
+        if value is not None:
+            cmd += [f"{DATA}{key}", str(value)]
     return cmd + (quick_overrides() if quick else []) + extra
 
 
@@ -258,7 +259,7 @@ def grid(group: str, filters: list[str], seeds: list[int], views_filters: list[s
         return [Spec(f"views_{v}v_{round(1000 * lf)}pm_{f}_s{k}", views=v, label_fraction=lf, filter=f, scene_seed=k)
                 for k in seeds for v, lf in combos for f in views_filters]
     if group == "scaling":
-        return [Spec(f"scaling_{n}", frames=n) for n in (300, 600, 1200)]
+        return [Spec(f"scaling_{n}", views=2, frames=n) for n in (300, 600, 1200)]
     raise ValueError(group)
 
 
