@@ -33,11 +33,12 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from mbw.bootstrap.stages import FILTERS
 
@@ -259,8 +260,16 @@ def grid(group: str, filters: list[str], seeds: list[int], views_filters: list[s
         return [Spec(f"views_{v}v_{round(1000 * lf)}pm_{f}_s{k}", views=v, label_fraction=lf, filter=f, scene_seed=k)
                 for k in seeds for v, lf in combos for f in views_filters]
     if group == "scaling":
-        return [Spec(f"scaling_{n}", views=2, frames=n) for n in (300, 600, 1200)]
+        return [Spec(f"scaling_{n}", frames=n) for n in (300, 600, 1200)]
     raise ValueError(group)
+
+
+def with_config_scene(spec: Spec, config: Path) -> Spec:
+    """``spec`` with the views, frames and label fraction it leaves open taken from the config's
+    ``data.init_args``, so that runs of the same settings are recognised as one."""
+    init = (yaml.safe_load(config.read_text()) or {}).get("data", {}).get("init_args", {})
+    open_fields = {k: init[k] for k in ("views", "frames", "label_fraction") if getattr(spec, k) is None and k in init}
+    return replace(spec, **open_fields)
 
 
 def parse_combo(text: str) -> tuple[int, float]:
@@ -304,12 +313,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     tables = []
     for group in groups:
-        results = [run(s) for s in grid(group, args.filters, args.scene_seeds, args.views_filters, args.combos)]
+        specs = grid(group, args.filters, args.scene_seeds, args.views_filters, args.combos)
+        results = [run(with_config_scene(s, args.config)) for s in specs]
         render = {"filters": table_filters, "views": table_views, "scaling": table_scaling}[group]
         tables.append(f"### {group}\n\n{render(results)}\n")
         print(tables[-1], flush=True)
     print(f"total wall time {time.perf_counter() - t0:.0f} s; quick overrides: "
-          f"{' '.join(quick_overrides()) if args.quick else 'none (conf/demo.yaml as is)'}; "
+          f"{' '.join(quick_overrides()) if args.quick else 'none (the config as is)'}; "
           f"OMP_NUM_THREADS={args.threads}; config {args.config}; extra: {' '.join(args.extra) or 'none'}",
           flush=True)
     ok = all(r.ok for r in done.values())
