@@ -3,7 +3,8 @@
 ``mbw import SRC [SRC ...] --out ROOT [--format auto|dlc|slp|nwb|coco|lp]``
 
 SRC is a DeepLabCut project folder (or one per camera), DeepLabCut labels files (CSV or .h5,
-one per view, with ``--videos``), a SLEAP ``.slp`` (or one per view), an NWB file, a COCO
+one per view, with ``--videos``), a SLEAP ``.slp`` (or one per view), an NWB file with a
+``PoseEstimation`` per camera (or one file per camera; :mod:`mbw.io.nwb`), a COCO
 keypoints JSON (``--images`` where its image paths start), or a Lightning Pose multi-view
 project folder. ROOT gets ``annot/``, ``images/`` (links to the videos), ``skeleton.json`` and
 ``views.json``; ``mbw fit --config conf/zoo_cpu.yaml --data.root ROOT`` trains on it.
@@ -69,10 +70,14 @@ def read_source(src: list[Path], fmt: str, videos: list[Path] | None = None, ima
         from mbw.io.dlc_project import read_dlc_files
 
         return read_dlc_files(src, videos)
-    if fmt in ("slp", "nwb"):
+    if fmt == "nwb":
+        from mbw.io.nwb import read_nwb
+
+        return read_nwb(src)
+    if fmt == "slp":
         from mbw.io.slp import read_sleap
 
-        return read_sleap(src, kind=fmt)
+        return read_sleap(src)
     if fmt == "coco":
         from mbw.io.coco import read_coco_views
 
@@ -83,7 +88,7 @@ def read_source(src: list[Path], fmt: str, videos: list[Path] | None = None, ima
 
     if len(src) != 1:
         raise InputError(src[1], "give one Lightning Pose project folder")
-    return read_lightning_pose(src[0])
+    return read_lightning_pose(src[0], videos)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -94,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         kp.videos = list(args.videos)  # explicit videos win over the ones the labels name
     out = write_zoo_root(kp, args.out)
     manual = int(kp.manual.sum())
+    predicted = int((~kp.manual & kp.present.any(-1)).sum())
     print(f"mbw: imported {kp.num_views} views ({', '.join(kp.view_names)}), {kp.skeleton.num_joints} joints, "
-          f"{manual} manual samples to {out}")
+          f"{manual} manual samples" + (f" and {predicted} predicted" if predicted else "") + f" to {out}")
     return 0

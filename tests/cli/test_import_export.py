@@ -111,11 +111,19 @@ def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) 
     assert [str(v) for v in back.videos] == [str(v.resolve()) for v in videos]
     if "nwb" in export_as:
         from mbw.io.csv3d import read_csv3d
-        from mbw.io.nwb import read_nwb_pose
+        from mbw.io.nwb import read_nwb
 
-        nwb = read_nwb_pose(tmp_path / "export-nwb" / "labels.nwb")
+        nwb = read_nwb(tmp_path / "export-nwb" / "labels.nwb")
         np.testing.assert_array_equal(nwb.W, back.W)
         np.testing.assert_array_equal(nwb.likelihood, back.likelihood)
+        np.testing.assert_array_equal(nwb.manual, back.manual)
+        # and back through `mbw import`: the manual labels as manual labels, the rest as predictions
+        assert main(["import", str(tmp_path / "export-nwb" / "labels.nwb"), "--out", str(tmp_path / "re")]) == 0
+        again = load_zoo(tmp_path / "re" / "annot")
+        assert again.view_names == ["CAM_1", "CAM_2"] and again.num_frames == SCENE["frames"]
+        np.testing.assert_array_equal(again.manual, zoo.manual)
+        np.testing.assert_array_equal(again.W_gt[zoo.manual], zoo.W_gt[zoo.manual])
+        np.testing.assert_array_equal(again.W_pred, nwb.W)
         S, names = read_csv3d(tmp_path / "export-csv3d" / "points3d.csv")
         np.testing.assert_array_equal(S, nwb.S)
         assert names == list(sc.skeleton.names) and np.isfinite(S).all(-1).any()
