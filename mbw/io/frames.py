@@ -241,3 +241,33 @@ def open_source(path: str | os.PathLike, cache_size: int = DEFAULT_CACHE_SIZE) -
     raise InputError(
         path, f"not a folder of images or a video ({', '.join(VIDEO_SUFFIXES)}): unknown file type"
     )
+
+
+#: The mean absolute grey difference (0-255) above which a stored image of a labeled frame is not
+#: the video frame it is mapped to (re-encoding and decoders differ by a grey level or two).
+FRAME_MATCH_TOLERANCE = 6.0
+
+
+def _grey(rgb: np.ndarray) -> np.ndarray:
+    return rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+
+
+def check_frames_match(images: Sequence[tuple[str | os.PathLike, int]], video: str | os.PathLike,
+                       tolerance: float = FRAME_MATCH_TOLERANCE) -> None:
+    """Check that each ``(image file, frame)`` shows frame ``frame`` of ``video`` (a video or frame
+    folder): InputError naming the first image that does not (file, frame, mean grey difference),
+    so that labels made on those images never land on other images."""
+    if not images:
+        return
+    src = open_source(video, cache_size=0)
+    for image, i in sorted(images, key=lambda p: p[1]):
+        if not 0 <= i < len(src):
+            raise InputError(image, f"labeled frame {i} is beyond the end of {video} ({len(src)} frames)")
+        a, b = _grey(read_image(image)), _grey(src[i])
+        if a.shape != b.shape:
+            raise InputError(image, f"is {a.shape[1]}x{a.shape[0]} pixels but frame {i} of {video} is "
+                             f"{b.shape[1]}x{b.shape[0]}: the labels belong to another video")
+        diff = float(np.mean(np.abs(a - b)))
+        if diff > tolerance:
+            raise InputError(image, f"does not show frame {i} of {video} (mean grey difference {diff:.1f}, more "
+                             f"than {tolerance:g}): the labels belong to another video")
