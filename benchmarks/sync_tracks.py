@@ -7,15 +7,17 @@ does not see (occluded, off-image) and a random fraction of the rest missing, an
 fraction replaced by gross outliers (anywhere in the image). :func:`mbw.sync.track_lag` then
 estimates each view's offset against CAM_1 over +-half the shortest view, and :func:`mbw.sync.track_offsets`
 refines them together, as ``mbw sync`` does.
-Prints one row per view and a summary (exact, within one frame, median confidence of the exact
-and of the wrong estimates).
+Prints one row per view (with the contrast of the best lag, :func:`mbw.sync.lag_contrast`, and
+whether ``mbw sync`` writes the offset or refuses it, :func:`mbw.sync.check_result`) and a summary
+(exact, within one frame, median confidence of the exact and of the wrong estimates, wrong offsets
+written). ``--static``: the animal and the cameras do not move (every frame shows the first one).
 
 With ``--shared DIR`` (the real sequences of ``/work/shared/data/multiview-keypoints``), the same
 on Cheetah (6 synchronized GoPros) and Monkey (3 views, frames missing): the first ``--frames``
 frames of every view, each view cut to start at a random frame, its ground-truth 2D plus noise.
 
 ``python benchmarks/sync_tracks.py [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]
-[--shared DIR]``
+[--shared DIR] [--static]``
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 import torch
 
 from mbw.cli.sync import MIN_TRACK_FRAMES
-from mbw.sync import track_offsets
+from mbw.sync import SyncResult, is_trusted, lag_contrast, track_offsets
 from mbw.synth import generate_scene
 
 
@@ -69,16 +71,19 @@ def main() -> None:
     ap.add_argument("--max-start", type=int, default=30, help="latest start of a view, frames")
     ap.add_argument("--max-offset", type=int, default=None, help="search +-this (default: half the shortest view)")
     ap.add_argument("--shared", default=None, help="folder with Cheetah/ and Monkey/: real sequences instead")
+    ap.add_argument("--static", action="store_true", help="every frame shows the first one (nothing moves)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     size = tuple(int(x) for x in args.size.split("x"))
     where = args.shared or f"synthetic {size[0]}x{size[1]}"
     print(f"{where}: {args.frames} frames, noise {args.noise:g} px, {args.missing:.0%} missing, "
-          f"{args.outliers:.0%} outliers")
-    print("| seed | view | true offset | estimated | error | confidence |")
-    print("|---|---|---|---|---|---|")
-    errors, confs, t0 = [], [], time.perf_counter()
+          f"{args.outliers:.0%} outliers" + (", static" if args.static else ""))
+    print("| seed | view | true offset | estimated | error | confidence | contrast | mbw sync |")
+    print("|---|---|---|---|---|---|---|---|")
+    errors, confs, written, t0 = [], [], [], time.perf_counter()
     for trial, (seed, W, visible) in enumerate(cases(args, size)):
+        if args.static:
+            W, visible = np.repeat(W[:1], len(W), 0), np.repeat(visible[:1], len(W), 0)
         views = W.shape[1]
         rng = np.random.default_rng(1000 + trial)
         starts = rng.integers(0, args.max_start + 1, views)
@@ -90,16 +95,23 @@ def main() -> None:
             true = int(starts[v] - starts[0])  # frame i of view v is frame i + d of CAM_1
             d, conf = offsets[v - 1], curves[v - 1].confidence
             if not len(curves[v - 1].lags):  # mbw sync refuses these tracks (too few overlapping frames)
-                print(f"| {seed} | CAM_{v + 1} | {true:+d} | too few paired frames | | |", flush=True)
+                print(f"| {seed} | CAM_{v + 1} | {true:+d} | too few paired frames | | | | |", flush=True)
                 continue
+            contrast = lag_contrast(curves[v - 1].cost)
+            ok = is_trusted(SyncResult("CAM_1", {"v": d}, confidence={"v": conf}, method={"v": "tracks"},
+                                       contrast={"v": contrast}))
             errors.append(d - true)
             confs.append(conf)
-            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} |", flush=True)
-    e, c = np.abs(np.asarray(errors)), np.asarray(confs)
+            written.append(ok)
+            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} | {contrast:.2f} | "
+                  f"{'writes' if ok else 'refuses'} |", flush=True)
+    e, c, w = np.abs(np.asarray(errors)), np.asarray(confs), np.asarray(written, bool)
     wrong = c[e > 1]
     print(f"\nexact {int((e == 0).sum())}/{len(e)}, within one frame {int((e <= 1).sum())}/{len(e)}; "
           f"median confidence {np.median(c[e <= 1]) if (e <= 1).any() else float('nan'):.2f} within one frame, "
-          f"{np.median(wrong) if len(wrong) else float('nan'):.2f} when off by more; "
+          f"{np.median(wrong) if len(wrong) else float('nan'):.2f} when off by more; mbw sync writes "
+          f"{int((w & (e <= 1)).sum())} of the {int((e <= 1).sum())} within one frame and {int((w & (e > 1)).sum())} "
+          f"of the {int((e > 1).sum())} off by more; "
           f"{(time.perf_counter() - t0) / len(e):.1f} s per view")
 
 

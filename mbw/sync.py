@@ -24,6 +24,12 @@ Estimators (pure functions of arrays):
 For audio and motion the confidence is the peak's normalized correlation times its margin over
 the best lag away from it; for tracks the margin of the second-best valley of the residual
 over the best (:func:`valley_confidence`). 0: no evidence, 1: an unambiguous match.
+
+No answer is better than a wrong one: :func:`check_result` refuses (InputError, nothing to write)
+an offset whose confidence is below :data:`CONFIDENCE_FLOOR`, and, for tracks, one whose best
+lag is hardly better than a typical lag (:func:`lag_contrast` below :data:`MIN_CONTRAST`: an
+animal that moves too little, or not at all, looks the same at every offset, and the valleys of
+its residual are noise however deep they look), saying what would give an answer.
 """
 
 from __future__ import annotations
@@ -39,6 +45,16 @@ import numpy as np
 from mbw.errors import InputError
 from mbw.io.jsonfile import read_json
 
+#: below these confidences an offset is not written (:func:`check_result`). Tracks: on synthetic
+#: scenes without gross track errors right offsets came with 0.07 and up, a wrong one with 0.04
+#: (docs/benchmarks.md, "Sync from 2D tracks").
+CONFIDENCE_FLOOR = {"audio": 0.2, "motion": 0.2, "tracks": 0.05}
+#: below these an offset is written but flagged for a check by eye
+LOW_CONFIDENCE = {"audio": 0.2, "motion": 0.2, "tracks": 0.1}
+#: tracks: the best lag's cost must lie at least this fraction below the median cost over the
+#: lags tried (:func:`lag_contrast`), else the motion cannot tell offsets apart
+MIN_CONTRAST = 0.35
+
 
 @dataclass
 class SyncResult:
@@ -49,6 +65,7 @@ class SyncResult:
     rate: dict[str, float] = field(default_factory=dict)
     confidence: dict[str, float] = field(default_factory=dict)
     method: dict[str, str] = field(default_factory=dict)
+    contrast: dict[str, float] = field(default_factory=dict)  # tracks: :func:`lag_contrast` (not saved)
 
     def to_dict(self) -> dict:
         return {"reference": self.reference, "offsets": dict(self.offsets), "rate": dict(self.rate),
@@ -344,6 +361,50 @@ def lag_costs(ref: np.ndarray, other: np.ndarray, lags, min_frames: int = 20, mi
     c, f = np.asarray(cost), np.asarray(frames)
     ok = np.isfinite(c) & (f >= min_frames)
     return np.asarray(tried)[ok], c[ok], f[ok]
+
+
+def lag_contrast(cost: np.ndarray) -> float:
+    """How much lower the best lag's cost is than the median over the lags tried, as a fraction
+    of the median: near 0 when every lag explains the tracks about as well (an animal that does
+    not move, or moves rigidly), near 1 when only the best lag does."""
+    cost = np.asarray(cost, np.float64)
+    med = float(np.median(cost)) if len(cost) else 0.0
+    return float(np.clip(1.0 - cost.min() / med, 0.0, 1.0)) if med > 0 and np.isfinite(med) else 0.0
+
+
+def check_result(res: SyncResult, path: str | os.PathLike | None = None) -> None:
+    """Refuse (InputError naming ``path``, one line saying what to do) a result with an offset that
+    cannot be trusted: a confidence below :data:`CONFIDENCE_FLOOR`, or tracks whose best lag is
+    hardly better than any other (:data:`MIN_CONTRAST`)."""
+    for name, d in res.offsets.items():
+        method = res.method.get(name, "")
+        conf = res.confidence.get(name, float("nan"))
+        floor = CONFIDENCE_FLOOR.get(method, 0.2)
+        contrast = res.contrast.get(name, 1.0) if method == "tracks" else 1.0
+        if conf >= floor and contrast >= MIN_CONTRAST:
+            continue
+        why = (f"confidence {conf:.2f} is below {floor:g}" if not conf >= floor else
+               f"the best offset fits only {100 * contrast:.0f}% better than a typical one (needs "
+               f"{100 * MIN_CONTRAST:.0f}%): the animal moves too little to tell offsets apart")
+        advice = {
+            "audio": "record a clap that every camera hears, or sync from 2D tracks (label a few frames with "
+                     "mbw label, mbw track, then mbw sync --tracks)",
+            "motion": "label a few frames (mbw label ROOT), propagate them (mbw track --input ROOT --output "
+                      "TRACKS), then mbw sync ROOT --tracks TRACKS; or record a clap that every camera hears",
+            "tracks": "give tracks of a stretch where the animal moves its body (walks, turns, moves its limbs), "
+                      "or record a clap that every camera hears",
+        }.get(method, "")
+        raise InputError(path, f"cannot tell the offset of {name} from {method or 'the data'} (best guess {d:+d} "
+                         f"frames, but {why}); nothing written. To sync: {advice}")
+
+
+def is_trusted(res: SyncResult) -> bool:
+    """Whether :func:`check_result` accepts ``res``."""
+    try:
+        check_result(res)
+    except InputError:
+        return False
+    return True
 
 
 def track_lag(ref: np.ndarray, other: np.ndarray, max_lag: int, min_frames: int = 20,

@@ -220,3 +220,35 @@ def test_track_lag_on_real_data_shifted(shared_data: Path) -> None:
     offsets, curves = track_offsets(views, max_lag=60)
     assert offsets == [-9, 8]
     assert all(c.confidence > 0.1 for c in curves)
+
+
+def test_lag_contrast_is_near_zero_when_every_lag_fits_alike() -> None:
+    from mbw.sync import lag_contrast
+
+    rng = np.random.default_rng(0)
+    flat = 1.0 + 0.05 * rng.normal(size=101)  # a static animal: every lag fits about as well
+    assert lag_contrast(flat) < 0.2
+    valley = flat.copy()
+    valley[40] = 0.2  # only one lag explains the tracks
+    assert lag_contrast(valley) == pytest.approx(1 - 0.2 / np.median(valley))
+    assert lag_contrast(np.zeros(5)) == 0.0 and lag_contrast(np.zeros(0)) == 0.0
+
+
+def test_check_result_refuses_what_cannot_be_trusted_and_says_what_to_do() -> None:
+    from mbw.sync import CONFIDENCE_FLOOR, MIN_CONTRAST, check_result, is_trusted
+
+    good = SyncResult("CAM_1", {"CAM_2": 7}, confidence={"CAM_2": 0.8}, method={"CAM_2": "motion"})
+    check_result(good, "root")
+    assert is_trusted(good)
+    weak = SyncResult("CAM_1", {"CAM_2": 118}, confidence={"CAM_2": 0.03}, method={"CAM_2": "motion"})
+    with pytest.raises(InputError) as e:
+        check_result(weak, "root")
+    msg = str(e.value)
+    assert msg.startswith("root: cannot tell the offset of CAM_2 from motion (best guess +118 frames")
+    assert f"below {CONFIDENCE_FLOOR['motion']:g}" in msg and "mbw track" in msg and "--tracks" in msg
+    static = SyncResult("CAM_1", {"CAM_2": 58, "CAM_3": 1}, confidence={"CAM_2": 0.81, "CAM_3": 0.9},
+                        method={"CAM_2": "tracks", "CAM_3": "tracks"}, contrast={"CAM_2": 0.1, "CAM_3": 0.9})
+    assert not is_trusted(static)  # a high confidence does not help when every offset fits alike
+    with pytest.raises(InputError, match=f"CAM_2 from tracks .*only 10% better .*needs {100 * MIN_CONTRAST:.0f}%"):
+        check_result(static)
+    assert "\n" not in msg

@@ -11,7 +11,10 @@ SLEAP, ``mbw track`` output), matched by the geometry of one 3D shape per frame
 ``annot/`` (``mbw track --output``), or a run directory (``RUN/labels``); tracks are in each
 view's own frame numbers (a run's are shifted back by the offsets it used).
 Prints a table with a confidence per view and writes ``sync.json``, which
-``mbw fit ... --data.sync sync.json`` applies (see :mod:`mbw.sync` for the convention).
+``mbw fit ... --data.sync sync.json`` applies (see :mod:`mbw.sync` for the convention). An offset
+that cannot be trusted (:func:`mbw.sync.check_result`: a confidence below the floor, or tracks of
+an animal that moves too little) is refused with exit code 2 and nothing written; with ``auto``,
+audio that cannot tell gives way to the tracks or the image motion first.
 """
 
 from __future__ import annotations
@@ -28,9 +31,6 @@ from mbw.errors import InputError
 AUDIO_RATE = 8000
 #: frames of two views with >= 5 joints each that a lag must pair to be tried
 MIN_TRACK_FRAMES = 20
-#: below this confidence an offset is flagged for a check by eye; for tracks from
-#: docs/benchmarks.md (without gross track errors right offsets came with 0.07 and up, a wrong one 0.04)
-LOW_CONFIDENCE = {"audio": 0.2, "motion": 0.2, "tracks": 0.1}
 #: machine labels less likely than this are left out of the tracks (DeepLabCut's default pcutoff)
 PCUTOFF = 0.6
 
@@ -155,7 +155,16 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
     ``method="tracks"``, and for ``"auto"`` when the views have no audio."""
     from mbw.io.frames import VideoSource
     from mbw.io.video import read_audio
-    from mbw.sync import SyncResult, audio_drift, audio_lag, motion_energy, signal_lag, track_offsets
+    from mbw.sync import (
+        SyncResult,
+        audio_drift,
+        audio_lag,
+        is_trusted,
+        lag_contrast,
+        motion_energy,
+        signal_lag,
+        track_offsets,
+    )
 
     names = seq.view_names
     sources = seq.sources
@@ -184,7 +193,9 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
             res.rate[names[k]] = fps[0] / fps[k] * audio_drift(ref, x, AUDIO_RATE, raw)
             res.confidence[names[k]] = conf
             res.method[names[k]] = "audio"
-        return res
+        if method == "audio" or is_trusted(res):
+            return res
+        res = SyncResult(reference=names[0], offsets={})  # the audio cannot tell: the next evidence
     if callable(tracks) and method in ("auto", "tracks"):
         tracks = tracks()
     if method == "tracks" and not isinstance(tracks, Tracks):
@@ -197,6 +208,7 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
             res.offsets[names[k]] = offsets[k - 1]
             res.rate[names[k]] = rate[k]
             res.confidence[names[k]] = curve.confidence
+            res.contrast[names[k]] = lag_contrast(curve.cost)
             res.method[names[k]] = "tracks"
         return res
     energy = []
@@ -214,7 +226,7 @@ def estimate(seq, method: str = "auto", max_offset: int | None = None, max_frame
 
 def run(args: argparse.Namespace) -> int:
     from mbw.sequence import MultiViewSequence
-    from mbw.sync import save_sync
+    from mbw.sync import LOW_CONFIDENCE, check_result, save_sync
 
     root = Path(args.root)
     images = root / "images" if (root / "images").is_dir() else root
@@ -245,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
             return found
         tracks = own_labels
     res = estimate(seq, method, args.max_offset, args.max_frames, tracks=tracks)
+    check_result(res, root)  # an offset that cannot be trusted is refused, nothing written
     save_sync(res, args.out)
     print(res.table())
     low = [n for n, c in res.confidence.items() if not c >= LOW_CONFIDENCE.get(res.method.get(n, ''), 0.2)]

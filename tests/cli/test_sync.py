@@ -83,6 +83,26 @@ def test_motion_energy_on_frame_folders_with_a_late_view(scene, tmp_path, capsys
     assert set(doc["method"].values()) == {"motion"}
 
 
+def test_motion_that_cannot_tell_the_offset_writes_nothing(tmp_path, capsys) -> None:
+    """No audio, no labels, and frames whose only change is sensor noise (nothing moves): the
+    image motion cannot tell the offset, so nothing is written, exit 2, with what to do."""
+    rng = np.random.default_rng(0)
+    root = tmp_path / "root"
+    for k in (1, 2):
+        d = root / "images" / f"CAM_{k}"
+        d.mkdir(parents=True)
+        base = rng.integers(40, 200, (36, 48, 3))
+        for j in range(N):
+            img = np.clip(base + rng.normal(0, 3, base.shape), 0, 255).astype(np.uint8)
+            cv2.imwrite(str(d / f"{j:04d}.png"), img)
+    out = tmp_path / "sync.json"
+    assert main(["sync", str(root), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"mbw: error: {root}: cannot tell the offset of CAM_2 from motion") and "\n" not in err
+    assert "nothing written" in err and "mbw track --input ROOT --output TRACKS" in err and "--tracks" in err
+    assert not out.exists() and not list(tmp_path.glob(".sync.json*"))
+
+
 def test_datamodule_applies_the_sync_file(scene, tmp_path) -> None:
     """An MBW-Zoo folder whose CAM_2 starts 5 frames late (labels in its own frame numbers):
     with --data.sync the aligned frames and labels are the same instants in both views."""
@@ -247,6 +267,19 @@ def test_tracks_give_exact_offsets_on_frame_folders(tracked, tmp_path, capsys) -
     assert "| CAM_3 | -4 |" in capsys.readouterr().out
 
 
+def test_tracks_of_a_static_animal_write_nothing(tracked, tmp_path, capsys) -> None:
+    """Every frame of every view shows the same pose (the animal and the cameras still): every
+    offset fits the tracks alike, so none is written, however confident its valley looks."""
+    root, W = tracked
+    still = np.where(np.isfinite(W), W[:1] + np.random.default_rng(2).normal(0, 1.0, W.shape), np.nan)
+    tracks = _write_tracks(tmp_path / "still" / "annot", still.astype(np.float32)).parent
+    out = tmp_path / "sync.json"
+    assert main(["sync", str(root), "--tracks", str(tracks), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "cannot tell the offset of CAM_2 from tracks" in err and "the animal moves too little" in err
+    assert "\n" not in err and not out.exists()
+
+
 def test_tracks_from_the_labels_in_root_annot_are_used_automatically(tracked, tmp_path) -> None:
     """An imported DeepLabCut project: every frame has machine labels, a few have manual ones;
     5% of the machine labels jumped to the background, with a low likelihood (left out)."""
@@ -294,13 +327,16 @@ def test_bad_tracks_are_one_line_naming_the_file(tracked, tmp_path, capsys) -> N
     assert main(["sync", str(root), "--tracks", str(few), "--method", "audio", "--out", str(out)]) == 2
     assert "--tracks is for --method tracks" in capsys.readouterr().err
     assert not out.exists()
-    # automatic: sparse labels in ROOT/annot are not enough, so image motion is used, and said
+    # automatic: sparse labels in ROOT/annot are not enough, so image motion is used, and said; the
+    # frames are one image repeated, so the motion cannot tell either: nothing is written
     mine = tmp_path / "root"
     shutil.copytree(root, mine, symlinks=True)
     _write_tracks(mine / "annot", sparse)
-    assert main(["sync", str(mine), "--out", str(out)]) == 0
-    assert "not syncing from the labels" in capsys.readouterr().out
-    assert set(json.loads(out.read_text())["method"].values()) == {"motion"}
+    assert main(["sync", str(mine), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert "not syncing from the labels" in captured.out
+    assert "cannot tell the offset of CAM_2 from motion" in captured.err and "\n" not in captured.err.strip()
+    assert not out.exists()
 
 
 def test_flow_tracks_of_mbw_track_sync_views_of_different_lengths(tmp_path, capsys) -> None:
