@@ -211,13 +211,44 @@ class MultiViewSequence:
                    frame_index=frame_index)
 
 
+#: how far outside its image a label may lie, as a fraction of the image size (plus 1 pixel): a
+#: click on the border. One rule for every command: ``mbw import``, ``label``, ``fit``, ``track``.
+LABEL_MARGIN = 0.02
+
+
+def outside_image(W: np.ndarray, size: tuple[int, int], margin: float = LABEL_MARGIN) -> np.ndarray:
+    """(...) bool: the labels ``W`` (..., 2) that lie outside a ``size`` = (width, height) image by
+    more than ``margin`` of its size plus 1 pixel (NaN, a joint not labeled, is never outside)."""
+    W = np.asarray(W, np.float64)
+    w, h = size
+    tol_x, tol_y = 1.0 + margin * w, 1.0 + margin * h
+    x, y = W[..., 0], W[..., 1]
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(W).all(-1) & ((x < -tol_x) | (x > w + tol_x) | (y < -tol_y) | (y > h + tol_y))
+
+
+def check_inside_image(W: np.ndarray, sizes: Sequence[tuple[int, int]], view_names: Sequence[str],
+                       path: str | os.PathLike | None, joint_names: Sequence[str] | None = None,
+                       margin: float = LABEL_MARGIN) -> None:
+    """InputError naming ``path`` and the first frame, view and joint of ``W`` (N, V, P, 2) whose
+    label lies outside its view's image (:func:`outside_image`; ``sizes`` per view)."""
+    for j, size in enumerate(sizes):
+        bad = outside_image(W[:, j], size, margin)
+        if bad.any():
+            i, k = np.argwhere(bad)[0]
+            joint = f"{k} ({joint_names[k]})" if joint_names is not None else f"{k}"
+            raise InputError(path, f"frame {i}, view {view_names[j]}, joint {joint}: label ({W[i, j, k, 0]:.1f}, "
+                             f"{W[i, j, k, 1]:.1f}) lies outside the {size[0]}x{size[1]} image "
+                             f"({int(bad.sum())} such labels)")
+
+
 def validate_labels(
     seq: MultiViewSequence,
     W: np.ndarray,
     manual: np.ndarray,
     path: str | os.PathLike,
     skeleton: Skeleton | None = None,
-    margin: float = 0.02,
+    margin: float = LABEL_MARGIN,
 ) -> None:
     """Check labels ``W`` (N, V, P, 2) and ``manual`` (N, V) from ``path`` against ``seq``.
 
@@ -247,19 +278,8 @@ def validate_labels(
             f"but the video has only {seq.num_frames} frames",
         )
     names = seq.view_names
-    for j in range(v):
-        w, h = seq.image_size(j)
-        tol_x, tol_y = 1.0 + margin * w, 1.0 + margin * h
-        x, y = W[:, j, :, 0], W[:, j, :, 1]
-        with np.errstate(invalid="ignore"):
-            bad = present[:, j] & ((x < -tol_x) | (x > w + tol_x) | (y < -tol_y) | (y > h + tol_y))
-        if bad.any():
-            i, k = np.argwhere(bad)[0]
-            raise InputError(
-                path,
-                f"frame {i}, view {names[j]}, joint {k}: label ({x[i, k]:.1f}, {y[i, k]:.1f}) "
-                f"lies outside the {w}x{h} image ({int(bad.sum())} such labels)",
-            )
+    check_inside_image(W, [seq.image_size(j) for j in range(v)], names, path,
+                       skeleton.names if skeleton is not None else None, margin)
     manual_labeled = (manual & labeled).any(0)  # (V,)
     if not manual_labeled.all():
         j = int(np.flatnonzero(~manual_labeled)[0])

@@ -1,11 +1,13 @@
-"""``mbw label ROOT [--run RUN] [--port P] [--no-browser]``: the labeling app in the browser.
+"""``mbw label ROOT [--run RUN] [--sync sync.json] [--port P] [--no-browser]``: the labeling app in the browser.
 
 Pick the frames to label, click keypoints in all views with the shape prior's multi-view
 suggestions, and review the frames a run flagged. Serves on 127.0.0.1 only; the first line on
 stdout is the URL with a random session token. Every edit is saved at once to
 ``ROOT/annot/CAM_<k>.pkl`` (``W_GT``), the previous version kept in ``ROOT/annot/.history/``.
 The recording (and the run) is checked before the server starts: bad input is one line naming
-the file, exit code 2.
+the file, exit code 2. Views of different lengths (cameras started by hand) need ``--sync``, a
+``sync.json`` from ``mbw sync`` (as ``mbw fit --data.sync`` takes it): the app then shows the
+aligned frames and keeps each view's labels in its own frame numbers.
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", type=Path, default=None, metavar="RUN",
                         help="a finished `mbw fit` run on ROOT: review its flagged frames; its detector "
                              "(RUN/detector.ckpt) proposes joints in views with fewer than 3 clicks")
+    parser.add_argument("--sync", type=Path, default=None, metavar="SYNC",
+                        help="sync.json from `mbw sync` aligning views of different lengths (as fit's --data.sync)")
     parser.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default 0: any free port)")
     parser.add_argument("--no-browser", action="store_true", help="print the URL, do not open a browser")
     parser.add_argument("--fraction", type=float, default=0.015,
@@ -52,7 +56,7 @@ def bind(port: int) -> socket.socket:
     return sock
 
 
-def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=None):
+def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=None, sync: Path | None = None):
     """Check everything and return the :class:`~mbw.label.server.LabelApp` (before serving);
     ``priors``: a :class:`~mbw.label.priors.PriorService` (default settings if None)."""
     import threading
@@ -65,8 +69,10 @@ def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=No
 
     if not 0.0 < fraction <= 1.0:
         raise InputError(None, f"--fraction must be in (0, 1], got {fraction}")
-    seq = open_recording(root)
-    store = LabelStore(root, seq.view_names, seq.num_frames, [seq.image_size(v) for v in range(seq.num_views)])
+    seq = open_recording(root, sync)
+    store = LabelStore(root, seq.view_names, seq.num_frames, [seq.image_size(v) for v in range(seq.num_views)],
+                       frame_index=seq.frame_index,
+                       file_frames=max(len(s) for s in seq.sources) if seq.frame_index is not None else None)
     results, detector, lock = None, None, threading.Lock()
     if run is not None:
         if store.skeleton is None:
@@ -74,7 +80,7 @@ def build_state(root: Path, run: Path | None, fraction: float = 0.015, priors=No
         results = load_run(run, seq.view_names, seq.num_frames, store.skeleton.num_joints)
         detector = DetectorProposals.from_run(run, seq, store.skeleton, results.box, lock)
     return LabelApp(root, seq, store, run=results, fraction=fraction, priors=priors, detector=detector,
-                    frame_lock=lock)
+                    frame_lock=lock, sync=sync)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -82,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
 
     from mbw.label.server import create_app
 
-    state = build_state(Path(args.root), args.run, args.fraction)
+    state = build_state(Path(args.root), args.run, args.fraction, sync=args.sync)
     sock = bind(args.port)
     port = sock.getsockname()[1]
     url = f"http://127.0.0.1:{port}/?token={state.token}"

@@ -109,21 +109,26 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     samples in ``W_GT``; the other samples, when there are any, in ``W_Predictions`` with their
     ``likelihood``), ``images/CAM_<k>`` links to the videos, ``skeleton.json`` and ``views.json``.
 
-    Videos are opened first (a truncated one is an InputError naming it), labels beyond a video's
-    end are an InputError naming the label source; all is written to a temporary folder that is
-    renamed into place only when complete, so a failure leaves nothing.
+    Videos are opened first (a truncated one is an InputError naming it); labels beyond a video's
+    end, and manual labels outside the image (:func:`mbw.sequence.check_inside_image`, the rule of
+    ``mbw label`` and ``mbw fit``) are an InputError naming the label source, the frame, view and
+    joint; all is written to a temporary folder that is renamed into place only when complete, so
+    a failure leaves nothing.
     """
     from mbw.io.frames import open_source
+    from mbw.sequence import check_inside_image
 
     out = Path(out)
     _check_out(out)
     v = kp.num_views
-    lengths, videos = [], []
+    lengths, sizes, videos = [], [], []
     for k, video in enumerate(kp.videos):
         if video is None:
             raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found "
                              "for it (the images are needed to train)")
-        lengths.append(len(open_source(video)))
+        src = open_source(video)
+        lengths.append(len(src))
+        sizes.append(src.size)
         videos.append(Path(video).resolve())
     n = int(num_frames or max(lengths))
     labeled = np.any(kp.present, axis=-1)  # (N, V)
@@ -134,6 +139,8 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
                              f"{kp.source} but the video has only {lengths[k]} frames (it ends early)")
         if not np.any(labeled[:, k]):  # predictions alone are enough (``mbw lift``, ``mbw sync``)
             raise InputError(kp.source or None, f"view {kp.view_names[k]} has no labels (neither manual nor predicted)")
+    check_inside_image(np.where(kp.manual[..., None, None], kp.W, np.nan), sizes, kp.view_names, kp.source or None,
+                       kp.skeleton.names)
     W = np.full((n, v, kp.skeleton.num_joints, 2), np.nan, np.float32)
     lik = np.full((n, v, kp.skeleton.num_joints), np.nan, np.float32)
     m = min(n, kp.num_frames)

@@ -130,9 +130,9 @@ def find_config(run_dir: Path) -> Path | None:
     return None
 
 
-def continue_command(root: Path, run_dir: Path) -> str:
+def continue_command(root: Path, run_dir: Path, sync: Path | None = None) -> str:
     """The ``mbw fit`` command that trains again with the corrected manual labels, into a new run
-    folder beside the old one (the old run is kept as it is)."""
+    folder beside the old one (the old run is kept as it is); with the views' ``sync.json``."""
     cfg = find_config(run_dir)
     new = run_dir.with_name(run_dir.name + "-2")
     k = 2
@@ -141,4 +141,6 @@ def continue_command(root: Path, run_dir: Path) -> str:
         new = run_dir.with_name(f"{run_dir.name}-{k}")
     parts = ["python", "-m", "mbw", "fit", "--config", str(cfg or "conf/zoo_cpu.yaml"),
              "--data.root", str(root), "--trainer.default_root_dir", str(new)]
+    if sync is not None:
+        parts += ["--data.sync", str(sync)]
     return shlex.join(parts)

@@ -60,8 +60,10 @@ class LabelApp:
         priors: PriorService | None = None,
         detector: DetectorProposals | None = None,
         frame_lock: threading.Lock | None = None,
+        sync: Path | None = None,
     ) -> None:
         self.root, self.seq, self.store, self.run = Path(root), seq, store, run
+        self.sync = sync  # the sync.json aligning the views, if any (the retraining command takes it too)
         #: held while a frame is decoded (a video decoder serves one thread at a time)
         self.frame_lock = frame_lock or threading.Lock()
         self.frames = LockedFrames(seq, self.frame_lock)
@@ -292,7 +294,7 @@ def create_app(state: LabelApp) -> Starlette:
             "rows": run.rows,
             "accepted": run.accepted.T.astype(int).tolist(),  # (V, N)
             "uncertainty": np.round(unc.T, 4).tolist(),  # (V, N), -1 where unscored
-            "command": continue_command(state.root, run.run_dir),
+            "command": continue_command(state.root, run.run_dir, state.sync),
         })
 
     async def on_http_error(request: Request, exc: Exception) -> Response:

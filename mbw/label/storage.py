@@ -8,6 +8,11 @@ its labels in every view. A write names the version it was based on and is refus
 :class:`VersionConflict` when the frame changed since (another tab, another server), so no edit
 is ever overwritten silently. Files changed on disk by someone else are read again before the
 next edit. Images are never written.
+
+With a per-view frame index (``mbw label --sync``: views of different lengths aligned by a
+``sync.json``), frame ``t`` of the app is frame ``frame_index[v][t]`` of view ``v``, and the files
+keep each view's labels in its own frame numbers (as ``mbw import`` writes them and ``mbw fit
+--data.sync`` reads them), so labels of frames the aligned span does not show are kept as they are.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 from mbw.errors import InputError
 from mbw.io.atomic import write_text_atomic
 from mbw.io.zoo import KEY_W_GT, load_zoo, save_zoo, view_files
+from mbw.sequence import LABEL_MARGIN, check_inside_image, outside_image
 from mbw.skeleton import Skeleton
 
 HISTORY_DIR = ".history"
@@ -52,9 +58,11 @@ def frame_version(W: np.ndarray | None) -> str:
     return hashlib.sha1(a.tobytes() + str(a.shape).encode()).hexdigest()[:16]
 
 
-def check_points(W: np.ndarray, sizes: Sequence[tuple[int, int]], num_joints: int, margin: float = 0.02) -> None:
+def check_points(W: np.ndarray, sizes: Sequence[tuple[int, int]], num_joints: int,
+                 margin: float = LABEL_MARGIN) -> None:
     """``W`` (V, P, 2) must have one row per joint and view and lie inside each view's image
-    (within ``margin`` of its size); NaN marks a joint not labeled. Raises :class:`BadEdit`."""
+    (:func:`mbw.sequence.outside_image`, the rule every command applies); NaN marks a joint not
+    labeled. Raises :class:`BadEdit`."""
     v = len(sizes)
     if W.shape != (v, num_joints, 2):
         raise BadEdit(f"labels must have shape ({v}, {num_joints}, 2) (views, joints, xy), got {W.shape}")
@@ -64,19 +72,19 @@ def check_points(W: np.ndarray, sizes: Sequence[tuple[int, int]], num_joints: in
     if np.isinf(W).any():
         raise BadEdit("coordinates must be finite numbers or null")
     for k, (w, h) in enumerate(sizes):
-        x, y = W[k, :, 0], W[k, :, 1]
-        with np.errstate(invalid="ignore"):
-            bad = (x < -margin * w) | (x > w * (1 + margin)) | (y < -margin * h) | (y > h * (1 + margin))
+        bad = outside_image(W[k], (w, h), margin)
         if bad.any():
             j = int(np.flatnonzero(bad)[0])
-            raise BadEdit(f"view {k}, joint {j}: ({x[j]:.1f}, {y[j]:.1f}) lies outside the {w}x{h} image")
+            raise BadEdit(f"view {k}, joint {j}: ({W[k, j, 0]:.1f}, {W[k, j, 1]:.1f}) lies outside the {w}x{h} image")
 
 
 class LabelStore:
     """The manual labels of one recording (N frames, V views, P joints), thread-safe.
 
-    ``W`` (N, V, P, 2) float64 is None until a skeleton is known (from ``ROOT/skeleton.json``,
-    from existing annotation files, or defined in the app with :meth:`set_skeleton`).
+    ``W`` (L, V, P, 2) float64, the labels in the files' frame numbers (L = ``file_frames``, N
+    without a frame index), is None until a skeleton is known (from ``ROOT/skeleton.json``,
+    from existing annotation files, or defined in the app with :meth:`set_skeleton`);
+    ``frame_index`` (one (N,) index per view) maps the app's frame ``t`` to each view's own frame.
     """
 
     def __init__(
@@ -86,17 +94,25 @@ class LabelStore:
         num_frames: int,
         image_sizes: Sequence[tuple[int, int]],
         history_keep: int = 20,
+        frame_index: Sequence[np.ndarray] | None = None,
+        file_frames: int | None = None,
     ) -> None:
         self.root = Path(root)
         self.annot = self.root / "annot"
         self.history = self.annot / HISTORY_DIR
         self.view_names = list(view_names)
         self.num_frames = int(num_frames)
+        v = len(self.view_names)
+        self.index = (np.tile(np.arange(self.num_frames), (v, 1)) if frame_index is None else
+                      np.stack([np.asarray(ix, np.int64)[: self.num_frames] for ix in frame_index]))  # (V, N)
+        self.file_frames = int(file_frames) if file_frames is not None else (
+            self.num_frames if frame_index is None else int(self.index.max()) + 1)
+        self._views = np.arange(v)
         self.sizes: list[tuple[int, int]] = [(int(w), int(h)) for w, h in image_sizes]
         self.history_keep = int(history_keep)
         self.skeleton_path = self.root / "skeleton.json"
         self._lock = threading.RLock()
-        self.frames: list[list[dict]] = [[{} for _ in range(self.num_frames)] for _ in self.view_names]
+        self.frames: list[list[dict]] = [[{} for _ in range(self.file_frames)] for _ in self.view_names]
         self.W: np.ndarray | None = None
         self.skeleton: Skeleton | None = None
         self._stamp: dict[str, int] = {}
@@ -127,25 +143,27 @@ class LabelStore:
                     self.annot, f"annotation files are for views {names} but the images have {self.view_names}"
                 )
             zoo = load_zoo(self.annot, skeleton)
-            if zoo.num_frames != self.num_frames:
+            if zoo.num_frames != self.file_frames:
                 raise InputError(
-                    files[0], f"lists {zoo.num_frames} frames but the images have {self.num_frames}"
+                    files[0], f"lists {zoo.num_frames} frames but the images have {self.file_frames}"
                 )
             self.frames = [[dict(f) for f in view] for view in zoo.frames]
             self.W = zoo.W_gt.astype(np.float64)
             self.skeleton = skeleton or Skeleton.generic(zoo.num_joints)
-            for v in range(len(self.view_names)):
-                try:
-                    check_points(self.W[:, v], [self.sizes[v]] * self.num_frames, self.W.shape[2])
-                except BadEdit as exc:
-                    raise InputError(files[v], str(exc).replace("view", "frame", 1)) from None
+            for v in range(len(self.view_names)):  # the rule of mbw import and mbw fit
+                check_inside_image(self.W[:, v:v + 1], [self.sizes[v]], [self.view_names[v]], files[v],
+                                   self.skeleton.names if self.skeleton.num_joints == zoo.num_joints else None)
         elif skeleton is not None:
             self._init_arrays(skeleton)
         self._stamp = self._disk_stamp()
 
     def _init_arrays(self, skeleton: Skeleton) -> None:
         self.skeleton = skeleton
-        self.W = np.full((self.num_frames, len(self.view_names), skeleton.num_joints, 2), np.nan)
+        self.W = np.full((self.file_frames, len(self.view_names), skeleton.num_joints, 2), np.nan)
+
+    def _aligned(self, W: np.ndarray) -> np.ndarray:
+        """Labels in the files' frames (L, V, P, 2) -> the app's frames (N, V, P, 2)."""
+        return W[self.index.T, self._views[None, :]]
 
     def _refresh(self) -> None:
         """Read the files again when someone else changed them since we last read or wrote."""
@@ -157,7 +175,7 @@ class LabelStore:
         self._check_frame(frame)
         with self._lock:
             self._refresh()
-            w = None if self.W is None else self.W[frame].copy()
+            w = None if self.W is None else self.W[self.index[:, frame], self._views].copy()
             return w, frame_version(w)
 
     def labeled_frames(self) -> list[int]:
@@ -166,13 +184,13 @@ class LabelStore:
             self._refresh()
             if self.W is None:
                 return []
-            return np.flatnonzero(np.isfinite(self.W).all(-1).any((1, 2))).tolist()
+            return np.flatnonzero(np.isfinite(self._aligned(self.W)).all(-1).any((1, 2))).tolist()
 
     def all_labels(self) -> np.ndarray | None:
         """A copy of all labels (N, V, P, 2), NaN where unlabeled."""
         with self._lock:
             self._refresh()
-            return None if self.W is None else self.W.copy()
+            return None if self.W is None else self._aligned(self.W)
 
     def _check_frame(self, frame: int) -> None:
         if not 0 <= int(frame) < self.num_frames:
@@ -212,20 +230,21 @@ class LabelStore:
             self._refresh()
             if self.W is None or self.skeleton is None:
                 raise BadEdit("define the skeleton (joint names) before labeling")
-            current = frame_version(self.W[frame])
+            own = self.index[:, frame]  # each view's own frame shown as this frame
+            current = frame_version(self.W[own, self._views])
             if version != current:
                 raise VersionConflict(frame, current)
             check_points(W, self.sizes, self.skeleton.num_joints)
             if frame_version(W) == current:
                 return current
             for v, view in enumerate(self.frames):
-                view[frame] = {**view[frame], KEY_W_GT: W[v].copy()}
+                view[own[v]] = {**view[own[v]], KEY_W_GT: W[v].copy()}
                 for i, f in enumerate(view):
                     if KEY_W_GT not in f:
                         view[i] = {**f, KEY_W_GT: self.W[i, v].copy()}
             self._keep_history()
             save_zoo(self.annot, self.view_names, self.frames)
-            self.W[frame] = W
+            self.W[own, self._views] = W
             self._stamp = self._disk_stamp()
             return frame_version(W)
 
@@ -245,7 +264,7 @@ class LabelStore:
             skeleton.save(self.skeleton_path)
             if self.W is None or skeleton.num_joints != self.W.shape[2]:
                 self._init_arrays(skeleton)
-                self.frames = [[{} for _ in range(self.num_frames)] for _ in self.view_names]
+                self.frames = [[{} for _ in range(self.file_frames)] for _ in self.view_names]
             self.skeleton = skeleton
 
     # -- the frames picked for labeling ----------------------------------------------------

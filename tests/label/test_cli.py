@@ -26,9 +26,83 @@ def test_root_without_images(capsys, tmp_path) -> None:
 
 
 def test_views_with_different_frame_counts(capsys, root) -> None:
-    (root / "images" / "CAM_2" / "0039.jpg").unlink()
+    """Refused with advice the command can follow: --sync, which then opens the recording with
+    the views aligned, and keeps each view's labels in its own frame numbers (as fit reads them)."""
+    import numpy as np
+
+    from mbw.cli.label import build_state
+    from mbw.io.zoo import load_zoo
+    from mbw.sync import SyncResult, align_labels, frame_indices, save_sync
+
+    for i in (0, 1, 2):  # CAM_2 started 3 frames after CAM_1
+        (root / "images" / "CAM_2" / f"{i:04d}.jpg").unlink()
     err = fails(capsys, str(root))
-    assert "CAM_2" in err and "different frame counts" in err
+    assert "CAM_2" in err and "different frame counts (CAM_1: 40, CAM_2: 37)" in err
+    assert f"--sync sync.json (mbw sync {root} --out sync.json writes it)" in err
+    sync = root.parent / "sync.json"
+    save_sync(SyncResult("CAM_1", {"CAM_2": 3}), sync)
+    state = build_state(root, None, sync=sync)
+    assert state.seq.num_frames == 37 and state.seq.source_index(0, 5) == 8 and state.seq.source_index(1, 5) == 5
+    W, version = state.store.get(5)
+    W = np.full_like(W, np.nan)
+    W[:, 0] = [[30.0, 40.0], [70.0, 50.0]]
+    state.store.put(5, W, version)
+    zoo = load_zoo(root / "annot")  # each view's own frames: CAM_1's frame 8, CAM_2's frame 5
+    assert zoo.num_frames == 40
+    np.testing.assert_array_equal(zoo.W_gt[8, 0, 0], [30, 40])
+    np.testing.assert_array_equal(zoo.W_gt[5, 1, 0], [70, 50])
+    assert np.isfinite(zoo.W_gt).all(-1).any(-1).sum() == 2
+    aligned, _ = align_labels(zoo.W_gt, frame_indices(SyncResult("CAM_1", {"CAM_2": 3}), ["CAM_1", "CAM_2"],
+                                                      [40, 37]))  # as mbw fit --data.sync reads them
+    np.testing.assert_array_equal(aligned[5], state.store.get(5)[0])
+    assert build_state(root, None, sync=sync).store.labeled_frames() == [5]  # and a restart reads them back
+    (sync).write_text("{}")
+    assert "not a sync file" in fails(capsys, str(root), "--sync", str(sync))
+
+
+def test_labels_outside_the_image_are_refused_alike_by_import_and_label(capsys, root, tmp_path) -> None:
+    """One rule: manual labels beyond the image's margin are refused by `mbw import` (naming the
+    file, frame, view and joint) and by `mbw label` alike; within it both accept them."""
+    import numpy as np
+
+    pytest.importorskip("ndx_pose")
+    from mbw.cli.label import build_state
+    from mbw.io.interchange import MultiViewKeypoints
+    from mbw.io.nwb import write_nwb
+    from mbw.io.zoo import make_frames, save_zoo
+    from mbw.sequence import LABEL_MARGIN
+    from mbw.skeleton import Skeleton
+
+    skel = Skeleton.load(root / "skeleton.json")
+    W = np.full((40, 2, skel.num_joints, 2), np.nan)
+    W[[3, 9], :, :3] = [50.0, 60.0]
+    manual = np.zeros((40, 2), bool)
+    manual[[3, 9]] = True
+    edge = 160 + 1 + LABEL_MARGIN * 160  # the last x inside the 160 px wide image's margin
+
+    def both(x: float) -> tuple[int, str, str | None]:
+        W[9, 1, 2] = [x, 60.0]
+        kp = MultiViewKeypoints(["CAM_1", "CAM_2"], W, skel, manual=manual,
+                                videos=[root / "images" / "CAM_1", root / "images" / "CAM_2"])
+        nwb = write_nwb(kp, tmp_path / f"labels{x}.nwb")
+        imported = main(["import", str(nwb), "--out", str(tmp_path / f"imported{x}")])
+        import_err = capsys.readouterr().err.strip()
+        save_zoo(root / "annot", ["CAM_1", "CAM_2"], make_frames(W))
+        try:
+            build_state(root, None)
+            label_err = None
+        except Exception as exc:  # noqa: BLE001
+            label_err = str(exc)
+        return imported, import_err, label_err
+
+    code, import_err, label_err = both(edge + 0.5)
+    problem = f"frame 9, view CAM_2, joint 2 ({skel.names[2]}): label ({edge + 0.5:.1f}, 60.0) lies outside the " \
+              "160x120 image (1 such labels)"
+    assert code == 2 and import_err.endswith(problem) and str(tmp_path / f"labels{edge + 0.5}.nwb") in import_err
+    assert label_err is not None and label_err.endswith(problem) and "CAM_2.pkl" in label_err
+    code, import_err, label_err = both(edge - 0.5)
+    assert code == 0 and label_err is None
+    build_state(tmp_path / f"imported{edge - 0.5}", None)  # and the label app opens what import wrote
 
 
 def test_unreadable_image(capsys, root) -> None:
