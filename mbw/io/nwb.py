@@ -4,7 +4,8 @@
 2D ``PoseEstimation`` (anywhere in the file, also inside a ``MultiCameraPoseEstimation``) is one
 camera view, named after its camera ``Device`` (else after itself). Its ``PoseEstimationSeries``
 are machine predictions: candidates (``manual`` False) with the series' confidence as likelihood;
-frame ``i`` is a series' ``i``-th entry. The joints are the ``Skeleton``'s nodes (ndx-pose 0.2 and
+frame ``i`` is a series' ``i``-th entry, or, where the series leave out different frames (as
+sleap-io writes them), the frame at the entry's time. The joints are the ``Skeleton``'s nodes (ndx-pose 0.2 and
 later), the ``nodes`` on the ``PoseEstimation`` (0.1, as DLC2NWB writes them), or the series'
 names. Manual labels are ``PoseTraining`` training frames: each ``TrainingFrame`` is one view's
 frame (``source_video_frame_index`` of its ``source_video``), in the view whose ``PoseEstimation``
@@ -190,7 +191,9 @@ def _multi_device_error(path: Path) -> str | None:
 
 
 def _series(pe, joints: list[str], path: Path, dims: int | None) -> tuple[np.ndarray, np.ndarray]:
-    data, conf = [], []
+    """(N, P, dims) positions and (N, P) confidences of ``pe``'s series of ``joints``, frame ``i``
+    at entry ``i`` when every series has every frame; else placed by time (:func:`_place`)."""
+    data, conf, times = [], [], []
     for j in joints:
         if j not in pe.pose_estimation_series:
             raise InputError(path, f"PoseEstimation '{pe.name}': joint '{j}' of its skeleton has no series")
@@ -204,12 +207,50 @@ def _series(pe, joints: list[str], path: Path, dims: int | None) -> tuple[np.nda
         if len(c) != len(d):
             raise InputError(path, f"PoseEstimation '{pe.name}': series '{j}' has {len(d)} positions but {len(c)} "
                              "confidences")
+        t = np.asarray(s.timestamps[:], np.float64) if s.timestamps is not None else None
         data.append(d)
         conf.append(c)
-    n = {len(d) for d in data}
-    if len(n) > 1:
-        raise InputError(path, f"PoseEstimation '{pe.name}': its series have different lengths {sorted(n)}")
-    return np.stack(data, 1), np.stack(conf, 1)
+        times.append((t, s))
+    given = [t for t, _ in times if t is not None]
+    if len({len(d) for d in data}) == 1 and all(np.array_equal(t, given[0]) for t in given) and \
+            not (given and _has_gaps(given[0])):
+        return np.stack(data, 1), np.stack(conf, 1)
+    return _place(pe, joints, path, data, conf, times)
+
+
+def _has_gaps(t: np.ndarray) -> bool:
+    """Times that skip frames: a step over 1.5 times the typical one (jitter is not a gap)."""
+    step = np.diff(t)
+    return len(step) > 1 and float(step.max()) > 1.5 * float(np.median(step))
+
+
+def _place(pe, joints, path, data, conf, times) -> tuple[np.ndarray, np.ndarray]:
+    """Series with different frames (sleap-io leaves out each joint's missing frames): entry at
+    time ``t`` is frame ``round((t - t0) * rate)``, ``rate`` the series' own (or the source
+    video's, or one over the typical step between times) and ``t0`` the source video's start (0)."""
+    video = pe.source_video
+    rate = next((float(s.rate) for _, s in times if s.rate), None) or (
+        float(video.rate) if video is not None and video.rate else None)
+    stamps = [t if t is not None else (s.starting_time or 0.0) + np.arange(len(d)) / rate
+              for (t, s), d in zip(times, data, strict=True)] if rate else [t for t, _ in times]
+    if rate is None and all(t is not None for t in stamps):
+        step = np.diff(np.unique(np.concatenate(stamps)))
+        rate = 1.0 / float(np.median(step)) if len(step) else None
+    if rate is None or any(t is None for t in stamps):
+        raise InputError(path, f"PoseEstimation '{pe.name}': its series have different lengths and no times or "
+                         "rate to place their entries on frames")
+    t0 = 0.0
+    if video is not None:
+        t0 = float(video.timestamps[0]) if video.timestamps is not None else float(video.starting_time or 0.0)
+    frames = [np.rint((np.asarray(t) - t0) * rate).astype(np.int64) for t in stamps]
+    if min(int(f.min(initial=0)) for f in frames) < 0:
+        raise InputError(path, f"PoseEstimation '{pe.name}': a series starts before its video ({t0} s)")
+    n = 1 + max(int(f.max(initial=-1)) for f in frames)
+    W = np.full((n, len(joints), data[0].shape[1]), np.nan, np.float32)
+    lik = np.full((n, len(joints)), np.nan, np.float32)
+    for j, (f, d, c) in enumerate(zip(frames, data, conf, strict=True)):
+        W[f, j], lik[f, j] = d, c
+    return W, lik
 
 
 def _skeleton_of(pe) -> tuple[list[str], list[tuple[int, int]]]:

@@ -299,3 +299,28 @@ def test_import_of_predictions_only_files(tmp_path: Path, capsys) -> None:
     lik = np.array([[zoo.frames[k][i][KEY_LIKELIHOOD] for k in range(2)] for i in range(N)])
     present = np.isfinite(W).all(-1)
     np.testing.assert_allclose(lik[present], conf[present], rtol=1e-6)
+
+
+def test_sleap_io_predictions_leaving_out_missing_frames(tmp_path: Path) -> None:
+    """sleap-io writes each joint's series without the frames where it is missing (timestamps,
+    or a rate where none is missing), one PoseEstimation per video: placed back on their frames."""
+    sio = pytest.importorskip("sleap_io")
+    from mbw.io.slp import to_sleap_labels
+    from mbw.io.video import write_video
+
+    videos = [write_video(tmp_path / f"v{k}.mp4", [np.full((64, 64, 3), 20 * i, np.uint8) for i in range(12)])
+              for k in range(2)]
+    kp = make_keypoints(videos)
+    kp.manual[:] = False  # all predictions
+    kp.W[2:4, 0] = np.nan  # frames without a prediction in one view
+    kp.likelihood[2:4, 0] = np.nan
+    labels = to_sleap_labels(kp)
+    for v in labels.videos:
+        v.open_backend = True
+        v.open()
+    sio.save_nwb(labels, str(tmp_path / "pred.nwb"), "predictions")
+    back = read_nwb(tmp_path / "pred.nwb")
+    assert back.view_names == ["camera_0", "camera_1"] and not back.manual.any()
+    assert [v.resolve() for v in back.videos] == [v.resolve() for v in videos]
+    np.testing.assert_allclose(back.W, kp.W, atol=1e-4)  # frame by frame, gaps where they were
+    np.testing.assert_allclose(back.likelihood, kp.likelihood, atol=1e-6)
