@@ -386,11 +386,12 @@ def check_result(res: SyncResult, path: str | os.PathLike | None = None) -> None
         why = (f"confidence {conf:.2f} is below {floor:g}" if not conf >= floor else
                f"the best offset fits only {100 * contrast:.0f}% better than a typical one (needs "
                f"{100 * MIN_CONTRAST:.0f}%): the animal moves too little to tell offsets apart")
+        root = os.fspath(path) if path is not None else "ROOT"
         advice = {
             "audio": "record a clap that every camera hears, or sync from 2D tracks (label a few frames with "
                      "mbw label, mbw track, then mbw sync --tracks)",
-            "motion": "label a few frames (mbw label ROOT), propagate them (mbw track --input ROOT --output "
-                      "TRACKS), then mbw sync ROOT --tracks TRACKS; or record a clap that every camera hears",
+            "motion": f"label a few frames (mbw label {root}), propagate them (mbw track --input {root} --output "
+                      f"TRACKS), then mbw sync {root} --tracks TRACKS; or record a clap that every camera hears",
             "tracks": "give tracks of a stretch where the animal moves its body (walks, turns, moves its limbs), "
                       "or record a clap that every camera hears",
         }.get(method, "")

@@ -99,7 +99,8 @@ def test_motion_that_cannot_tell_the_offset_writes_nothing(tmp_path, capsys) -> 
     assert main(["sync", str(root), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"mbw: error: {root}: cannot tell the offset of CAM_2 from motion") and "\n" not in err
-    assert "nothing written" in err and "mbw track --input ROOT --output TRACKS" in err and "--tracks" in err
+    assert "nothing written" in err and f"mbw track --input {root} --output TRACKS" in err
+    assert f"mbw sync {root} --tracks TRACKS" in err
     assert not out.exists() and not list(tmp_path.glob(".sync.json*"))
 
 
