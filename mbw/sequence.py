@@ -76,8 +76,9 @@ class MultiViewSequence:
             counts = ", ".join(f"{nm}: {a}" for nm, a in zip(names, avail, strict=True))
             raise InputError(
                 self.sources[odd].path,
-                f"views have different frame counts ({counts}); set per-view offsets "
-                "(frames to skip at the start of each view) and/or num_frames to align and trim them",
+                f"views have different frame counts ({counts}); align them with a sync file from mbw sync "
+                "(mbw fit: --data.sync sync.json, mbw label: --sync sync.json) or, for mbw fit, per-view "
+                "--data.offsets (frames to skip at the start of each view) and --data.num_frames",
             )
         self._num_frames = n
         self.frame_index: list[np.ndarray] | None = None

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         kp.videos = list(args.videos)  # explicit videos win over the ones the labels name
     out = write_zoo_root(kp, args.out)
     manual = int(kp.manual.sum())
-    predicted = int((~kp.manual & kp.present.any(-1)).sum())
+    predicted = int((kp.present.any(-1) & ~kp.manual).sum())
     print(f"mbw: imported {kp.num_views} views ({', '.join(kp.view_names)}), {kp.skeleton.num_joints} joints, "
-          f"{manual} manual samples" + (f" and {predicted} predicted" if predicted else "") + f" to {out}")
+          f"{manual} manual samples and {predicted} predicted samples to {out}")
     return 0

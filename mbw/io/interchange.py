@@ -137,8 +137,8 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
         if beyond.size:
             raise InputError(kp.videos[k], f"view {kp.view_names[k]}: frame {lengths[k] + beyond[0]} is labeled in "
                              f"{kp.source} but the video has only {lengths[k]} frames (it ends early)")
-        if not np.any(labeled[:, k]):  # predictions alone are enough (``mbw lift``, ``mbw sync``)
-            raise InputError(kp.source or None, f"view {kp.view_names[k]} has no labels (neither manual nor predicted)")
+        if not np.any(labeled[:, k]):  # predictions alone are fine: `mbw lift` takes them
+            raise InputError(kp.source or None, f"view {kp.view_names[k]} has no labels (manual or predicted)")
     check_inside_image(np.where(kp.manual[..., None, None], kp.W, np.nan), sizes, kp.view_names, kp.source or None,
                        kp.skeleton.names)
     W = np.full((n, v, kp.skeleton.num_joints, 2), np.nan, np.float32)

@@ -292,7 +292,7 @@ def test_import_of_predictions_only_files(tmp_path: Path, capsys) -> None:
     files = [to_0_1_1(pose_file(tmp_path / f"{v.name}DLC_resnet50_x_ind1.nwb", W[:, [k]], conf[:, [k]], [None], [v],
                                 pe_names=["PoseEstimation"], series_prefix="ind1_")) for k, v in enumerate(videos)]
     assert main(["import", *map(str, files), "--out", str(tmp_path / "root")]) == 0
-    assert "imported 2 views (m1, m2), 3 joints, 0 manual samples and 24 predicted" in capsys.readouterr().out
+    assert "imported 2 views (m1, m2), 3 joints, 0 manual samples and 24 predicted samples" in capsys.readouterr().out
     zoo = load_zoo(tmp_path / "root" / "annot")
     assert not zoo.manual.any()
     np.testing.assert_array_equal(zoo.W_pred, W.astype(np.float32))
