@@ -137,6 +137,25 @@ def to_0_3_0(path: Path, extra_camera: str | None = None) -> Path:
     return path
 
 
+def _sleap_io_nwb(path: Path, nwb_format: str, change) -> tuple:
+    """An NWB file as sleap-io writes it (``nwb_format``) from :func:`make_keypoints` over two
+    12-frame videos beside it, after ``change(kp)``; returns (kp, videos)."""
+    sio = pytest.importorskip("sleap_io")
+    from mbw.io.slp import to_sleap_labels
+    from mbw.io.video import write_video
+
+    videos = [write_video(path.parent / f"v{k}.mp4", [np.full((64, 64, 3), 20 * i, np.uint8) for i in range(12)])
+              for k in range(2)]
+    kp = make_keypoints(videos)
+    change(kp)
+    labels = to_sleap_labels(kp)
+    for v in labels.videos:
+        v.open_backend = True
+        v.open()
+    sio.save_nwb(labels, str(path), nwb_format)
+    return kp, videos
+
+
 def test_current_layout_one_camera_predictions(tmp_path: Path) -> None:
     W, conf = _views(1)
     (video,) = frame_folders(tmp_path, ["cam"], n=N)
@@ -173,19 +192,10 @@ def test_current_layout_two_cameras_with_training_labels(tmp_path: Path, multica
 
 def test_training_labels_alone_are_views_of_their_videos(tmp_path: Path) -> None:
     """A file of training frames without predictions (as sleap-io writes annotations)."""
-    sio = pytest.importorskip("sleap_io")
-    from mbw.io.slp import to_sleap_labels
-    from mbw.io.video import write_video
+    def labels_only(kp) -> None:
+        kp.W[~kp.manual] = np.nan
 
-    videos = [write_video(tmp_path / f"v{k}.mp4", [np.full((64, 64, 3), 20 * i, np.uint8) for i in range(12)])
-              for k in range(2)]
-    kp = make_keypoints(videos)
-    kp.W[~kp.manual] = np.nan
-    labels = to_sleap_labels(kp)
-    for v in labels.videos:
-        v.open_backend = True
-        v.open()
-    sio.save_nwb(labels, str(tmp_path / "train.nwb"), "annotations")
+    kp, videos = _sleap_io_nwb(tmp_path / "train.nwb", "annotations", labels_only)
     back = read_nwb(tmp_path / "train.nwb")
     assert back.num_views == 2 and [v.resolve() for v in back.videos] == [v.resolve() for v in videos]
     m = back.num_frames  # up to the last labeled frame
@@ -304,21 +314,12 @@ def test_import_of_predictions_only_files(tmp_path: Path, capsys) -> None:
 def test_sleap_io_predictions_leaving_out_missing_frames(tmp_path: Path) -> None:
     """sleap-io writes each joint's series without the frames where it is missing (timestamps,
     or a rate where none is missing), one PoseEstimation per video: placed back on their frames."""
-    sio = pytest.importorskip("sleap_io")
-    from mbw.io.slp import to_sleap_labels
-    from mbw.io.video import write_video
+    def predictions(kp) -> None:
+        kp.manual[:] = False  # all predictions
+        kp.W[2:4, 0] = np.nan  # frames without a prediction in one view
+        kp.likelihood[2:4, 0] = np.nan
 
-    videos = [write_video(tmp_path / f"v{k}.mp4", [np.full((64, 64, 3), 20 * i, np.uint8) for i in range(12)])
-              for k in range(2)]
-    kp = make_keypoints(videos)
-    kp.manual[:] = False  # all predictions
-    kp.W[2:4, 0] = np.nan  # frames without a prediction in one view
-    kp.likelihood[2:4, 0] = np.nan
-    labels = to_sleap_labels(kp)
-    for v in labels.videos:
-        v.open_backend = True
-        v.open()
-    sio.save_nwb(labels, str(tmp_path / "pred.nwb"), "predictions")
+    kp, videos = _sleap_io_nwb(tmp_path / "pred.nwb", "predictions", predictions)
     back = read_nwb(tmp_path / "pred.nwb")
     assert back.view_names == ["camera_0", "camera_1"] and not back.manual.any()
     assert [v.resolve() for v in back.videos] == [v.resolve() for v in videos]
