@@ -3,7 +3,8 @@
 :func:`read_nwb` reads the pose files that tools write, in every ndx-pose layout in use: each
 2D ``PoseEstimation`` (anywhere in the file, also inside a ``MultiCameraPoseEstimation``) is one
 camera view, named after its camera ``Device`` (else after itself). Its ``PoseEstimationSeries``
-are machine predictions: candidates (``manual`` False) with the series' confidence as likelihood;
+are machine predictions: candidates (``manual`` False) with the series' confidence as likelihood
+(1 for a series without one);
 frame ``i`` is a series' ``i``-th entry, or, where the series leave out different frames (as
 sleap-io writes them), the frame at the entry's time. The joints are the ``Skeleton``'s nodes (ndx-pose 0.2 and
 later), the ``nodes`` on the ``PoseEstimation`` (0.1, as DLC2NWB writes them), or the series'
@@ -155,12 +156,13 @@ def _text(value) -> str:
 
 
 def _video(path: Path, names) -> Path | None:
-    """The first of ``names`` (paths as the file stores them) that exists: as given, relative to the
-    NWB file's folder, or by its file name beside the NWB file (paths from another computer)."""
+    """The first of ``names`` (paths as the file stores them) that exists: as given (absolute) or
+    relative to the NWB file's folder, else by its file name beside the NWB file (a path from
+    another computer)."""
     for name in names or []:
         name = _text(name).replace("\\", "/")
         p = Path(name)
-        for cand in (p, path.parent / p, path.parent / p.name):
+        for cand in ([p] if p.is_absolute() else [path.parent / p]) + [path.parent / p.name]:
             if name and cand.exists():
                 return cand
     return None
@@ -260,16 +262,20 @@ def _skeleton_of(pe) -> tuple[list[str], list[tuple[int, int]]]:
     return sorted(pe.pose_estimation_series), []
 
 
-def _read_file(path: Path, ndx_pose, pynwb) -> tuple[list[_View], np.ndarray | None, list[str]]:
-    """The views of one NWB file, its 3D (or None) and the view order mbw wrote (or [])."""
+def _read_file(path: Path, ndx_pose, pynwb) -> tuple[list[_View], tuple[np.ndarray, list[str]] | None, list[str]]:
+    """The views of one NWB file, its 3D and the 3D's joints (or None), and the view order mbw
+    wrote (or [])."""
     views: list[_View] = []
     S = None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # cached namespaces of other versions, deprecated fields
+        io = None
         try:
             io = pynwb.NWBHDF5IO(str(path), mode="r", load_namespaces=True)
             nwb = io.read()
         except Exception as exc:  # noqa: BLE001 - h5py/hdmf raise many types for a damaged file
+            if io is not None:
+                io.close()
             raise InputError(path, _multi_device_error(path) or
                              f"not a readable NWB file ({type(exc).__name__}: "
                              f"{' '.join(str(exc).split())[:160]})") from None
@@ -284,14 +290,14 @@ def _read_file(path: Path, ndx_pose, pynwb) -> tuple[list[_View], np.ndarray | N
             for obj in objects:
                 if isinstance(obj, ndx_pose.MultiCameraPoseEstimation) and obj.pose_estimation_series:
                     joints, _ = _skeleton_of(obj)
-                    S = _series(obj, joints, path, 3)[0]
+                    S = (_series(obj, joints, path, 3)[0], joints)
                 if not isinstance(obj, ndx_pose.PoseEstimation) or not obj.pose_estimation_series:
                     continue
                 joints, bones = _skeleton_of(obj)
                 data, conf = _series(obj, joints, path, None)
                 if data.shape[-1] == 3:
                     if obj.name == NAME_3D or S is None:
-                        S = data
+                        S = (data, joints)
                     continue
                 device = obj.device
                 videos = list(obj.source_video.external_file[:]) if obj.source_video is not None and \
@@ -381,6 +387,9 @@ def read_nwb(paths: Sequence[str | os.PathLike] | str | os.PathLike) -> MultiVie
         order = order or o
     check_same_skeleton([sorted(v.joints) for v in views], [str(f) for f in files])
     joints = views[0].joints
+    S3 = None  # the 3D in the views' joint order; a 3D of other joints is left out
+    if S is not None and sorted(S[1]) == sorted(joints):
+        S3 = S[0][:, [S[1].index(j) for j in joints]]
     n = max([len(v.W) for v in views] + [max(v.labels, default=-1) + 1 for v in views])
     W = np.full((n, len(views), len(joints), 2), np.nan, np.float32)
     lik = np.full((n, len(views), len(joints)), np.nan, np.float32)
@@ -398,5 +407,5 @@ def read_nwb(paths: Sequence[str | os.PathLike] | str | os.PathLike) -> MultiVie
     return MultiViewKeypoints(
         view_names=[view_names[i] for i in pick], W=W[:, pick], likelihood=lik[:, pick], manual=manual[:, pick],
         skeleton=Skeleton(names=tuple(joints), bones=tuple(views[0].bones)),
-        videos=[views[i].video for i in pick], S=S, offsets=[views[i].offset for i in pick],
+        videos=[views[i].video for i in pick], S=S3, offsets=[views[i].offset for i in pick],
         source=", ".join(dict.fromkeys(str(p) for p in paths)))
