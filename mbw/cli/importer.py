@@ -3,11 +3,13 @@
 ``mbw import SRC [SRC ...] --out ROOT [--format auto|dlc|slp|nwb|coco|lp]``
 
 SRC is a DeepLabCut project folder (or one per camera), DeepLabCut labels files (CSV or .h5,
-one per view, with ``--videos``), a SLEAP ``.slp`` (or one per view), an NWB file with a
-``PoseEstimation`` per camera (or one file per camera; :mod:`mbw.io.nwb`), a COCO
-keypoints JSON (``--images`` where its image paths start), or a Lightning Pose multi-view
-project folder. ROOT gets ``annot/``, ``images/`` (links to the videos), ``skeleton.json`` and
-``views.json``; ``mbw fit --config conf/zoo_cpu.yaml --data.root ROOT`` trains on it.
+one per view, with ``--videos``; ``CollectedData_*`` are manual labels, network outputs ``*DLC_*``
+are predictions, imported as candidates with their likelihood), a folder of videos and their
+DeepLabCut network outputs (predictions alone, for ``mbw lift``), a SLEAP ``.slp`` (or one per
+view), an NWB file with a ``PoseEstimation`` per camera (or one file per camera;
+:mod:`mbw.io.nwb`), a COCO keypoints JSON (``--images`` where its image paths start), or a
+Lightning Pose multi-view project folder. ROOT gets ``annot/``, ``images/`` (links to the
+videos), ``skeleton.json`` and ``views.json``; ``mbw fit --config conf/zoo_cpu.yaml --data.root ROOT`` trains on it.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def detect_format(src: list[Path]) -> str:
     """The input format of SRC from suffixes and folder contents; InputError if unknown."""
-    from mbw.io.dlc_project import is_dlc_project
+    from mbw.io.dlc_project import is_dlc_project, prediction_files
     from mbw.io.lightning_pose import is_lightning_pose_project
 
     for p in src:
@@ -51,6 +53,8 @@ def detect_format(src: list[Path]) -> str:
             return "dlc"
     if all(is_dlc_project(p) for p in src):
         return "dlc"
+    if len(src) == 1 and src[0].is_dir() and prediction_files(src[0]):
+        return "dlc"  # a folder of videos and their DeepLabCut network outputs
     if len(src) == 1 and is_lightning_pose_project(src[0]):
         return "lp"
     raise InputError(src[0], "cannot tell the format (a DeepLabCut project, .csv/.h5 labels, .slp, .nwb, "
@@ -62,8 +66,10 @@ def read_source(src: list[Path], fmt: str, videos: list[Path] | None = None, ima
     fmt = detect_format(src) if fmt == "auto" else fmt
     if fmt == "dlc":
         if all(p.is_dir() for p in src):
-            from mbw.io.dlc_project import read_dlc_projects
+            from mbw.io.dlc_project import is_dlc_project, read_dlc_predictions, read_dlc_projects
 
+            if len(src) == 1 and not is_dlc_project(src[0]):
+                return read_dlc_predictions(src[0])
             return read_dlc_projects(src)
         if not videos:
             raise InputError(src[0], "DeepLabCut label files need --videos (one video or frame folder per view)")
@@ -97,9 +103,18 @@ def run(args: argparse.Namespace) -> int:
     kp = read_source(list(args.src), args.format, args.videos, args.images)
     if args.videos and len(args.videos) == kp.num_views:
         kp.videos = list(args.videos)  # explicit videos win over the ones the labels name
+    for k, video in enumerate(kp.videos):
+        if video is None:
+            stored = kp.stored_videos[k] if k < len(kp.stored_videos) else None
+            where = f" (the labels name {stored}, which is not there, nor beside them)" if stored else ""
+            raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found{where}; "
+                             "give --videos, one per view")
     out = write_zoo_root(kp, args.out)
     manual = int(kp.manual.sum())
     predicted = int((kp.present.any(-1) & ~kp.manual).sum())
     print(f"mbw: imported {kp.num_views} views ({', '.join(kp.view_names)}), {kp.skeleton.num_joints} joints, "
           f"{manual} manual samples and {predicted} predicted samples to {out}")
+    if not manual:
+        print(f"mbw: no manual labels: `mbw lift --input {out / 'annot'} --output DIR` gives 3D and flags from the "
+              "predictions alone; `mbw fit` needs a few labeled frames (`mbw label`)")
     return 0

@@ -8,6 +8,10 @@ Input, either:
 * ``--dlc CAM_1.csv CAM_2.csv ... --trusted-frames FILE``: one DeepLabCut CSV per view and a
   text file of trusted frame indices (0-based, separated by whitespace or commas).
 
+Predictions alone (a folder ``mbw import`` made from network outputs, or ``--dlc`` without
+``--trusted-frames``): with no manual label at all, the trusted samples are those whose every
+joint has a likelihood of at least ``--trust-likelihood`` (default 0.95); one line says how many.
+
 The shape prior is trained on the trusted labels (and, self-supervised, on the candidates),
 scores every candidate, accepts those under the calibrated threshold, and optionally retrains
 on the grown set (``--rounds``). ``--output DIR`` receives the same layout (``CAM_<k>.pkl``)
@@ -30,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +48,7 @@ from mbw.io.zoo import (
     KEY_CAMERA_S,
     KEY_CAMERA_T,
     KEY_CONFIDENCE,
+    KEY_LIKELIHOOD,
     KEY_S_PRED,
     KEY_UNCERTAINTY,
     KEY_W_DENOISED,
@@ -54,6 +60,9 @@ from mbw.io.zoo import (
 )
 from mbw.prior import PriorConfig, ShapePriorFilter
 
+#: without manual labels, samples whose every joint is at least this likely are trusted
+TRUST_LIKELIHOOD = 0.95
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--input", type=Path, help="MBW-Zoo annotation folder (CAM_<k>.pkl)")
@@ -62,6 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--dlc", type=Path, nargs="+", help="one DeepLabCut CSV per view (instead of --input)"
     )
     parser.add_argument("--trusted-frames", type=Path, help="with --dlc: text file of trusted frame indices")
+    parser.add_argument(
+        "--trust-likelihood", type=float, default=TRUST_LIKELIHOOD, metavar="P",
+        help="without manual labels (predictions alone): trust the samples whose every joint has a likelihood "
+        f">= P (default {TRUST_LIKELIHOOD})",
+    )
     parser.add_argument(
         "--rounds", type=int, default=1, help="train/score rounds; later rounds add accepted samples"
     )
@@ -104,20 +118,23 @@ def _read_trusted_frames(path: Path, n: int) -> np.ndarray:
 
 def _load(
     args: argparse.Namespace,
-) -> tuple[Path | None, list[str], list[list[dict]], np.ndarray, np.ndarray, list[Path]]:
-    """-> (source dir, view names, frames, W (N,V,P,2), trusted (N,V), per-view source files)."""
+) -> tuple[Path | None, list[str], list[list[dict]], np.ndarray, np.ndarray, list[Path], str | None]:
+    """-> (source dir, view names, frames, W (N,V,P,2), trusted (N,V), per-view source files, the
+    line saying which samples are trusted when they come from likelihoods)."""
     if args.dlc:
         from mbw.io.dlc import read_dlc_views
 
         if args.input is not None:
             raise InputError(args.input, "give either --input or --dlc, not both")
+        W, lik, _ = read_dlc_views(args.dlc)
+        note = None
         if args.trusted_frames is None:
-            raise InputError(args.dlc[0], "--dlc needs --trusted-frames FILE (the frames whose 2D you trust)")
-        W, _, _ = read_dlc_views(args.dlc)
-        idx = _read_trusted_frames(args.trusted_frames, W.shape[0])
-        trusted = np.zeros(W.shape[:2], bool)
-        trusted[idx] = True
-        trusted &= np.isfinite(W).all(-1).any(-1)
+            trusted, note = _trust_by_likelihood(W, lik, args.trust_likelihood, args.dlc[0])
+        else:
+            idx = _read_trusted_frames(args.trusted_frames, W.shape[0])
+            trusted = np.zeros(W.shape[:2], bool)
+            trusted[idx] = True
+            trusted &= np.isfinite(W).all(-1).any(-1)
         names = [f"CAM_{k + 1}" for k in range(W.shape[1])]
         W_gt = np.where(trusted[:, :, None, None], W, np.nan)
         frames = [
@@ -127,7 +144,7 @@ def _load(
             ]
             for v in range(W.shape[1])
         ]
-        return None, names, frames, W.astype(np.float32), trusted, list(args.dlc)
+        return None, names, frames, W.astype(np.float32), trusted, list(args.dlc), note
     if args.input is None:
         raise InputError(None, "give --input DIR (MBW-Zoo annotations) or --dlc CSV... --trusted-frames FILE")
     z = load_zoo(args.input)
@@ -136,11 +153,36 @@ def _load(
         raise InputError(args.input, f"no frame has '{KEY_W_PRED}' (the candidates to lift)")
     trusted = z.manual  # (N, V)
     W = np.where(trusted[:, :, None, None], z.W_gt, z.W_pred).astype(np.float32)
-    return args.input, z.view_names, z.frames, W, trusted, files
+    note = None
+    if not trusted.any():  # predictions alone (e.g. a network's output, imported)
+        lik = np.full(W.shape[:3], np.nan, np.float32)
+        for v, view in enumerate(z.frames):
+            for i, frame in enumerate(view):
+                value = frame.get(KEY_LIKELIHOOD)
+                if value is not None:
+                    try:
+                        lik[i, v] = np.asarray(value, np.float32).reshape(W.shape[2])
+                    except (TypeError, ValueError):
+                        raise InputError(files[v], f"frame {i}: '{KEY_LIKELIHOOD}' is not {W.shape[2]} "
+                                         "numbers") from None
+        trusted, note = _trust_by_likelihood(W, lik, args.trust_likelihood, args.input)
+    return args.input, z.view_names, z.frames, W, trusted, files, note
+
+
+def _trust_by_likelihood(W: np.ndarray, lik: np.ndarray, threshold: float, where: Path) -> tuple[np.ndarray, str]:
+    """(N, V) bool: with no manual label, the samples whose every joint is present with a
+    likelihood of at least ``threshold``; and the line that says so."""
+    if not 0 < threshold <= 1:
+        raise InputError(None, f"--trust-likelihood must be in (0, 1], got {threshold}")
+    with np.errstate(invalid="ignore"):
+        trusted = np.all(np.isfinite(W).all(-1) & (lik >= threshold), axis=-1)
+    return trusted, (f"mbw lift: no manual labels in {os.fspath(where)}: trusting the {int(trusted.sum())} of "
+                     f"{int(np.isfinite(W).all(-1).any(-1).sum())} samples whose every joint has likelihood >= "
+                     f"{threshold:g} (--trust-likelihood)")
 
 
 def _check(
-    W: np.ndarray, trusted: np.ndarray, files: list[Path], source: Path | None, cfg: PriorConfig
+    W: np.ndarray, trusted: np.ndarray, files: list[Path], source: Path | None, cfg: PriorConfig, hint: str = ""
 ) -> None:
     present = np.isfinite(W).all(-1)  # (N, V, P)
     for v in range(W.shape[1]):
@@ -152,7 +194,7 @@ def _check(
         raise InputError(
             where,
             f"only {n_trusted} trusted frame(s); the shape prior needs at least "
-            f"{cfg.training.min_trusted_frames} frames with trusted 2D labels",
+            f"{cfg.training.min_trusted_frames} frames with trusted 2D labels{hint}",
         )
 
 
@@ -162,7 +204,7 @@ def _same_or_inside(a: Path, b: Path) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    source, names, frames, W, trusted, files = _load(args)
+    source, names, frames, W, trusted, files, note = _load(args)
     out_dir: Path = args.output
     if source is not None and _same_or_inside(out_dir, source):
         raise InputError(out_dir, f"the output folder must not be (inside) the input folder {source}")
@@ -183,7 +225,10 @@ def run(args: argparse.Namespace) -> int:
         cfg.threshold = ThresholdRule(mode="fixed", value=float(args.threshold), floor=cfg.threshold.floor)
     if args.max_steps is not None:
         cfg.training.max_steps = int(args.max_steps)
-    _check(W, trusted, files, source, cfg)
+    _check(W, trusted, files, source, cfg, "" if note is None else
+           f" ({note.split(': ', 1)[1]}: lower --trust-likelihood, or label a few frames with mbw label)")
+    if note is not None:
+        print(note, file=sys.stderr)
 
     labeled = trusted.copy()
     flt: ShapePriorFilter | None = None

@@ -261,27 +261,30 @@ def write_dlc_csv(
     bodyparts: Sequence[str],
     scorer: str = "mbw",
     index: Sequence[str | int] | None = None,
+    with_likelihood: bool = True,
 ) -> None:
     """Write ``W`` (N, P, 2) and ``likelihood`` (N, P) as a DeepLabCut CSV, atomically.
 
     Missing joints (NaN) are written as empty cells. ``likelihood=None`` writes 1 for present
     joints. ``index`` (frame numbers or image paths) defaults to ``0..N-1``.
+    ``with_likelihood=False`` writes ``x, y`` only, as DeepLabCut writes its human labels
+    (``CollectedData_<scorer>``); network outputs have the ``likelihood`` column.
     """
     W, lik, index = _table(W, likelihood, bodyparts, index)
     n, p, _ = W.shape
+    coords = _COORDS if with_likelihood else _COORDS[:2]
     present = np.isfinite(W).all(-1)
     buf = io.StringIO()
     out = csv.writer(buf, lineterminator="\n")
-    out.writerow(["scorer"] + [scorer] * (3 * p))
-    out.writerow(["bodyparts"] + [b for b in bodyparts for _ in range(3)])
-    out.writerow(["coords"] + list(_COORDS) * p)
+    out.writerow(["scorer"] + [scorer] * (len(coords) * p))
+    out.writerow(["bodyparts"] + [b for b in bodyparts for _ in coords])
+    out.writerow(["coords"] + list(coords) * p)
     for i in range(n):
         cells = [str(index[i])]
         for k in range(p):
-            if present[i, k]:
-                cells += [_fmt(W[i, k, 0]), _fmt(W[i, k, 1]), _fmt(lik[i, k])]
-            else:
-                cells += ["", "", _fmt(lik[i, k])]
+            cells += [_fmt(W[i, k, 0]), _fmt(W[i, k, 1])] if present[i, k] else ["", ""]
+            if with_likelihood:
+                cells.append(_fmt(lik[i, k]))
         out.writerow(cells)
     write_text_atomic(path, buf.getvalue())
 
@@ -293,6 +296,7 @@ def write_dlc_h5(
     bodyparts: Sequence[str],
     scorer: str = "mbw",
     index: Sequence[str | int] | None = None,
+    with_likelihood: bool = True,
 ) -> None:
     """Write the same table as :func:`write_dlc_csv` as DeepLabCut's ``.h5`` (pandas HDF,
     key ``df_with_missing``), atomically. Needs pandas and PyTables (the ``io`` extra)."""
@@ -303,8 +307,9 @@ def write_dlc_h5(
     named = index is not None
     W, lik, index = _table(W, likelihood, bodyparts, index)
     n, p, _ = W.shape
-    data = np.stack([W[..., 0], W[..., 1], lik], -1).reshape(n, 3 * p)
-    columns = pd.MultiIndex.from_product([[scorer], list(bodyparts), list(_COORDS)],
+    coords = _COORDS if with_likelihood else _COORDS[:2]
+    data = np.stack([W[..., 0], W[..., 1], lik][:len(coords)], -1).reshape(n, len(coords) * p)
+    columns = pd.MultiIndex.from_product([[scorer], list(bodyparts), list(coords)],
                                          names=["scorer", "bodyparts", "coords"])
     rows = [str(i) for i in index] if named else index
     df = pd.DataFrame(data, columns=columns, index=rows)

@@ -23,7 +23,7 @@ import numpy as np
 
 from mbw.errors import InputError
 from mbw.io.atomic import default_mode
-from mbw.io.zoo import KEY_LIKELIHOOD, load_zoo, make_frames, save_zoo
+from mbw.io.zoo import KEY_LIKELIHOOD, KEY_SOURCE_SCORE, load_zoo, make_frames, save_zoo
 from mbw.likelihood import likelihood_from_residual
 from mbw.skeleton import Skeleton
 
@@ -40,7 +40,10 @@ class MultiViewKeypoints:
     [0, 1], NaN where missing; ``manual`` (N, V) bool, the sample is a person's label; ``S``
     (N, P, 3) optional 3D per frame; ``videos`` one video file or frame folder per view (None
     where unknown); ``source`` the file(s) read, for messages; ``offsets`` per view: frame ``i``
-    here is frame ``i + offsets[v]`` of the view's video.
+    here is frame ``i + offsets[v]`` of the view's video; ``stored_videos`` per view, the video
+    path as the source file names it (for messages when it is not found); ``score`` (N, V, P)
+    the source tool's own per-joint score where it is not a probability (SLEAP's), from which
+    ``likelihood`` was mapped; None otherwise.
     """
 
     view_names: list[str]
@@ -52,6 +55,8 @@ class MultiViewKeypoints:
     S: np.ndarray | None = None
     source: str = ""
     offsets: list[int] = field(default_factory=list)
+    stored_videos: Sequence[str | None] = ()
+    score: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.W = np.asarray(self.W, np.float32)
@@ -107,7 +112,9 @@ def _check_out(out: Path) -> None:
 def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: int | None = None) -> Path:
     """Write ``kp`` as an MBW-Zoo folder at ``out`` (new or empty): ``annot/CAM_<k>.pkl`` (manual
     samples in ``W_GT``; the other samples, when there are any, in ``W_Predictions`` with their
-    ``likelihood``), ``images/CAM_<k>`` links to the videos, ``skeleton.json`` and ``views.json``.
+    ``likelihood``, and the tool's own ``source_score`` where ``kp.score`` has one),
+    ``images/CAM_<k>`` links to the videos, ``skeleton.json`` and ``views.json``. A view may hold
+    predictions alone (no manual sample): ``mbw lift`` takes such a folder.
 
     Videos are opened first (a truncated one is an InputError naming it); labels beyond a video's
     end, and manual labels outside the image (:func:`mbw.sequence.check_inside_image`, the rule of
@@ -155,6 +162,13 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
         for k in range(v):
             for i in range(n):
                 frames[k][i][KEY_LIKELIHOOD] = lik[i, k].astype(np.float64)
+    if kp.score is not None:  # the tool's own score, beside the likelihood mapped from it
+        score = np.full((n, v, kp.skeleton.num_joints), np.nan)
+        score[:m] = np.asarray(kp.score, np.float64)[:m]
+        for k in range(v):
+            for i in range(n):
+                if np.isfinite(score[i, k]).any():
+                    frames[k][i][KEY_SOURCE_SCORE] = score[i, k]
     names = [f"CAM_{k + 1}" for k in range(v)]
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))

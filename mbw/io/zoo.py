@@ -34,6 +34,7 @@ KEY_CONFIDENCE = "confidence"
 KEY_UNCERTAINTY = "uncertainty"
 KEY_JOINT_CONFIDENCE = "joint_confidence"  # (P,) bool: the joint is trusted (accepted or corrected)
 KEY_LIKELIHOOD = "likelihood"  # (P,) float in [0, 1]: probability that the joint is right
+KEY_SOURCE_SCORE = "source_score"  # (P,) float: the importing tool's own score (SLEAP's), not a probability
 KEY_W_REPROJ = "W_Reprojected"
 KEY_W_DENOISED = "W_Denoised"
 KEY_CAMERA_R = "Camera_R"

@@ -62,3 +62,36 @@ def frame_folders(root: Path, names: list[str], n: int = 12, size: tuple[int, in
             cv2.imwrite(str(d / f"img{i:03d}.png"), np.full((size[1], size[0], 3), 10 * i % 255, np.uint8))
         out.append(d)
     return out
+
+
+def dlc_network_output(path: Path, W: np.ndarray, lik: np.ndarray, bodyparts: list[str],
+                       scorer: str = "DLC_resnet50_walkJan1shuffle1_1000") -> Path:
+    """A DeepLabCut network output as ``deeplabcut.analyze_videos`` writes it: a pandas table with
+    MultiIndex columns (scorer, bodyparts, coords = x, y, likelihood), one row per video frame,
+    saved to ``.h5`` (key ``df_with_missing``, table format) or ``.csv`` by the suffix."""
+    import pandas as pd
+
+    n, p, _ = W.shape
+    columns = pd.MultiIndex.from_product([[scorer], bodyparts, ["x", "y", "likelihood"]],
+                                         names=["scorer", "bodyparts", "coords"])
+    df = pd.DataFrame(np.stack([W[..., 0], W[..., 1], lik], -1).reshape(n, 3 * p), columns=columns)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".h5":
+        df.to_hdf(path, key="df_with_missing", format="table", mode="w")
+    else:
+        df.to_csv(path)
+    return path
+
+
+def dlc_collected_data(path: Path, W: np.ndarray, frames: list[int], bodyparts: list[str], scorer: str,
+                       video: str) -> Path:
+    """Human labels as DeepLabCut >= 2.2 writes ``CollectedData_<scorer>.csv``: x, y per bodypart
+    (no likelihood) and the image path split over three index columns."""
+    import pandas as pd
+
+    columns = pd.MultiIndex.from_product([[scorer], bodyparts, ["x", "y"]], names=["scorer", "bodyparts", "coords"])
+    index = pd.MultiIndex.from_tuples([("labeled-data", video, f"img{f:03d}.png") for f in frames])
+    df = pd.DataFrame(W.reshape(len(frames), -1), columns=columns, index=index)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    df.to_csv(path)
+    return path
