@@ -83,7 +83,7 @@ def read_source(src: list[Path], fmt: str, videos: list[Path] | None = None, ima
     if fmt == "slp":
         from mbw.io.slp import read_sleap
 
-        return read_sleap(src)
+        return read_sleap(src, videos=videos)
     if fmt == "coco":
         from mbw.io.coco import read_coco_views
 
@@ -103,12 +103,6 @@ def run(args: argparse.Namespace) -> int:
     kp = read_source(list(args.src), args.format, args.videos, args.images)
     if args.videos and len(args.videos) == kp.num_views:
         kp.videos = list(args.videos)  # explicit videos win over the ones the labels name
-    for k, video in enumerate(kp.videos):
-        if video is None:
-            stored = kp.stored_videos[k] if k < len(kp.stored_videos) else None
-            where = f" (the labels name {stored}, which is not there, nor beside them)" if stored else ""
-            raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found{where}; "
-                             "give --videos, one per view")
     out = write_zoo_root(kp, args.out)
     manual = int(kp.manual.sum())
     predicted = int((kp.present.any(-1) & ~kp.manual).sum())

@@ -15,7 +15,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +33,17 @@ def _unset() -> np.ndarray:
 
 
 @dataclass
+class EmbeddedFrames:
+    """A view's images stored inside the label file (a SLEAP ``.pkg.slp``), not in a video:
+    ``frames`` the original frame numbers, in the order of the samples (sample ``i`` is frame
+    ``frames[i]``), ``read(frame)`` one of them as (H, W, 3) uint8 RGB. :func:`write_zoo_root`
+    writes them as the view's frame folder."""
+
+    frames: list[int]
+    read: Callable[[int], np.ndarray]
+
+
+@dataclass
 class MultiViewKeypoints:
     """2D keypoints of V views (see module docstring).
 
@@ -43,7 +54,8 @@ class MultiViewKeypoints:
     here is frame ``i + offsets[v]`` of the view's video; ``stored_videos`` per view, the video
     path as the source file names it (for messages when it is not found); ``score`` (N, V, P)
     the source tool's own per-joint score where it is not a probability (SLEAP's), from which
-    ``likelihood`` was mapped; None otherwise.
+    ``likelihood`` was mapped; None otherwise; ``embedded`` per view, its images when the label
+    file holds them (:class:`EmbeddedFrames`), for views without a video.
     """
 
     view_names: list[str]
@@ -57,6 +69,7 @@ class MultiViewKeypoints:
     offsets: list[int] = field(default_factory=list)
     stored_videos: Sequence[str | None] = ()
     score: np.ndarray | None = None
+    embedded: Sequence[EmbeddedFrames | None] = ()
 
     def __post_init__(self) -> None:
         self.W = np.asarray(self.W, np.float32)
@@ -113,8 +126,9 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     """Write ``kp`` as an MBW-Zoo folder at ``out`` (new or empty): ``annot/CAM_<k>.pkl`` (manual
     samples in ``W_GT``; the other samples, when there are any, in ``W_Predictions`` with their
     ``likelihood``, and the tool's own ``source_score`` where ``kp.score`` has one),
-    ``images/CAM_<k>`` links to the videos, ``skeleton.json`` and ``views.json``. A view may hold
-    predictions alone (no manual sample): ``mbw lift`` takes such a folder.
+    ``images/CAM_<k>`` links to the videos (a view with :class:`EmbeddedFrames` and no video gets
+    them as a folder of PNGs ``images/CAM_<k>/img<frame:06d>.png``), ``skeleton.json`` and
+    ``views.json``. A view may hold predictions alone (no manual sample): ``mbw lift`` takes it.
 
     Videos are opened first (a truncated one is an InputError naming it); labels beyond a video's
     end, and manual labels outside the image (:func:`mbw.sequence.check_inside_image`, the rule of
@@ -128,11 +142,22 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
     out = Path(out)
     _check_out(out)
     v = kp.num_views
-    lengths, sizes, videos = [], [], []
+    lengths: list[int] = []
+    sizes: list[tuple[int, int]] = []
+    videos: list[Path | None] = []
     for k, video in enumerate(kp.videos):
+        inside = kp.embedded[k] if k < len(kp.embedded) else None
+        if video is None and inside is not None:
+            first = np.asarray(inside.read(inside.frames[0]))
+            lengths.append(len(inside.frames))
+            sizes.append((first.shape[1], first.shape[0]))
+            videos.append(None)
+            continue
         if video is None:
-            raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found "
-                             "for it (the images are needed to train)")
+            stored = kp.stored_videos[k] if k < len(kp.stored_videos) else None
+            where = f" (the labels name {stored}: not there, nor beside the labels)" if stored else ""
+            raise InputError(kp.source or None, f"view {kp.view_names[k]}: no video or frame folder found{where}; "
+                             "give --videos, one per view (the images are needed to train)")
         src = open_source(video)
         lengths.append(len(src))
         sizes.append(src.size)
@@ -176,7 +201,11 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
         tmp.chmod(default_mode(directory=True))  # the folder itself, once renamed into place
         save_zoo(tmp / "annot", names, frames)
         (tmp / "images").mkdir()
-        for name, target in zip(names, videos, strict=True):
+        for k, (name, target) in enumerate(zip(names, videos, strict=True)):
+            if target is None:
+                _write_embedded(kp.embedded[k], tmp / "images" / name)
+                videos[k] = out.resolve() / "images" / name
+                continue
             link = tmp / "images" / (name + ("" if target.is_dir() else target.suffix.lower()))
             os.symlink(target, link, target_is_directory=target.is_dir())
         kp.skeleton.save(tmp / "skeleton.json")
@@ -191,6 +220,21 @@ def write_zoo_root(kp: MultiViewKeypoints, out: str | os.PathLike, num_frames: i
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _write_embedded(frames: EmbeddedFrames | None, folder: Path) -> None:
+    import cv2
+
+    assert frames is not None
+    folder.mkdir()
+    for f in frames.frames:
+        image = np.asarray(frames.read(f), np.uint8)
+        if image.ndim == 2 or image.shape[-1] == 1:
+            image = np.repeat(image.reshape(*image.shape[:2], 1), 3, -1)
+        ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise InputError(folder, f"frame {f}: cannot encode the embedded image as PNG")
+        (folder / f"img{f:06d}.png").write_bytes(png.tobytes())
 
 
 def _pad(S: np.ndarray, n: int) -> np.ndarray:

@@ -2,22 +2,36 @@
 
 ``sleap-io`` is the optional ``io`` extra (``pip install 'mbw[io]'``). A file's videos are mbw's
 views: one file with several videos, or one file per view with one video each. User instances
-are manual labels; predicted instances are the other samples, with their per-point scores as
-likelihood. mbw labels one animal: a frame with two user (or, without a user instance, two
-predicted) instances is refused.
+are manual labels; predicted instances are the other samples (candidates, never manual). mbw
+labels one animal: a frame with two user (or, without a user instance, two predicted) instances
+is refused.
+
+Scores: a predicted point's score is the peak of its confidence map, which the network is
+trained to make 1 at the joint; it is not a probability and can exceed 1 (1.1 is seen in real
+files). mbw keeps it as ``score`` (``source_score`` in an imported folder) and uses
+``likelihood = min(max(score, 0), 1)``, so that a cutoff such as ``mbw sync --pcutoff`` reads
+it on the [0, 1] scale; a point without a score has no likelihood (NaN).
+
+Videos are found as sleap-io finds them (``load_slp(open_videos=True)``: the stored path, else
+the file of the same name beside the ``.slp``); a frame folder (image list) and the original
+video of a ``.pkg.slp`` by the same rule. A ``.pkg.slp`` whose original video is not at hand
+gives its embedded images (:class:`~mbw.io.interchange.EmbeddedFrames`): the labeled frames
+alone, which must be the same frames in every view.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mbw.errors import InputError
 from mbw.io.atomic import atomic_path
-from mbw.io.interchange import MultiViewKeypoints, check_same_skeleton
+from mbw.io.interchange import EmbeddedFrames, MultiViewKeypoints, check_same_skeleton
 from mbw.skeleton import Skeleton
 
 
@@ -36,24 +50,49 @@ def _load(path: Path, kind: str):
     try:
         if kind == "nwb":
             return sio.load_nwb(str(path))
-        return sio.load_slp(str(path), open_videos=False)
+        return sio.load_slp(str(path), open_videos=True)  # resolves moved videos as SLEAP does
     except Exception as exc:  # noqa: BLE001 - h5py/hdmf raise many types for a damaged file
         raise InputError(path, f"not a readable {kind.upper()} file ({type(exc).__name__}: "
                          f"{' '.join(str(exc).split())[:160]})") from None
 
 
+def _found(stored: str, path: Path) -> Path | None:
+    """sleap-io's rule for a moved file: the stored path (relative to the label file), else the
+    file of the same name beside the label file."""
+    p = Path(str(stored).replace("\\", "/"))
+    for c in (p if p.is_absolute() else path.parent / p, path.parent / p.name):
+        if c.exists():
+            return c
+    return None
+
+
 def _video_path(video, path: Path) -> Path | None:
-    """The video file (or frame folder, for an image sequence) of a sleap-io Video."""
+    """The video file (or frame folder, for an image sequence) of a sleap-io Video; for a
+    ``.pkg.slp``'s embedded video, its original video when that is found."""
     name = video.filename
     if isinstance(name, list | tuple):
-        parents = {str(Path(f).parent) for f in name}
+        parents = {str(Path(str(f).replace("\\", "/")).parent) for f in name}
         if not name or len(parents) != 1:
             return None
-        name = parents.pop()
-    p = Path(str(name))
-    if not p.is_absolute():
-        p = path.parent / p
-    return p if p.exists() else None
+        return _found(parents.pop(), path)
+    if _embedded(video):
+        source = getattr(video, "source_video", None)
+        if source is None or isinstance(source.filename, list) or str(source.filename).endswith(".slp"):
+            return None  # no original video (or a package made from a package)
+        return _found(source.filename, path)
+    return _found(str(name), path)
+
+
+def _embedded(video) -> bool:
+    return bool(getattr(getattr(video, "backend", None), "has_embedded_images", False))
+
+
+def _stored(video) -> str:
+    """The video path as the file names it (its original, for embedded images)."""
+    if _embedded(video) and getattr(video, "source_video", None) is not None:
+        video = video.source_video
+    name = video.filename
+    return str(Path(str(name[0])).parent) if isinstance(name, list | tuple) and name else str(name)
 
 
 def _skeleton(labels, path: Path) -> Skeleton:
@@ -69,9 +108,20 @@ def _skeleton(labels, path: Path) -> Skeleton:
         raise InputError(path, f"invalid skeleton ({exc})") from None
 
 
-def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[Path | None],
-                                               list[tuple[np.ndarray, np.ndarray, np.ndarray]]]:
-    """Skeleton, view names, videos and per view (W (n, P, 2), likelihood (n, P), manual (n,))."""
+@dataclass
+class _SlpView:
+    """One video of a label file: its file (None when not found), the path the file stores, the
+    samples by frame number (xy (P, 2), likelihood (P,), raw score (P,), user instance) and its
+    embedded images (a ``.pkg.slp``)."""
+
+    video: Path | None
+    stored: str
+    samples: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray, bool]]
+    embedded: EmbeddedFrames | None
+
+
+def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[_SlpView]]:
+    """Skeleton, view names and the views of one file."""
     labels = _load(path, kind)
     skeleton = _skeleton(labels, path)
     p = skeleton.num_joints
@@ -89,7 +139,7 @@ def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[Path | N
             users, preds = list(lf.user_instances), list(lf.predicted_instances)
             chosen = users or preds
             if len(chosen) > 1:
-                raise InputError(path, f"frame {lf.frame_idx} of {Path(str(videos[k].filename)).name} has "
+                raise InputError(path, f"frame {lf.frame_idx} of {Path(_stored(videos[k])).name} has "
                                  f"{len(chosen)} instances: multi-animal files are not supported yet")
             if not chosen:
                 continue
@@ -97,78 +147,102 @@ def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[Path | N
             xy = np.asarray(inst.numpy(), np.float64).reshape(-1, 2)
             if xy.shape[0] != p:
                 raise InputError(path, f"frame {lf.frame_idx}: instance has {xy.shape[0]} points, skeleton {p}")
+            present = np.isfinite(xy).all(-1)
             if users:
-                lik = np.where(np.isfinite(xy).all(-1), 1.0, np.nan)
+                score = np.full(p, np.nan)
+                lik = np.where(present, 1.0, np.nan)
             else:
-                sc = np.asarray(inst.numpy(scores=True), np.float64)
-                lik = np.where(np.isfinite(xy).all(-1), sc[:, -1], np.nan)
+                score = np.where(present, np.asarray(inst.numpy(scores=True), np.float64)[:, -1], np.nan)
+                lik = np.clip(score, 0.0, 1.0)  # see the module docstring
             f = int(lf.frame_idx)
             if f < 0:
                 raise InputError(path, f"negative frame index {f}")
-            per_video[k][f] = (xy, lik, bool(users))
+            per_video[k][f] = (xy, lik, score, bool(users))
     except InputError:
         raise
     except Exception as exc:  # noqa: BLE001 - malformed records inside a readable file
         raise InputError(path, f"malformed {kind.upper()} file ({type(exc).__name__}: {exc})") from None
-    out = []
-    for k in range(len(videos)):
-        d = per_video[k]
-        n = 1 + max(d, default=-1)
-        W = np.full((n, p, 2), np.nan, np.float32)
-        lik = np.full((n, p), np.nan, np.float32)
-        manual = np.zeros(n, bool)
-        for f, (xy, lk, user) in d.items():
-            W[f], lik[f], manual[f] = xy, lk, user
-        out.append((W, lik, manual))
-    stems = [Path(str(v.filename if not isinstance(v.filename, list) else Path(v.filename[0]).parent)).stem
-             for v in videos]
+    stems = [Path(_stored(v)).stem for v in videos]
     names = stems if len(set(stems)) == len(stems) else [f"CAM_{k + 1}" for k in range(len(videos))]
     saved = (getattr(labels, "provenance", None) or {}).get("mbw_views")
     if isinstance(saved, list | tuple) and len(saved) == len(videos) and len(set(map(str, saved))) == len(saved):
         names = [str(s) for s in saved]  # the view names mbw wrote
-    return skeleton, names, [_video_path(v, path) for v in videos], out
+    views = []
+    for k, v in enumerate(videos):
+        inside = None
+        if _embedded(v):
+            inside = EmbeddedFrames(frames=sorted(int(f) for f in v.backend.embedded_frame_inds),
+                                    read=lambda f, v=v: np.asarray(v[f]))
+        views.append(_SlpView(_video_path(v, path), _stored(v), per_video[k], inside))
+    return skeleton, names, views
 
 
-def read_sleap(paths: Sequence[str | os.PathLike], kind: str = "slp") -> MultiViewKeypoints:
+def read_sleap(paths: Sequence[str | os.PathLike], kind: str = "slp",
+               videos: Sequence[str | os.PathLike] | None = None) -> MultiViewKeypoints:
     """Read one ``.slp`` (``kind="nwb"``: ``.nwb``) file with a video per view, or one file per view.
 
-    Views must share the skeleton (else an InputError names the file that differs).
+    Views must share the skeleton (else an InputError names the file that differs). ``videos``
+    (one per view) replace the ones the files name. Without them, views whose video is not
+    found but whose images are embedded (a ``.pkg.slp``) are placed on those images: sample
+    ``i`` is the ``i``-th embedded frame; every such view must embed the same frames.
     """
     files = [Path(p) for p in paths]
     if not files:
         raise ValueError("read_sleap needs at least one file")
     skels: list[Skeleton] = []
     names: list[str] = []
-    videos: list[Path | None] = []
-    data: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    views: list[_SlpView] = []
     for path in files:
-        sk, nm, vd, dt = _read_one(path, kind)
+        sk, nm, vw = _read_one(path, kind)
         if len(files) > 1 and len(nm) != 1:
             raise InputError(path, f"has {len(nm)} videos: give one file with every view, or one file per view")
         skels.append(sk)
         names += nm if len(files) == 1 else [path.stem]
-        videos += vd
-        data += dt
+        views += vw
     check_same_skeleton([list(s.names) for s in skels], files)
-    n = max(len(d[0]) for d in data)
+    if videos is not None and len(videos) == len(views):
+        for view, given in zip(views, videos, strict=True):
+            view.video, view.embedded = Path(given), None
+    inside = [k for k, view in enumerate(views) if view.video is None and view.embedded is not None]
+    if inside and len(inside) != len(views):
+        k, other = inside[0], next(j for j in range(len(views)) if j not in inside)
+        raise InputError(files[0], f"view {names[k]} has only its embedded images ({views[k].stored} not found) "
+                         f"but view {names[other]} has its video: give --videos, one per view")
+    for k in inside:
+        frames, first = views[k].embedded.frames, views[inside[0]].embedded.frames  # type: ignore[union-attr]
+        if frames != first:
+            f = sorted(set(frames) ^ set(first))[0]
+            raise InputError(files[0], f"frame {f} is embedded in one view but not in another: views of embedded "
+                             "images must hold the same frames (or give --videos)")
+        at = {f: i for i, f in enumerate(frames)}
+        kept = {at[f]: sample for f, sample in views[k].samples.items() if f in at}
+        if len(kept) < len(views[k].samples):
+            print(f"mbw: {files[0]}: view {names[k]}: {len(views[k].samples) - len(kept)} labeled frames have no "
+                  "embedded image and are left out (give --videos to keep them)", file=sys.stderr)
+        views[k].samples = kept
     from mbw.io.frames import open_source
 
-    for video in videos:  # the frame count is the video's, where it is at hand
-        if video is not None:
-            n = max(n, len(open_source(video)))
+    n = max((1 + max(view.samples, default=-1) for view in views), default=0)
+    for view in views:  # the frame count is the video's, where it is at hand
+        if view.video is not None:
+            n = max(n, len(open_source(view.video)))
+        elif view.embedded is not None:
+            n = max(n, len(view.embedded.frames))
     p = skels[0].num_joints
-
-    def pad(a: np.ndarray, fill) -> np.ndarray:
-        return np.concatenate([a, np.full((n - len(a), *a.shape[1:]), fill, a.dtype)])
-
-    W = np.stack([pad(d[0], np.nan) for d in data], 1)
-    lik = np.stack([pad(d[1], np.nan) for d in data], 1)
-    manual = np.stack([pad(d[2], False) for d in data], 1)
-    assert W.shape[2] == p
+    W = np.full((n, len(views), p, 2), np.nan, np.float32)
+    lik = np.full((n, len(views), p), np.nan, np.float32)
+    score = np.full((n, len(views), p), np.nan, np.float32)
+    manual = np.zeros((n, len(views)), bool)
+    for k, view in enumerate(views):
+        for f, (xy, lk, sc, user) in view.samples.items():
+            W[f, k], lik[f, k], score[f, k], manual[f, k] = xy, lk, sc, user
     if len(set(names)) != len(names):
         names = [f"CAM_{k + 1}" for k in range(len(names))]
     return MultiViewKeypoints(view_names=names, W=W, skeleton=skels[0], manual=manual, likelihood=lik,
-                              videos=videos, source=", ".join(str(p) for p in files))
+                              videos=[view.video for view in views], source=", ".join(str(p) for p in files),
+                              stored_videos=[view.stored for view in views],
+                              score=score if np.isfinite(score).any() else None,
+                              embedded=[view.embedded if view.video is None else None for view in views])
 
 
 def to_sleap_labels(kp: MultiViewKeypoints):

@@ -84,3 +84,35 @@ def test_predictions_too_unsure_to_trust_are_one_line(tmp_path: Path, capsys) ->
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "trusted frame(s)" in err and "lower --trust-likelihood" in err, err
     assert not (tmp_path / "o").exists()
+
+
+def test_sleap_video_not_found_names_the_stored_path_and_videos(tmp_path: Path, capsys) -> None:
+    sio = pytest.importorskip("sleap_io")
+    sk = sio.Skeleton(nodes=["a", "b"])
+    video = sio.Video(filename="D:/data/session1/cam1.mp4", open_backend=False)
+    inst = sio.Instance.from_numpy(np.array([[1.0, 2.0], [3.0, 4.0]]), skeleton=sk)
+    sio.save_slp(sio.Labels(labeled_frames=[sio.LabeledFrame(video=video, frame_idx=3, instances=[inst])],
+                            videos=[video], skeletons=[sk]), str(tmp_path / "labels.slp"))
+    out = tmp_path / "root"
+    assert main(["import", str(tmp_path / "labels.slp"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "labels.slp: view cam1: no video or frame folder found (the labels name " \
+        "D:/data/session1/cam1.mp4: not there, nor beside the labels); give --videos" in err, err
+    assert not out.exists()
+    write_video(tmp_path / "cam1.mp4", [np.zeros((16, 16, 3), np.uint8)] * 6)  # beside the file: found
+    assert main(["import", str(tmp_path / "labels.slp"), "--out", str(out)]) == 0
+    assert (out / "images" / "CAM_1.mp4").resolve() == (tmp_path / "cam1.mp4").resolve()
+
+
+def test_pkg_slp_imports_its_embedded_images(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("sleap_io")
+    from mbw.io.frames import ImageFolderSource
+
+    pkg, paths, _ = _conf.slp_package(tmp_path)
+    for p in paths:
+        p.unlink()
+    assert main(["import", str(pkg), "--out", str(tmp_path / "root")]) == 0
+    assert "4 manual samples" in capsys.readouterr().out
+    assert len(ImageFolderSource(tmp_path / "root" / "images" / "CAM_1")) == 2
+    assert load_zoo(tmp_path / "root" / "annot").manual.all()
+

@@ -95,3 +95,27 @@ def dlc_collected_data(path: Path, W: np.ndarray, frames: list[int], bodyparts: 
     path.parent.mkdir(parents=True, exist_ok=True)
     df.to_csv(path)
     return path
+
+
+def slp_package(tmp_path: Path, frames=((3, 7), (3, 7)),
+                views=("cam1", "cam2")) -> tuple[Path, list[Path], list[list[np.ndarray]]]:
+    """A .pkg.slp with the labeled frames' images embedded (as SLEAP exports a training package)."""
+    import sleap_io as sio
+
+    from mbw.io.video import write_video
+
+    sk = sio.Skeleton(nodes=["a", "b"])
+    (tmp_path / "rec").mkdir()
+    paths, images, vids, lfs = [], [], [], []
+    for k, name in enumerate(views):
+        imgs = [np.full((16, 24, 3), 20 * i + 5 * k, np.uint8) for i in range(10)]
+        paths.append(write_video(tmp_path / "rec" / f"{name}.mp4", imgs, fps=30))
+        images.append(imgs)
+        vids.append(sio.Video(filename=str(paths[-1])))
+        for f in frames[k]:
+            xy = np.array([[1.0 + f, 2.0 + k], [3.0, 4.0]])
+            inst = sio.Instance.from_numpy(xy, skeleton=sk)
+            lfs.append(sio.LabeledFrame(video=vids[-1], frame_idx=f, instances=[inst]))
+    sio.save_slp(sio.Labels(labeled_frames=lfs, videos=vids, skeletons=[sk]), str(tmp_path / "train.pkg.slp"),
+                 embed="user")
+    return tmp_path / "train.pkg.slp", paths, images
