@@ -89,11 +89,12 @@ def test_foreign_coco_file_grouped_by_folder(tmp_path: Path) -> None:
         ({"images": [], "categories": [{"id": 1, "keypoints": ["a"]}]}, "no images"),
         (
             {
-                "images": [{"id": 1, "file_name": "a/1.jpg"}, {"id": 2, "file_name": "b/1.jpg"},
-                           {"id": 3, "file_name": "b/2.jpg"}],
+                "images": [{"id": 1, "file_name": "a/first.jpg"}, {"id": 2, "file_name": "b/first.jpg"},
+                           {"id": 3, "file_name": "b/second.jpg"}],
                 "categories": [{"id": 1, "keypoints": ["a"]}],
             },
-            "different image counts",
+            "the views (image folders) list different numbers of images (a: 1, b: 2) and the file names carry no "
+            "frame numbers",
         ),
         (
             {
@@ -175,3 +176,81 @@ def test_views_of_a_file_listing_only_labeled_images(tmp_path: Path) -> None:
     back = read_coco_views(tmp_path / "plain.json", images_root=tmp_path / "imgs")
     assert back.num_frames == 9 and back.manual[[4, 8]].all() and back.manual.sum() == 4
     np.testing.assert_allclose(back.W[8, 1], W[1, 1], rtol=1e-6)
+
+
+def _foreign(names: dict[str, list[str]], keypoints=("nose", "left_eye", "right_eye")) -> dict:
+    """A COCO file as other tools write it: views by image folder, some images labeled."""
+    images, anns = [], []
+    for view, files in names.items():
+        for f in files:
+            images.append({"id": len(images) + 1, "file_name": f"{view}/{f}", "width": 16, "height": 16})
+            n = int("".join(c for c in f if c.isdigit()) or 0)
+            anns.append({"id": len(anns) + 1, "image_id": len(images), "category_id": 1,
+                         "keypoints": [n, 1, 2, n, 2, 2, n, 3, 2]})
+    return {"images": images, "annotations": anns,
+            "categories": [{"id": 1, "name": "mouse", "keypoints": list(keypoints), "skeleton": [[1, 2]]}]}
+
+
+def test_views_with_different_labeled_counts_pair_by_frame_number(tmp_path: Path) -> None:
+    """cam1 labels frames 5, 10, 20 and cam2 frames 5, 20: no refusal, and frame 20 of cam2 is
+    paired with frame 20 of cam1 (not with its second image, frame 10)."""
+    from mbw.io.coco import read_coco_views
+
+    from .conftest import frame_folders
+
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(_foreign({"cam1": ["img0005.png", "img0010.png", "img0020.png"],
+                                         "cam2": ["img0005.png", "img0020.png"]})))
+    got = read_coco(path)
+    assert got.view_names == ["cam1", "cam2"] and got.W.shape[:2] == (3, 2)
+    np.testing.assert_array_equal(got.W[2, :, 0], [[20, 1], [20, 1]])
+    assert np.isnan(got.W[1, 1]).all()
+    # with the image folders: each label on its own image
+    for folder in frame_folders(tmp_path, ["cam1", "cam2"], n=30):
+        for f in folder.iterdir():
+            f.rename(folder / f"img{int(f.stem[3:]):04d}.png")
+    kp = read_coco_views(path)
+    assert kp.num_frames == 21 and kp.manual[:, 0].sum() == 3 and kp.manual[:, 1].sum() == 2
+    np.testing.assert_array_equal(kp.W[20, 1, 0], [20, 1])
+    assert kp.skeleton.pairs == ((1, 2),)  # left_eye/right_eye, from the names
+
+
+def test_views_without_frame_numbers_and_different_counts(tmp_path: Path) -> None:
+    from mbw.io.coco import read_coco_views
+
+    from .conftest import frame_folders
+
+    path = tmp_path / "coco.json"
+    path.write_text(json.dumps(_foreign({"a": ["first.png", "second.png"], "b": ["first.png"]})))
+    with pytest.raises(InputError, match=r"coco.json: view a: its image folder is not under"):
+        read_coco_views(path)
+    folders = frame_folders(tmp_path, ["a", "b"], n=3)
+    for d in folders:
+        for f, name in zip(sorted(d.iterdir()), ["first.png", "second.png", "third.png"]):
+            f.rename(d / name)
+    kp = read_coco_views(path)  # the folders place each image
+    assert kp.manual[:, 0].tolist() == [True, True] and kp.manual[:, 1].tolist() == [True, False]
+
+
+def test_export_records_where_the_images_are(tmp_path: Path) -> None:
+    """A COCO file mbw wrote, moved elsewhere, still finds each view's frame folder or video."""
+    import shutil
+
+    from mbw.io.coco import read_coco_views, write_coco_views
+    from mbw.io.video import write_video
+
+    from .conftest import frame_folders, make_keypoints
+
+    folder = frame_folders(tmp_path / "frames", ["top"])[0]
+    video = write_video(tmp_path / "side.mp4", [np.full((64, 64, 3), 9 * i, np.uint8) for i in range(12)])
+    kp = make_keypoints([folder, video])
+    write_coco_views(kp, tmp_path / "out" / "labels.json")
+    doc = json.loads((tmp_path / "out" / "labels.json").read_text())
+    assert doc["info"]["mbw_images"] == [{"path": str(folder.resolve()), "kind": "folder"},
+                                         {"path": str(video.resolve()), "kind": "video"}]
+    moved = tmp_path / "elsewhere" / "labels.json"
+    moved.parent.mkdir()
+    shutil.copy(tmp_path / "out" / "labels.json", moved)
+    back = read_coco_views(moved)
+    assert back.videos == [folder.resolve(), video.resolve()]
+    np.testing.assert_array_equal(back.W, kp.W)
