@@ -6,9 +6,11 @@
   predicted instances for the rest;
 * ``nwb``: ``DIR/labels.nwb`` (ndx-pose: a PoseEstimation per view with per-joint confidence and
   each frame's time, the 3D as ``mbw_3d``);
-* ``dlc``: ``DIR`` as a DeepLabCut project (manual labels in ``labeled-data/``, every frame
-  with its likelihood in ``videos/<view>DLC_mbw.csv`` and ``.h5``);
-* ``coco``: ``DIR/labels.json`` (COCO keypoints, one image entry per frame and view);
+* ``dlc``: ``DIR`` as a DeepLabCut project (a ``config.yaml`` DeepLabCut's loader accepts, mbw's
+  extras in ``mbw.json``, manual labels in ``labeled-data/``, every frame with its likelihood in
+  ``videos/<view>DLC_mbw.csv`` and ``.h5``);
+* ``coco``: ``DIR/labels.json`` (COCO keypoints, one image entry per frame and view, and where
+  each view's images are);
 * ``csv3d``: ``DIR/points3d.csv``, the 3D per frame (canonical frame, up to scale).
 
 Each also writes ``DIR/skeleton.json``. The likelihood of a joint is its sample's: mbw has no

@@ -53,12 +53,12 @@ def detect_format(src: list[Path]) -> str:
             return "dlc"
     if all(is_dlc_project(p) for p in src):
         return "dlc"
-    if len(src) == 1 and src[0].is_dir() and prediction_files(src[0]):
-        return "dlc"  # a folder of videos and their DeepLabCut network outputs
     if len(src) == 1 and is_lightning_pose_project(src[0]):
         return "lp"
-    raise InputError(src[0], "cannot tell the format (a DeepLabCut project, .csv/.h5 labels, .slp, .nwb, "
-                     "COCO .json or a Lightning Pose project); give --format")
+    if len(src) == 1 and src[0].is_dir() and prediction_files(src[0]):
+        return "dlc"  # a folder of videos and their DeepLabCut network outputs
+    raise InputError(src[0], "cannot tell the format (a DeepLabCut project, .csv/.h5 labels, a folder of "
+                     "DeepLabCut network outputs, .slp, .nwb, COCO .json or a Lightning Pose project); give --format")
 
 
 def read_source(src: list[Path], fmt: str, videos: list[Path] | None = None, images: Path | None = None):

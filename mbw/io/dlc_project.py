@@ -63,8 +63,9 @@ def _note(message: str) -> None:
 
 
 def is_dlc_project(path: Path) -> bool:
+    """config.yaml and labeled-data/, or (a project not labeled yet) network outputs in videos/."""
     return path.is_dir() and (path / "config.yaml").is_file() and (
-        (path / "labeled-data").is_dir() or (path / "videos").is_dir())
+        (path / "labeled-data").is_dir() or bool(prediction_files(path / "videos")))
 
 
 def is_prediction_file(path: Path) -> bool:

@@ -177,3 +177,24 @@ def test_save_prior_not_into_input(tmp_path: Path, capsys) -> None:
     argv = ["lift", "--input", str(d), "--output", str(tmp_path / "o"), "--save-prior", str(d / "p.pt")]
     _fails(capsys, argv, tmp_path / "o", "must not be written into the input folder")
     assert _hashes(d) == before
+
+
+def test_dlc_predictions_without_trusted_frames_trust_their_likelihood(tmp_path: Path, capsys) -> None:
+    """Network outputs alone (--dlc without --trusted-frames): the samples whose every joint is
+    at least --trust-likelihood likely are the trusted ones, and one line says how many."""
+    from mbw.io.dlc import write_dlc_csv
+
+    W = _scene(frames=40)
+    lik = np.full(W.shape[:3], 0.99, np.float32)
+    lik[::3, :, 0] = 0.5  # every third frame has an unsure joint in both views
+    names = [f"j{i}" for i in range(W.shape[2])]
+    csvs = []
+    for v in range(2):
+        csvs.append(str(tmp_path / f"cam{v + 1}DLC_resnet50_x.csv"))
+        write_dlc_csv(csvs[-1], W[:, v], lik[:, v], names)
+    out = tmp_path / "out"
+    assert main(["lift", "--dlc", *csvs, "--output", str(out), *STEPS]) == 0
+    err = capsys.readouterr().err
+    assert "trusting the 52 of 80 samples whose every joint has likelihood >= 0.95" in err, err
+    frames = read_view(out / "CAM_1.pkl")
+    assert np.isnan(frames[0]["W_GT"]).all() and np.isfinite(frames[1]["W_GT"]).all()
