@@ -298,3 +298,41 @@ def test_the_project_scorers_labels_are_read_among_several(tmp_path: Path, capsy
     with pytest.raises(InputError, match=r"top: 2 labels files \(CollectedData_alice, CollectedData_bob\) and the "
                        r"config names no scorer"):
         read_dlc_projects([proj])
+
+
+def test_deeplabcuts_own_config_loader_opens_the_export(tmp_path: Path, monkeypatch) -> None:
+    """Optional: DeepLabCut 3's ProjectConfig (pydantic, extra keys forbidden) loads our
+    config.yaml. Its package __init__ imports the whole toolbox, so only its config modules are
+    loaded, under empty parent packages (restored afterwards)."""
+    import sys
+    import types
+
+    spec = importlib.util.find_spec("deeplabcut")
+    if spec is None or not spec.submodule_search_locations:
+        pytest.skip("deeplabcut is not installed")
+    root = Path(list(spec.submodule_search_locations)[0])
+    if not (root / "core" / "config" / "project_config.py").is_file():
+        pytest.skip("this deeplabcut has no pydantic project config (before 3.0)")
+    pytest.importorskip("pydantic")
+    pytest.importorskip("ruamel.yaml")
+    for name in [m for m in sys.modules if m == "deeplabcut" or m.startswith("deeplabcut.")]:
+        monkeypatch.delitem(sys.modules, name)
+    for name, sub in [("deeplabcut", root), ("deeplabcut.core", root / "core"),
+                      ("deeplabcut.core.config", root / "core" / "config")]:
+        package = types.ModuleType(name)
+        package.__path__ = [str(sub)]
+        monkeypatch.setitem(sys.modules, name, package)
+    try:
+        from deeplabcut.core.config.project_config import ProjectConfig
+
+        kp = make_keypoints(frame_folders(tmp_path / "frames", ["top", "side"]))
+        proj = write_dlc_project(kp, tmp_path / "proj")
+        cfg = ProjectConfig.from_yaml(proj / "config.yaml")
+        assert list(cfg.bodyparts) == list(kp.skeleton.names) and cfg.scorer == "mbw"
+        bad = yaml.safe_load((proj / "config.yaml").read_text()) | {"mbw_views": ["top", "side"]}
+        (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
+        with pytest.raises(Exception, match="mbw_views"):  # what the export wrote before mbw.json
+            ProjectConfig.from_yaml(tmp_path / "bad.yaml")
+    finally:  # the modules it imported go too (monkeypatch puts back only what it replaced)
+        for name in [m for m in sys.modules if m.startswith("deeplabcut.core.config.")]:
+            del sys.modules[name]
