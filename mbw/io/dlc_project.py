@@ -81,7 +81,7 @@ def prediction_files(folder: Path) -> list[Path]:
         return []
     found: dict[str, Path] = {}
     for f in sorted(folder.iterdir(), key=lambda f: (f.suffix.lower() != ".csv", natural_key(f.name))):
-        if f.is_file() and f.suffix.lower() in (".csv", ".h5") and is_prediction_file(f) \
+        if f.is_file() and f.suffix.lower() in (".csv", ".h5") and is_prediction_file(f) and _video_stems(f) \
                 and not f.stem.endswith(("_el", "_bx", "_sk")):
             found.setdefault(f.stem, f)
     return sorted(found.values(), key=lambda f: natural_key(f.name))
