@@ -159,15 +159,22 @@ def _released_config_keys(root: Path) -> set[str]:
     return keys
 
 
-def test_key_list_matches_the_released_deeplabcut() -> None:
-    """Optional: with DeepLabCut installed (``pip install --no-deps deeplabcut==3.0.2`` is enough:
-    only its source is read), mbw's copy of the config key list is the released one."""
+def _installed_deeplabcut() -> Path:
+    """The installed deeplabcut package's folder (found, not imported); skips without one that
+    has the pydantic project config (3.0 and later)."""
     spec = importlib.util.find_spec("deeplabcut")
     if spec is None or not spec.submodule_search_locations:
         pytest.skip("deeplabcut is not installed")
     root = Path(list(spec.submodule_search_locations)[0])
     if not (root / "core" / "config" / "project_config.py").is_file():
         pytest.skip("this deeplabcut has no pydantic project config (before 3.0)")
+    return root
+
+
+def test_key_list_matches_the_released_deeplabcut() -> None:
+    """Optional: with DeepLabCut installed (``pip install --no-deps deeplabcut==3.0.2`` is enough:
+    only its source is read), mbw's copy of the config key list is the released one."""
+    root = _installed_deeplabcut()
     assert _released_config_keys(root) == set(DLC_CONFIG_KEYS)
 
 
@@ -307,12 +314,7 @@ def test_deeplabcuts_own_config_loader_opens_the_export(tmp_path: Path, monkeypa
     import sys
     import types
 
-    spec = importlib.util.find_spec("deeplabcut")
-    if spec is None or not spec.submodule_search_locations:
-        pytest.skip("deeplabcut is not installed")
-    root = Path(list(spec.submodule_search_locations)[0])
-    if not (root / "core" / "config" / "project_config.py").is_file():
-        pytest.skip("this deeplabcut has no pydantic project config (before 3.0)")
+    root = _installed_deeplabcut()
     pytest.importorskip("pydantic")
     pytest.importorskip("ruamel.yaml")
     for name in [m for m in sys.modules if m == "deeplabcut" or m.startswith("deeplabcut.")]:
