@@ -182,6 +182,8 @@ class PriorRuntimeConfig:
     Attributes:
         accelerator: Lightning accelerator ('cpu', 'gpu', 'auto'); the bootstrap loop passes
             the outer trainer's.
+        devices: Lightning devices of the training (a count, or device indices); the bootstrap
+            loop passes the outer trainer's device (under DDP, each rank's own).
         progress_bar: show Lightning's progress bar.
         score_batch: frames per inference batch.
         num_threads: torch intra-op threads while training and scoring on a CPU (None: torch's
@@ -189,6 +191,7 @@ class PriorRuntimeConfig:
     """
 
     accelerator: str = "cpu"
+    devices: int | list[int] = 1
     progress_bar: bool = False
     score_batch: int = 2048
     num_threads: int | None = 1
@@ -500,7 +503,7 @@ class ShapePriorFilter:
         with _quiet():
             trainer = L.Trainer(
                 accelerator=rt.accelerator,
-                devices=1,
+                devices=rt.devices,
                 max_steps=cfg.max_steps,
                 max_epochs=cfg.max_epochs,
                 enable_checkpointing=False,

@@ -179,6 +179,13 @@ class BootstrapCallback(L.Callback):
         """The prior's training curve goes to the run's loggers as ``prior/iter_XX/...``."""
         return ChildLogger(trainer.loggers, f"prior/iter_{k:02d}") if trainer.loggers else None
 
+    @staticmethod
+    def nested_device(trainer: L.Trainer) -> dict[str, Any]:
+        """``accelerator`` and ``devices`` for the nested Trainers (flow, prior): the outer trainer's
+        device (on a GPU its index, so under DDP each rank trains its prior on its own GPU)."""
+        dev = trainer.strategy.root_device
+        return {"accelerator": dev.type, "devices": [dev.index] if dev.index is not None else 1}
+
     def _progress(self, trainer: L.Trainer) -> bool:
         return trainer.progress_bar_callback is not None
 
@@ -283,14 +290,14 @@ class BootstrapCallback(L.Callback):
         manual_labels = dm.labels
         assert manual_labels is not None and dm.manual is not None and dm.W_manual is not None  # set by dm.setup()
         interrupts.check()
-        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer),
-                                  accelerator=trainer.strategy.root_device.type)
+        device = self.nested_device(trainer)
+        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer), **device)
         timings["flow"] = time.perf_counter() - t0
         interrupts.check()
         t1 = time.perf_counter()
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
-                           self._prior_logger(trainer, 0))
+                           self._prior_logger(trainer, 0), **device)
         timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW)
         labels = select_labels(manual_labels, [cand], self.select_config)
@@ -315,7 +322,7 @@ class BootstrapCallback(L.Callback):
         # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_det)
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
-                           self._prior_logger(trainer, k))
+                           self._prior_logger(trainer, k), **self.nested_device(trainer))
         timings["prior"] = time.perf_counter() - t1
         cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det)[0]]
         detections = {"W": W_det, "confidence": conf_det, "residual": cands[0].residual,

@@ -6,7 +6,7 @@ knows about the others' internals, and none writes files.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal, get_args
 
 import numpy as np
@@ -43,13 +43,13 @@ class BoxConfig:
 
 
 def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_dir: str | None, progress: bool = True,
-                     accelerator: str = "auto") -> np.ndarray:
-    """(N, V, P, 2) flow candidates from the manual labels of ``dm``."""
+                     accelerator: str = "auto", devices: int | list[int] = 1) -> np.ndarray:
+    """(N, V, P, 2) flow candidates from the manual labels of ``dm``, tracked on ``accelerator``/``devices``."""
     from mbw.models.flow import propagate
 
     assert dm.sequence is not None and dm.W_manual is not None and dm.manual is not None, "call dm.setup() first"
     return propagate(dm.sequence, dm.W_manual, dm.manual, config, cache_dir=cache_dir, progress=progress,
-                     accelerator=accelerator).W
+                     accelerator=accelerator, devices=devices).W
 
 
 def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source | np.ndarray,
@@ -163,18 +163,24 @@ FILTERS: tuple[str, ...] = get_args(FilterName)
 
 
 def fit_filter(name: str, prior_config: PriorConfig, W: np.ndarray, trusted: np.ndarray,
-               ground_truth: GroundTruth | None = None, logger: Logger | None = None) -> OutlierFilter:
+               ground_truth: GroundTruth | None = None, logger: Logger | None = None,
+               accelerator: str | None = None, devices: int | list[int] = 1) -> OutlierFilter:
     """An outlier filter trained on ``W`` (N, V, P, 2) whose ``trusted`` (N, V) samples are labels.
 
     ``name`` is ``prior`` (the MV-NRSfM shape prior: untrusted candidates in ``W`` join its
     training, with a robust loss and a lower weight) or a baseline: ``tomasi_kanade``,
     ``triangulation`` (needs ground-truth cameras, synthetic scenes only) or ``none``.
+    ``accelerator`` and ``devices`` (the bootstrap loop passes its own trainer's device) replace
+    the prior's ``runtime.accelerator``/``runtime.devices``; None keeps the config's.
     """
     from mbw.errors import ConfigError
     from mbw.filters import PassThroughFilter, TomasiKanadeFilter, TriangulationFilter
     from mbw.prior import ShapePriorFilter
 
     if name == "prior":
+        if accelerator is not None:
+            runtime = replace(prior_config.runtime, accelerator=accelerator, devices=devices)
+            prior_config = replace(prior_config, runtime=runtime)
         return ShapePriorFilter(prior_config, logger=logger).fit(W, trusted)
     if name == "tomasi_kanade":
         return TomasiKanadeFilter(prior_config.threshold).fit(W, trusted)

@@ -170,9 +170,10 @@ def run_propagation(
     progress: bool = True,
     reach_labels: bool = False,
     accelerator: str = "auto",
+    devices: int | list[int] = 1,
 ) -> list[SegmentTrack]:
     """Plan the segments of ``manual`` (N, V) and track them with ``trainer.predict`` on
-    ``accelerator`` (the bootstrap loop passes its own trainer's)."""
+    ``accelerator`` and ``devices`` (the bootstrap loop passes its own trainer's device)."""
     segments = plan_segments(manual, module.max_distance, reach_labels=reach_labels)
     if not segments:
         return []
@@ -198,7 +199,7 @@ def run_propagation(
                 enable_checkpointing=False,
                 enable_model_summary=False,
                 accelerator=accelerator,
-                devices=1,
+                devices=devices,
             )
             outputs = trainer.predict(module, loader)
     finally:
@@ -215,6 +216,7 @@ def propagate(
     cache_dir: str | os.PathLike | None = None,
     progress: bool = True,
     accelerator: str = "auto",
+    devices: int | list[int] = 1,
     backend_options: dict | None = None,
 ) -> TrackResult:
     """Propagate the manual labels of every view through ``seq`` with optical flow.
@@ -258,7 +260,7 @@ def propagate(
             return hit
     reach = cfg.drift is not None or cfg.drift_gate is not None
     tracks = run_propagation(module, W_manual, manual, batch_size=cfg.batch_size, progress=progress,
-                             reach_labels=reach, accelerator=accelerator)
+                             reach_labels=reach, accelerator=accelerator, devices=devices)
     result = merge_tracks(tracks, W_manual, manual, merge=cfg.merge, agree=cfg.agree, drift=cfg.drift,
                           drift_gate=cfg.drift_gate)
     if cache is not None:

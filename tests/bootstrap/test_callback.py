@@ -94,9 +94,40 @@ def tiny_dm(tmp_path_factory):
     return dm
 
 
-def _trainer(root):
+def _trainer(root, device: str = "cpu"):
     return SimpleNamespace(default_root_dir=str(root), world_size=1, is_global_zero=True, loggers=[],
-                           progress_bar_callback=None)
+                           progress_bar_callback=None, strategy=SimpleNamespace(root_device=torch.device(device)))
+
+
+def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_path, monkeypatch):
+    """Flow (iteration 0) and the prior (iterations 0 and 1) get the loop's accelerator and device:
+    the outer trainer here pretends to run on the second GPU; a spy records what each nested
+    Trainer is asked for, then builds it on the CPU."""
+    import lightning
+    import numpy as np
+
+    from mbw.bootstrap import callback as cb_module
+    from mbw.prior import PriorConfig, PriorTrainingConfig
+
+    real, asked = lightning.Trainer, []
+
+    def spy(*args, **kwargs):
+        asked.append((kwargs.get("accelerator"), kwargs.get("devices")))
+        return real(*args, **{**kwargs, "accelerator": "cpu", "devices": 1})
+
+    monkeypatch.setattr(lightning, "Trainer", spy)
+    gt = tiny_dm.ground_truth.W.astype(np.float32)
+    monkeypatch.setattr(cb_module, "predict_detector",
+                        lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
+    prior = PriorConfig(training=PriorTrainingConfig(max_steps=20, steps_per_epoch=10, batch_size=16))
+    loop = BootstrapCallback(iterations=1, epochs_per_iteration=1, prior=prior, report=False)
+    outer = _trainer(tmp_path, "cuda:1")
+    loop._iteration_zero(outer, tiny_dm)
+    loop._detector_iteration(outer, torch.nn.Linear(1, 1), tiny_dm, 1)
+    assert asked == [("cuda", [1])] * 3, asked  # flow, prior of iteration 0, prior of iteration 1
+    # on the CPU (what mbw fit runs here): the CPU, one device
+    assert BootstrapCallback.nested_device(real(accelerator="cpu", devices=1, logger=False)) == \
+        {"accelerator": "cpu", "devices": 1}
 
 
 def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tiny_dm, tmp_path, monkeypatch):
