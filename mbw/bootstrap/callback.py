@@ -120,6 +120,7 @@ class BootstrapCallback(L.Callback):
         self._best_val: float = float("inf")
         self._best_tie: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
+        self._train_started: float | None = None  # when the iteration's detector training began
 
     # -- what the loop needs of the trainer ---------------------------------------------------
     @staticmethod
@@ -266,6 +267,12 @@ class BootstrapCallback(L.Callback):
             self._best_val, self._best_tie = val, tie
             self._best_state = {k: v.detach().cpu().clone() for k, v in pl_module.state_dict().items()}
 
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # the detector's training time of an iteration: its first epoch's start (or, resumed, the
+        # first epoch this process runs) to its last epoch's end, validation included
+        if self._train_started is None or trainer.current_epoch % self.epochs_per_iteration == 0:
+            self._train_started = time.perf_counter()
+
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         interrupts.check()
         epoch = trainer.current_epoch + 1
@@ -310,6 +317,9 @@ class BootstrapCallback(L.Callback):
         prev = dm.labels
         assert prev is not None and dm.manual is not None and dm.W_manual is not None  # set by dm.setup()
         timings: dict[str, float] = {}
+        if self._train_started is not None:
+            timings["detector_train"] = t0 - self._train_started
+            self._train_started = None
         was_training = pl_module.training
         detector = cast(KeypointDetector, pl_module)  # the loop trains a KeypointDetector
         W_det, conf_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))

@@ -107,7 +107,11 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "joint_coverage": ("joints trusted", "{:.1%}"),
     "joint_precision": ("trusted joints within 5%", "{:.1%}"),
     "pa_mpjpe": ("3D error after alignment (PA-MPJPE, GT units)", "{:.4f}"),
-    "time/iteration": ("time (s)", "{:.0f}"),
+    "time/flow": ("flow (s)", "{:.0f}"),
+    "time/detector_train": ("detector training (s)", "{:.0f}"),
+    "time/detector_predict": ("detector predictions (s)", "{:.0f}"),
+    "time/prior": ("prior (s)", "{:.0f}"),
+    "time/iteration": ("loop stages (s)", "{:.0f}"),
 }
 
 

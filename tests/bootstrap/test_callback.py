@@ -76,10 +76,12 @@ def test_the_end_of_run_table_names_its_columns_with_units() -> None:
     from mbw.bootstrap.outputs import summary_table
 
     table = summary_table([{"iteration": 0, "labeled_fraction": 0.5, "accepted_precision": 0.25,
-                            "time/iteration": 12.0}, {"iteration": 1, "labeled_fraction": 0.9}])
+                            "time/flow": 3.0, "time/iteration": 12.0},
+                           {"iteration": 1, "labeled_fraction": 0.9, "time/detector_train": 61.4}])
     head, _, first, second = table.splitlines()[1:]
-    assert head == "| iteration | labeled samples | accepted samples with every joint within 5% | time (s) |"
-    assert first == "| 0 | 50.0% | 25.0% | 12 |" and second == "| 1 | 90.0% |  |  |"
+    assert head == ("| iteration | labeled samples | accepted samples with every joint within 5% | flow (s) | "
+                    "detector training (s) | loop stages (s) |")
+    assert first == "| 0 | 50.0% | 25.0% | 3 |  | 12 |" and second == "| 1 | 90.0% |  |  | 61 |  |"
 
 
 # -- one detector iteration, on a real (tiny) DataModule with a stand-in detector ------------------
@@ -179,6 +181,51 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
     with np.load(tmp_path / "iterations" / "iter_01" / "candidates.npz") as cands:
         assert np.array_equal(cands["W"], W_det, equal_nan=True) and (cands["confidence"] == 0.9).all()
         assert cands["residual"].shape == W_det.shape[:3] and float(cands["threshold"]) > 0
+
+
+def test_time_per_stage_reaches_metrics_json_the_end_of_run_table_and_tensorboard(tiny_dm, tmp_path, monkeypatch):
+    """The detector's training time (first epoch's start to the iteration's last epoch's end) joins
+    the loop's own stages in metrics.json, in the table printed at the end and in TensorBoard."""
+    import json
+    import time
+
+    import numpy as np
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from mbw.bootstrap import callback as cb_module
+    from mbw.bootstrap.outputs import summary_table
+
+    gt = tiny_dm.ground_truth.W.astype(np.float32)
+    monkeypatch.setattr(cb_module, "predict_detector",
+                        lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
+    loop = BootstrapCallback(iterations=2, epochs_per_iteration=2, filter="tomasi_kanade", report=False)
+    logger = TensorBoardLogger(str(tmp_path / "tb"), name="", version="")
+    outer = _trainer(tmp_path)
+    outer.loggers = [logger]
+    model = torch.nn.Linear(1, 1)
+    for epoch in (2, 3):  # iteration 2's two epochs; the timer starts at the iteration's first
+        outer.current_epoch = epoch
+        loop.on_train_epoch_start(outer, model)
+        if epoch == 2:
+            started = loop._train_started
+            time.sleep(0.2)
+    loop._detector_iteration(outer, model, tiny_dm, 2)
+    logger.experiment.flush()
+
+    metrics = json.loads((tmp_path / "iterations" / "iter_02" / "metrics.json").read_text())
+    assert metrics["time/detector_train"] >= 0.2 and loop._train_started is None and started is not None
+    assert {"time/detector_predict", "time/prior", "time/iteration"} <= metrics.keys()
+    head, _, row = summary_table(loop.history).splitlines()[1:]
+    cells = dict(zip(head.strip("| ").split(" | "), row.strip("| ").split(" | "), strict=True))
+    assert cells["detector training (s)"] == f"{metrics['time/detector_train']:.0f}"
+    assert {"detector predictions (s)", "prior (s)", "loop stages (s)"} <= cells.keys()
+    events = EventAccumulator(str(tmp_path / "tb")).Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"bootstrap/time/detector_train", "bootstrap/time/detector_predict", "bootstrap/time/prior",
+            "bootstrap/time/iteration"} <= tags
+    (point,) = events.Scalars("bootstrap/time/detector_train")
+    assert point.step == 2 and point.value == pytest.approx(metrics["time/detector_train"], rel=1e-5)
 
 
 def test_set_labels_changes_what_the_next_training_loader_yields(tiny_dm):
