@@ -44,6 +44,9 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
             labeled set (None: one pass over it). With 1-2% of frames labeled the labeled set can be
             a dozen crops, so a fixed budget keeps an epoch a useful number of optimizer steps.
         seed: seed for augmentation and sampling.
+        frame_cache_mb: memory for the labeled set's decoded frames (uint8), so the detector's
+            crops decode each labeled frame once per iteration, not once per crop (the crops are
+            the same); 0 turns it off. Past the budget frames are read as before.
     """
 
     def __init__(
@@ -58,6 +61,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         augment: bool = True,
         samples_per_epoch: int | None = None,
         seed: int = 0,
+        frame_cache_mb: float = 512,
     ) -> None:
         super().__init__()
         self.input_size = input_size
@@ -70,6 +74,8 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         self.augment = augment
         self.samples_per_epoch = samples_per_epoch
         self.seed = seed
+        self.frame_cache_mb = frame_cache_mb
+        self._frame_cache = None  # a FrameCache of the current labeled set, made on first use
         self._epoch_draws = 0
         self.sequence: MultiViewSequence | None = None
         self.W_manual: np.ndarray | None = None
@@ -157,6 +163,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
     def set_labels(self, labels: LabelSet) -> None:
         """Replace the labeled set (the bootstrap callback calls this after each iteration)."""
         self.labels = labels
+        self._frame_cache = None  # the next iteration's frames
 
     # -- splits and loaders ----------------------------------------------------------------------
     def is_val_frame(self, frames: np.ndarray) -> np.ndarray:
@@ -182,8 +189,15 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         # augmentation keyed by the epoch: a run resumed from a checkpoint draws the same crops
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
         assert self.sequence is not None and self.labels is not None, "call setup() first"
+        frames = self.sequence
+        if self.frame_cache_mb > 0:
+            from mbw.datamodules.crops import FrameCache
+
+            if self._frame_cache is None or self._frame_cache.seq is not self.sequence:
+                self._frame_cache = FrameCache(self.sequence, int(self.frame_cache_mb * 2**20))
+            frames = self._frame_cache
         return KeypointCropDataset(
-            self.sequence, samples, self.labels.training_W() if with_targets else None, self.labels.box,
+            frames, samples, self.labels.training_W() if with_targets else None, self.labels.box,
             input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,
             augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed * 100_003 + int(epoch),
         )

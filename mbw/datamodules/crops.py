@@ -28,7 +28,50 @@ from mbw.codecs.crops import (
 from mbw.codecs.heatmaps import crop_to_heatmap, gaussian_heatmaps
 from mbw.skeleton import Skeleton
 
-__all__ = ["CropBatch", "CropSample", "KeypointCropDataset"]
+__all__ = ["CropBatch", "CropSample", "FrameCache", "KeypointCropDataset"]
+
+
+class FrameCache:
+    """Frames of a sequence decoded once and kept in memory as uint8, up to ``max_bytes``.
+
+    The detector's training crops come from a labeled set of a few hundred samples, drawn
+    thousands of times an epoch; with this cache each labeled frame is decoded once (the
+    DataModule keeps one per iteration's labeled set) instead of once per crop. Past the budget
+    frames are read from ``seq`` as before (its own small LRU cache). The crops are bit for bit
+    the same. Pickled (a spawned DataLoader worker) it starts empty.
+
+    Args:
+        seq: anything with ``frame(view, index)`` and ``image_size(view)`` (a MultiViewSequence).
+        max_bytes: memory budget of the decoded frames.
+    """
+
+    def __init__(self, seq, max_bytes: int) -> None:
+        self.seq = seq
+        self.max_bytes = int(max_bytes)
+        self.nbytes = 0
+        self._frames: dict[tuple[int, int], np.ndarray] = {}
+
+    def image_size(self, view: int) -> tuple[int, int]:
+        return self.seq.image_size(view)
+
+    def frame(self, view: int, index: int) -> np.ndarray:
+        """Frame ``index`` of ``view``, (H, W, 3) uint8 RGB (read-only: shared between crops)."""
+        key = (int(view), int(index))
+        image = self._frames.get(key)
+        if image is None:
+            image = self.seq.frame(view, index)
+            if self.nbytes + image.nbytes <= self.max_bytes:
+                image = image.copy()
+                image.flags.writeable = False
+                self._frames[key] = image
+                self.nbytes += image.nbytes
+        return image
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_frames": {}, "nbytes": 0}
 
 
 class KeypointCropDataset(torch.utils.data.Dataset):

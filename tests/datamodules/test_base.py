@@ -43,6 +43,26 @@ def test_samples_per_epoch_sets_the_crop_budget(scene):
     assert sum(len(b["frame"]) for b in loader) == 15  # drawn with replacement from a few labels
 
 
+def test_the_loaders_decode_each_labeled_frame_once_per_iteration(scene):
+    import torch
+
+    dm = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=5, samples_per_epoch=30)
+    dm.setup("fit")
+    dm.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
+    first = [b["image"] for b in dm.train_dataloader()]
+    cache = dm.crop_dataset(dm.labeled_samples("train"), False).seq  # one cache for every loader
+    assert 0 < len(cache) <= 40 and cache is dm.crop_dataset(dm.labeled_samples("val"), False).seq
+    dm.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
+    assert dm.crop_dataset(dm.labeled_samples("train"), False).seq is not cache  # a new iteration
+    off = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=5, samples_per_epoch=30,
+                           frame_cache_mb=0)
+    off.setup("fit")
+    off.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
+    assert off.crop_dataset(off.labeled_samples("train"), False).seq is off.sequence
+    for a, b in zip(first, (b["image"] for b in off.train_dataloader()), strict=True):
+        assert torch.equal(a, b)  # the same crops
+
+
 def test_missing_root_and_layout_are_one_line_errors(tmp_path):
     with pytest.raises(InputError, match="data folder not found"):
         MBWZooDataModule(root=tmp_path / "nope").setup("fit")

@@ -153,3 +153,43 @@ def test_collates_into_batches(workers):
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=workers)))
     assert batch["image"].shape == (3, 3, 32, 32) and batch["affine"].shape == (3, 2, 3)
     assert batch["frame"].tolist() == [0, 1, 2] and batch["augmented"].dtype == torch.bool
+
+
+class _CountingFrames:
+    """A sequence that counts its frame reads."""
+
+    def __init__(self, seq) -> None:
+        self.seq, self.reads = seq, 0
+
+    def image_size(self, view):
+        return self.seq.image_size(view)
+
+    def frame(self, view, index):
+        self.reads += 1
+        return self.seq.frame(view, index)
+
+
+def test_frame_cache_decodes_each_frame_once_and_gives_the_same_crops():
+    import pickle
+
+    from mbw.datamodules.crops import FrameCache
+
+    seq, W = dotted_scene(n=3)
+    samples = np.array([[0, 0], [1, 0], [2, 0]] * 4)
+    counting = _CountingFrames(seq)
+    cache = FrameCache(counting, max_bytes=10 * 2**20)
+    cached = KeypointCropDataset(cache, samples, W, tight_boxes(W), input_size=32, heatmap_size=8, augment=True,
+                                 seed=3)
+    plain = KeypointCropDataset(seq, samples, W, tight_boxes(W), input_size=32, heatmap_size=8, augment=True, seed=3)
+    for _ in range(2):  # two epochs' draws
+        for i in range(len(samples)):
+            a, b = cached[i], plain[i]
+            assert torch.equal(a["image"], b["image"]) and torch.equal(a["heatmap"], b["heatmap"])
+    assert counting.reads == 3 and len(cache) == 3
+    assert not cache.frame(0, 1).flags.writeable  # shared by every crop of the frame: read-only
+    assert len(pickle.loads(pickle.dumps(cache))) == 0  # a spawned worker starts empty
+
+    small = FrameCache(counting, max_bytes=seq.frame(0, 0).nbytes)  # room for one frame
+    for i in (0, 1, 0, 1):
+        small.frame(0, i)
+    assert len(small) == 1 and counting.reads == 3 + 3  # frame 1 is read every time, frame 0 once
