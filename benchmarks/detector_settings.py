@@ -54,6 +54,7 @@ class Setting:
     labels: str = "flow"  # flow (the run's labels) | gt_same | gt_spread | gt_all | mask_true
     iteration: int = 0
     drop_residual: float = float("inf")
+    seed: int = 0  # torch's, the DataModule's (sampling, augmentation, held-out split) and the detector's
 
     @classmethod
     def parse(cls, text: str) -> Setting:
@@ -112,9 +113,9 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     from mbw.models.detector import KeypointDetector
     from mbw.sequence import all_samples
 
-    torch.manual_seed(0)
+    torch.manual_seed(s.seed)
     dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=s.sigma,
-                             batch_size=s.batch_size, samples_per_epoch=s.samples_per_epoch)
+                             batch_size=s.batch_size, samples_per_epoch=s.samples_per_epoch, seed=s.seed)
     dm.setup("fit")
     gt = dm.ground_truth
     W_gt = np.asarray(gt.W, np.float32)
@@ -123,7 +124,7 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     dm.set_labels(labels)
     model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
                                            heatmap_size=s.heatmap_size, sigma=s.sigma, lr=s.lr,
-                                           flip_test=s.flip_test)
+                                           flip_test=s.flip_test, seed=s.seed)
     out = tempfile.mkdtemp(prefix="mbw-detector-settings-")
     trainer = detector_trainer(s.epochs, out, accelerator="cpu", progress=False, reload_dataloaders_every_n_epochs=1)
     t0 = time.perf_counter()

@@ -49,7 +49,8 @@ STAGES = ("decode", "crop", "heatmap targets", "collate+loader", "augment", "for
 
 @dataclass(frozen=True)
 class Setting:
-    """One training run; the defaults are the demo's detector (conf/demo.yaml)."""
+    """One training run; the defaults are the demo's detector (conf/demo.yaml) and the package's
+    current defaults."""
 
     backbone: str = "hrnet_tiny_w16"
     input_size: int = 128
@@ -62,7 +63,7 @@ class Setting:
     channels_last: bool = True
     compile: bool = False
     photometric: str = "batch"  # batch (the detector's) | sample (one image at a time) | off
-    cache_frames: bool = False
+    cache_frames: bool = True  # the DataModule's frame cache (frame_cache_mb 512; false: 0)
     val_every: int = 1  # validation every N epochs
     val_batches: float = 1.0  # fraction (or number, when > 1) of validation batches
 
@@ -179,22 +180,6 @@ class PerSamplePhotometric(torch.nn.Module):
         return torch.cat([self.aug(im[None]) for im in images])
 
 
-class _Frames:
-    """A sequence whose frames are decoded once and kept as uint8 (the ``cache_frames`` variant)."""
-
-    def __init__(self, seq) -> None:
-        self.seq, self.cache = seq, {}
-
-    def image_size(self, view: int):
-        return self.seq.image_size(view)
-
-    def frame(self, view: int, index: int) -> np.ndarray:
-        key = (view, index)
-        if key not in self.cache:
-            self.cache[key] = self.seq.frame(view, index)
-        return self.cache[key]
-
-
 def demo_datamodule(s: Setting, every: int, cache: str | None):
     """The demo scene's DataModule with a labeled set: manual labels + true keypoints every ``every`` frames."""
     from mbw.bootstrap.stages import compute_boxes
@@ -202,7 +187,8 @@ def demo_datamodule(s: Setting, every: int, cache: str | None):
     from mbw.labels import LabelSet
 
     dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=1.5,
-                             batch_size=s.batch_size, samples_per_epoch=s.samples, num_workers=s.workers)
+                             batch_size=s.batch_size, samples_per_epoch=s.samples, num_workers=s.workers,
+                             frame_cache_mb=512 if s.cache_frames else 0)
     dm.setup("fit")
     assert dm.ground_truth is not None and dm.manual is not None and dm.sequence is not None
     W_gt = np.asarray(dm.ground_truth.W, np.float32)
@@ -226,8 +212,6 @@ def run_setting(s: Setting, every: int, cache: str | None, clock_stages: bool) -
     torch.set_num_threads(s.threads)
     torch.manual_seed(0)
     dm = demo_datamodule(s, every, cache)
-    if s.cache_frames:
-        dm.sequence = _Frames(dm.sequence)
     model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
                                            heatmap_size=s.heatmap_size, sigma=1.5, lr=5e-3, flip_test=True,
                                            photometric=s.photometric != "off", schedule_epochs=s.epochs)
