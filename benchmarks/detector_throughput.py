@@ -280,6 +280,8 @@ def main() -> None:
             r = run_setting(s, args.every, args.cache, not args.no_stages)
             r["repeat"] = rep
             results.append(r)
+            Path(args.json).write_text(json.dumps({"settings": [asdict(s) for s in settings], "runs": results},
+                                                  indent=1))  # so far (an interrupted run keeps its rows)
             print(f"{r['setting']} (run {rep + 1}): {r['crops_per_cpu_s']:.1f} crops/CPU-s, {r['cpu_s']:.1f} CPU-s, "
                   f"{r['wall_s']:.1f} s wall{', ' + r['compiled'] if r['compiled'] else ''}", flush=True)
     base = [r["crops_per_cpu_s"] for r in results if r["setting"] == settings[0].name()]
