@@ -118,6 +118,7 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
         return real(*args, **{**kwargs, "accelerator": "cpu", "devices": 1})
 
     monkeypatch.setattr(lightning, "Trainer", spy)
+    monkeypatch.setattr(tiny_dm, "labels", tiny_dm.labels)  # the loop replaces them: restored afterwards
     gt = tiny_dm.ground_truth.W.astype(np.float32)
     monkeypatch.setattr(cb_module, "predict_detector",
                         lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
@@ -199,6 +200,7 @@ def test_time_per_stage_reaches_metrics_json_the_end_of_run_table_and_tensorboar
     gt = tiny_dm.ground_truth.W.astype(np.float32)
     monkeypatch.setattr(cb_module, "predict_detector",
                         lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
+    monkeypatch.setattr(tiny_dm, "labels", tiny_dm.labels)  # the loop replaces them: restored afterwards
     loop = BootstrapCallback(iterations=2, epochs_per_iteration=2, filter="tomasi_kanade", report=False)
     logger = TensorBoardLogger(str(tmp_path / "tb"), name="", version="")
     outer = _trainer(tmp_path)
