@@ -18,10 +18,11 @@ backward, optimizer, logging, validation, and the rest (Lightning, checkpoints, 
 ``--repeats`` runs every setting again, interleaved (A B C A B C), so settings compare under the
 same load.
 
-    python benchmarks/detector_throughput.py --settings "" "channels_last=false" "compile=true" \\
+    python -m benchmarks.detector_throughput --settings "" "channels_last=false" "compile=true" \\
         --json /tmp/throughput.json
 
-Prints markdown tables; writes JSON beside (``--json``, default ``detector_throughput.json`` in the
+(Run it as a module from the repository root, so the working tree's ``mbw`` is imported, not an
+installed one.) Prints markdown tables; writes JSON beside (``--json``, default ``detector_throughput.json`` in the
 working directory).
 """
 
