@@ -32,10 +32,15 @@ import logging
 import tempfile
 import time
 import warnings
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
+
+try:  # run as a script or as a module
+    from detector_training import parse_setting
+except ImportError:
+    from benchmarks.detector_training import parse_setting
 
 
 @dataclass(frozen=True)
@@ -58,16 +63,7 @@ class Setting:
 
     @classmethod
     def parse(cls, text: str) -> Setting:
-        s = cls()
-        types = {f.name: f.type for f in fields(cls)}
-        for item in filter(None, (t.strip() for t in text.split(","))):
-            key, _, value = item.partition("=")
-            if key not in types:
-                raise SystemExit(f"unknown setting {key!r}; choose from {', '.join(types)}")
-            kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
-                str(types[key]), str)
-            s = replace(s, **{key: kind(value)})
-        return s
+        return parse_setting(cls(), text)
 
 
 def training_labels(run: str, W_gt: np.ndarray, s: Setting):

@@ -37,12 +37,17 @@ import time
 import warnings
 from collections import defaultdict
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
+
+try:  # run as a script or as a module
+    from detector_training import parse_setting
+except ImportError:
+    from benchmarks.detector_training import parse_setting
 
 STAGES = ("decode", "crop", "heatmap targets", "collate+loader", "augment", "forward", "backward", "optimizer",
           "logging", "validation", "other")
@@ -70,16 +75,7 @@ class Setting:
 
     @classmethod
     def parse(cls, text: str) -> Setting:
-        s = cls()
-        types = {f.name: f.type for f in fields(cls)}
-        for item in filter(None, (t.strip() for t in text.split(","))):
-            key, _, value = item.partition("=")
-            if key not in types:
-                raise SystemExit(f"unknown setting {key!r}; choose from {', '.join(types)}")
-            kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
-                str(types[key]), str)
-            s = replace(s, **{key: kind(value)})
-        return s
+        return parse_setting(cls(), text)
 
     def name(self) -> str:
         base = asdict(Setting())

@@ -4,10 +4,28 @@ that keeps the best ``val/pck`` checkpoint, and the CPU/GPU presets the benchmar
 from __future__ import annotations
 
 import os
-from typing import Any
+from dataclasses import fields, replace
+from typing import Any, TypeVar
 
 import lightning as L
 import torch
+
+T = TypeVar("T")
+
+
+def parse_setting(base: T, text: str) -> T:
+    """``base`` (a dataclass of a benchmark's settings) with the overrides of ``text``, a
+    comma-separated ``key=value`` list (``"backbone=hrnet_tiny_w8,epochs=6"``)."""
+    types = {f.name: f.type for f in fields(base)}  # type: ignore[arg-type]
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, _, value = item.partition("=")
+        if key not in types:
+            raise SystemExit(f"unknown setting {key!r}; choose from {', '.join(types)}")
+        kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
+            str(types[key]), str)
+        base = replace(base, **{key: kind(value)})  # type: ignore[type-var]
+    return base
+
 
 #: detector settings for the 2-core CPU demo (see docs/benchmarks.md)
 CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5, lr=2e-3)
