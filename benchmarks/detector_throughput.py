@@ -13,8 +13,8 @@ Each setting (one quoted ``key=value,...`` string, keys in :class:`Setting`) tra
 ``samples`` crops. CPU time is user+sys of this process and of its DataLoader workers
 (``resource.getrusage``), so it does not count other users of a shared machine. With
 ``workers=0`` a per-stage table splits the CPU time: decode (frame read), crop (warp),
-heatmap targets, collate+rest of loading, augment (photometric), forward (network and loss),
-backward, optimizer, logging, validation, and the rest (Lightning, checkpoints, loader set-up).
+heatmap targets, collate+rest of loading, augment (photometric), forward (the network),
+backward, optimizer, logging, validation, and the rest (Lightning, the loss, checkpoints, loader set-up).
 ``--repeats`` runs every setting again, interleaved (A B C A B C), so settings compare under the
 same load.
 
