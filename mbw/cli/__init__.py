@@ -13,6 +13,7 @@ import importlib.util
 import sys
 from collections.abc import Sequence
 
+from mbw import __version__
 from mbw.errors import MbwError
 
 #: subcommand -> (module, one-line help). ``fit`` is handled by LightningCLI.
@@ -43,6 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mbw",
         description="Multi-view bootstrapping: label articulated objects in video from a few clicks.",
     )
+    parser.add_argument("--version", action="version", version=f"mbw {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_) in _available().items():
         p = sub.add_parser(name, help=help_, description=help_, add_help=name != "fit")
