@@ -14,16 +14,8 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
   iterations: 2
   epochs_per_iteration: 3
   prior:
-    seed: 0
     training:
       max_steps: 800
-  flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
-    backend: lk
-    fb_threshold: 0.5
-    min_ncc: 0.9
-    max_distance: 8
-  select:
-    revoke: true
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

@@ -11,11 +11,6 @@ trainer:
 bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
   iterations: 3
   epochs_per_iteration: 10
-  flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
-    backend: lk
-    fb_threshold: 0.5
-    min_ncc: 0.9
-    max_distance: 8
   predict_batch_size: 128
 model:
   class_path: mbw.models.detector.KeypointDetector

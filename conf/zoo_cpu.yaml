@@ -10,23 +10,7 @@ trainer:
 bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
   iterations: 2
   epochs_per_iteration: 3
-  prior:
-    # the loop keeps the smaller prior (42k parameters, 800 steps): the default (378k, 4000 steps;
-    # better 3D for `mbw lift`) was measured in the demo (conf/demo.yaml) at PCK AUC 0.756 against 0.763 and
-    # 13.5 minutes against 9 on the 2-core CPU: on the detector's candidates it accepts more wrong
-    # joints (docs/benchmarks.md, "The loop (demo)")
-    model:
-      dims: [96, 48, 24]
-      bottleneck: 8
-    training:
-      lr: 0.01
-      max_steps: 800
-      patience: 40
-  flow:  # strict: iteration 0 only seeds the detector, so keep few, precise tracks
-    backend: lk
-    fb_threshold: 0.5
-    min_ncc: 0.9
-    max_distance: 8
+  prior: parts/prior_small.yaml  # the smaller prior of the CPU configs
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

@@ -56,6 +56,12 @@ from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
 from mbw.tracking import FlowConfig
 
+#: the loop's defaults, every value visible in ``--print_config`` and the saved config.yaml. The
+#: loop's flow is strict: iteration 0 only seeds the detector, so it keeps few, precise tracks
+#: (``mbw track``, whose tracks are the product, keeps :class:`FlowConfig`'s own defaults).
+LOOP_FLOW = FlowConfig(fb_threshold=0.5, min_ncc=0.9, max_distance=8)
+_PRIOR, _SELECT, _BOXES = PriorConfig(), SelectConfig(), BoxConfig()
+
 
 class BootstrapCallback(L.Callback):
     """Coordinates flow, shape prior and detector over K bootstrap iterations.
@@ -64,8 +70,9 @@ class BootstrapCallback(L.Callback):
         iterations: K, the number of detector iterations after the flow iteration.
         epochs_per_iteration: detector epochs per iteration (the trainer's ``max_epochs`` is set
             to ``iterations * epochs_per_iteration``).
-        prior: shape prior settings (:class:`~mbw.prior.PriorConfig`).
-        flow: flow propagation settings.
+        prior: shape prior settings (:class:`~mbw.prior.PriorConfig`; the CPU configs take the
+            smaller prior of ``conf/parts/prior_small.yaml``).
+        flow: flow propagation settings (default :data:`LOOP_FLOW`).
         select: how candidates become labels (revoke, denoise, ...).
         boxes: box padding and smoothing.
         keep_previous: also score the previous iteration's labels as candidates, so a sample the
@@ -85,10 +92,10 @@ class BootstrapCallback(L.Callback):
         self,
         iterations: int = 2,
         epochs_per_iteration: int = 5,
-        prior: PriorConfig | None = None,
-        flow: FlowConfig | None = None,
-        select: SelectConfig | None = None,
-        boxes: BoxConfig | None = None,
+        prior: PriorConfig = _PRIOR,
+        flow: FlowConfig = LOOP_FLOW,
+        select: SelectConfig = _SELECT,
+        boxes: BoxConfig = _BOXES,
         keep_previous: bool = False,
         filter: FilterName = "prior",
         predict_batch_size: int = 64,
@@ -102,10 +109,11 @@ class BootstrapCallback(L.Callback):
             raise ValueError("iterations must be >= 0 and epochs_per_iteration >= 1")
         self.iterations = iterations
         self.epochs_per_iteration = epochs_per_iteration
-        self.prior_config = prior or PriorConfig()
-        self.flow_config = flow or FlowConfig()
-        self.select_config = select or SelectConfig()
-        self.box_config = boxes or BoxConfig()
+        # copies: the defaults above are shared module-level instances
+        self.prior_config = copy.deepcopy(prior)
+        self.flow_config = copy.deepcopy(flow)
+        self.select_config = copy.deepcopy(select)
+        self.box_config = copy.deepcopy(boxes)
         self.keep_previous = keep_previous
         self.filter = filter
         self.predict_batch_size = predict_batch_size

@@ -14,7 +14,9 @@ from mbw.io.zoo import load_zoo
 from mbw.labels import LabelSet
 
 REPO = Path(__file__).resolve().parents[2]
-CONFS = sorted(p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").rglob("*.yaml"))
+#: the shipped configs (conf/parts/ holds pieces they compose, not configs)
+CONFS = sorted(p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").rglob("*.yaml")
+               if p.parent.name != "parts")
 
 #: overrides that make any config tiny (seconds on a CPU)
 TINY = [
@@ -215,6 +217,45 @@ def test_the_loop_is_a_top_level_section_and_derives_the_epochs(capsys):
     assert cfg["bootstrap"]["flow"]["merge"] == "error"  # every flow setting is in the section
     assert cfg["trainer"]["callbacks"] is None
     assert "max_epochs" not in cfg["trainer"]  # derived, not a setting
+
+
+def _dataclass_sections(cls: type, prefix: str) -> list[str]:
+    """Dotted keys of every dataclass-typed argument of ``cls`` (and of their fields), recursively."""
+    import dataclasses
+    import inspect
+    import typing
+
+    hints = typing.get_type_hints(cls.__init__ if not dataclasses.is_dataclass(cls) else cls)
+    names = ([p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+             if not dataclasses.is_dataclass(cls) else [f.name for f in dataclasses.fields(cls)])
+    out = []
+    for name in names:
+        t = hints.get(name)
+        if isinstance(t, type) and dataclasses.is_dataclass(t):
+            out += [f"{prefix}.{name}", *_dataclass_sections(t, f"{prefix}.{name}")]
+    return out
+
+
+@pytest.mark.parametrize("conf", CONFS)
+def test_print_config_shows_every_loop_setting(conf, capsys):
+    """No section of ``bootstrap:`` is ``null`` (filled in later by code): the printed config, and
+    so the saved config.yaml, holds every value in force."""
+    import yaml
+
+    from mbw.bootstrap.callback import BootstrapCallback
+
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", "--config", str(REPO / "conf" / conf), "--print_config"])
+    assert exc.value.code in (0, None)
+    cfg = yaml.safe_load(capsys.readouterr().out)
+    sections = _dataclass_sections(BootstrapCallback, "bootstrap")
+    assert {"bootstrap.prior", "bootstrap.prior.training", "bootstrap.flow", "bootstrap.select",
+            "bootstrap.select.likelihood", "bootstrap.boxes"} <= set(sections)
+    for key in sections:
+        value = cfg
+        for part in key.split("."):
+            value = value[part]
+        assert isinstance(value, dict) and value, f"{conf}: {key} is {value!r}"
 
 
 def test_setting_a_derived_trainer_key_is_one_line_exit_2(tmp_path, capsys):
