@@ -22,12 +22,13 @@ from __future__ import annotations
 import abc
 import warnings
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 import torch
 
 from mbw.boxes import box_diagonal
+from mbw.errors import ConfigError
 from mbw.geometry import factorize_views, triangulate_dlt
 
 __all__ = [
@@ -88,7 +89,7 @@ class ThresholdRule:
     trusted samples from producing a threshold that rejects everything.
     """
 
-    mode: str = "quantile"
+    mode: Literal["quantile", "mad", "fixed"] = "quantile"
     q: float = 0.95
     factor: float = 1.0
     k: float = 3.0
@@ -125,6 +126,20 @@ def residual_fraction(W: np.ndarray, W_hat: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         res = np.linalg.norm(W - W_hat, axis=-1) / diag[..., None]
     return np.where(np.isfinite(W).all(-1), res, np.nan).astype(np.float32)
+
+
+def check_reduce(reduce: str) -> str:
+    """``reduce`` if it names a score reduction of :func:`sample_scores` ('max', 'mean' or 'qXX'
+    with 0 <= XX <= 100), else a :class:`~mbw.errors.ConfigError` (a pattern, so not a Literal)."""
+    if reduce in ("max", "mean"):
+        return reduce
+    try:
+        q = float(reduce[1:]) if reduce.startswith("q") else float("nan")
+    except ValueError:
+        q = float("nan")
+    if not 0 <= q <= 100:
+        raise ConfigError(f"unknown score reduction {reduce!r} (use 'max', 'mean' or 'qXX', e.g. 'q90')")
+    return reduce
 
 
 def sample_scores(residual: np.ndarray, reduce: str = "max") -> np.ndarray:

@@ -41,15 +41,15 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSampler
 
-from mbw.errors import InputError
-from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, joint_scales, make_result
+from mbw.errors import ConfigError, InputError
+from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, check_reduce, joint_scales, make_result
 from mbw.io.atomic import atomic_path
 from mbw.lowrank import LowRankShapes, low_rank_nrsfm
 from mbw.models.nrsfm import NRSfMPrior
@@ -58,6 +58,12 @@ __all__ = [
     "PriorConfig", "PriorModelConfig", "PriorRuntimeConfig", "PriorScoringConfig", "PriorTrainingConfig",
     "ShapePriorFilter", "min_trusted_frames_needed",
 ]
+
+
+#: robust losses of :class:`~mbw.models.nrsfm.NRSfMPrior`
+RobustLoss = Literal["gm", "huber", "l2"]
+#: Lightning accelerators the prior's inner Trainer takes
+Accelerator = Literal["cpu", "gpu", "cuda", "mps", "auto"]
 
 
 @dataclass
@@ -85,12 +91,12 @@ class PriorModelConfig:
 
     dims: tuple[int, ...] = (256, 128, 64)
     bottleneck: int = 16
-    code_head: str = "gram"
+    code_head: Literal["factor", "gram"] = "gram"
     onp_iters: int = 2
     view_iters: int = 2
     refine_steps: int = 0
     shape_rank: int = 0
-    init: str = "random"
+    init: Literal["random", "lowrank"] = "random"
     normalize_shape: bool = False
     refine_lr: float = 0.02
 
@@ -138,8 +144,8 @@ class PriorTrainingConfig:
     min_trusted_frames: int = 3
     candidate_weight: float = 1.0
     trusted_share: float = 0.2
-    loss: str = "gm"
-    trusted_loss: str = "huber"
+    loss: RobustLoss = "gm"
+    trusted_loss: RobustLoss = "huber"
     anneal_steps: int = 600
     loss_scale: float = 0.1
     joint_dropout: float = 0.1
@@ -169,10 +175,13 @@ class PriorScoringConfig:
     """
 
     reduce: str = "max"
-    mode: str = "joint"
+    mode: Literal["joint", "view", "mean"] = "joint"
     standardize: bool = True
     denoise_factor: float | None = 1.0
     min_joint_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_reduce(self.reduce)
 
 
 @dataclass
@@ -190,7 +199,7 @@ class PriorRuntimeConfig:
             default). The network is tiny, so one thread is fastest; more threads only contend.
     """
 
-    accelerator: str = "cpu"
+    accelerator: Accelerator = "cpu"
     devices: int | list[int] = 1
     progress_bar: bool = False
     score_batch: int = 2048
@@ -265,8 +274,14 @@ class PriorConfig:
                     value = type(old)(text)
             except ValueError as exc:
                 raise ValueError(f"prior setting {a!r}: {exc}") from None
+            choices = _choices(get_type_hints(type(obj)).get(leaf))
+            if choices and value not in choices:
+                raise ValueError(f"prior setting {a!r}: choose one of {', '.join(map(str, choices))}")
             setattr(obj, leaf, value)
-        return cfg
+        try:
+            return PriorConfig.from_dict(cfg.to_dict())  # every part's own checks
+        except ConfigError as exc:
+            raise ValueError(str(exc)) from None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (for saving; :meth:`from_dict` inverts it)."""
@@ -284,6 +299,14 @@ class PriorConfig:
         kw: dict[str, Any] = {name: part(**d.get(name, {})) for name, part in parts.items()}
         kw["model"].dims = tuple(kw["model"].dims)
         return cls(seed=int(d.get("seed", 0)), **kw)
+
+
+def _choices(hint: Any) -> tuple[Any, ...]:
+    """The values a ``Literal`` type hint (or an optional one) allows; () for any other hint."""
+    if get_origin(hint) is Literal:
+        return get_args(hint)
+    choices = tuple(c for arg in get_args(hint) if get_origin(arg) is Literal for c in get_args(arg))
+    return choices + (None,) if choices and type(None) in get_args(hint) else choices
 
 
 def min_trusted_frames_needed(config: PriorConfig | None = None) -> int:

@@ -20,11 +20,12 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 
 from mbw.boxes import box_diagonal
+from mbw.errors import ConfigError
 
 #: values of :attr:`TrackResult.direction`
 DIR_NONE, DIR_FORWARD, DIR_BACKWARD, DIR_BLEND, DIR_MANUAL = 0, 1, 2, 3, 4
@@ -69,18 +70,29 @@ class FlowConfig:
         cache: cache tracks (under the run directory in ``fit``), so a rerun does not recompute them.
     """
 
-    backend: str = "lk"
+    backend: Literal["lk", "dis", "raft", "raft_large", "raft_small"] = "lk"
     weights: str | None = None
     fb_threshold: float = 2.0
     min_ncc: float | None = 0.8
     ncc_radius: int = 7
     max_distance: int | None = None
-    merge: str = "error"
+    merge: Literal["error", "blend"] = "error"
     agree: float | None = None
-    drift: str | None = "linear"
+    drift: Literal["linear"] | None = "linear"
     drift_gate: float | None = None
     batch_size: int = 8
     cache: bool = True
+
+    def __post_init__(self) -> None:
+        """Settings that cannot work are a :class:`~mbw.errors.ConfigError` here, when the config
+        is read (``mbw fit`` and ``mbw track`` alike), before any work."""
+        if self.backend.startswith("raft") and self.weights is None:
+            raise ConfigError(f"flow backend {self.backend!r} needs weights: a local RAFT .pth file "
+                              "(fit: bootstrap.flow.weights, track: --weights); nothing is downloaded")
+        if self.weights is not None and not self.backend.startswith("raft"):
+            raise ConfigError(f"flow weights only apply to RAFT, not to backend {self.backend!r}")
+        if not self.fb_threshold > 0:
+            raise ConfigError(f"flow fb_threshold must be > 0 pixels, got {self.fb_threshold}")
 
 
 @dataclass

@@ -99,3 +99,14 @@ def test_baseline_ranks_gross_outlier_first(name: str) -> None:
     assert np.median(res.score[frames, 1]) > 3 * np.nanmedian(res.score[clean])
     np.testing.assert_array_equal(res.accept, res.score <= res.threshold)
     assert res.threshold >= 0.03
+
+
+def test_check_reduce_accepts_max_mean_and_quantiles_only():
+    from mbw.errors import ConfigError
+    from mbw.filters import check_reduce
+
+    for ok in ("max", "mean", "q90", "q0", "q100", "q99.5"):
+        assert check_reduce(ok) == ok
+    for bad in ("median", "q", "q101", "qx", "Max", ""):
+        with pytest.raises(ConfigError, match="unknown score reduction"):
+            check_reduce(bad)

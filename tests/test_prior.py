@@ -171,3 +171,12 @@ def test_with_overrides_parses_by_field_type_and_rejects_unknown_names() -> None
     for bad in ("model.nope=1", "nope.dims=1", "training.max_steps=x", "model", "model.normalize_shape=maybe"):
         with pytest.raises(ValueError, match="prior setting"):
             PriorConfig().with_overrides([bad])
+
+
+def test_with_overrides_checks_choices_like_the_config_does() -> None:
+    """``PART.FIELD=VALUE`` (``mbw lift --prior``) rejects what ``mbw fit`` rejects at parse time."""
+    assert PriorConfig().with_overrides(["training.loss=l2", "scoring.reduce=q90"]).training.loss == "l2"
+    for bad, says in (("training.loss=l1", "choose one of gm, huber, l2"), ("model.code_head=mlp", "factor, gram"),
+                      ("scoring.reduce=median", "unknown score reduction"), ("threshold.mode=iqr", "quantile")):
+        with pytest.raises(ValueError, match=says):
+            PriorConfig().with_overrides([bad])

@@ -133,3 +133,19 @@ def test_arrival_error_at_the_next_label_is_removed_linearly_or_gated():
     np.testing.assert_array_equal(lin.W[4, 0], W_manual[4, 0])  # the label itself is kept
     gated = merge_tracks([fwd], W_manual, manual, drift_gate=0.2)  # 20% of the 50 px label extent
     assert gated.valid[1:4, 0, 0].all() and not gated.valid[1:4, 0, 1].any()
+
+
+def test_flow_settings_that_cannot_work_fail_when_made():
+    """RAFT without weights (it would track with random weights), weights for another backend, a
+    non-positive tolerance: a ConfigError when the FlowConfig is made, so ``mbw fit`` and
+    ``mbw track`` stop before any work."""
+    import pytest
+
+    from mbw.errors import ConfigError
+    from mbw.tracking import FlowConfig
+
+    assert FlowConfig(backend="raft_small", weights="raft_small.pth").weights == "raft_small.pth"
+    for bad, says in ((dict(backend="raft"), "needs weights"), (dict(backend="raft_large"), "needs weights"),
+                      (dict(weights="w.pth"), "only apply to RAFT"), (dict(fb_threshold=0.0), "must be > 0")):
+        with pytest.raises(ConfigError, match=says):
+            FlowConfig(**bad)

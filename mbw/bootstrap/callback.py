@@ -22,10 +22,11 @@ Lightning's checkpoints, so ``mbw fit --resume`` continues after the last comple
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import time
 from pathlib import Path
-from typing import Any, Literal, cast
+from typing import Any, Literal, cast, get_type_hints
 
 import lightning as L
 import numpy as np
@@ -61,6 +62,13 @@ from mbw.tracking import FlowConfig
 #: (``mbw track``, whose tracks are the product, keeps :class:`FlowConfig`'s own defaults).
 LOOP_FLOW = FlowConfig(fb_threshold=0.5, min_ncc=0.9, max_distance=8)
 _PRIOR, _SELECT, _BOXES = PriorConfig(), SelectConfig(), BoxConfig()
+
+
+def _build(cls: Any, values: dict[str, Any]) -> Any:
+    """``cls(**values)`` for a dataclass, its dataclass fields built the same way."""
+    hints = get_type_hints(cls)
+    return cls(**{k: _build(hints[k], v) if dataclasses.is_dataclass(hints.get(k)) and isinstance(v, dict) else v
+                  for k, v in values.items() if not k.startswith("__")})  # jsonargparse's __path__
 
 
 class BootstrapCallback(L.Callback):
@@ -129,6 +137,20 @@ class BootstrapCallback(L.Callback):
         self._best_tie: float = float("inf")
         self._best_state: dict[str, torch.Tensor] | None = None
         self._train_started: float | None = None  # when the iteration's detector training began
+
+    @classmethod
+    def check_settings(cls, settings: dict[str, Any]) -> None:
+        """Build the dataclass sections (``prior``, ``flow``, ...) of ``settings`` (this class's
+        arguments as plain values, e.g. a parsed ``bootstrap:`` section), so that their own checks
+        run (a :class:`~mbw.errors.ConfigError` naming the section) before the data or the
+        detector is built."""
+        hints = get_type_hints(cls.__init__)
+        for name, value in settings.items():
+            if dataclasses.is_dataclass(hints.get(name)) and isinstance(value, dict):
+                try:
+                    _build(hints[name], value)
+                except ConfigError as exc:
+                    raise ConfigError(f"bootstrap.{name}: {exc}") from None
 
     # -- what the loop needs of the trainer ---------------------------------------------------
     @staticmethod

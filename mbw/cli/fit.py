@@ -58,6 +58,12 @@ class MBWCLI(LightningCLI):
         ):
             parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
 
+    def before_instantiate_classes(self) -> None:
+        # the loop's settings check themselves (e.g. FlowConfig: RAFT needs weights) before the
+        # DataModule (which may generate a scene) or the detector is built
+        cfg = self.config[self.subcommand] if self.subcommand else self.config
+        BootstrapCallback.check_settings(cfg["bootstrap"].as_dict())
+
     def instantiate_trainer(self, **kwargs):
         cfg = self._get(self.config_init, "trainer", default={})
         root = Path(cfg.get("default_root_dir") or ".")

@@ -110,16 +110,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(inp, "input folder not found")
     if _inside(out, inp):
         raise InputError(out, f"the output folder must not be inside the input folder {inp}")
-    if args.fb_threshold <= 0:
-        raise InputError(None, f"--fb-threshold must be > 0 pixels, got {args.fb_threshold}")
-    if args.backend.startswith("raft") and args.weights is None:
-        raise InputError(
-            None, f"--backend {args.backend} needs --weights PATH (a local RAFT .pth; nothing is downloaded)"
-        )
-    if args.weights is not None:
-        if not args.backend.startswith("raft"):
-            raise InputError(args.weights, f"--weights only applies to RAFT, not --backend {args.backend}")
-        check_weights_file(args.weights, "raft_small" if args.backend == "raft_small" else "raft_large")
+    flow = flow_config(args)  # settings that cannot work fail here (FlowConfig checks them)
+    if flow.weights is not None:
+        check_weights_file(flow.weights, "raft_small" if flow.backend == "raft_small" else "raft_large")
 
     annot = inp / "annot"
     zoo = load_zoo(annot)
@@ -137,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     W_manual = np.where(manual[..., None, None], zoo.W_gt, np.nan).astype(np.float32)
     if len(set(lengths)) == 1:
         validate_labels(seq, zoo.W_gt, manual, annot)
-        result = propagate(seq, W_manual, manual, flow_config(args), cache_dir=args.cache_dir,
+        result = propagate(seq, W_manual, manual, flow, cache_dir=args.cache_dir,
                            progress=not args.no_progress)
     else:  # each view on its own (flow never crosses views)
         W_all = np.full(W_manual.shape, np.nan, np.float32)
@@ -146,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             one = MultiViewSequence([src], [name])
             n = lengths[v]
             validate_labels(one, zoo.W_gt[:, v:v + 1], manual[:, v:v + 1], annot)
-            part = propagate(one, W_manual[:n, v:v + 1], manual[:n, v:v + 1], flow_config(args),
+            part = propagate(one, W_manual[:n, v:v + 1], manual[:n, v:v + 1], flow,
                              cache_dir=args.cache_dir, progress=not args.no_progress)
             W_all[:n, v], fb[:n, v], dist[:n, v] = part.W[:, 0], part.fb_error[:, 0], part.distance[:, 0]
         result = TrackResult(W=W_all, fb_error=fb, distance=dist)

@@ -7,6 +7,8 @@ cached on disk, then read like any MBW-Zoo folder.
 
 from __future__ import annotations
 
+from typing import Literal
+
 from mbw.datamodules.zoo import MBWZooDataModule
 
 
@@ -35,8 +37,8 @@ class SyntheticDataModule(MBWZooDataModule):
         scene_seed: int = 0,
         label_fraction: float = 0.015,
         cache_dir: str | None = None,
-        category: str = "quadruped",
-        cameras: str | None = None,
+        category: Literal["quadruped", "human"] = "quadruped",
+        cameras: Literal["handheld", "static"] | None = None,
         **kwargs,
     ) -> None:
         from mbw.synth import ensure_scene

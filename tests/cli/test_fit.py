@@ -151,6 +151,54 @@ def test_unknown_config_key_exit_2(tmp_path):
     assert "no_such_key" in r.stderr
 
 
+class _Timed(float):
+    result: subprocess.CompletedProcess
+
+
+def _child_cpu(fn, *args) -> _Timed:
+    """The CPU seconds (user + system) of the subprocess ``fn(*args)`` runs; ``.result`` is its result."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result = fn(*args)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    out = _Timed((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    out.result = result
+    return out
+
+
+@pytest.fixture(scope="module")
+def lightning_import_cpu() -> float:
+    """CPU seconds of ``import lightning.pytorch.cli`` in a fresh interpreter (what every ``mbw fit`` pays)."""
+    return float(_child_cpu(subprocess.run, [sys.executable, "-c", "import lightning.pytorch.cli"]))
+
+
+@pytest.mark.parametrize("bad, says", [
+    (["--bootstrap.prior.scoring.mode", "bogus"], "bootstrap.prior.scoring.mode"),
+    (["--bootstrap.prior.scoring.reduce", "bogus"], "unknown score reduction 'bogus'"),
+    (["--bootstrap.prior.training.loss", "l1"], "bootstrap.prior.training.loss"),
+    (["--bootstrap.prior.threshold.mode", "bogus"], "bootstrap.prior.threshold.mode"),
+    (["--bootstrap.flow.merge", "bogus"], "bootstrap.flow.merge"),
+    (["--bootstrap.flow.backend", "raft"], "flow backend 'raft' needs weights"),
+    (["--data.init_args.category", "bogus"], "category"),
+])
+def test_a_bad_choice_exits_2_when_parsed(bad, says, tmp_path, lightning_import_cpu):
+    """A choice that cannot work stops when the config is read: one line, exit 2, in seconds,
+    before the data or anything else is touched (the scene is never generated). The time is the
+    command's CPU time (mostly importing torch and Lightning), so that a loaded machine does not
+    make the test fail: importing Lightning alone takes 4-8 s of it on a shared 2-core box, so the
+    bound is that import's time plus 5 s."""
+    cpu = _child_cpu(_fit_subprocess, "--config", "conf/demo.yaml", *bad, "--trainer.default_root_dir",
+                     str(tmp_path / "run"), "--data.init_args.cache_dir", str(tmp_path / "scenes"))
+    r = cpu.result
+    assert r.returncode == 2, r.stderr[-2000:]
+    lines = [line for line in r.stderr.strip().splitlines() if not line.startswith("Seed set to")]
+    assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr[-2000:]
+    assert lines[0].startswith("mbw: error: ") and says in lines[0]
+    assert cpu < lightning_import_cpu + 5.0, f"{cpu:.1f} s of CPU ({lightning_import_cpu:.1f} s to import)"
+    assert not (tmp_path / "run").exists() and not (tmp_path / "scenes").exists()
+
+
 def test_zero_manual_labels_exit_2(scene_dir, tmp_path):
     import shutil
 

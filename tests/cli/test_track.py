@@ -79,7 +79,10 @@ def test_track_errors_are_one_line_with_exit_code_2(zoo_dir, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "raft.pth: RAFT weights file not found" in err and err.count("\n") == 1
     assert main(args) == 2
-    assert "needs --weights" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "flow backend 'raft' needs weights" in err and err.count("\n") == 1
+    assert main(["track", "--input", str(root), "--output", str(tmp_path / "o"), "--weights", str(missing)]) == 2
+    assert "flow weights only apply to RAFT, not to backend 'lk'" in capsys.readouterr().err
     assert main(["track", "--input", str(tmp_path / "nothing"), "--output", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
 
@@ -96,11 +99,11 @@ def test_every_flow_setting_is_reachable_from_the_command_line():
     track.add_arguments(parser)
     defaults = track.flow_config(parser.parse_args(["--input", "a", "--output", "b"]))
     assert defaults == dataclasses.replace(FlowConfig(), cache=False)  # no --cache-dir: no cache
-    changed = {"backend": "dis", "fb_threshold": 0.5, "min_ncc": 0.9, "ncc_radius": 5, "max_distance": 8,
+    changed = {"backend": "raft_small", "fb_threshold": 0.5, "min_ncc": 0.9, "ncc_radius": 5, "max_distance": 8,
                "merge": "blend", "agree": 0.05, "drift": None, "drift_gate": 0.1, "batch_size": 3,
                "cache": True, "weights": "raft.pth"}
     assert set(changed) == {f.name for f in dataclasses.fields(FlowConfig)}
-    argv = ["--input", "a", "--output", "b", "--backend", "dis", "--fb-threshold", "0.5", "--min-ncc", "0.9",
+    argv = ["--input", "a", "--output", "b", "--backend", "raft_small", "--fb-threshold", "0.5", "--min-ncc", "0.9",
             "--ncc-radius", "5", "--max-distance", "8", "--merge", "blend", "--agree", "0.05", "--drift", "none",
             "--drift-gate", "0.1", "--batch-size", "3", "--cache-dir", "c", "--weights", "raft.pth"]
     assert track.flow_config(parser.parse_args(argv)) == FlowConfig(**changed)
