@@ -57,14 +57,15 @@ from mbw.filters import (
 )
 from mbw.geometry import factorize_views, procrustes, triangulate_dlt
 from mbw.io.zoo import load_zoo
-from mbw.lowrank import low_rank_nrsfm
 from mbw.metrics import MIRROR, average_precision, best_mirror, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
 
 try:  # run as a script (python benchmarks/nrsfm.py) or as a module (python -m benchmarks.nrsfm)
     from corrupt import corrupt
+    from lowrank import low_rank_nrsfm
 except ImportError:
     from benchmarks.corrupt import corrupt
+    from benchmarks.lowrank import low_rank_nrsfm
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "multiview-keypoints"

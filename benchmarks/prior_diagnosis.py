@@ -1,15 +1,14 @@
 """Why a trained prior's 3D is off: the decoded shapes' scale, how much they vary across frames,
-the codes' magnitude, per-frame mirror flips, and what test-time refinement changes.
+the codes' magnitude and per-frame mirror flips (test-time refinement, measured with this script,
+was rejected and removed: docs/benchmarks.md).
 
 Trains :class:`~mbw.prior.ShapePriorFilter` on clean (1-2 px jitter) candidates of one set of
 ``benchmarks/nrsfm.py`` (2 views, 2% trusted) and prints, for the trained network: the RMS
 radius of the decoded shapes, their spread across frames (mean per-coordinate std of the
 unit-free shape; near 0 = one rigid shape for every frame), the codes' spread, PA-MPJPE (% of
-the shape radius) and the mirror-flip rate, then PA and the full reprojection (% of the box)
-after ``--refine`` steps of test-time refinement of each frame's decoder coefficients.
+the shape radius), the mirror-flip rate and the full reprojection (% of the box).
 
-Usage: ``python benchmarks/prior_diagnosis.py [--set human] [--refine 50] [--refine-lr 0.05]
-[--prior PART.FIELD=VALUE ...]``.
+Usage: ``python benchmarks/prior_diagnosis.py [--set human] [--prior PART.FIELD=VALUE ...]``.
 """
 
 from __future__ import annotations
@@ -32,8 +31,6 @@ except ImportError:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--set", default="human")
-    p.add_argument("--refine", type=int, default=50)
-    p.add_argument("--refine-lr", type=float, default=0.05)
     p.add_argument("--prior", nargs="*", default=[])
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -63,12 +60,6 @@ def main(argv: list[str] | None = None) -> int:
     rep = reproj_error(out["W_hat"], data["W"], present)[0]
     print(f"PA {st['PA']:.1f}% (trusted {st['PA trusted']:.1f}%, other {st['PA other']:.1f}%), "
           f"flip rate {st['flip rate']:.3f}, reprojection median {rep:.2f}%")
-    m = flt.module
-    m.hparams.refine_steps, m.hparams.refine_lr = args.refine, args.refine_lr
-    out = flt.predict(W)
-    st = pa_stats(out["S"], S, radius, trusted.any(1))
-    print(f"after {args.refine} refinement steps at lr {args.refine_lr}: PA {st['PA']:.1f}%, "
-          f"reprojection median {reproj_error(out['W_hat'], data['W'], present)[0]:.2f}%")
     return 0
 
 

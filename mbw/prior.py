@@ -51,7 +51,6 @@ from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSa
 from mbw.errors import ConfigError, InputError
 from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, check_reduce, joint_scales, make_result
 from mbw.io.atomic import atomic_path
-from mbw.lowrank import LowRankShapes, low_rank_nrsfm
 from mbw.models.nrsfm import NRSfMPrior
 
 __all__ = [
@@ -77,16 +76,9 @@ class PriorModelConfig:
             their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
         onp_iters: IRLS rounds of the weak-perspective camera solve.
         view_iters: robust view re-weighting rounds at inference.
-        refine_steps: test-time refinement steps at inference (0: off): each frame's decoder
-            coefficients (the basis coefficients with ``shape_rank``) are fitted to all of its
-            views by Adam with learning rate ``refine_lr`` (robust loss).
-        shape_rank: K > 0 makes every decoded shape a mean plus K basis shapes (a rank-3K
-            linear shape space, as classical NRSfM); 0 leaves the decoder's shapes free.
-        init: 'random', or 'lowrank' (needs ``shape_rank``): before training, fit the linear
-            rank-3K NRSfM of :mod:`mbw.lowrank` to the training candidates (robust loss) and
-            start the decoder's mean and basis shapes from it.
-        normalize_shape: scale every decoded shape to unit RMS radius (the reprojection loss
-            cannot see the scale, so without this it drifts without bound in training).
+
+    Test-time refinement, a linear (rank-3K) decoder, its low-rank initialisation and shape
+    normalisation were measured and rejected (docs/benchmarks.md, "Candidates"), and removed.
     """
 
     dims: tuple[int, ...] = (256, 128, 64)
@@ -94,11 +86,6 @@ class PriorModelConfig:
     code_head: Literal["factor", "gram"] = "gram"
     onp_iters: int = 2
     view_iters: int = 2
-    refine_steps: int = 0
-    shape_rank: int = 0
-    init: Literal["random", "lowrank"] = "random"
-    normalize_shape: bool = False
-    refine_lr: float = 0.02
 
 
 @dataclass
@@ -124,13 +111,9 @@ class PriorTrainingConfig:
         joint_dropout: training dropout of single joints from the encoder input.
         view_dropout: training dropout of whole views from the code pooling.
         noise: training jitter of the encoder input (normalised units).
-        distill_weight: weight of the low-rank distillation loss (0: off). Before training, the
-            linear rank-3K NRSfM of :mod:`mbw.lowrank` (``distill_basis`` = K basis shapes,
-            ``distill_fit_steps`` Adam steps, robust loss) is fitted to the training frames'
-            candidates; each training frame's decoded 3D is then pulled towards that frame's
-            low-rank 3D (similarity-aligned, unit RMS radius), with a weight that falls
-            linearly to 0 over ``distill_steps``. It keeps the amortised network from
-            collapsing onto one rigid shape early in training.
+
+    Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
+    "Candidates"), and removed.
     """
 
     lr: float = 2e-3
@@ -151,10 +134,6 @@ class PriorTrainingConfig:
     joint_dropout: float = 0.1
     view_dropout: float = 0.3
     noise: float = 0.005
-    distill_weight: float = 0.0
-    distill_basis: int = 3
-    distill_steps: int = 1000
-    distill_fit_steps: int = 400
 
 
 @dataclass
@@ -162,9 +141,8 @@ class PriorScoringConfig:
     """How a sample's score, acceptance and denoised joints come from its reprojection.
 
     Attributes:
-        reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'.
-        mode: reprojection used for scores and denoising: 'joint' (one 3D shape shared by the
-            frame's views), 'view' (each view lifted on its own) or 'mean' of the two.
+        reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'. The
+            reprojection scored is the frame's one 3D shape seen by each of its views.
         standardize: divide each joint's residual by its typical value per view and joint
             (median over the samples given to ``fit``) before the score, rescaled to
             box-diagonal units: removes the prior's systematic errors (weak perspective).
@@ -175,7 +153,6 @@ class PriorScoringConfig:
     """
 
     reduce: str = "max"
-    mode: Literal["joint", "view", "mean"] = "joint"
     standardize: bool = True
     denoise_factor: float | None = 1.0
     min_joint_fraction: float = 0.5
@@ -231,13 +208,10 @@ class PriorConfig:
         """Keyword arguments of :class:`~mbw.models.nrsfm.NRSfMPrior` (besides ``num_joints``)."""
         m, t = self.model, self.training
         return dict(
-            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, shape_rank=m.shape_rank,
-            normalize_shape=m.normalize_shape, refine_lr=m.refine_lr,
-            onp_iters=m.onp_iters,
-            view_iters=m.view_iters, refine_steps=m.refine_steps, lr=t.lr, weight_decay=t.weight_decay,
+            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, onp_iters=m.onp_iters,
+            view_iters=m.view_iters, lr=t.lr, weight_decay=t.weight_decay,
             loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
             noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
-            distill_weight=t.distill_weight, distill_steps=t.distill_steps,
         )
 
     def with_overrides(self, assignments: list[str]) -> PriorConfig:
@@ -318,23 +292,17 @@ class _FrameSet(Dataset):
     """Frames of 2D candidates with a per-sample loss weight and trusted flag; indexed by a
     list of frame indices it returns a whole batch (no per-item collation)."""
 
-    def __init__(self, W: np.ndarray, weight: np.ndarray, trusted: np.ndarray,
-                 S_target: np.ndarray | None = None) -> None:
+    def __init__(self, W: np.ndarray, weight: np.ndarray, trusted: np.ndarray) -> None:
         self.W = torch.as_tensor(W, dtype=torch.float32)  # (M, V, P, 2)
         self.weight = torch.as_tensor(weight, dtype=torch.float32)  # (M, V)
         self.trusted = torch.as_tensor(trusted, dtype=torch.bool)  # (M, V)
-        # (M, P, 3) 3D targets of the low-rank distillation (NaN: none), or None
-        self.S_target = None if S_target is None else torch.as_tensor(S_target, dtype=torch.float32)
 
     def __len__(self) -> int:
         return self.W.shape[0]
 
     def __getitem__(self, idx: list[int]) -> dict[str, torch.Tensor]:
         i = torch.as_tensor(idx, dtype=torch.long)
-        out = {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
-        if self.S_target is not None:
-            out["S_target"] = self.S_target[i]
-        return out
+        return {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
 
 
 class _KeepBest(L.Callback):
@@ -433,34 +401,6 @@ class ShapePriorFilter:
         n_val = int(np.clip(round(cfg.val_fraction * frames.size), 1, frames.size - 1))
         return np.sort(frames[n_val:]), np.sort(frames[:n_val])
 
-    def _lowrank(self, W: np.ndarray, val_f: np.ndarray) -> tuple[np.ndarray, LowRankShapes] | None:
-        """The robust linear rank-3K NRSfM (:mod:`mbw.lowrank`) of every frame outside the
-        held-out ``val_f`` that has candidates, when the init or the distillation needs it:
-        (its frames, the fit). K is ``model.shape_rank`` when set, else ``training.distill_basis``."""
-        m, t = self.config.model, self.config.training
-        if m.init not in ("random", "lowrank"):
-            raise ValueError(f"unknown prior init {m.init!r} (use 'random' or 'lowrank')")
-        if m.init == "lowrank" and m.shape_rank < 1:
-            raise ValueError("prior init 'lowrank' needs model.shape_rank >= 1")
-        if m.init != "lowrank" and t.distill_weight <= 0:
-            return None
-        keep = np.setdiff1d(np.arange(W.shape[0]), val_f)
-        keep = keep[np.isfinite(W[keep]).all(-1).any((1, 2))]
-        if keep.size == 0:
-            return None
-        k = m.shape_rank if m.shape_rank > 0 else t.distill_basis
-        fit = low_rank_nrsfm(W[keep], num_basis=k, steps=t.distill_fit_steps, loss="gm", scale=0.1,
-                             seed=self.config.seed)
-        return keep, fit
-
-    @staticmethod
-    def _distill_targets(num_frames: int, frames: np.ndarray, fit: LowRankShapes) -> np.ndarray:
-        """(N, P, 3) the low-rank 3D of ``frames`` at unit RMS radius, NaN elsewhere."""
-        out = np.full((num_frames, fit.S.shape[1], 3), np.nan, np.float32)
-        S = fit.S - fit.S.mean(1, keepdims=True)
-        out[frames] = S / np.sqrt((S ** 2).sum(-1).mean(-1)).clip(1e-9)[:, None, None]
-        return out
-
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
         rt = self.config.runtime
@@ -487,14 +427,8 @@ class ShapePriorFilter:
                     np.full(cand.size, (1 - cfg.trusted_share) / cand.size),
                 ]
         flags = [np.ones((train_f.size, V), bool)] + [np.zeros_like(x, bool) for x in sets_w[1:]]
-        S_target = None
-        t_lr = time.perf_counter()
-        lowrank = self._lowrank(W, val_f)
-        if cfg.distill_weight > 0 and lowrank is not None:
-            S_lr = self._distill_targets(N, *lowrank)  # (N, P, 3)
-            frames = [train_f] + ([cand] if len(sets_W) > 1 else [])
-            S_target = np.concatenate([S_lr[f] for f in frames])
-        train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags), S_target)
+        t0 = time.perf_counter()
+        train_set = _FrameSet(np.concatenate(sets_W), np.concatenate(sets_w), np.concatenate(flags))
         val_set = _FrameSet(Wt[val_f], np.ones((val_f.size, V), np.float32), np.ones((val_f.size, V), bool))
         gen = torch.Generator().manual_seed(seed)
         sampler = WeightedRandomSampler(
@@ -512,9 +446,6 @@ class ShapePriorFilter:
         torch.manual_seed(seed)
         self.module = NRSfMPrior(P, **self.config.module_kwargs())
         self.num_views = V
-        t0 = t_lr
-        if self.config.model.init == "lowrank" and lowrank is not None:
-            self.module.decoder.set_basis(torch.as_tensor(lowrank[1].mean), torch.as_tensor(lowrank[1].basis))
         keep = _KeepBest()
         callbacks: list[L.Callback] = [
             keep,
@@ -577,24 +508,6 @@ class ShapePriorFilter:
             out[k][~view_ok] = np.nan
         for k in ("S", "code"):
             out[k][~frame_ok] = np.nan
-        out["W_hat_joint"] = out["W_hat"]
-        if self.config.scoring.mode != "joint":
-            N, V, P, _ = W.shape
-            single = W.reshape(N * V, 1, P, 2)
-            hats = []
-            for i in range(0, single.shape[0], self.config.runtime.score_batch):
-                o = self.module.infer(torch.as_tensor(single[i : i + self.config.runtime.score_batch]))
-                hats.append(o.W_hat.detach().cpu().numpy())
-            out["W_hat_view"] = np.concatenate(hats).reshape(N, V, P, 2)
-            out["W_hat_view"][~view_ok] = np.nan
-            if self.config.scoring.mode == "view":
-                out["W_hat"] = out["W_hat_view"]
-            elif self.config.scoring.mode == "mean":
-                out["W_hat"] = 0.5 * (out["W_hat_view"] + out["W_hat_joint"])
-            else:
-                raise ValueError(
-                    f"unknown scoring.mode {self.config.scoring.mode!r} (use 'joint', 'view', 'mean')"
-                )
         return out
 
     def score(self, W: np.ndarray, calibrated: bool = True) -> FilterResult:
@@ -620,7 +533,7 @@ class ShapePriorFilter:
             joint_scale=self.joint_scale if cfg.standardize else None,
             denoise_factor=cfg.denoise_factor if calibrated else None,
         )
-        res.W_reproj = out["W_hat_joint"].astype(np.float32)
+        res.W_reproj = out["W_hat"].astype(np.float32)
         res.cameras = {"R": out["R"], "s": out["s"], "t": out["t"]}
         return res
 

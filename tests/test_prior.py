@@ -33,7 +33,7 @@ def nonrigid_scene(
 
 CFG = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24)),
                   training=PriorTrainingConfig(lr=1e-2, max_steps=400, steps_per_epoch=20, patience=100,
-                                               batch_size=48, distill_fit_steps=150))
+                                               batch_size=48))
 
 
 @pytest.fixture(scope="module")
@@ -142,33 +142,14 @@ def test_config_round_trips_through_a_dict_and_rejects_unknown_parts() -> None:
         PriorConfig.from_dict({"max_steps": 10})  # the flat layout of older versions
 
 
-def test_low_rank_init_starts_from_the_linear_fit() -> None:
-    """model.init='lowrank' loads the rank-3K fit of the candidates into the decoder before
-    training: after one step its mean shape is already the sequence's, a random one is not."""
-    W, S = nonrigid_scene(frames=40)
-    trusted = np.zeros(W.shape[:2], bool)
-    trusted[::8] = True
-    means = {}
-    for init in ("lowrank", "random"):
-        cfg = PriorConfig(seed=0, model=PriorModelConfig(dims=(48, 24), shape_rank=2, init=init),
-                          training=PriorTrainingConfig(max_steps=1, steps_per_epoch=1, batch_size=8,
-                                                       distill_fit_steps=150))
-        flt = ShapePriorFilter(cfg).fit(W, trusted)
-        means[init] = flt.module.decoder.d1.bias.detach().numpy().reshape(1, -1, 3).repeat(40, 0)
-    assert pa_mpjpe(means["lowrank"], S) < 0.7 * pa_mpjpe(means["random"], S)
-    with pytest.raises(ValueError, match="shape_rank"):
-        bad = PriorConfig(model=PriorModelConfig(init="lowrank", shape_rank=0),
-                          training=PriorTrainingConfig(max_steps=1))
-        ShapePriorFilter(bad).fit(W, trusted)
-
-
 def test_with_overrides_parses_by_field_type_and_rejects_unknown_names() -> None:
     cfg = PriorConfig().with_overrides(["model.dims=96,48,24", "training.lr=0.01", "seed=3",
-                                        "model.normalize_shape=true", "scoring.denoise_factor=none"])
+                                        "scoring.standardize=false", "scoring.denoise_factor=none"])
     assert cfg.model.dims == (96, 48, 24) and cfg.training.lr == 0.01 and cfg.seed == 3
-    assert cfg.model.normalize_shape is True and cfg.scoring.denoise_factor is None
+    assert cfg.scoring.standardize is False and cfg.scoring.denoise_factor is None
     assert PriorConfig().model.dims == (256, 128, 64)  # a copy: the default is untouched
-    for bad in ("model.nope=1", "nope.dims=1", "training.max_steps=x", "model", "model.normalize_shape=maybe"):
+    for bad in ("model.nope=1", "nope.dims=1", "training.max_steps=x", "model", "scoring.standardize=maybe",
+                "model.shape_rank=3", "training.distill_weight=1", "scoring.mode=view"):
         with pytest.raises(ValueError, match="prior setting"):
             PriorConfig().with_overrides([bad])
 

@@ -83,8 +83,6 @@ class BootstrapCallback(L.Callback):
         flow: flow propagation settings (default :data:`LOOP_FLOW`).
         select: how candidates become labels (revoke, denoise, ...).
         boxes: box padding and smoothing.
-        keep_previous: also score the previous iteration's labels as candidates, so a sample the
-            detector gets wrong keeps its earlier (still consistent) label.
         filter: the outlier filter: ``prior`` (the MV-NRSfM shape prior, the method) or a baseline
             for comparison: ``tomasi_kanade``, ``triangulation`` (known cameras: synthetic scenes
             only) or ``none``.
@@ -104,7 +102,6 @@ class BootstrapCallback(L.Callback):
         flow: FlowConfig = LOOP_FLOW,
         select: SelectConfig = _SELECT,
         boxes: BoxConfig = _BOXES,
-        keep_previous: bool = False,
         filter: FilterName = "prior",
         predict_batch_size: int = 64,
         monitor: str = "val/pck",
@@ -122,7 +119,6 @@ class BootstrapCallback(L.Callback):
         self.flow_config = copy.deepcopy(flow)
         self.select_config = copy.deepcopy(select)
         self.box_config = copy.deepcopy(boxes)
-        self.keep_previous = keep_previous
         self.filter = filter
         self.predict_batch_size = predict_batch_size
         self.monitor = monitor
@@ -367,9 +363,6 @@ class BootstrapCallback(L.Callback):
         cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det)[0]]
         detections = {"W": W_det, "confidence": conf_det, "residual": cands[0].residual,
                       "threshold": np.asarray(cands[0].threshold, np.float32)}
-        if self.keep_previous:
-            W_prev = np.where(prev.manual[..., None, None], np.nan, prev.W)
-            cands.append(score_candidates(prior, W_prev, prev.source)[0])
         labels = select_labels(prev, cands, self.select_config)
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
         self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections)

@@ -40,7 +40,6 @@ from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor
 
 from mbw.boxes import box_diagonal
-from mbw.geometry import procrustes
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     ShapeDecoder,
@@ -99,16 +98,10 @@ class NRSfMHParams(Protocol):
     noise: float
     onp_iters: int
     view_iters: int
-    refine_steps: int
     trusted_loss: str
     anneal_steps: int
     lr_decay_steps: int
     code_head: str
-    shape_rank: int
-    normalize_shape: bool
-    distill_weight: float
-    distill_steps: int
-    refine_lr: float
 
 
 class NRSfMPrior(L.LightningModule):
@@ -128,8 +121,6 @@ class NRSfMPrior(L.LightningModule):
         onp_iters: IRLS rounds of the camera solve at inference (training uses the plain
             weighted solve; the robust loss already discounts bad joints).
         view_iters: rounds of robust view re-weighting at inference.
-        refine_steps: test-time Adam steps on each frame's decoder coefficients at inference
-            (0: off); ``refine_lr`` their learning rate.
         trusted_loss: loss kind for trusted samples (``loss`` is used for candidates).
         anneal_steps: the candidates' robust scale falls linearly from 5x ``loss_scale`` to
             ``loss_scale`` over these steps (a saturated loss gives no gradient early on).
@@ -138,13 +129,6 @@ class NRSfMPrior(L.LightningModule):
             leading factor of the rank-one factorisation, size ``bottleneck``) or 'gram' (a
             small MLP on the k x k Gram matrix of the blocks, which is invariant to the camera
             side of every block and keeps what the leading factor drops).
-        shape_rank: K > 0 restricts the decoder's shapes to a mean plus K basis shapes (see
-            :class:`~mbw.models.nrsfm_layers.ShapeDecoder`); 0 leaves them free.
-        normalize_shape: scale every decoded shape to unit RMS radius (the loss cannot see the
-            scale, so otherwise it drifts without bound).
-        distill_weight, distill_steps: weight of the 3D distillation loss towards a batch's
-            ``S_target`` (when given: similarity-aligned per frame), falling linearly to 0 over
-            ``distill_steps``.
     """
 
     def __init__(
@@ -161,16 +145,10 @@ class NRSfMPrior(L.LightningModule):
         noise: float = 0.005,
         onp_iters: int = 2,
         view_iters: int = 2,
-        refine_steps: int = 0,
         trusted_loss: str = "huber",
         anneal_steps: int = 600,
         lr_decay_steps: int = 4000,
         code_head: str = "gram",
-        shape_rank: int = 0,
-        normalize_shape: bool = False,
-        distill_weight: float = 0.0,
-        distill_steps: int = 1000,
-        refine_lr: float = 0.02,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -188,7 +166,7 @@ class NRSfMPrior(L.LightningModule):
             if code_head == "gram"
             else None
         )
-        self.decoder = ShapeDecoder(num_joints, all_dims, shape_rank, normalize_shape)
+        self.decoder = ShapeDecoder(num_joints, all_dims)
         self.history: list[dict[str, float]] = []
         self._train_losses: list[float] = []
 
@@ -274,8 +252,7 @@ class NRSfMPrior(L.LightningModule):
 
         Runs :meth:`forward`, then ``view_iters`` rounds where each view's pooling weight is
         the Geman-McClure weight of its median normalised residual (so a grossly wrong view
-        stops pulling the shared code), then ``refine_steps`` Adam steps on each frame's decoder coefficients
-        minimising the robust reprojection loss over every view.
+        stops pulling the shared code).
         """
         mask = torch.isfinite(W).all(-1)
         w, centre, scale = normalize_2d(W, mask)
@@ -292,32 +269,8 @@ class NRSfMPrior(L.LightningModule):
             med = torch.nanmedian(err, dim=-1).values.nan_to_num(0.0)  # (B, V)
             vw = present * robust_weights(med, 2 * c, "gm").clamp_min(1e-3)
             code = pool_views(view_code, vw)
-        if self.hp.refine_steps > 0:
-            S = self.decoder.from_coefficients(self._refine(self.decoder.coefficients(code), w, mask))
-        else:
-            S = self.decoder(code)
+        S = self.decoder(code)
         return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
-
-    def _refine(self, h: Tensor, w: Tensor, mask: Tensor) -> Tensor:
-        """Test-time refinement of each frame's decoder coefficients (B, K) (the input of the
-        decoder's last linear map: the basis coefficients with ``shape_rank``) against all of
-        the frame's views, robust loss, ``refine_steps`` Adam steps of ``refine_lr``, a weak
-        pull towards the start. The frames are independent (the loss is a sum over frames)."""
-        h0 = h.detach()
-        z = h0.clone().requires_grad_(True)
-        opt = torch.optim.Adam([z], lr=self.hp.refine_lr)
-        m = mask.to(w.dtype)
-        with torch.enable_grad():
-            for _ in range(self.hp.refine_steps):
-                S = self.decoder.from_coefficients(z)
-                _, _, _, w_hat = self._cameras(S, w, mask)
-                err = (w_hat - w).norm(dim=-1)
-                loss = (robust_loss(err, "gm", self.hp.loss_scale) * m).sum()
-                loss = loss + 1e-3 * ((z - h0) ** 2).sum()
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-        return z.detach()
 
     # ------------------------------------------------------------------ training
     def _loss(self, out: NRSfMOutput, W: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
@@ -337,19 +290,6 @@ class NRSfMPrior(L.LightningModule):
         )
         return (rho * m).sum() / m.sum().clamp_min(1e-6)
 
-    @staticmethod
-    def _distill_loss(S: Tensor, target: Tensor) -> Tensor:
-        """Mean squared 3D distance between S (B, P, 3) scaled to unit RMS radius and the
-        target (B, P, 3), NaN rows skipped) similarity-aligned onto it (no gradient through
-        the alignment)."""
-        ok = torch.isfinite(target).all(-1).all(-1)  # (B,)
-        if not ok.any():
-            return S.sum() * 0.0
-        Sc = S[ok] - S[ok].mean(-2, keepdim=True)
-        Sc = Sc / (Sc * Sc).sum(-1).mean(-1).add(1e-12).sqrt()[:, None, None]
-        aligned = procrustes(target[ok].to(S.dtype), Sc.detach())[0]
-        return ((Sc - aligned) ** 2).sum(-1).mean()
-
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
         hp = self.hp
@@ -367,10 +307,6 @@ class NRSfMPrior(L.LightningModule):
         S = self.decoder(code)
         out = self._output(S, code, view_code, w, mask, centre, scale, W, vkeep.to(W.dtype), onp_iters=0)
         loss = self._loss(out, W, weight, trusted)
-        target = batch.get("S_target")
-        lam = hp.distill_weight * max(0.0, 1.0 - self.global_step / max(1, hp.distill_steps))
-        if target is not None and lam > 0:
-            loss = loss + lam * self._distill_loss(S, target)
         self.log("train_loss", loss, prog_bar=True, batch_size=W.shape[0])
         self._train_losses.append(float(loss.detach()))
         return loss

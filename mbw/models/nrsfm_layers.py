@@ -159,70 +159,25 @@ def pool_views(code: Tensor, view_weight: Tensor, eps: float = 1e-9) -> Tensor:
 
 class ShapeDecoder(nn.Module):
     """Code (k_n,) -> canonical 3D shape (P, 3) through the mirrored dictionary sizes
-    (k_n -> ... -> k1 -> 3P), with ReLU (non-negative sparse codes) between layers.
+    (k_n -> ... -> k1 -> 3P), with ReLU (non-negative sparse codes) between layers, centred.
+    (A linear rank-3K last map and unit-radius shapes were measured and rejected:
+    docs/benchmarks.md, "Candidates".)"""
 
-    With ``shape_rank = K > 0`` the last map goes through K linear coefficients first
-    (k1 -> K -> 3P, no non-linearity), so every shape is a mean shape (the bias) plus a
-    combination of K basis shapes: the linear low-rank (rank-3K) shape space of classical
-    NRSfM, with the coefficients read non-linearly from the code. :meth:`set_basis` loads a
-    mean and basis, e.g. from :func:`mbw.lowrank.low_rank_nrsfm`.
-
-    With ``normalize`` every shape is scaled to unit RMS joint distance from its centroid. The
-    reprojection loss cannot see a shape's scale (the weak-perspective camera absorbs it), so
-    without this nothing stops the decoder's output, and the codes, from drifting to huge
-    magnitudes during training (seen: RMS radius ~3e6 after 1500 steps of the earlier 96-48-24
-    network on a human sequence),
-    which stalls learning of the shape space and makes test-time refinement inert.
-    """
-
-    def __init__(self, num_joints: int, dims: Sequence[int], shape_rank: int = 0,
-                 normalize: bool = False) -> None:
+    def __init__(self, num_joints: int, dims: Sequence[int]) -> None:
         super().__init__()
-        self.normalize = bool(normalize)
         dims = [int(d) for d in dims]
         rev = dims[::-1]
         layers: list[nn.Module] = []
         for a, b in zip(rev[:-1], rev[1:], strict=True):
             layers += [nn.Linear(a, b), nn.ReLU()]
         self.hidden = nn.Sequential(*layers)
-        self.shape_rank = int(shape_rank)
-        self.coeffs: nn.Linear | None = None
-        if self.shape_rank > 0:
-            self.coeffs = nn.Linear(rev[-1], self.shape_rank)
-            self.d1 = nn.Linear(self.shape_rank, 3 * num_joints)
-        else:
-            self.d1 = nn.Linear(rev[-1], 3 * num_joints)
+        self.d1 = nn.Linear(rev[-1], 3 * num_joints)
         self.num_joints = num_joints
-
-    @torch.no_grad()
-    def set_basis(self, mean: Tensor, basis: Tensor) -> None:
-        """Load a mean shape (P, 3) and basis shapes (K, P, 3) (K = ``shape_rank``) into the
-        last layer; the basis is scaled to unit RMS per shape so the coefficients stay O(1)."""
-        if self.coeffs is None:
-            raise ValueError("set_basis needs shape_rank > 0")
-        b = basis.reshape(basis.shape[0], -1).to(self.d1.weight.dtype)
-        b = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-9) * (3 * self.num_joints) ** 0.5 * 0.3
-        self.d1.weight.copy_(b.T)
-        self.d1.bias.copy_(mean.reshape(-1).to(self.d1.bias.dtype))
-
-    def coefficients(self, code: Tensor) -> Tensor:
-        """code (B, k_n) -> the input of the last linear map: (B, K) basis coefficients with
-        ``shape_rank = K``, else (B, k1) hidden features."""
-        h = self.hidden(code)
-        return self.coeffs(h) if self.coeffs is not None else h
 
     def forward(self, code: Tensor) -> Tensor:
         """code (B, k_n) -> S (B, P, 3)."""
-        return self.from_coefficients(self.coefficients(code))
-
-    def from_coefficients(self, h: Tensor) -> Tensor:
-        """(B, K) from :meth:`coefficients` -> S (B, P, 3) (linear in ``h`` up to the centring
-        and, with ``normalize``, the scale)."""
-        S = self.d1(h).reshape(-1, self.num_joints, 3)
-        S = S - S.mean(-2, keepdim=True)
-        if self.normalize:
-            S = S / (S * S).sum(-1).mean(-1).add(1e-12).sqrt()[:, None, None]
-        return S
+        S = self.d1(self.hidden(code)).reshape(-1, self.num_joints, 3)
+        return S - S.mean(-2, keepdim=True)
 
 
 # --------------------------------------------------------------------------- robust camera
