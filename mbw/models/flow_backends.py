@@ -309,11 +309,6 @@ class DenseFlowBackend(FlowBackend):
     def flows(self, pairs: Sequence[tuple[Any, Any]]) -> list[tuple[np.ndarray, np.ndarray]]:
         """For each (src, dst): (flow src->dst, flow dst->src), each (H, W, 2) float32."""
 
-    @staticmethod
-    @abc.abstractmethod
-    def frame_size(frame: Any) -> tuple[int, int]:
-        """(width, height) of a prepared frame."""
-
     def track(self, requests: Sequence[TrackRequest]) -> list[StepResult]:
         fields: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(requests)
         todo: dict[Hashable, int] = {}  # normalised key -> index into pairs
@@ -381,10 +376,6 @@ class DISBackend(DenseFlowBackend):
 
     def prepare(self, image: np.ndarray) -> np.ndarray:
         return to_gray(image)  # (H, W) uint8
-
-    @staticmethod
-    def frame_size(frame: np.ndarray) -> tuple[int, int]:
-        return frame.shape[1], frame.shape[0]
 
     def _flow(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Flow a -> b (H, W, 2) float32."""
@@ -537,10 +528,6 @@ class RaftBackend(DenseFlowBackend):
         if image.ndim == 2:
             image = np.repeat(image[..., None], 3, axis=-1)
         return np.ascontiguousarray(image, dtype=np.uint8)  # (H, W, 3)
-
-    @staticmethod
-    def frame_size(frame: np.ndarray) -> tuple[int, int]:
-        return frame.shape[1], frame.shape[0]
 
     @classmethod
     def padded_size(cls, height: int, width: int) -> tuple[int, int]:
