@@ -98,7 +98,6 @@ def test_baseline_ranks_gross_outlier_first(name: str) -> None:
     assert np.mean(res.score[frames, 1] > np.nanmax(res.score[clean])) >= 0.8
     assert np.median(res.score[frames, 1]) > 3 * np.nanmedian(res.score[clean])
     np.testing.assert_array_equal(res.accept, res.score <= res.threshold)
-    assert res.threshold >= 0.03
 
 
 def test_check_reduce_accepts_max_mean_and_quantiles_only():

@@ -80,6 +80,7 @@ def _data_args(conf: str, scene_dir: Path, tmp: Path, cache: Path) -> list[str]:
     return ["--data.init_args.root", str(scene_dir)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("conf", CONFS)
 def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
     from mbw.models.detector import load_detector
@@ -219,6 +220,7 @@ def test_zero_manual_labels_exit_2(scene_dir, tmp_path):
     assert not (tmp_path / "run" / "iterations").exists()
 
 
+@pytest.mark.slow
 def test_ddp_on_two_cpu_processes_finishes_with_one_consistent_result(scene_dir, tmp_path):
     """``--trainer.devices 2 --trainer.strategy ddp`` (gloo on CPU): both ranks go through every
     iteration, rank 0 writes, and the run exits (a checkpoint saved by rank 0 alone used to leave

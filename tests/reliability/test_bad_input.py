@@ -28,6 +28,8 @@ from mbw.labels import LabelSet
 from mbw.models.detector import KeypointDetector
 from mbw.skeleton import Skeleton
 
+pytestmark = pytest.mark.slow  # whole commands in subprocesses: minutes
+
 REPO = Path(__file__).resolve().parents[2]
 
 

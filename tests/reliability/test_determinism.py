@@ -12,6 +12,8 @@ import pytest
 
 from mbw.io.zoo import read_view
 
+pytestmark = pytest.mark.slow  # whole commands in subprocesses: minutes
+
 
 @pytest.fixture(scope="module")
 def twice(tmp_path_factory, scene_dir: Path, lift_dir: Path, mbw) -> dict:
