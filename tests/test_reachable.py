@@ -42,7 +42,6 @@ ALLOWED = {
     "mbw.models.detector.KeypointDetector.from_skeleton",  # benchmarks/detector*.py, label.py (issue 20's file)
     # Readers of what `mbw export` writes (io/, issue 22's): the round-trip tests read exports back.
     "mbw.io.csv3d.read_csv3d",
-    "mbw.io.nwb.read_nwb_pose",
     "mbw.io.video.video_info",
 }
 
