@@ -110,6 +110,7 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
 
     from mbw.bootstrap import callback as cb_module
     from mbw.prior import PriorConfig, PriorTrainingConfig
+    from mbw.tracking import FlowConfig
 
     real, asked = lightning.Trainer, []
 
@@ -123,7 +124,8 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
     monkeypatch.setattr(cb_module, "predict_detector",
                         lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
     prior = PriorConfig(training=PriorTrainingConfig(max_steps=20, steps_per_epoch=10, batch_size=16))
-    loop = BootstrapCallback(iterations=1, epochs_per_iteration=1, prior=prior, report=False)
+    # FlowConfig's own (lenient) flow: the tiny scene gives the loop's strict flow too few tracks
+    loop = BootstrapCallback(iterations=1, epochs_per_iteration=1, prior=prior, flow=FlowConfig(), report=False)
     outer = _trainer(tmp_path, "cuda:1")
     loop._iteration_zero(outer, tiny_dm)
     loop._detector_iteration(outer, torch.nn.Linear(1, 1), tiny_dm, 1)
