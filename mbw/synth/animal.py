@@ -12,7 +12,7 @@ import numpy as np
 
 from mbw.skeleton import Skeleton
 from mbw.synth.motion import apply_rotation, rot_x, rot_y, rot_z, smooth_noise, two_link_ik, walk_path
-from mbw.synth.render import Body
+from mbw.synth.render import Body, twin_textures
 
 JOINT_NAMES: tuple[str, ...] = (
     "nose", "left_ear", "right_ear", "neck", "withers", "tail_base", "tail_mid", "tail_tip",
@@ -114,7 +114,8 @@ def quadruped_body(rng: np.random.Generator) -> Body:
             tint[k] = (0.95, 0.9, 0.88)
     return Body(bones=np.asarray(BONES), radii=BONE_RADII,
                 vertical=BONE_VERTICAL, tint=tint,
-                tex_offset=rng.uniform(0.0, 256.0, (len(BONES), 2)),
+                tex_offset=twin_textures(rng.uniform(0.0, 256.0, (len(BONES), 2)), np.asarray(BONES),
+                                         quadruped_skeleton().flip_permutation()),
                 forward_joints=(J["tail_base"], J["withers"]))
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from mbw.skeleton import Skeleton
 from mbw.synth.motion import apply_rotation, rot_x, rot_y, rot_z, smooth_noise, two_link_ik, walk_path
-from mbw.synth.render import Body
+from mbw.synth.render import Body, twin_textures
 
 #: the Human3.6M 17-joint order (``Hip, RHip, RKnee, RFoot, LHip, LKnee, LFoot, Spine, Thorax,
 #: Neck/Nose, Head, LShoulder, LElbow, LWrist, RShoulder, RElbow, RWrist``).
@@ -89,7 +89,8 @@ def human_body(rng: np.random.Generator) -> Body:
         else:
             tint[k] = shirt
     return Body(bones=np.asarray(BONES), radii=BONE_RADII, vertical=BONE_VERTICAL, tint=tint,
-                tex_offset=rng.uniform(0.0, 256.0, (len(BONES), 2)),
+                tex_offset=twin_textures(rng.uniform(0.0, 256.0, (len(BONES), 2)), np.asarray(BONES),
+                                         human_skeleton().flip_permutation()),
                 forward_joints=(J["right_hip"], J["left_hip"]))
 
 

@@ -227,6 +227,21 @@ class Body:
         self.radii = np.asarray(self.radii, np.float64)
 
 
+def twin_textures(tex_offset: np.ndarray, bones: np.ndarray, permutation: list[int] | np.ndarray) -> np.ndarray:
+    """``tex_offset`` (B, 2) with every bone's left/right twin (the bone between the twins of its
+    joints, under the skeleton's flip ``permutation``) given the same part of the coat, so the two
+    sides of a limb look alike, as a real animal's left and right legs do, and a detector cannot
+    tell them apart by their texture alone."""
+    out = np.array(tex_offset, np.float64, copy=True)
+    index = {(int(a), int(b)): k for k, (a, b) in enumerate(np.asarray(bones))}
+    perm = np.asarray(permutation)
+    for k, (a, b) in enumerate(np.asarray(bones)):
+        twin = index.get((int(perm[a]), int(perm[b])))
+        if twin is not None and twin < k:
+            out[k] = out[twin]
+    return out
+
+
 def render_capsules(image: np.ndarray, X: np.ndarray, K: np.ndarray, R: np.ndarray,
                     t: np.ndarray, body: Body, coat: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -52,7 +52,7 @@ from mbw.synth.render import (
 )
 
 #: bump when the generator's output changes, so cached scenes are regenerated.
-GENERATOR_VERSION = "synth-2"
+GENERATOR_VERSION = "synth-3"
 FPS = 30.0
 _MARKER = "scene.json"
 
