@@ -41,6 +41,7 @@ from mbw.bootstrap.stages import (
     BoxConfig,
     FilterName,
     compute_boxes,
+    correct_swaps,
     fit_filter,
     lift,
     predict_detector,
@@ -55,13 +56,14 @@ from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
+from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
 
 #: the loop's defaults, every value visible in ``--print_config`` and the saved config.yaml. The
 #: loop's flow is strict: iteration 0 only seeds the detector, so it keeps few, precise tracks
 #: (``mbw track``, whose tracks are the product, keeps :class:`FlowConfig`'s own defaults).
 LOOP_FLOW = FlowConfig(fb_threshold=0.5, min_ncc=0.9, max_distance=8)
-_PRIOR, _SELECT, _BOXES = PriorConfig(), SelectConfig(), BoxConfig()
+_PRIOR, _SELECT, _BOXES, _SWAPS = PriorConfig(), SelectConfig(), BoxConfig(), SwapConfig()
 
 
 def _build(cls: Any, values: dict[str, Any]) -> Any:
@@ -83,6 +85,8 @@ class BootstrapCallback(L.Callback):
         flow: flow propagation settings (default :data:`LOOP_FLOW`).
         select: how candidates become labels (revoke, denoise, ...).
         boxes: box padding and smoothing.
+        swaps: the left/right swap correction of every iteration's candidates, before the prior
+            is fitted and selects (:mod:`mbw.swaps`).
         filter: the outlier filter: ``prior`` (the MV-NRSfM shape prior, the method) or a baseline
             for comparison: ``tomasi_kanade``, ``triangulation`` (known cameras: synthetic scenes
             only) or ``none``.
@@ -102,6 +106,7 @@ class BootstrapCallback(L.Callback):
         flow: FlowConfig = LOOP_FLOW,
         select: SelectConfig = _SELECT,
         boxes: BoxConfig = _BOXES,
+        swaps: SwapConfig = _SWAPS,
         filter: FilterName = "prior",
         predict_batch_size: int = 64,
         monitor: str = "val/pck",
@@ -119,6 +124,7 @@ class BootstrapCallback(L.Callback):
         self.flow_config = copy.deepcopy(flow)
         self.select_config = copy.deepcopy(select)
         self.box_config = copy.deepcopy(boxes)
+        self.swap_config = copy.deepcopy(swaps)
         self.filter = filter
         self.predict_batch_size = predict_batch_size
         self.monitor = monitor
@@ -328,14 +334,18 @@ class BootstrapCallback(L.Callback):
         timings["flow"] = time.perf_counter() - t0
         interrupts.check()
         t1 = time.perf_counter()
+        W_flow, exchanged = correct_swaps(W_flow, dm.manual, dm.W_manual, dm.skeleton, self.swap_config)
+        timings["swaps"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
                            self._prior_logger(trainer, 0), **device)
         timings["prior"] = time.perf_counter() - t1
-        cand, _ = score_candidates(prior, W_flow, Source.FLOW)
+        cand, _ = score_candidates(prior, W_flow, Source.FLOW, corrected=exchanged)
         labels = select_labels(manual_labels, [cand], self.select_config)
         labels.box = self._boxes(dm, labels, W_flow, self.box_config.pad)
-        self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0)
+        self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0,
+                       swaps=self._swap_metrics(exchanged, labels))
 
     def _detector_iteration(self, trainer: L.Trainer, pl_module: L.LightningModule, dm: MultiViewKeypointDataModule,
                             k: int) -> None:
@@ -353,6 +363,10 @@ class BootstrapCallback(L.Callback):
         timings["detector_predict"] = time.perf_counter() - t0
         interrupts.check()
         t1 = time.perf_counter()
+        W_raw = W_det
+        W_det, exchanged = correct_swaps(W_det, dm.manual, dm.W_manual, dm.skeleton, self.swap_config)
+        timings["swaps"] = time.perf_counter() - t1
+        t1 = time.perf_counter()
         # The prior trusts (and calibrates its threshold on) the manual labels only: calibrating on
         # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
         # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
@@ -360,12 +374,13 @@ class BootstrapCallback(L.Callback):
         prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
                            self._prior_logger(trainer, k), **self.nested_device(trainer))
         timings["prior"] = time.perf_counter() - t1
-        cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det)[0]]
-        detections = {"W": W_det, "confidence": conf_det, "residual": cands[0].residual,
-                      "threshold": np.asarray(cands[0].threshold, np.float32)}
+        cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det, exchanged)[0]]
+        detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "confidence": conf_det,
+                      "residual": cands[0].residual, "threshold": np.asarray(cands[0].threshold, np.float32)}
         labels = select_labels(prev, cands, self.select_config)
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
-        self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections)
+        self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections,
+                       swaps=self._swap_metrics(exchanged, labels))
 
     def _boxes(self, dm: MultiViewKeypointDataModule, labels: LabelSet, candidates: np.ndarray,
                pad: float) -> np.ndarray:
@@ -377,14 +392,24 @@ class BootstrapCallback(L.Callback):
         W = np.where(labels.accepted[..., None, None], labels.W, candidates)
         return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
 
+    @staticmethod
+    def _swap_metrics(exchanged: np.ndarray, labels: LabelSet) -> dict[str, float]:
+        """How many candidate joints the swap correction exchanged, and how many of them the
+        labeled set trusts (state CORRECTED)."""
+        from mbw.labels import JointState
+
+        return {"swaps/exchanged_joints": float(exchanged.sum()),
+                "swaps/corrected_joints": float((labels.joint == JointState.CORRECTED).sum())}
+
     def _complete(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule, k: int, labels: LabelSet,
                   prior: OutlierFilter, timings: dict[str, float], seconds: float,
-                  candidates: dict[str, np.ndarray] | None = None) -> None:
+                  candidates: dict[str, np.ndarray] | None = None, swaps: dict[str, float] | None = None) -> None:
         interrupts.check()
         labels, code = lift(prior, labels)
         if trainer.world_size > 1:  # every rank computed the iteration; all go on with rank 0's labels
             labels = trainer.strategy.broadcast(labels, src=0)
         metrics = outputs.iteration_metrics(labels, dm.ground_truth, prior, reference_bone(dm.skeleton))
+        metrics.update(swaps or {})
         metrics.update({f"time/{key}": val for key, val in timings.items()})
         metrics["time/iteration"] = seconds
         assert dm.sequence is not None  # set by dm.setup()

@@ -106,6 +106,7 @@ SUMMARY_COLUMNS: dict[str, tuple[str, str]] = {
     "accepted_precision": ("accepted samples with every joint within 5%", "{:.1%}"),
     "joint_coverage": ("joints trusted", "{:.1%}"),
     "joint_precision": ("trusted joints within 5%", "{:.1%}"),
+    "swaps/corrected_joints": ("joints corrected (left/right swap undone)", "{:.0f}"),
     "pa_mpjpe": ("3D error after alignment (PA-MPJPE, GT units)", "{:.4f}"),
     "time/flow": ("flow (s)", "{:.0f}"),
     "time/detector_train": ("detector training (s)", "{:.0f}"),

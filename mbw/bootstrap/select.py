@@ -4,8 +4,8 @@ Pure numpy. Given the previous labeled set and one or more candidate sets (flow 
 detector predictions, the previous labels themselves) each scored by an outlier filter,
 :func:`select_labels` picks, per (frame, view), the accepted candidate with the lowest score,
 then decides per joint (:class:`SelectConfig`: by default a joint is accepted when its residual
-under the prior is within the filter's threshold; a heatmap floor and a likelihood floor are
-options), else rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a
+under the prior is within the filter's threshold, or corrected when it passes after a left/right
+swap was undone (:mod:`mbw.swaps`); a heatmap floor and a likelihood floor are options), else rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a
 likelihood (:mod:`mbw.likelihood`). Accepted joints are denoised
 (replaced by the prior's reprojection). Manual labels are always kept, bit for bit, all joints
 accepted.
@@ -68,6 +68,7 @@ class Candidate:
     accept: np.ndarray  # (N, V) bool
     threshold: float = float("inf")  # the filter's threshold on residuals
     confidence: np.ndarray | None = None  # (N, V, P) heatmap peak of a detection in [0, 1]; None: no heatmap
+    corrected: np.ndarray | None = None  # (N, V, P) bool the joint was corrected (a left/right swap undone)
 
 
 def joint_decisions(cand: Candidate, config: SelectConfig, likelihood: np.ndarray | None = None
@@ -129,7 +130,9 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         W[better] = denoised[better]
         score[better] = cand.residual[better]
         accepted[better] = ok[better]
-        state = np.where(present, np.where(trusted, JointState.ACCEPTED, JointState.REJECTED), JointState.NONE)
+        good = JointState.ACCEPTED if cand.corrected is None else np.where(
+            cand.corrected, JointState.CORRECTED, JointState.ACCEPTED)
+        state = np.where(present, np.where(trusted, good, JointState.REJECTED), JointState.NONE)
         joint[better] = state[better]
         likelihood[better] = lik[better]
         src = np.broadcast_to(np.asarray(cand.source, np.int8), (n, v))

@@ -19,12 +19,14 @@ from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
+from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
+
+from mbw.skeleton import Skeleton
 
 if TYPE_CHECKING:
     from mbw.bootstrap.correct import CorrectConfig
     from mbw.inference import Hypotheses
-    from mbw.skeleton import Skeleton
 
 
 @dataclass
@@ -53,12 +55,15 @@ def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_
 
 
 def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source | np.ndarray,
-                     confidence: np.ndarray | None = None) -> tuple[Candidate, FilterResult]:
+                     confidence: np.ndarray | None = None, corrected: np.ndarray | None = None
+                     ) -> tuple[Candidate, FilterResult]:
     """Score one candidate set (``source``: one, or (N, V) per sample) under a fitted outlier
-    filter; ``confidence`` (N, V, P) is the detector's heatmap peak of a detection set."""
+    filter; ``confidence`` (N, V, P) is the detector's heatmap peak of a detection set,
+    ``corrected`` (N, V, P) bool the joints :func:`correct_swaps` exchanged."""
     res = prior.score(W)
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
-                     accept=res.accept, threshold=float(res.threshold), confidence=confidence), res
+                     accept=res.accept, threshold=float(res.threshold), confidence=confidence,
+                     corrected=corrected), res
 
 
 def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int,
@@ -155,6 +160,24 @@ def correct_candidates(prior: OutlierFilter, W: np.ndarray, manual: np.ndarray, 
     joint = np.where(man[..., None], np.where(present, JointState.ACCEPTED, JointState.NONE), res.decision)
     cost = np.where(man[..., None], 0.0, res.cost).astype(np.float32)
     return out, joint.astype(np.int8), cost
+
+
+def correct_swaps(W: np.ndarray, manual: np.ndarray, W_manual: np.ndarray, skeleton: Skeleton,
+                  config: SwapConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates ``W`` (N, V, P, 2) with left/right groups exchanged in single views where the
+    other views (manual labels included) say so (:func:`mbw.swaps.correct_swaps`).
+
+    Returns the corrected candidates (the manual samples left as they were in ``W``) and
+    (N, V, P) bool: the joint took its twin's place in that view.
+    """
+    from mbw.swaps import correct_swaps as _correct
+
+    man = np.asarray(manual, bool)
+    if not config.enabled or not skeleton.pairs:
+        return W, np.zeros(W.shape[:3], bool)
+    res = _correct(np.where(man[..., None, None], W_manual, W), skeleton.pairs, skeleton.bones, fixed=man,
+                   config=config)
+    return np.where(man[..., None, None], W, res.W).astype(W.dtype), res.exchanged & ~man[..., None]
 
 
 #: the outlier filters the loop can use: the shape prior (the method) and the baselines
