@@ -5,10 +5,10 @@ detector predictions, the previous labels themselves) each scored by an outlier 
 :func:`select_labels` picks, per (frame, view), the accepted candidate with the lowest score,
 then decides per joint (:class:`SelectConfig`: by default a joint is accepted when its residual
 under the prior is within the filter's threshold, or corrected when it passes after a left/right
-swap was undone (:mod:`mbw.swaps`); a heatmap floor and a likelihood floor are options), else rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a
-likelihood (:mod:`mbw.likelihood`). Accepted joints are denoised
-(replaced by the prior's reprojection). Manual labels are always kept, bit for bit, all joints
-accepted.
+swap was undone (:mod:`mbw.swaps`); a heatmap floor and a likelihood floor are options), else
+rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a likelihood
+(:mod:`mbw.likelihood`). Accepted joints are denoised (replaced by the prior's reprojection).
+Manual labels are always kept, bit for bit, all joints accepted.
 """
 
 from __future__ import annotations

@@ -19,10 +19,9 @@ from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
+from mbw.skeleton import Skeleton
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
-
-from mbw.skeleton import Skeleton
 
 if TYPE_CHECKING:
     from mbw.bootstrap.correct import CorrectConfig
