@@ -1,0 +1,147 @@
+"""Left/right swaps: how often the loop's labels have them, and what the swap correction fixes.
+
+Two tables, either or both:
+
+* ``--synthetic``: swap scenes. The true 2D keypoints of synthetic scenes (perspective, lens
+  distortion, 1 px noise) with limb chains (70%) or single left/right pairs exchanged in one view
+  over 12 stretches of 5-30 frames; :func:`mbw.swaps.correct_swaps` on them. "fixed": the joints
+  an exchange put more than 5% of the box diagonal off that end within 5%; "broken": the clean
+  joints that end more than 5% off. The settings were chosen on scene seeds 0-2; report others.
+* ``--runs RUN ...`` with ``--scene DIR`` for each: a finished run's labels (the final
+  iteration's, or ``--iteration K``) against the scene's ground truth: the share of joints more
+  than 5% off, the share of those that sit within 5% of their left/right twin's true position (a
+  swap), how many are wrong in one view only, and the joints the run's swap correction exchanged
+  (``candidates.npz``).
+
+    python benchmarks/swaps.py --synthetic --seeds 3 4 5
+    python benchmarks/swaps.py --runs /work/runs/a /work/runs/b --scene $MBW_CACHE/synth-3_v2_... $MBW_CACHE/...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def swap_scene(category: str, views: int, seed: int, stretches: int = 12):
+    """(scene, true W with noise, W with exchanges, true box diagonals, wrong mask)."""
+    from mbw.boxes import box_diagonal
+    from mbw.swaps import exchange_groups
+    from mbw.synth.scene import generate_scene
+
+    sc = generate_scene(views=views, frames=300, seed=seed, category=category)
+    sk = sc.skeleton
+    rng = np.random.default_rng(100 + seed)
+    W = sc.W + rng.normal(0.0, 1.0, sc.W.shape).astype(np.float32)
+    chains = [g for g in exchange_groups(sk.pairs, sk.bones) if 1 < len(g) < len(sk.pairs)]
+    Wb = W.copy()
+    for _ in range(stretches):
+        g = chains[rng.integers(len(chains))] if rng.random() < 0.7 else [sk.pairs[rng.integers(len(sk.pairs))]]
+        v = int(rng.integers(views))
+        t0, length = int(rng.integers(0, len(W) - 30)), int(rng.integers(5, 30))
+        fr = np.arange(t0, t0 + length)
+        fr = fr[~sc.manual[fr, v]]
+        for a, b in g:
+            Wb[fr, v, a], Wb[fr, v, b] = Wb[fr, v, b].copy(), Wb[fr, v, a].copy()
+    diag = box_diagonal(sc.W)
+    wrong = np.linalg.norm(Wb - W, axis=-1) / diag[..., None] > 0.05
+    return sc, W, Wb, diag, wrong
+
+
+def synthetic_table(seeds: list[int]) -> list[dict]:
+    from mbw.swaps import correct_swaps
+
+    rows = []
+    for category in ("quadruped", "human"):
+        for views in (2, 3):
+            for seed in seeds:
+                sc, W, Wb, diag, wrong = swap_scene(category, views, seed)
+                t = time.process_time()
+                res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
+                cpu = time.process_time() - t
+                err = np.linalg.norm(res.W - W, axis=-1) / diag[..., None] > 0.05
+                rows.append({"category": category, "views": views, "seed": seed, "swapped": int(wrong.sum()),
+                             "fixed": float((wrong & ~err).sum() / max(1, wrong.sum())),
+                             "broken": float((~wrong & err).sum() / (~wrong).sum()), "cpu_s": cpu})
+    return rows
+
+
+def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> list[dict]:
+    from mbw.boxes import box_diagonal
+    from mbw.io.ground_truth import load_ground_truth
+    from mbw.labels import JointState, LabelSet
+    from mbw.skeleton import Skeleton
+
+    rows = []
+    for run, scene in zip(runs, scenes, strict=True):
+        iters = sorted((run / "iterations").glob("iter_*"))
+        d = iters[-1] if iteration is None else run / "iterations" / f"iter_{iteration:02d}"
+        labels = LabelSet.load(d / "labels.npz")
+        gt = load_ground_truth(scene / "ground_truth.npz")
+        sk = Skeleton.load(scene / "skeleton.json")
+        Wt = gt.W[: labels.num_frames]
+        diag = box_diagonal(Wt)[..., None]
+        perm = sk.flip_permutation()
+        err = np.linalg.norm(labels.W - Wt, axis=-1) / diag
+        twin = np.linalg.norm(labels.W - Wt[:, :, perm], axis=-1) / diag
+        auto = ~labels.manual[..., None] & np.isfinite(err)
+        wrong = auto & (err > 0.05)
+        swap = wrong & (twin <= 0.05)
+        one_view = wrong & (wrong.sum(1, keepdims=True) == 1)
+        cands = d / "candidates.npz"
+        exchanged = np.load(cands)["exchanged"] if cands.is_file() and "exchanged" in np.load(cands) else None
+        trusted = np.isin(labels.joint, (JointState.ACCEPTED, JointState.CORRECTED)) & auto
+        rows.append({
+            "run": str(run), "iteration": d.name,
+            "pck_auc": json.loads((d / "metrics.json").read_text()).get("pck_auc"),
+            "wrong": float(wrong.sum() / auto.sum()), "swap_share": float(swap.sum() / max(1, wrong.sum())),
+            "one_view_share": float(one_view.sum() / max(1, wrong.sum())),
+            "trusted": float(trusted.sum() / auto.sum()),
+            "trusted_wrong": float((trusted & wrong).sum() / max(1, trusted.sum())),
+            "trusted_swaps": float((trusted & swap).sum() / max(1, (trusted & wrong).sum())),
+            "corrected": int((labels.joint == JointState.CORRECTED).sum()),
+            "exchanged": None if exchanged is None else int(exchanged.sum()),
+        })
+    return rows
+
+
+def _print(rows: list[dict], title: str) -> None:
+    if not rows:
+        return
+    keys = list(rows[0])
+    print(f"\n{title}\n\n| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
+    for r in rows:
+        print("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()) + " |")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--synthetic", action="store_true", help="the swap-scene table")
+    p.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    p.add_argument("--runs", type=Path, nargs="*", default=[])
+    p.add_argument("--scene", type=Path, nargs="*", default=[], help="one scene folder per run")
+    p.add_argument("--iteration", type=int, default=None)
+    p.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    args = p.parse_args()
+    out: dict[str, list[dict]] = {}
+    if args.synthetic:
+        out["synthetic"] = synthetic_table(args.seeds)
+        _print(out["synthetic"], "Swap scenes: one view's chains exchanged, then mbw.swaps.correct_swaps")
+        for cat in ("quadruped", "human"):
+            for v in (2, 3):
+                sel = [r for r in out["synthetic"] if r["category"] == cat and r["views"] == v]
+                print(f"mean {cat} {v} views: fixed {np.mean([r['fixed'] for r in sel]):.3f}, "
+                      f"broken {np.mean([r['broken'] for r in sel]):.4f}")
+    if args.runs:
+        out["runs"] = run_table(args.runs, args.scene, args.iteration)
+        _print(out["runs"], "Runs: wrong joints (> 5% of the box diagonal) and swaps among them")
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
