@@ -1,0 +1,70 @@
+"""The 3D users get: the loop's per-iteration 3D against a prior trained on the final trusted joints.
+
+For each finished run on a synthetic scene: PA-MPJPE (ground-truth units: metres for the
+quadruped, millimetres for the person) of every iteration's ``S`` (the loop's prior, trained on
+the manual labels plus that iteration's candidates), and of ``S`` from
+:func:`mbw.bootstrap.stages.lift_trusted` (a prior trained on the final labels' trusted joints
+alone) with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the
+``mbw lift`` network, :class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
+
+    python benchmarks/final_3d.py --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", type=Path, nargs="+", required=True)
+    p.add_argument("--scene", type=Path, nargs="+", required=True, help="one scene folder per run")
+    p.add_argument("--profiles", nargs="+", default=["loop", "lift"])
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args()
+
+    import yaml
+
+    from mbw.bootstrap.stages import lift_trusted
+    from mbw.io.ground_truth import load_ground_truth
+    from mbw.labels import LabelSet
+    from mbw.metrics import pa_mpjpe
+    from mbw.prior import PriorConfig
+    from mbw.skeleton import Skeleton
+
+    print("| run | 3D from | PA-MPJPE | train CPU s |\n|---|---|---|---|")
+    for run, scene in zip(args.run, args.scene, strict=True):
+        gt = load_ground_truth(scene / "ground_truth.npz")
+        sk = Skeleton.load(scene / "skeleton.json")
+        iters = sorted((run / "iterations").glob("iter_*"))
+        for d in iters:
+            m = json.loads((d / "metrics.json").read_text())
+            print(f"| {run.name} | loop, {d.name} | {m.get('pa_mpjpe', float('nan')):.4f} | |")
+        labels = LabelSet.load(iters[-1] / "labels.npz")
+        S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
+        cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
+        loop_prior = yaml.safe_load(cfgs[-1].read_text())["bootstrap"].get("prior") if cfgs else None
+        for profile in args.profiles:
+            if profile == "loop":
+                from jsonargparse import ArgumentParser
+
+                ap = ArgumentParser()
+                ap.add_argument("--prior", type=PriorConfig)
+                cfg = ap.instantiate_classes(ap.parse_object({"prior": loop_prior or {}})).prior
+            else:
+                cfg = PriorConfig(seed=args.seed)
+            t = time.process_time()
+            S, _ = lift_trusted(labels, cfg, sk)
+            cpu = time.process_time() - t
+            ok = np.isfinite(S).all((-1, -2))
+            print(f"| {run.name} | final trusted joints, {profile} prior | "
+                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.4f} | {cpu:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
