@@ -145,3 +145,24 @@ def test_per_joint_selection_by_likelihood_takes_each_joint_on_its_own_evidence(
                                                             JointState.ACCEPTED]
     assert not out.accepted[2, 1] and (out.joint[2, 1] == JointState.REJECTED).all()
     assert out.accepted[3].all() and (out.likelihood[3] >= 0.7).all()
+
+
+def test_joints_the_swap_correction_exchanged_are_corrected_when_trusted():
+    from mbw.labels import JointState
+
+    prev = _prev()
+    n, v, p = 4, 2, 3
+    W = np.full((n, v, p, 2), 10.0, np.float32)
+    score = np.full((n, v), 0.01)
+    accept = np.ones((n, v), bool)
+    accept[3, 0] = False
+    cand = _cand(W, score, accept)
+    cand.threshold = 0.02
+    cand.corrected = np.zeros((n, v, p), bool)
+    cand.corrected[1, 1, :2] = True  # exchanged, trusted
+    cand.corrected[3, 0, :2] = True  # exchanged, but its sample is rejected
+    out = select_labels(prev, [cand], SelectConfig())
+    assert (out.joint[1, 1, :2] == JointState.CORRECTED).all() and out.joint[1, 1, 2] == JointState.ACCEPTED
+    assert (out.joint[3, 0] == JointState.REJECTED).all()
+    assert (out.joint[0] == JointState.ACCEPTED).all()  # manual
+    assert out.trusted[1, 1, :2].all()  # the detector trains on corrected joints
