@@ -145,49 +145,6 @@ def heatmap_peaks(heatmaps: Tensor, k: int = 3, radius: int = 2) -> tuple[Tensor
     return coords, values
 
 
-def decode_twins(heatmaps: Tensor, pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...],
-                 min_separation: float = 2.0, min_ratio: float = 0.2, radius: int = 2) -> tuple[Tensor, Tensor]:
-    """:func:`decode_heatmaps`, except that the two joints of a left/right pair never share a spot
-    when their maps say there is a second limb.
-
-    A detector that cannot tell a left limb from the right one puts a peak on both limbs in both
-    maps, and the two maxima often land on the same (the more visible) limb. Where a pair's maxima
-    are closer than ``min_separation`` heatmap pixels, one of the two joints moves to its own map's
-    second peak (:func:`heatmap_peaks`): the one whose move keeps the higher total peak value,
-    provided that second peak holds at least ``min_ratio`` of its map's maximum and lies at least
-    ``min_separation`` from the other joint. Which of the two limbs is the left one is then for
-    the other views to say (:mod:`mbw.swaps`).
-
-    Args:
-        heatmaps: (..., P, h, w).
-        pairs: the skeleton's left/right joint pairs.
-
-    Returns:
-        coords (..., P, 2) and confidence (..., P), as :func:`decode_heatmaps`.
-    """
-    coords, conf = decode_heatmaps(heatmaps)
-    if not len(pairs):
-        return coords, conf
-    pk, pv = heatmap_peaks(heatmaps, k=2, radius=radius)  # (..., P, 2, 2), (..., P, 2)
-    a = torch.as_tensor([int(x) for x, _ in pairs], device=coords.device)
-    b = torch.as_tensor([int(y) for _, y in pairs], device=coords.device)
-    xa, xb = coords[..., a, :], coords[..., b, :]  # (..., K, 2)
-    same = (xa - xb).norm(dim=-1) < min_separation
-    va1, va2, vb1, vb2 = pv[..., a, 0], pv[..., a, 1], pv[..., b, 0], pv[..., b, 1]
-    a2, b2 = pk[..., a, 1, :], pk[..., b, 1, :]
-    ok_a = torch.isfinite(a2).all(-1) & (va2 >= min_ratio * va1) & ((a2 - xb).norm(dim=-1) >= min_separation)
-    ok_b = torch.isfinite(b2).all(-1) & (vb2 >= min_ratio * vb1) & ((b2 - xa).norm(dim=-1) >= min_separation)
-    move_a = same & ok_a & (~ok_b | (va2 + vb1 >= va1 + vb2))  # a to its second peak, b stays
-    move_b = same & ok_b & ~move_a
-    coords = coords.clone()
-    conf = conf.clone()
-    coords[..., a, :] = torch.where(move_a[..., None], a2, xa)
-    coords[..., b, :] = torch.where(move_b[..., None], b2, xb)
-    conf[..., a] = torch.where(move_a, va2, conf[..., a])
-    conf[..., b] = torch.where(move_b, vb2, conf[..., b])
-    return coords, conf
-
-
 def crop_to_heatmap(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:
     """(..., 2) crop pixels -> heatmap pixels."""
     s = input_size / heatmap_size

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from mbw.boxes import box_diagonal
 from mbw.codecs.crops import CropBatch
-from mbw.codecs.heatmaps import decode_heatmaps, decode_twins, heatmap_to_crop
+from mbw.codecs.heatmaps import decode_heatmaps, heatmap_to_crop
 from mbw.errors import InputError
 from mbw.io.checkpoint import load_checkpoint
 from mbw.models.augment import PhotometricAugment
@@ -52,7 +52,6 @@ class DetectorHParams(Protocol):
     joint_names: list[str] | None
     bones: list[tuple[int, int]] | None
     flip_test: bool
-    twin_decode: bool
     photometric: bool
     pck_threshold: float
     warmup_steps: int
@@ -80,8 +79,6 @@ class KeypointDetector(L.LightningModule):
         flip_test: average the heatmaps of the crop and its mirror image at prediction time
             (needs left/right ``flip_pairs``: without them it is off, since a mirrored left
             joint would be averaged with itself instead of its right twin).
-        twin_decode: the two joints of a left/right pair never take the same spot when their
-            maps have a second peak (:func:`mbw.codecs.heatmaps.decode_twins`).
         photometric: colour jitter and blur on crops the dataset marks as augmented.
         pck_threshold: the validation PCK threshold, as a fraction of the box diagonal.
         warmup_steps: linear learning-rate warm-up steps at the start of each schedule.
@@ -111,7 +108,6 @@ class KeypointDetector(L.LightningModule):
         joint_names: list[str] | None = None,
         bones: list[tuple[int, int]] | None = None,
         flip_test: bool = False,
-        twin_decode: bool = True,
         photometric: bool = True,
         pck_threshold: float = 0.1,
         warmup_steps: int = 50,
@@ -233,10 +229,7 @@ class KeypointDetector(L.LightningModule):
             perm = self.skeleton.flip_permutation()
             hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
             hm = 0.5 * (hm + hm_f)
-        if self.hp.twin_decode and self.hp.flip_pairs:
-            xy, conf = decode_twins(hm, self.hp.flip_pairs)
-        else:
-            xy, conf = decode_heatmaps(hm)
+        xy, conf = decode_heatmaps(hm)
         return heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size), conf
 
     # -- training ------------------------------------------------------------------------------
