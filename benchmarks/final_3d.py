@@ -4,8 +4,10 @@ For each finished run on a synthetic scene: PA-MPJPE (ground-truth units: metres
 quadruped, millimetres for the person) of every iteration's ``S`` (the loop's prior, trained on
 the manual labels plus that iteration's candidates), and of ``S`` from
 :func:`mbw.bootstrap.stages.lift_trusted` (a prior trained on the final labels' trusted joints
-alone) with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the
-``mbw lift`` network, :class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
+alone: their denoised positions, which are the last prior's reprojections, and their raw
+positions, the detections they came from, from the iteration's ``candidates.npz``) with each
+prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network,
+:class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
 
     python benchmarks/final_3d.py --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_...
 """
@@ -44,7 +46,7 @@ def main() -> None:
         iters = sorted((run / "iterations").glob("iter_*"))
         for d in iters:
             m = json.loads((d / "metrics.json").read_text())
-            print(f"| {run.name} | loop, {d.name} | {m.get('pa_mpjpe', float('nan')):.4f} | |")
+            print(f"| {run.name} | loop, {d.name} | {m.get('pa_mpjpe', float('nan')):.5f} | |")
         labels = LabelSet.load(iters[-1] / "labels.npz")
         S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
         cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
@@ -55,15 +57,21 @@ def main() -> None:
 
                 ap = ArgumentParser()
                 ap.add_argument("--prior", type=PriorConfig)
-                cfg = ap.instantiate_classes(ap.parse_object({"prior": loop_prior or {}})).prior
+                cfg = ap.instantiate(ap.parse_object({"prior": loop_prior or {}})).prior
             else:
                 cfg = PriorConfig(seed=args.seed)
-            t = time.process_time()
-            S, _ = lift_trusted(labels, cfg, sk)
-            cpu = time.process_time() - t
-            ok = np.isfinite(S).all((-1, -2))
-            print(f"| {run.name} | final trusted joints, {profile} prior | "
-                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.4f} | {cpu:.0f} |", flush=True)
+            cands = iters[-1] / "candidates.npz"
+            raws = [("denoised", None)]
+            if cands.is_file():
+                c = np.load(cands)
+                raws.append(("raw", c["W_raw"] if "W_raw" in c else c["W"]))
+            for what, raw in raws:
+                t = time.process_time()
+                S, _ = lift_trusted(labels, cfg, sk, raw=raw)
+                cpu = time.process_time() - t
+                ok = np.isfinite(S).all((-1, -2))
+                print(f"| {run.name} | final trusted joints ({what}), {profile} prior | "
+                      f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} | {cpu:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

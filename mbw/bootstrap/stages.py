@@ -226,16 +226,19 @@ def median_bone_length(S: np.ndarray, bones: tuple[tuple[int, int], ...] | list[
     return float(np.nanmedian(length)) if np.isfinite(length).any() else float("nan")
 
 
-def lift_trusted(labels: LabelSet, config: PriorConfig, skeleton: Skeleton, logger: Logger | None = None
-                 ) -> tuple[np.ndarray, float]:
+def lift_trusted(labels: LabelSet, config: PriorConfig, skeleton: Skeleton, logger: Logger | None = None,
+                 raw: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """3D per frame (N, P, 3) from a shape prior trained on the trusted joints of ``labels`` alone
     (every other joint left out of its training, no candidates), in a unit where the median bone
-    length is 1, and the seconds its training took. Frames without a trusted joint get the
-    prior's 3D of all their labels."""
+    length is 1, and the seconds its training took. ``raw`` (N, V, P, 2): the trusted joints'
+    positions before denoising (the candidates they came from; manual samples keep ``labels.W``),
+    since denoised joints are the last prior's own reprojections. Frames without a trusted joint
+    get the prior's 3D of all their labels."""
     from mbw.prior import ShapePriorFilter
 
     trusted = labels.trusted
-    W = np.where(trusted[..., None], labels.W, np.nan).astype(np.float32)
+    X = labels.W if raw is None else np.where(labels.manual[..., None, None], labels.W, raw)
+    W = np.where(trusted[..., None], X, np.nan).astype(np.float32)
     flt = ShapePriorFilter(config, logger=logger).fit(W, trusted.any(-1))
     res = flt.score(np.where(trusted.any((-1, -2))[:, None, None, None], W, labels.W))
     assert res.S is not None  # the shape prior always gives 3D
