@@ -3,10 +3,9 @@
 For each finished run on a synthetic scene: PA-MPJPE (ground-truth units: metres for the
 quadruped, millimetres for the person) of every iteration's ``S`` (the loop's prior, trained on
 the manual labels plus that iteration's candidates), and of ``S`` from
-:func:`mbw.bootstrap.stages.lift_trusted` (a prior trained on the final labels' trusted joints
-alone: their denoised positions, which are the last prior's reprojections, and their raw
-positions, the detections they came from, from the iteration's ``candidates.npz``) with each
-prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network,
+:func:`lift_trusted` (a prior trained on the final labels' trusted joints
+alone; an accepted joint keeps its detected position, only poorly fitted ones are denoised)
+with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network,
 :class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
 
     python benchmarks/final_3d.py --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_...
@@ -22,6 +21,23 @@ from pathlib import Path
 import numpy as np
 
 
+def lift_trusted(labels, config, skeleton) -> tuple[np.ndarray, float]:
+    """3D per frame (N, P, 3) from a shape prior trained on the trusted joints of ``labels`` alone
+    (every other joint left out of its training, no candidates), in a unit where the median bone
+    length is 1, and the seconds its training took. Frames without a trusted joint get the
+    prior's 3D of all their labels."""
+    from mbw.metrics import median_bone_length
+    from mbw.prior import ShapePriorFilter
+
+    trusted = labels.trusted
+    W = np.where(trusted[..., None], labels.W, np.nan).astype(np.float32)
+    flt = ShapePriorFilter(config).fit(W, trusted.any(-1))
+    res = flt.score(np.where(trusted.any((-1, -2))[:, None, None, None], W, labels.W))
+    S = np.asarray(res.S, np.float64)
+    unit = median_bone_length(S, skeleton.bones)
+    return (S / unit if np.isfinite(unit) and unit > 0 else S).astype(np.float32), float(flt.train_seconds)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, nargs="+", required=True)
@@ -32,7 +48,6 @@ def main() -> None:
 
     import yaml
 
-    from mbw.bootstrap.stages import lift_trusted
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet
     from mbw.metrics import pa_mpjpe
@@ -60,18 +75,12 @@ def main() -> None:
                 cfg = ap.instantiate(ap.parse_object({"prior": loop_prior or {}})).prior
             else:
                 cfg = PriorConfig(seed=args.seed)
-            cands = iters[-1] / "candidates.npz"
-            raws = [("denoised", None)]
-            if cands.is_file():
-                c = np.load(cands)
-                raws.append(("raw", c["W_raw"] if "W_raw" in c else c["W"]))
-            for what, raw in raws:
-                t = time.process_time()
-                S, _ = lift_trusted(labels, cfg, sk, raw=raw)
-                cpu = time.process_time() - t
-                ok = np.isfinite(S).all((-1, -2))
-                print(f"| {run.name} | final trusted joints ({what}), {profile} prior | "
-                      f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} | {cpu:.0f} |", flush=True)
+            t = time.process_time()
+            S, _ = lift_trusted(labels, cfg, sk)
+            cpu = time.process_time() - t
+            ok = np.isfinite(S).all((-1, -2))
+            print(f"| {run.name} | final trusted joints, {profile} prior | "
+                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} | {cpu:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

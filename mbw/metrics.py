@@ -54,6 +54,16 @@ def bone_length(X: np.ndarray, bone: tuple[int, int]) -> np.ndarray:
     return np.sqrt(((X[..., a, :] - X[..., b, :]) ** 2).sum(-1))
 
 
+def median_bone_length(S: np.ndarray, bones: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> float:
+    """The median over frames and bones of the bone lengths of ``S`` (N, P, 3) (NaN: none)."""
+    S = np.asarray(S, np.float64)
+    if not len(bones) or not np.isfinite(S).any():
+        return float("nan")
+    a, b = np.asarray(bones).T
+    length = np.linalg.norm(S[:, a] - S[:, b], axis=-1)
+    return float(np.nanmedian(length)) if np.isfinite(length).any() else float("nan")
+
+
 # --------------------------------------------------------------------------- PCK
 
 

@@ -43,6 +43,7 @@ from mbw.bootstrap.stages import (
     compute_boxes,
     correct_swaps,
     fit_filter,
+    in_bone_units,
     lift,
     predict_detector,
     propagate_labels,
@@ -428,6 +429,7 @@ class BootstrapCallback(L.Callback):
         run_dir = self.run_dir(trainer)
         labels = dm.labels
         assert labels is not None  # set by dm.setup(), replaced by every iteration
+        labels = in_bone_units(labels, dm.skeleton)  # the 3D users get: median bone length 1
         interrupts.check()
         if trainer.is_global_zero:
             outputs.write_final(run_dir, dm, labels)

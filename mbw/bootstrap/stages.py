@@ -216,37 +216,16 @@ def fit_filter(name: str, prior_config: PriorConfig, W: np.ndarray, trusted: np.
     raise ConfigError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 
-def median_bone_length(S: np.ndarray, bones: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> float:
-    """The median over frames and bones of the bone lengths of ``S`` (N, P, 3) (NaN: none)."""
-    S = np.asarray(S, np.float64)
-    if not len(bones) or not np.isfinite(S).any():
-        return float("nan")
-    a, b = np.asarray(bones).T
-    length = np.linalg.norm(S[:, a] - S[:, b], axis=-1)
-    return float(np.nanmedian(length)) if np.isfinite(length).any() else float("nan")
+def in_bone_units(labels: LabelSet, skeleton: Skeleton) -> LabelSet:
+    """``labels`` with ``S`` in a unit where its median bone length is 1 (the prior's 3D is up to a
+    similarity; this gives it a unit a user can read, whatever the pixels)."""
+    from mbw.metrics import median_bone_length
 
-
-def lift_trusted(labels: LabelSet, config: PriorConfig, skeleton: Skeleton, logger: Logger | None = None,
-                 raw: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """3D per frame (N, P, 3) from a shape prior trained on the trusted joints of ``labels`` alone
-    (every other joint left out of its training, no candidates), in a unit where the median bone
-    length is 1, and the seconds its training took. ``raw`` (N, V, P, 2): the trusted joints'
-    positions before denoising (the candidates they came from; manual samples keep ``labels.W``),
-    since denoised joints are the last prior's own reprojections. Frames without a trusted joint
-    get the prior's 3D of all their labels."""
-    from mbw.prior import ShapePriorFilter
-
-    trusted = labels.trusted
-    X = labels.W if raw is None else np.where(labels.manual[..., None, None], labels.W, raw)
-    W = np.where(trusted[..., None], X, np.nan).astype(np.float32)
-    flt = ShapePriorFilter(config, logger=logger).fit(W, trusted.any(-1))
-    res = flt.score(np.where(trusted.any((-1, -2))[:, None, None, None], W, labels.W))
-    assert res.S is not None  # the shape prior always gives 3D
-    S = res.S.astype(np.float64)
-    unit = median_bone_length(S, skeleton.bones)
+    out = labels.copy()
+    unit = median_bone_length(out.S, skeleton.bones)
     if np.isfinite(unit) and unit > 0:
-        S = S / unit
-    return S.astype(np.float32), float(flt.train_seconds)
+        out.S = (out.S / unit).astype(np.float32)
+    return out
 
 
 def lift(prior: OutlierFilter, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:

@@ -97,6 +97,12 @@ def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
         assert key in out.frames[0][0]
     for name in out.view_names:
         assert (run / "labels" / f"{name}.csv").is_file()
+    # the 3D's unit: its median bone length is 1
+    from mbw.metrics import median_bone_length
+    from mbw.skeleton import Skeleton
+
+    S = np.stack([np.asarray(f["S_Pred"]) for f in out.frames[0]])
+    assert median_bone_length(S, Skeleton.load(run / "labels" / "skeleton.json").bones) == pytest.approx(1.0, rel=1e-4)
     # manual labels: kept, accepted, and (for MBW-Zoo input) bit-identical in W_GT
     np.testing.assert_allclose(out.W_pred[src.manual], src.W_gt[src.manual], atol=1e-4)
     assert out.confidence[src.manual].all()
