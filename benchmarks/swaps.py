@@ -11,7 +11,9 @@ Two tables, either or both:
   iteration's, or ``--iteration K``) against the scene's ground truth: the share of joints more
   than 5% off, the share of those that sit within 5% of their left/right twin's true position (a
   swap), how many are wrong in one view only, and the joints the run's swap correction exchanged
-  (``candidates.npz``).
+  (``candidates.npz``); of the iteration's raw detections, how many sit on their twin's place, how
+  many of those traded places with the twin and how many share one limb with it, and what
+  :func:`mbw.bootstrap.stages.correct_swaps` does to them after the fact.
 
     python benchmarks/swaps.py --synthetic --seeds 3 4 5
     python benchmarks/swaps.py --runs /work/runs/a /work/runs/b --scene $MBW_CACHE/synth-3_v2_... $MBW_CACHE/...
@@ -95,6 +97,26 @@ def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> li
         cands = d / "candidates.npz"
         exchanged = np.load(cands)["exchanged"] if cands.is_file() and "exchanged" in np.load(cands) else None
         trusted = np.isin(labels.joint, (JointState.ACCEPTED, JointState.CORRECTED)) & auto
+        extra: dict = {}
+        if cands.is_file():  # the swap correction on the iteration's raw detections, after the fact
+            from mbw.bootstrap.stages import correct_swaps
+            from mbw.swaps import SwapConfig
+
+            c = np.load(cands)
+            W_det = c["W_raw"] if "W_raw" in c else c["W"]
+            e0 = np.linalg.norm(W_det - Wt, axis=-1) / diag
+            t0 = np.linalg.norm(W_det - Wt[:, :, perm], axis=-1) / diag
+            wd = auto & (e0 > 0.05)
+            sd = wd & (t0 <= 0.05)
+            pairs = np.asarray(sk.pairs).reshape(-1, 2)
+            traded = sum(int((sd[:, :, x] & sd[:, :, y]).sum()) for x, y in (pairs.T, pairs.T[::-1]))
+            one_limb = sum(int((sd[:, :, x] & (e0[:, :, y] <= 0.05)).sum()) for x, y in (pairs.T, pairs.T[::-1]))
+            Wc, ex = correct_swaps(W_det, labels.manual, np.where(labels.manual[..., None, None], labels.W, np.nan),
+                                   sk, SwapConfig())
+            e1 = np.linalg.norm(Wc - Wt, axis=-1) / diag
+            extra = {"det_at_twin": int(sd.sum()), "det_traded": traded, "det_both_on_one_limb": one_limb,
+                     "offline_exchanged": int(ex.sum()), "offline_fixed": int((sd & (e1 <= 0.05)).sum()),
+                     "offline_broken": float((auto & ~wd & (e1 > 0.05)).sum() / max(1, (auto & ~wd).sum()))}
         rows.append({
             "run": str(run), "iteration": d.name,
             "pck_auc": json.loads((d / "metrics.json").read_text()).get("pck_auc"),
@@ -105,6 +127,7 @@ def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> li
             "trusted_swaps": float((trusted & swap).sum() / max(1, (trusted & wrong).sum())),
             "corrected": int((labels.joint == JointState.CORRECTED).sum()),
             "exchanged": None if exchanged is None else int(exchanged.sum()),
+            **extra,
         })
     return rows
 
