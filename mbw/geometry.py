@@ -169,7 +169,10 @@ def onp_weak_perspective(
     sw = Sw.transpose(-1, -2) @ Wc  # (B, 3, 2)
     eye3 = torch.eye(3, dtype=S.dtype, device=S.device)
     ridge = eps * (ss.diagonal(dim1=-2, dim2=-1).sum(-1) + 1.0)  # (B,)
-    At = torch.linalg.solve(ss + ridge[..., None, None] * eye3, sw)  # (B, 3, 2)
+    M = ss + ridge[..., None, None] * eye3
+    At, info = torch.linalg.solve_ex(M, sw)  # (B, 3, 2)
+    if bool((info != 0).any()):  # the ridge lost to float rounding on a degenerate sample: least squares
+        At = torch.where((info != 0)[..., None, None], torch.linalg.pinv(M) @ sw, At)
     A = At.transpose(-1, -2)  # (B, 2, 3)
     R, _ = nearest_orthonormal_rows(A, eps=eps * eps)
     proj = Sc @ R.transpose(-1, -2)  # (B, P, 2)

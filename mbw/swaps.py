@@ -21,6 +21,7 @@ nothing. Manual labels are never exchanged, and they anchor the pass.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -227,7 +228,8 @@ def correct_swaps(W: np.ndarray, pairs: list[tuple[int, int]] | tuple[tuple[int,
             Ws = W.copy()
             Ws[:, v] = W[:, v][:, perm]
             states.append(Ws)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # frames without the group's joints: NaN
             r = np.stack([np.nanmean(np.minimum(affine_residual(S, views)[:, joints], cfg.cap), -1)
                           if np.isfinite(S[:, :, joints]).any() else np.full(N, np.nan) for S in states], -1)
         unary = np.where(np.isfinite(r[:, :1]), r[:, :1], 0.0).repeat(1 + V, -1)

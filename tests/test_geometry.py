@@ -291,3 +291,17 @@ def test_onp_gradcheck() -> None:
         return project_weak(S_, R_, s_, t_)
 
     assert torch.autograd.gradcheck(f, (S.clone().requires_grad_(),), eps=1e-6, atol=1e-4)
+
+
+def test_onp_survives_two_joints_whose_ridge_is_lost_to_float_rounding():
+    # two joints make a rank-1 system; at this scale the ridge is below float32's resolution and
+    # torch.linalg.solve used to raise "the input matrix is singular" (the human demo, iteration 0)
+    from mbw.geometry import onp_weak_perspective
+
+    S = torch.zeros(1, 5, 3)
+    S[0, :2] = torch.tensor([[1.0, 2.0, 3.0], [2.0, 4.0, 6.1]]) * 100.0
+    W = torch.tensor([[[10.0, 20.0], [30.0, 45.0], [0, 0], [0, 0], [0, 0]]])
+    mask = torch.zeros(1, 5)
+    mask[0, :2] = 1
+    R, s, t = onp_weak_perspective(S, W, mask)
+    assert torch.isfinite(R).all() and torch.isfinite(s).all() and torch.isfinite(t).all()
