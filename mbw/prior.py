@@ -358,6 +358,10 @@ def _quiet() -> Iterator[None]:
                 lg.setLevel(lv)
 
 
+#: the fewest joints a sample needs to be trained on (a weak-perspective camera needs three)
+MIN_SAMPLE_JOINTS = 3
+
+
 def _validate(W: np.ndarray, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     W = np.asarray(W, np.float32)
     if W.ndim != 4 or W.shape[-1] != 2:
@@ -409,6 +413,10 @@ class ShapePriorFilter:
 
     def _fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         W, trusted = _validate(W, trusted)
+        # a sample with fewer than MIN_SAMPLE_JOINTS joints fixes no camera; in training, its
+        # normalised 2D blows up (one two-joint flow track took the human demo's 3D from 39 mm to 230 mm)
+        few = np.isfinite(W).all(-1).sum(-1) < MIN_SAMPLE_JOINTS  # (N, V)
+        W = np.where(few[..., None, None], np.nan, W).astype(np.float32)
         cfg, rt, seed = self.config.training, self.config.runtime, self.config.seed
         N, V, P, _ = W.shape
         train_f, val_f = self._split(trusted)

@@ -161,3 +161,23 @@ def test_with_overrides_checks_choices_like_the_config_does() -> None:
                       ("scoring.reduce=median", "unknown score reduction"), ("threshold.mode=iqr", "quantile")):
         with pytest.raises(ValueError, match=says):
             PriorConfig().with_overrides([bad])
+
+
+def test_samples_with_fewer_than_three_joints_are_not_trained_on():
+    # a two-joint sample fixes no camera, and its normalised 2D once wrecked a whole fit: training
+    # with one is training without it
+    from mbw.synth.scene import generate_scene
+
+    sc = generate_scene(views=2, frames=40, seed=1)
+    W = sc.W.copy()
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[::5] = True
+    W2 = W.copy()
+    W2[7, 1, 2:] = np.nan  # two joints left in one candidate sample
+    W0 = W2.copy()
+    W0[7, 1] = np.nan
+    cfg = PriorConfig(seed=0)
+    cfg.training.max_steps = 30
+    S2 = ShapePriorFilter(cfg).fit(W2, trusted).score(W).S
+    S0 = ShapePriorFilter(cfg).fit(W0, trusted).score(W).S
+    np.testing.assert_array_equal(S2, S0)
