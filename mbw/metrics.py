@@ -64,6 +64,18 @@ def median_bone_length(S: np.ndarray, bones: tuple[tuple[int, int], ...] | list[
     return float(np.nanmedian(length)) if np.isfinite(length).any() else float("nan")
 
 
+def median_spread(S: np.ndarray) -> float:
+    """The median over frames and joints of a joint's distance to its frame's centroid, ``S``
+    (N, P, 3) (NaN: none)."""
+    S = np.asarray(S, np.float64)
+    ok = np.isfinite(S).all(-1)
+    if not ok.any():
+        return float("nan")
+    with np.errstate(invalid="ignore"):
+        centre = np.nanmean(np.where(ok[..., None], S, np.nan), -2, keepdims=True)
+    return float(np.nanmedian(np.linalg.norm(S - centre, axis=-1)[ok]))
+
+
 # --------------------------------------------------------------------------- PCK
 
 

@@ -218,11 +218,12 @@ def fit_filter(name: str, prior_config: PriorConfig, W: np.ndarray, trusted: np.
 
 def in_bone_units(labels: LabelSet, skeleton: Skeleton) -> LabelSet:
     """``labels`` with ``S`` in a unit where its median bone length is 1 (the prior's 3D is up to a
-    similarity; this gives it a unit a user can read, whatever the pixels)."""
-    from mbw.metrics import median_bone_length
+    similarity; this gives it a unit a user can read, whatever the pixels). A skeleton without
+    bones: the median distance of a joint to its frame's centroid is 1."""
+    from mbw.metrics import median_bone_length, median_spread
 
     out = labels.copy()
-    unit = median_bone_length(out.S, skeleton.bones)
+    unit = median_bone_length(out.S, skeleton.bones) if skeleton.bones else median_spread(out.S)
     if np.isfinite(unit) and unit > 0:
         out.S = (out.S / unit).astype(np.float32)
     return out

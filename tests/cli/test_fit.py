@@ -97,12 +97,13 @@ def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
         assert key in out.frames[0][0]
     for name in out.view_names:
         assert (run / "labels" / f"{name}.csv").is_file()
-    # the 3D's unit: its median bone length is 1
-    from mbw.metrics import median_bone_length
+    # the 3D's unit: its median bone length is 1 (without bones, its median joint spread)
+    from mbw.metrics import median_bone_length, median_spread
     from mbw.skeleton import Skeleton
 
     S = np.stack([np.asarray(f["S_Pred"]) for f in out.frames[0]])
-    assert median_bone_length(S, Skeleton.load(run / "labels" / "skeleton.json").bones) == pytest.approx(1.0, rel=1e-4)
+    bones = Skeleton.load(run / "labels" / "skeleton.json").bones
+    assert (median_bone_length(S, bones) if bones else median_spread(S)) == pytest.approx(1.0, rel=1e-4)
     # manual labels: kept, accepted, and (for MBW-Zoo input) bit-identical in W_GT
     np.testing.assert_allclose(out.W_pred[src.manual], src.W_gt[src.manual], atol=1e-4)
     assert out.confidence[src.manual].all()
@@ -256,7 +257,7 @@ def test_ddp_on_two_cpu_processes_finishes_with_one_consistent_result(scene_dir,
     np.testing.assert_allclose(out.W_pred[src.manual], src.W_gt[src.manual], atol=1e-4)
     assert sorted(p.name for p in (run / "iterations").iterdir()) == ["iter_00", "iter_01", "iter_02"]
     final = LabelSet.load(run / "iterations" / "iter_02" / "labels.npz")
-    assert np.array_equal(final.accepted, out.confidence)
+    assert np.array_equal(final.complete, out.confidence)  # the written flag: every joint trusted
     assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
 
 
