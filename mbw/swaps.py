@@ -29,7 +29,7 @@ import numpy as np
 from mbw.boxes import box_diagonal
 
 __all__ = ["AffineViews", "SwapConfig", "SwapResult", "affine_residual", "correct_swaps", "exchange_groups",
-           "fit_affine_views"]
+           "fit_affine_views", "limb_chains"]
 
 
 @dataclass
@@ -77,14 +77,11 @@ class SwapResult:
         return int(self.group_exchanged.sum())
 
 
-def exchange_groups(pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...],
-                    bones: list[tuple[int, int]] | tuple[tuple[int, int], ...]) -> list[list[tuple[int, int]]]:
-    """The exchanges to test, largest first: every pair at once (the whole view mirrored), each
-    limb chain (pairs whose left joints, and whose right joints, are joined by bones), each pair
-    alone; without repeats."""
+def limb_chains(pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...],
+                bones: list[tuple[int, int]] | tuple[tuple[int, int], ...]) -> list[list[tuple[int, int]]]:
+    """Left/right pairs grouped into chains: pairs (a, b) and (c, d) belong together when bones join
+    a to c and b to d (the two sides of one limb), e.g. shoulder, elbow and paw of the front legs."""
     pairs = [(int(a), int(b)) for a, b in pairs]
-    if not pairs:
-        return []
     adj = {frozenset((int(a), int(b))) for a, b in bones}
     parent = list(range(len(pairs)))
 
@@ -97,11 +94,21 @@ def exchange_groups(pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...],
         for j, (c, d) in enumerate(pairs[:i]):
             if ({a, c} in adj and {b, d} in adj) or ({a, d} in adj and {b, c} in adj):
                 parent[root(i)] = root(j)
-    chains: dict[int, list[tuple[int, int]]] = {}
+    groups: dict[int, list[tuple[int, int]]] = {}
     for i, pr in enumerate(pairs):
-        chains.setdefault(root(i), []).append(pr)
+        groups.setdefault(root(i), []).append(pr)
+    return list(groups.values())
+
+
+def exchange_groups(pairs: list[tuple[int, int]] | tuple[tuple[int, int], ...],
+                    bones: list[tuple[int, int]] | tuple[tuple[int, int], ...]) -> list[list[tuple[int, int]]]:
+    """The exchanges to test, largest first: every pair at once (the whole view mirrored), each
+    limb chain (:func:`limb_chains`), each pair alone; without repeats."""
+    pairs = [(int(a), int(b)) for a, b in pairs]
+    if not pairs:
+        return []
     out: list[list[tuple[int, int]]] = []
-    for group in [pairs, *chains.values(), *([pr] for pr in pairs)]:
+    for group in [pairs, *limb_chains(pairs, bones), *([pr] for pr in pairs)]:
         if not any(sorted(g) == sorted(group) for g in out):
             out.append(list(group))
     return out

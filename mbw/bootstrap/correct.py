@@ -33,6 +33,7 @@ import numpy as np
 
 from mbw.boxes import box_diagonal
 from mbw.labels import JointState
+from mbw.swaps import limb_chains
 
 __all__ = [
     "CorrectConfig", "CorrectionResult", "HypothesisSet", "Kind", "choose", "correct",
@@ -116,29 +117,6 @@ class CorrectionResult:
     kind: np.ndarray  # (N, V, P) int8 :class:`Kind` of the chosen hypothesis, -1 where rejected
     swapped: np.ndarray  # (N, V, C) bool: the chain's twins were swapped in that view
     chains: list[list[tuple[int, int]]]
-
-
-def limb_chains(pairs: tuple[tuple[int, int], ...] | list[tuple[int, int]],
-                bones: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> list[list[tuple[int, int]]]:
-    """Left/right pairs grouped into chains: pairs (a, b) and (c, d) belong together when bones join
-    a to c and b to d (the two sides of one limb), e.g. shoulder, elbow and paw of the front legs."""
-    pairs = [(int(a), int(b)) for a, b in pairs]
-    adj = {frozenset((int(a), int(b))) for a, b in bones}
-    parent = list(range(len(pairs)))
-
-    def root(i: int) -> int:
-        while parent[i] != i:
-            i = parent[i]
-        return i
-
-    for i, (a, b) in enumerate(pairs):
-        for j, (c, d) in enumerate(pairs[:i]):
-            if ({a, c} in adj and {b, d} in adj) or ({a, d} in adj and {b, c} in adj):
-                parent[root(i)] = root(j)
-    groups: dict[int, list[tuple[int, int]]] = {}
-    for i, pr in enumerate(pairs):
-        groups.setdefault(root(i), []).append(pr)
-    return list(groups.values())
 
 
 def hypothesis_set(candidate: np.ndarray, peaks: np.ndarray | None = None, peak_value: np.ndarray | None = None,
