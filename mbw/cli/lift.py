@@ -48,7 +48,6 @@ from mbw.io.zoo import (
     KEY_CAMERA_S,
     KEY_CAMERA_T,
     KEY_CONFIDENCE,
-    KEY_LIKELIHOOD,
     KEY_S_PRED,
     KEY_UNCERTAINTY,
     KEY_W_DENOISED,
@@ -57,6 +56,7 @@ from mbw.io.zoo import (
     KEY_W_REPROJ,
     load_zoo,
     save_zoo,
+    stack_likelihood,
 )
 from mbw.prior import PriorConfig, ShapePriorFilter
 
@@ -155,16 +155,9 @@ def _load(
     W = np.where(trusted[:, :, None, None], z.W_gt, z.W_pred).astype(np.float32)
     note = None
     if not trusted.any():  # predictions alone (e.g. a network's output, imported)
-        lik = np.full(W.shape[:3], np.nan, np.float32)
-        for v, view in enumerate(z.frames):
-            for i, frame in enumerate(view):
-                value = frame.get(KEY_LIKELIHOOD)
-                if value is not None:
-                    try:
-                        lik[i, v] = np.asarray(value, np.float32).reshape(W.shape[2])
-                    except (TypeError, ValueError):
-                        raise InputError(files[v], f"frame {i}: '{KEY_LIKELIHOOD}' is not {W.shape[2]} "
-                                         "numbers") from None
+        lik = stack_likelihood(z, files)
+        if lik is None:
+            lik = np.full(W.shape[:3], np.nan, np.float32)
         trusted, note = _trust_by_likelihood(W, lik, args.trust_likelihood, args.input)
     return args.input, z.view_names, z.frames, W, trusted, files, note
 

@@ -199,6 +199,12 @@ def _joint_count(frames: list[dict], path: Path) -> int | None:
     return count
 
 
+def stack_likelihood(zoo: ZooLabels, files: list[Path]) -> np.ndarray | None:
+    """(N, V, P) float32 the frames' per-joint ``likelihood`` (NaN where a frame has none), None
+    when no frame has one; a malformed one is an InputError naming its file (``files``, one per view)."""
+    return _stack_key(zoo.frames, files, KEY_LIKELIHOOD, (zoo.num_joints,), zoo.num_frames)
+
+
 def load_zoo(annot_dir: str | os.PathLike, skeleton: Skeleton | None = None) -> ZooLabels:
     """Read every ``CAM_<k>.pkl`` of ``annot_dir`` into a :class:`ZooLabels`.
 
