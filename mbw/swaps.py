@@ -248,8 +248,6 @@ def correct_swaps(W: np.ndarray, pairs: list[tuple[int, int]] | tuple[tuple[int,
         unary[:, 1:] = np.where(allowed, np.nan_to_num(r[:, 1:], nan=np.inf) + cfg.exchange_cost, np.inf)
         if not (allowed & better).any():
             continue
-        if not allowed.any():
-            continue
         pairwise = np.stack([np.stack([cfg.motion_weight * _motion(states[i], states[j], joints, diag, cfg.motion_cap)
                                        for j in range(1 + V)], -1) for i in range(1 + V)], -2)  # (N-1, K, K)
         path = _viterbi(unary, pairwise)

@@ -54,7 +54,7 @@ from mbw.errors import ConfigError, InputError
 from mbw.evaluation import reference_bone
 from mbw.filters import OutlierFilter
 from mbw.io.checkpoint import load_checkpoint
-from mbw.labels import LabelSet, Source
+from mbw.labels import JointState, LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import PriorConfig
 from mbw.swaps import SwapConfig
@@ -397,8 +397,6 @@ class BootstrapCallback(L.Callback):
     def _swap_metrics(exchanged: np.ndarray, labels: LabelSet) -> dict[str, float]:
         """How many candidate joints the swap correction exchanged, and how many of them the
         labeled set trusts (state CORRECTED)."""
-        from mbw.labels import JointState
-
         return {"swaps/exchanged_joints": float(exchanged.sum()),
                 "swaps/corrected_joints": float((labels.joint == JointState.CORRECTED).sum())}
 
