@@ -38,6 +38,21 @@ def lift_trusted(labels, config, skeleton) -> tuple[np.ndarray, float]:
     return (S / unit if np.isfinite(unit) and unit > 0 else S).astype(np.float32), float(flt.train_seconds)
 
 
+def _known(cls, values: dict) -> dict:
+    """``values`` without the keys that dataclass ``cls`` no longer has (a run's saved config may
+    hold options removed since), recursively."""
+    import dataclasses
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name in values:
+            v, t = values[f.name], hints[f.name]
+            out[f.name] = _known(t, v) if dataclasses.is_dataclass(t) and isinstance(v, dict) else v
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, nargs="+", required=True)
@@ -72,7 +87,7 @@ def main() -> None:
 
                 ap = ArgumentParser()
                 ap.add_argument("--prior", type=PriorConfig)
-                cfg = ap.instantiate(ap.parse_object({"prior": loop_prior or {}})).prior
+                cfg = ap.instantiate(ap.parse_object({"prior": _known(PriorConfig, loop_prior or {})})).prior
             else:
                 cfg = PriorConfig(seed=args.seed)
             t = time.process_time()
