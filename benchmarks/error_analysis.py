@@ -186,8 +186,10 @@ def _run_prior_config(run: Path):
 
     cfg = run / "lightning_logs" / "version_0" / "config.yaml"
     if cfg.is_file():
-        d = yaml.safe_load(cfg.read_text())
-        return PriorConfig.from_dict(d["bootstrap"]["prior"])
+        loop = yaml.safe_load(cfg.read_text())["bootstrap"]
+        # bootstrap.filter.init_args.config (bootstrap.prior in older runs)
+        init_args = (loop.get("filter") or {}).get("init_args") or {}
+        return PriorConfig.from_dict(init_args.get("config", loop.get("prior")))
     return PriorConfig(seed=0)
 
 

@@ -80,7 +80,9 @@ def main() -> None:
         labels = LabelSet.load(iters[-1] / "labels.npz")
         S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
         cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
-        loop_prior = yaml.safe_load(cfgs[-1].read_text())["bootstrap"].get("prior") if cfgs else None
+        loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
+        # the prior's settings: bootstrap.filter.init_args.config (bootstrap.prior in older runs)
+        loop_prior = ((loop.get("filter") or {}).get("init_args") or {}).get("config", loop.get("prior"))
         for profile in args.profiles:
             if profile == "loop":
                 from jsonargparse import ArgumentParser

@@ -6,8 +6,9 @@ flow, prior, detector training and prediction. For each run the script measures 
 and the peak resident memory of the child (``os.wait4``'s ``ru_maxrss``) and reads the metrics
 JSON of every iteration (``RUN/iterations/iter_XX/metrics.json``). Three groups:
 
-* ``filters``: 2 views, 1.5% labels; the outlier filter is the prior (the method) or a baseline
-  (``tomasi_kanade``, ``triangulation`` with the scene's true cameras, ``none``): final PCK AUC,
+* ``filters``: 2 views, 1.5% labels; the outlier filter (``bootstrap.filter``, named in
+  :data:`FILTERS`) is the prior (the method) or a baseline (``tomasi_kanade``, ``mvpca``,
+  ``lowrank``, ``triangulation`` with the scene's true cameras, ``none``): final PCK AUC,
   PCK@0.05, accepted precision, labeled fraction, PA-MPJPE, wall time, and the PCK AUC of every
   iteration (does iteration K beat iteration 1?);
 * ``views``: 2 vs 3 views and 1% vs 2% labels (``--combos``), the prior or (``--views-filters``) any
@@ -40,11 +41,18 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mbw.bootstrap.stages import FILTERS
-
 REPO = Path(__file__).resolve().parents[1]
 CB = "--bootstrap."
 DATA = "--data.init_args."
+#: the outlier filters compared, by short name: their ``bootstrap.filter`` class (own defaults)
+FILTERS = {
+    "prior": "mbw.prior.ShapePriorFilter",
+    "tomasi_kanade": "mbw.filters.TomasiKanadeFilter",
+    "mvpca": "mbw.filters.MultiViewPCAFilter",
+    "lowrank": "mbw.filters.LowRankFilter",
+    "triangulation": "mbw.filters.TriangulationFilter",
+    "none": "mbw.filters.PassThroughFilter",
+}
 
 
 @dataclass
@@ -80,12 +88,14 @@ class Result:
         return self.rc == 0 and bool(self.iterations)
 
 
-def quick_overrides() -> list[str]:
-    """What ``--quick`` changes from conf/demo.yaml (also printed with the tables)."""
+def quick_overrides(filter: str = "prior") -> list[str]:
+    """What ``--quick`` changes from conf/demo.yaml (also printed with the tables); the prior's
+    steps only where ``filter`` is the prior."""
+    prior = [f"{CB}filter.config.training.max_steps", "400"] if filter == "prior" else []
     return [
         f"{CB}iterations", "2",
         f"{CB}epochs_per_iteration", "2",
-        f"{CB}prior.training.max_steps", "400",
+        *prior,
         f"{CB}report", "false",
         f"{DATA}samples_per_epoch", "1000",
     ]
@@ -94,11 +104,13 @@ def quick_overrides() -> list[str]:
 def command(spec: Spec, run_dir: Path, quick: bool, config: Path, extra: list[str]) -> list[str]:
     cmd = [sys.executable, "-m", "mbw", "fit", "--config", str(config),
            "--trainer.default_root_dir", str(run_dir), "--trainer.enable_progress_bar", "false",
-           f"{CB}filter", spec.filter, f"{DATA}scene_seed", str(spec.scene_seed)]
+           f"{DATA}scene_seed", str(spec.scene_seed)]
+    if spec.filter != "prior":  # the config's prior settings stay where the prior is compared
+        cmd += [f"{CB}filter", FILTERS[spec.filter]]
     for key, value in (("views", spec.views), ("frames", spec.frames), ("label_fraction", spec.label_fraction)):
         if value is not None:
             cmd += [f"{DATA}{key}", str(value)]
-    return cmd + (quick_overrides() if quick else []) + extra
+    return cmd + (quick_overrides(spec.filter) if quick else []) + extra
 
 
 def last_error_line(log: Path) -> str:
@@ -283,8 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="small runs: see quick_overrides()")
     p.add_argument("--only", choices=("filters", "views", "scaling"), action="append",
                    help="run only these groups (repeatable; default all)")
-    p.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS),
-                   help="filters compared in the filters group (default all)")
+    p.add_argument("--filters", nargs="+", choices=FILTERS, default=["prior", "tomasi_kanade", "triangulation", "none"],
+                   help="filters compared in the filters group (default all but mvpca and lowrank)")
     p.add_argument("--out-dir", type=Path, default=Path("runs/bench_pipeline"),
                    help="run directories and logs go here (must not hold earlier runs)")
     p.add_argument("--threads", type=int, default=1, help="OMP_NUM_THREADS of each run")

@@ -11,7 +11,10 @@ trainer:
 bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
   iterations: 2
   epochs_per_iteration: 3
-  prior: parts/prior_small.yaml  # the smaller prior of the CPU configs
+  filter:  # the MV-NRSfM shape prior, the smaller one of the CPU configs
+    class_path: mbw.prior.ShapePriorFilter
+    init_args:
+      config: parts/prior_small.yaml
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

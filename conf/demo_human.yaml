@@ -13,9 +13,12 @@ trainer:
 bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapCallback)
   iterations: 2
   epochs_per_iteration: 3
-  prior:
-    training:
-      max_steps: 800
+  filter:  # the MV-NRSfM shape prior, the code's network, 800 steps
+    class_path: mbw.prior.ShapePriorFilter
+    init_args:
+      config:
+        training:
+          max_steps: 800
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:

@@ -5,7 +5,10 @@ Every filter scores each sample (frame, view) by the reprojection residual of it
 a model, in a scale-free unit: the fraction of the sample's box diagonal (the box of the
 filter's reprojection ``W_hat`` over all joints, so a joint that jumped away does not inflate
 its own yardstick). ``fit(W, trusted)`` learns whatever the model needs and calibrates the
-accept threshold on the trusted samples; ``score(W)`` returns a :class:`FilterResult`.
+accept threshold on the trusted samples; ``score(W)`` returns a :class:`FilterResult`. Every
+filter is an :class:`OutlierFilter`; the bootstrap loop takes any of them (``bootstrap.filter``:
+a ``class_path`` and the filter's own ``init_args``) and refits a fresh copy each iteration
+(:meth:`OutlierFilter.for_run`).
 
 Baselines:
 
@@ -20,9 +23,11 @@ Baselines:
 from __future__ import annotations
 
 import abc
+import copy
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -33,6 +38,7 @@ from mbw.geometry import factorize_views, triangulate_dlt
 
 __all__ = [
     "FilterResult",
+    "FitContext",
     "LowRankFilter",
     "MultiViewPCAFilter",
     "OutlierFilter",
@@ -45,8 +51,8 @@ __all__ = [
     "standardize",
     "make_result",
     "residual_fraction",
-    "PassThroughFilter",
     "sample_scores",
+    "check_reduce",
 ]
 
 
@@ -69,12 +75,54 @@ class FilterResult:
     cameras: dict[str, np.ndarray] | None = None
 
 
-class OutlierFilter(Protocol):
-    """What the bootstrap loop needs from a filter."""
+@dataclass(frozen=True)
+class FitContext:
+    """What a run knows that a filter may use when it is fitted (:meth:`OutlierFilter.for_run`).
 
-    def fit(self, W: np.ndarray, trusted: np.ndarray) -> OutlierFilter: ...
+    Attributes:
+        logger: where a filter that trains writes its training curve (a Lightning logger), or None.
+        accelerator: the device a filter that trains uses (the loop passes its trainer's); None
+            keeps the filter's own setting.
+        devices: the device indices or count that go with ``accelerator``.
+        proj: known cameras, (N, V, 3, 4) or (V, 3, 4) (a synthetic scene's ground truth), or None.
+    """
 
-    def score(self, W: np.ndarray) -> FilterResult: ...
+    logger: Any = None
+    accelerator: str | None = None
+    devices: int | list[int] = 1
+    proj: np.ndarray | None = None
+
+
+class OutlierFilter(abc.ABC):
+    """What the bootstrap loop needs from a filter (the shape prior and every baseline).
+
+    Attributes:
+        threshold: the accept threshold on sample scores, box-diagonal units (set by :meth:`fit`).
+        history: the training curve of a filter that trains (list of dicts, the last one is
+            reported), empty for the others.
+    """
+
+    threshold: float = float("inf")
+    history: Sequence[dict[str, float]] = ()
+
+    @abc.abstractmethod
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> OutlierFilter:
+        """Learn the model from candidates ``W`` (N, V, P, 2) whose ``trusted`` (N, V) samples are
+        labels, calibrate :attr:`threshold` on the trusted samples; returns ``self``."""
+
+    @abc.abstractmethod
+    def score(self, W: np.ndarray) -> FilterResult:
+        """Score every sample of ``W`` (N, V, P, 2) under the fitted model."""
+
+    def for_run(self, context: FitContext) -> OutlierFilter:
+        """A fresh, unfitted copy of this filter set up with what the run knows (``context``);
+        the loop fits one per iteration and leaves ``self`` as it was."""
+        return copy.deepcopy(self)
+
+    def frames_needed(self) -> int:
+        """Fewest frames with trusted samples :meth:`fit` accepts (0: no minimum); the loop checks
+        the manual labels against it before any work."""
+        return 0
 
 
 @dataclass
@@ -241,12 +289,20 @@ def _trusted_scores(result: FilterResult, trusted: np.ndarray) -> np.ndarray:
     return result.score[np.asarray(trusted, bool)]
 
 
-class _Baseline(abc.ABC):
-    """Shared fit/score logic: subclasses implement :meth:`reproject`."""
+_RULE = ThresholdRule()
 
-    def __init__(self, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
-        self.rule = threshold or ThresholdRule()
-        self.reduce = reduce
+
+class _Baseline(OutlierFilter):
+    """Shared fit/score logic: subclasses implement :meth:`reproject`.
+
+    Args:
+        threshold: how the accept threshold is calibrated on the trusted samples' scores.
+        reduce: a sample's score from its joints' residuals (:func:`sample_scores`).
+    """
+
+    def __init__(self, threshold: ThresholdRule = _RULE, reduce: str = "max") -> None:
+        self.rule = copy.deepcopy(threshold)
+        self.reduce = check_reduce(reduce)
         self.threshold = float(self.rule.floor)
 
     @abc.abstractmethod
@@ -272,13 +328,25 @@ class _Baseline(abc.ABC):
 
 class TriangulationFilter(_Baseline):
     """Triangulate every joint from all views with known cameras ``proj`` ((N, V, 3, 4) or
-    (V, 3, 4)) by DLT and reproject it; joints seen in fewer than 2 views get NaN residual."""
+    (V, 3, 4)) by DLT and reproject it; joints seen in fewer than 2 views get NaN residual.
+    In the loop the cameras come from the scene's ground truth (:class:`FitContext`)."""
 
-    def __init__(self, proj: np.ndarray, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
+    def __init__(self, proj: np.ndarray | None = None, threshold: ThresholdRule = _RULE,
+                 reduce: str = "max") -> None:
         super().__init__(threshold, reduce)
-        self.proj = np.asarray(proj, np.float64)
+        self.proj = None if proj is None else np.asarray(proj, np.float64)
+
+    def for_run(self, context: FitContext) -> TriangulationFilter:
+        out = copy.deepcopy(self)
+        if context.proj is not None:
+            out.proj = np.asarray(context.proj, np.float64)
+        if out.proj is None:
+            raise ConfigError("filter TriangulationFilter needs known cameras (a synthetic scene's ground truth)")
+        return out
 
     def reproject(self, W: np.ndarray) -> np.ndarray:
+        if self.proj is None:
+            raise RuntimeError("TriangulationFilter has no cameras: pass proj")
         Wt = torch.as_tensor(W, dtype=torch.float64)
         P = torch.as_tensor(self.proj, dtype=torch.float64)
         X = triangulate_dlt(Wt, P)  # (N, P, 3)
@@ -302,7 +370,7 @@ class MultiViewPCAFilter(_Baseline):
     is reconstructed from its present coordinates by least squares (NaN when fewer than
     ``rank`` coordinates are present)."""
 
-    def __init__(self, rank: int = 3, threshold: ThresholdRule | None = None, reduce: str = "max") -> None:
+    def __init__(self, rank: int = 3, threshold: ThresholdRule = _RULE, reduce: str = "max") -> None:
         super().__init__(threshold, reduce)
         self.rank = rank
         self.mean: np.ndarray | None = None  # (2V,)
@@ -345,9 +413,7 @@ class LowRankFilter(_Baseline):
     alternating SVD, ``iters`` rounds). Each sample's 2D rows are centred and scaled first; a
     constant row absorbs the translation."""
 
-    def __init__(
-        self, rank: int = 6, iters: int = 20, threshold: ThresholdRule | None = None, reduce: str = "max"
-    ) -> None:
+    def __init__(self, rank: int = 6, iters: int = 20, threshold: ThresholdRule = _RULE, reduce: str = "max") -> None:
         super().__init__(threshold, reduce)
         self.rank, self.iters = rank, iters
         self.basis: np.ndarray | None = None  # (rank + 1, P)
@@ -393,10 +459,12 @@ class LowRankFilter(_Baseline):
         return (rec * s[..., None, None] + c[..., None, :]).astype(np.float32)
 
 
-class PassThroughFilter:
-    """No filter: every candidate with enough joints is accepted as it is (a baseline)."""
+class PassThroughFilter(OutlierFilter):
+    """No filter: every candidate with enough joints is accepted as it is (a baseline).
 
-    threshold = float("inf")
+    Args:
+        min_joint_fraction: a sample needs at least this fraction of its joints present.
+    """
 
     def __init__(self, min_joint_fraction: float = 0.5) -> None:
         self.min_joint_fraction = min_joint_fraction

@@ -39,7 +39,7 @@ import os
 import time
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
@@ -49,7 +49,16 @@ import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSampler
 
 from mbw.errors import ConfigError, InputError
-from mbw.filters import FilterResult, ThresholdRule, calibrate_threshold, check_reduce, joint_scales, make_result
+from mbw.filters import (
+    FilterResult,
+    FitContext,
+    OutlierFilter,
+    ThresholdRule,
+    calibrate_threshold,
+    check_reduce,
+    joint_scales,
+    make_result,
+)
 from mbw.io.atomic import atomic_path
 from mbw.models.nrsfm import NRSfMPrior
 
@@ -186,7 +195,7 @@ class PriorRuntimeConfig:
 @dataclass
 class PriorConfig:
     """Settings of the shape prior, in parts (all typed, usable as a LightningCLI argument:
-    ``--bootstrap.prior.training.max_steps 300``).
+    ``--bootstrap.filter.config.training.max_steps 300``).
 
     Attributes:
         seed: seed of initialisation, splits and sampling.
@@ -372,17 +381,24 @@ def _validate(W: np.ndarray, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return W, trusted
 
 
-class ShapePriorFilter:
+_DEFAULT = PriorConfig()
+
+
+class ShapePriorFilter(OutlierFilter):
     """The multi-view NRSfM prior as an :class:`~mbw.filters.OutlierFilter`.
+
+    Args:
+        config: the prior's settings (the loop's ``bootstrap.filter.init_args.config``).
 
     Attributes after :meth:`fit`: ``module`` (the trained :class:`NRSfMPrior`), ``threshold``,
     ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``,
-    ``val_scores`` (held-out trusted scores used for calibration).
+    ``val_scores`` (held-out trusted scores used for calibration). ``logger`` (None: none) takes
+    the training curve; :meth:`for_run` sets it and the device from the run.
     """
 
-    def __init__(self, config: PriorConfig | None = None, logger: Any = None) -> None:
-        self.config = config or PriorConfig()
-        self.logger = logger
+    def __init__(self, config: PriorConfig = _DEFAULT) -> None:
+        self.config = copy.deepcopy(config)
+        self.logger: Any = None
         self.module: NRSfMPrior | None = None
         self.threshold: float = float(self.config.threshold.floor)
         self.history: list[dict[str, float]] = []
@@ -390,6 +406,20 @@ class ShapePriorFilter:
         self.val_scores: np.ndarray = np.zeros(0, np.float32)
         self.num_views: int | None = None
         self.joint_scale: np.ndarray | None = None  # (V, P) typical residual per view and joint
+
+    def for_run(self, context: FitContext) -> ShapePriorFilter:
+        """An unfitted prior with this one's settings, on ``context``'s device (when it names one)
+        and with its training curve to ``context.logger``."""
+        config = self.config
+        if context.accelerator is not None:
+            config = replace(config, runtime=replace(config.runtime, accelerator=context.accelerator,
+                                                     devices=context.devices))
+        out = ShapePriorFilter(config)
+        out.logger = context.logger
+        return out
+
+    def frames_needed(self) -> int:
+        return min_trusted_frames_needed(self.config)
 
     # ------------------------------------------------------------------ training
     def _split(self, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -109,3 +109,27 @@ def test_check_reduce_accepts_max_mean_and_quantiles_only():
     for bad in ("median", "q", "q101", "qx", "Max", ""):
         with pytest.raises(ConfigError, match="unknown score reduction"):
             check_reduce(bad)
+
+
+def test_for_run_gives_a_fresh_copy_with_the_runs_cameras_and_leaves_the_template_alone():
+    """The loop refits ``bootstrap.filter`` every iteration from a copy (``for_run``): a fitted copy
+    does not change the template; triangulation takes its cameras from the run (``FitContext``)
+    and refuses a run without them."""
+    from mbw.errors import ConfigError
+    from mbw.filters import FitContext, OutlierFilter, PassThroughFilter
+
+    W, _, proj = scene()
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[:10] = True
+    template = MultiViewPCAFilter(rank=3, threshold=ThresholdRule(mode="fixed", value=0.07), reduce="mean")
+    fitted = template.for_run(FitContext()).fit(W, trusted)
+    assert fitted is not template and template.basis is None and fitted.basis is not None
+    assert fitted.threshold == 0.07 and fitted.reduce == "mean"  # its own settings, nobody else's
+    tri = TriangulationFilter().for_run(FitContext(proj=proj)).fit(W, trusted)
+    np.testing.assert_array_equal(tri.proj, proj)
+    with pytest.raises(ConfigError, match="needs known cameras"):
+        TriangulationFilter().for_run(FitContext())
+    for flt in (template, tri, LowRankFilter(), TomasiKanadeFilter(), PassThroughFilter()):
+        assert isinstance(flt, OutlierFilter) and flt.frames_needed() == 0 and list(flt.history) == []
+    with pytest.raises(ConfigError, match="unknown score reduction"):
+        LowRankFilter(reduce="median")

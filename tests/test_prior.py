@@ -181,3 +181,18 @@ def test_samples_with_fewer_than_three_joints_are_not_trained_on():
     S2 = ShapePriorFilter(cfg).fit(W2, trusted).score(W).S
     S0 = ShapePriorFilter(cfg).fit(W0, trusted).score(W).S
     np.testing.assert_array_equal(S2, S0)
+
+
+def test_for_run_puts_the_prior_on_the_runs_device_and_logger_and_keeps_its_settings():
+    from mbw.filters import FitContext
+    from mbw.prior import PriorConfig, ShapePriorFilter
+
+    template = ShapePriorFilter(PriorConfig(seed=3))
+    marker = object()
+    run = template.for_run(FitContext(logger=marker, accelerator="cuda", devices=[1]))
+    assert run is not template and run.logger is marker and run.config.seed == 3
+    assert (run.config.runtime.accelerator, run.config.runtime.devices) == ("cuda", [1])
+    assert template.config.runtime.accelerator == "cpu" and template.logger is None
+    kept = template.for_run(FitContext(accelerator=None))  # None keeps the filter's own device
+    assert kept.config.runtime == template.config.runtime
+    assert template.frames_needed() == template.config.training.min_trusted_frames

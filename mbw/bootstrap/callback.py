@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib
 import os
 import time
 from pathlib import Path
@@ -31,6 +32,7 @@ from typing import Any, Literal, cast, get_type_hints
 import lightning as L
 import numpy as np
 import torch
+from jsonargparse import lazy_instance
 from lightning.pytorch.utilities import rank_zero_info
 
 from mbw import interrupts
@@ -39,7 +41,6 @@ from mbw.bootstrap.child_logger import ChildLogger
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
     BoxConfig,
-    FilterName,
     compute_boxes,
     correct_swaps,
     fit_filter,
@@ -56,7 +57,7 @@ from mbw.filters import OutlierFilter
 from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import JointState, LabelSet, Source
 from mbw.models.detector import KeypointDetector
-from mbw.prior import PriorConfig
+from mbw.prior import ShapePriorFilter
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
 
@@ -64,7 +65,9 @@ from mbw.tracking import FlowConfig
 #: loop's flow is strict: iteration 0 only seeds the detector, so it keeps few, precise tracks
 #: (``mbw track``, whose tracks are the product, keeps :class:`FlowConfig`'s own defaults).
 LOOP_FLOW = FlowConfig(fb_threshold=0.5, min_ncc=0.9, max_distance=8)
-_PRIOR, _SELECT, _BOXES, _SWAPS = PriorConfig(), SelectConfig(), BoxConfig(), SwapConfig()
+_SELECT, _BOXES, _SWAPS = SelectConfig(), BoxConfig(), SwapConfig()
+#: the shape prior with the code's defaults (lazy: jsonargparse prints and saves its settings)
+_FILTER = lazy_instance(ShapePriorFilter)
 
 
 def _build(cls: Any, values: dict[str, Any]) -> Any:
@@ -81,16 +84,18 @@ class BootstrapCallback(L.Callback):
         iterations: K, the number of detector iterations after the flow iteration.
         epochs_per_iteration: detector epochs per iteration (the trainer's ``max_epochs`` is set
             to ``iterations * epochs_per_iteration``).
-        prior: shape prior settings (:class:`~mbw.prior.PriorConfig`; the CPU configs take the
-            smaller prior of ``conf/parts/prior_small.yaml``).
+        filter: the outlier filter (an :class:`~mbw.filters.OutlierFilter`: ``class_path`` and its
+            own ``init_args``), refitted every iteration: the MV-NRSfM shape prior
+            (:class:`~mbw.prior.ShapePriorFilter`, the method; its settings are
+            ``init_args.config``, a :class:`~mbw.prior.PriorConfig`, and the CPU configs take the
+            smaller prior of ``conf/parts/prior_small.yaml``) or a baseline for comparison
+            (``mbw.filters.TomasiKanadeFilter``, ``MultiViewPCAFilter``, ``LowRankFilter``,
+            ``TriangulationFilter``: known cameras, synthetic scenes only, ``PassThroughFilter``).
         flow: flow propagation settings (default :data:`LOOP_FLOW`).
         select: how candidates become labels (revoke, denoise, ...).
         boxes: box padding and smoothing.
         swaps: the left/right swap correction of every iteration's candidates, before the prior
             is fitted and selects (:mod:`mbw.swaps`).
-        filter: the outlier filter: ``prior`` (the MV-NRSfM shape prior, the method) or a baseline
-            for comparison: ``tomasi_kanade``, ``triangulation`` (known cameras: synthetic scenes
-            only) or ``none``.
         predict_batch_size: detector inference batch size.
         monitor: the validation metric that picks each iteration's detector weights (the epoch
             that does best on the held-out labels); ``val/pck`` (PCK at the detector's threshold).
@@ -103,12 +108,11 @@ class BootstrapCallback(L.Callback):
         self,
         iterations: int = 2,
         epochs_per_iteration: int = 5,
-        prior: PriorConfig = _PRIOR,
+        filter: OutlierFilter = _FILTER,
         flow: FlowConfig = LOOP_FLOW,
         select: SelectConfig = _SELECT,
         boxes: BoxConfig = _BOXES,
         swaps: SwapConfig = _SWAPS,
-        filter: FilterName = "prior",
         predict_batch_size: int = 64,
         monitor: str = "val/pck",
         monitor_mode: Literal["max", "min"] = "max",
@@ -120,13 +124,12 @@ class BootstrapCallback(L.Callback):
             raise ValueError("iterations must be >= 0 and epochs_per_iteration >= 1")
         self.iterations = iterations
         self.epochs_per_iteration = epochs_per_iteration
+        self.filter = filter  # a template: each iteration fits a fresh copy (OutlierFilter.for_run)
         # copies: the defaults above are shared module-level instances
-        self.prior_config = copy.deepcopy(prior)
         self.flow_config = copy.deepcopy(flow)
         self.select_config = copy.deepcopy(select)
         self.box_config = copy.deepcopy(boxes)
         self.swap_config = copy.deepcopy(swaps)
-        self.filter = filter
         self.predict_batch_size = predict_batch_size
         self.monitor = monitor
         self.monitor_mode = monitor_mode
@@ -143,15 +146,25 @@ class BootstrapCallback(L.Callback):
 
     @classmethod
     def check_settings(cls, settings: dict[str, Any]) -> None:
-        """Build the dataclass sections (``prior``, ``flow``, ...) of ``settings`` (this class's
-        arguments as plain values, e.g. a parsed ``bootstrap:`` section), so that their own checks
-        run (a :class:`~mbw.errors.ConfigError` naming the section) before the data or the
-        detector is built."""
+        """Build the dataclass sections (``flow``, ``select``, ...) and the ``filter`` (its
+        ``class_path`` with its ``init_args``) of ``settings`` (this class's arguments as plain
+        values, e.g. a parsed ``bootstrap:`` section), so that their own checks run (a
+        :class:`~mbw.errors.ConfigError` naming the section) before the data or the detector is
+        built."""
         hints = get_type_hints(cls.__init__)
         for name, value in settings.items():
             if dataclasses.is_dataclass(hints.get(name)) and isinstance(value, dict):
                 try:
                     _build(hints[name], value)
+                except ConfigError as exc:
+                    raise ConfigError(f"bootstrap.{name}: {exc}") from None
+            elif isinstance(value, dict) and isinstance(value.get("class_path"), str):  # the filter: built
+                module, _, qualname = value["class_path"].rpartition(".")
+                filter_cls = getattr(importlib.import_module(module), qualname)
+                init_hints = get_type_hints(filter_cls.__init__)
+                try:
+                    filter_cls(**{arg: _build(init_hints[arg], v) if dataclasses.is_dataclass(init_hints.get(arg))
+                                  and isinstance(v, dict) else v for arg, v in (value.get("init_args") or {}).items()})
                 except ConfigError as exc:
                     raise ConfigError(f"bootstrap.{name}: {exc}") from None
 
@@ -251,13 +264,10 @@ class BootstrapCallback(L.Callback):
         self._iteration_zero(trainer, dm)
 
     def check_inputs(self, dm: MultiViewKeypointDataModule) -> None:
-        """Enough manually labeled frames for the prior, or one line naming the labels."""
-        from mbw.prior import min_trusted_frames_needed
-
+        """Enough manually labeled frames for the filter (:meth:`~mbw.filters.OutlierFilter.frames_needed`),
+        or one line naming the labels."""
         dm.setup("fit")  # loads and validates frames and labels (idempotent)
-        if self.filter != "prior":
-            return
-        need = min_trusted_frames_needed(self.prior_config)
+        need = self.filter.frames_needed()
         assert dm.manual is not None  # set by dm.setup()
         have = int(dm.manual.any(1).sum())
         if have < need:
@@ -339,8 +349,7 @@ class BootstrapCallback(L.Callback):
         timings["swaps"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_flow)
-        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
-                           self._prior_logger(trainer, 0), **device)
+        prior = fit_filter(self.filter, W_train, dm.manual, dm.ground_truth, self._prior_logger(trainer, 0), **device)
         timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW, corrected=exchanged)
         labels = select_labels(manual_labels, [cand], self.select_config)
@@ -372,8 +381,8 @@ class BootstrapCallback(L.Callback):
         # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
         # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_det)
-        prior = fit_filter(self.filter, self.prior_config, W_train, dm.manual, dm.ground_truth,
-                           self._prior_logger(trainer, k), **self.nested_device(trainer))
+        prior = fit_filter(self.filter, W_train, dm.manual, dm.ground_truth, self._prior_logger(trainer, k),
+                           **self.nested_device(trainer))
         timings["prior"] = time.perf_counter() - t1
         cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det, exchanged)[0]]
         detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "confidence": conf_det,
@@ -413,7 +422,7 @@ class BootstrapCallback(L.Callback):
         metrics["time/iteration"] = seconds
         assert dm.sequence is not None  # set by dm.setup()
         labels.meta.update({"iteration": k, "view_names": list(dm.sequence.view_names),
-                            "threshold": float(getattr(prior, "threshold", float("nan")))})
+                            "threshold": float(prior.threshold)})
         if trainer.is_global_zero:
             outputs.save_iteration(self.run_dir(trainer), k, labels, metrics, candidates)
         outputs.log_iteration(trainer, dm, labels, code, metrics, k)

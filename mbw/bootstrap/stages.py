@@ -6,19 +6,18 @@ knows about the others' internals, and none writes files.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Literal, get_args
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from lightning.pytorch.loggers import Logger
 
 from mbw.bootstrap.select import Candidate
 from mbw.datamodules.base import MultiViewKeypointDataModule
-from mbw.filters import FilterResult, OutlierFilter
+from mbw.filters import FilterResult, FitContext, OutlierFilter
 from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet, Source
 from mbw.models.detector import KeypointDetector
-from mbw.prior import PriorConfig
 from mbw.skeleton import Skeleton
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
@@ -179,41 +178,21 @@ def correct_swaps(W: np.ndarray, manual: np.ndarray, W_manual: np.ndarray, skele
     return np.where(man[..., None, None], W, res.W).astype(W.dtype), res.exchanged & ~man[..., None]
 
 
-#: the outlier filters the loop can use: the shape prior (the method) and the baselines
-FilterName = Literal["prior", "tomasi_kanade", "triangulation", "none"]
-FILTERS: tuple[str, ...] = get_args(FilterName)
-
-
-def fit_filter(name: str, prior_config: PriorConfig, W: np.ndarray, trusted: np.ndarray,
+def fit_filter(template: OutlierFilter, W: np.ndarray, trusted: np.ndarray,
                ground_truth: GroundTruth | None = None, logger: Logger | None = None,
                accelerator: str | None = None, devices: int | list[int] = 1) -> OutlierFilter:
-    """An outlier filter trained on ``W`` (N, V, P, 2) whose ``trusted`` (N, V) samples are labels.
+    """A fresh copy of the outlier filter ``template`` (``bootstrap.filter``: the shape prior, the
+    method, or a baseline of :mod:`mbw.filters`) trained on ``W`` (N, V, P, 2) whose ``trusted``
+    (N, V) samples are labels; ``template`` is left as it was.
 
-    ``name`` is ``prior`` (the MV-NRSfM shape prior: untrusted candidates in ``W`` join its
-    training, with a robust loss and a lower weight) or a baseline: ``tomasi_kanade``,
-    ``triangulation`` (needs ground-truth cameras, synthetic scenes only) or ``none``.
-    ``accelerator`` and ``devices`` (the bootstrap loop passes its own trainer's device) replace
-    the prior's ``runtime.accelerator``/``runtime.devices``; None keeps the config's.
+    The copy gets what the run knows (:class:`~mbw.filters.FitContext`): ``logger`` for a training
+    curve, ``accelerator``/``devices`` (the bootstrap loop passes its own trainer's device; None
+    keeps the filter's own) and the cameras of ``ground_truth`` (a synthetic scene's, for
+    :class:`~mbw.filters.TriangulationFilter`).
     """
-    from mbw.errors import ConfigError
-    from mbw.filters import PassThroughFilter, TomasiKanadeFilter, TriangulationFilter
-    from mbw.prior import ShapePriorFilter
-
-    if name == "prior":
-        if accelerator is not None:
-            runtime = replace(prior_config.runtime, accelerator=accelerator, devices=devices)
-            prior_config = replace(prior_config, runtime=runtime)
-        return ShapePriorFilter(prior_config, logger=logger).fit(W, trusted)
-    if name == "tomasi_kanade":
-        return TomasiKanadeFilter(prior_config.threshold).fit(W, trusted)
-    if name == "triangulation":
-        proj = getattr(ground_truth, "proj", None)
-        if proj is None:
-            raise ConfigError("filter 'triangulation' needs known cameras (a synthetic scene's ground truth)")
-        return TriangulationFilter(proj, prior_config.threshold).fit(W, trusted)
-    if name == "none":
-        return PassThroughFilter(prior_config.scoring.min_joint_fraction)
-    raise ConfigError(f"unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
+    context = FitContext(logger=logger, accelerator=accelerator, devices=devices,
+                         proj=None if ground_truth is None else ground_truth.proj)
+    return template.for_run(context).fit(W, trusted)
 
 
 def in_bone_units(labels: LabelSet, skeleton: Skeleton) -> LabelSet:

@@ -36,7 +36,7 @@ class MBWCLI(LightningCLI):
     detector, and a resumable checkpoint."""
 
     def add_arguments_to_parser(self, parser) -> None:
-        # the loop is always there: its own top-level section (``--bootstrap.prior.training.max_steps``)
+        # the loop is always there: its own top-level section (``--bootstrap.filter.config.training.max_steps``)
         parser.add_lightning_class_args(BootstrapCallback, "bootstrap")
         # what the loop needs of the trainer is derived here, in one place, not set by hand:
         # iterations x epochs, and fresh (epoch-seeded) crops of the current labeled set every epoch

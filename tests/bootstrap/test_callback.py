@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from mbw.bootstrap import BootstrapCallback
+from mbw.filters import TomasiKanadeFilter
 from mbw.io.checkpoint import load_checkpoint
 
 
@@ -109,7 +110,7 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
     import numpy as np
 
     from mbw.bootstrap import callback as cb_module
-    from mbw.prior import PriorConfig, PriorTrainingConfig
+    from mbw.prior import PriorConfig, PriorTrainingConfig, ShapePriorFilter
     from mbw.tracking import FlowConfig
 
     real, asked = lightning.Trainer, []
@@ -125,7 +126,8 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
                         lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
     prior = PriorConfig(training=PriorTrainingConfig(max_steps=20, steps_per_epoch=10, batch_size=16))
     # FlowConfig's own (lenient) flow: the tiny scene gives the loop's strict flow too few tracks
-    loop = BootstrapCallback(iterations=1, epochs_per_iteration=1, prior=prior, flow=FlowConfig(), report=False)
+    loop = BootstrapCallback(iterations=1, epochs_per_iteration=1, filter=ShapePriorFilter(prior), flow=FlowConfig(),
+                             report=False)
     outer = _trainer(tmp_path, "cuda:1")
     loop._iteration_zero(outer, tiny_dm)
     loop._detector_iteration(outer, torch.nn.Linear(1, 1), tiny_dm, 1)
@@ -157,7 +159,7 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
 
     monkeypatch.setattr(cb_module, "predict_detector", fake_predict)
     prev = dm.labels
-    loop = BootstrapCallback(iterations=2, epochs_per_iteration=1, filter="tomasi_kanade", report=False)
+    loop = BootstrapCallback(iterations=2, epochs_per_iteration=1, filter=TomasiKanadeFilter(), report=False)
     model = torch.nn.Linear(1, 1).train()
     loop._detector_iteration(_trainer(tmp_path), model, dm, 1)
 
@@ -172,7 +174,7 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
     from mbw.bootstrap.stages import fit_filter
 
     W_train = np.where(m[..., None, None], dm.W_manual, W_det)
-    res = fit_filter("tomasi_kanade", loop.prior_config, W_train, m).score(W_det)
+    res = fit_filter(loop.filter, W_train, m).score(W_det)
     assert np.array_equal(new.accepted[~m], res.accept[~m])
     acc = new.accepted & ~m
     np.testing.assert_allclose(new.W[acc], res.W_hat[acc])
@@ -203,7 +205,7 @@ def test_time_per_stage_reaches_metrics_json_the_end_of_run_table_and_tensorboar
     monkeypatch.setattr(cb_module, "predict_detector",
                         lambda *a, **k: (gt, np.full(gt.shape[:3], 0.9, np.float32)))
     monkeypatch.setattr(tiny_dm, "labels", tiny_dm.labels)  # the loop replaces them: restored afterwards
-    loop = BootstrapCallback(iterations=2, epochs_per_iteration=2, filter="tomasi_kanade", report=False)
+    loop = BootstrapCallback(iterations=2, epochs_per_iteration=2, filter=TomasiKanadeFilter(), report=False)
     logger = TensorBoardLogger(str(tmp_path / "tb"), name="", version="")
     outer = _trainer(tmp_path)
     outer.loggers = [logger]

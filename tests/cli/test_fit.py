@@ -22,8 +22,8 @@ CONFS = sorted(p.relative_to(REPO / "conf").as_posix() for p in (REPO / "conf").
 TINY = [
     "--bootstrap.iterations", "1",
     "--bootstrap.epochs_per_iteration", "1",
-    "--bootstrap.prior.training.max_steps", "20",
-    "--bootstrap.prior.training.steps_per_epoch", "10",
+    "--bootstrap.filter.config.training.max_steps", "20",
+    "--bootstrap.filter.config.training.steps_per_epoch", "10",
     "--bootstrap.report_video_frames", "8",
     "--trainer.limit_train_batches", "2",
     "--trainer.limit_val_batches", "1",
@@ -182,10 +182,14 @@ def lightning_import_cpu() -> float:
 
 
 @pytest.mark.parametrize("bad, says", [
-    (["--bootstrap.prior.scoring.mode", "bogus"], "bootstrap.prior.scoring.mode"),
-    (["--bootstrap.prior.scoring.reduce", "bogus"], "unknown score reduction 'bogus'"),
-    (["--bootstrap.prior.training.loss", "l1"], "bootstrap.prior.training.loss"),
-    (["--bootstrap.prior.threshold.mode", "bogus"], "bootstrap.prior.threshold.mode"),
+    (["--bootstrap.filter.config.scoring.mode", "bogus"], "config.scoring.mode"),
+    (["--bootstrap.filter.config.scoring.reduce", "bogus"], "unknown score reduction 'bogus'"),
+    (["--bootstrap.filter.config.training.loss", "l1"], '"config.training.loss"'),
+    (["--bootstrap.filter.config.threshold.mode", "bogus"], '"config.threshold.mode"'),
+    (["--bootstrap.filter", "TomasiKanadeFilter", "--bootstrap.filter.threshold.mode", "bogus"],
+     'bootstrap.filter (mbw.filters.TomasiKanadeFilter): Parser key "threshold.mode"'),
+    (["--bootstrap.filter", "LowRankFilter", "--bootstrap.filter.reduce", "bogus"], "unknown score reduction 'bogus'"),
+    (["--bootstrap.filter", "bogus"], '"bootstrap.filter"'),
     (["--bootstrap.flow.merge", "bogus"], "bootstrap.flow.merge"),
     (["--bootstrap.flow.backend", "raft"], "flow backend 'raft' needs weights"),
     (["--data.init_args.category", "bogus"], "category"),
@@ -267,10 +271,12 @@ def test_the_loop_is_a_top_level_section_and_derives_the_epochs(capsys):
 
     with pytest.raises(SystemExit) as exc:
         main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), "--bootstrap.iterations", "3",
-              "--bootstrap.prior.training.max_steps", "300", "--print_config"])
+              "--bootstrap.filter.config.training.max_steps", "300", "--print_config"])
     assert exc.value.code in (0, None)
     cfg = yaml.safe_load(capsys.readouterr().out)
-    assert cfg["bootstrap"]["iterations"] == 3 and cfg["bootstrap"]["prior"]["training"]["max_steps"] == 300
+    assert cfg["bootstrap"]["iterations"] == 3
+    assert cfg["bootstrap"]["filter"]["class_path"] == "mbw.prior.ShapePriorFilter"
+    assert cfg["bootstrap"]["filter"]["init_args"]["config"]["training"]["max_steps"] == 300
     assert cfg["bootstrap"]["flow"]["merge"] == "error"  # every flow setting is in the section
     assert cfg["trainer"]["callbacks"] is None
     assert "max_epochs" not in cfg["trainer"]  # derived, not a setting
@@ -296,7 +302,9 @@ def _dataclass_sections(cls: type, prefix: str) -> list[str]:
 @pytest.mark.parametrize("conf", CONFS)
 def test_print_config_shows_every_loop_setting(conf, capsys):
     """No section of ``bootstrap:`` is ``null`` (filled in later by code): the printed config, and
-    so the saved config.yaml, holds every value in force."""
+    so the saved config.yaml, holds every value in force, the filter's own settings included."""
+    import importlib
+
     import yaml
 
     from mbw.bootstrap.callback import BootstrapCallback
@@ -305,9 +313,12 @@ def test_print_config_shows_every_loop_setting(conf, capsys):
         main(["fit", "--config", str(REPO / "conf" / conf), "--print_config"])
     assert exc.value.code in (0, None)
     cfg = yaml.safe_load(capsys.readouterr().out)
-    sections = _dataclass_sections(BootstrapCallback, "bootstrap")
-    assert {"bootstrap.prior", "bootstrap.prior.training", "bootstrap.flow", "bootstrap.select",
-            "bootstrap.select.likelihood", "bootstrap.boxes"} <= set(sections)
+    module, _, name = cfg["bootstrap"]["filter"]["class_path"].rpartition(".")
+    filter_cls = getattr(importlib.import_module(module), name)
+    sections = (_dataclass_sections(BootstrapCallback, "bootstrap")
+                + _dataclass_sections(filter_cls, "bootstrap.filter.init_args"))
+    assert {"bootstrap.filter.init_args.config", "bootstrap.filter.init_args.config.training", "bootstrap.flow",
+            "bootstrap.select", "bootstrap.select.likelihood", "bootstrap.boxes"} <= set(sections)
     for key in sections:
         value = cfg
         for part in key.split("."):

@@ -355,7 +355,7 @@ def build_cases(tmp: Path, scene: Path, lift_in: Path) -> dict[str, Case]:
             return fr
         _edit_view(rich / "annot" / f"{cam}.pkl", more)
     tiny = ["--bootstrap.iterations", "1", "--bootstrap.epochs_per_iteration",
-            "1", "--bootstrap.prior.training.max_steps", "20", "--trainer.limit_train_batches", "1",
+            "1", "--bootstrap.filter.config.training.max_steps", "20", "--trainer.limit_train_batches", "1",
             "--trainer.limit_val_batches", "1", "--trainer.enable_progress_bar", "false"]
     for name in ("fit_resume_truncated_checkpoint", "fit_resume_unsafe_checkpoint"):
         run = tmp / name

@@ -21,7 +21,7 @@ TINY = [
     "--bootstrap.iterations", "2",
     "--bootstrap.epochs_per_iteration", "1",
     "--trainer.limit_train_batches", "2", "--trainer.limit_val_batches", "1",
-    "--bootstrap.prior.training.max_steps", "40",
+    "--bootstrap.filter.config.training.max_steps", "40",
     "--bootstrap.report", "false",
     "--trainer.enable_progress_bar", "false",
     "--data.init_args.input_size", "64", "--data.init_args.heatmap_size", "16",
