@@ -93,3 +93,25 @@ def test_pure_modules_import_no_other_stage(module: str) -> None:
     allowed = {"mbw.errors", "mbw.geometry", "mbw.metrics", "mbw.boxes", "mbw.skeleton", "mbw.codecs",
                "mbw.codecs.heatmaps", "mbw.codecs.crops"}
     assert import_graph()[module] <= allowed
+
+
+def imported_top_packages(path: Path) -> set[str]:
+    """The top-level names a file imports anywhere in its body (``import a.b`` and
+    ``from a.b import c`` count as ``a``; relative imports are left out)."""
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names |= {a.name.partition(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.partition(".")[0])
+    return names
+
+
+def test_tests_never_import_the_benchmarks() -> None:
+    """benchmarks/ holds scripts that print tables, not library code: a test that needs something
+    from there tests a script, or the thing belongs in mbw/."""
+    tests = ROOT.parent / "tests"
+    bad = sorted(str(p.relative_to(tests)) for p in tests.rglob("*.py") if "benchmarks" in imported_top_packages(p))
+    assert not bad, f"tests import benchmarks/: {bad}"
+    probe = tests / "test_imports.py"  # the reader sees both forms of import
+    assert {"ast", "pathlib", "pytest", "__future__"} <= imported_top_packages(probe)

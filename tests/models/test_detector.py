@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from benchmarks.detector_training import detector_trainer
 from mbw.boxes import tight_boxes
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.errors import ConfigError, InputError
@@ -165,10 +164,23 @@ class DotsDataModule(L.LightningDataModule):
         return self._loader(np.arange(4, 6), False)
 
 
+def _trainer(max_epochs: int, out_dir, accelerator: str = "cpu"):
+    """A Trainer that keeps the best ``val/pck`` checkpoint (and the last) in ``out_dir``; bf16 on a GPU."""
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    ckpt = ModelCheckpoint(dirpath=out_dir, monitor="val/pck", mode="max", save_last=True,
+                           filename="detector-{epoch:03d}", auto_insert_metric_name=False)
+    return L.Trainer(max_epochs=max_epochs, accelerator=accelerator,
+                     precision="bf16-mixed" if accelerator == "gpu" else "32-true", logger=False, callbacks=[ckpt],
+                     enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
+                     log_every_n_steps=10, default_root_dir=str(out_dir))
+
+
 def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
     torch.manual_seed(0)
     model = KeypointDetector.from_skeleton(SKELETON, **TINY)  # mbw fit links the same from the datamodule
-    trainer = detector_trainer(max_epochs=3, out_dir=tmp_path, progress=False)
+    trainer = _trainer(max_epochs=3, out_dir=tmp_path)
     dm = DotsDataModule()
     trainer.fit(model, datamodule=dm)
     assert {"val/pck", "val/nme", "val/loss", "train/loss_epoch"} <= set(trainer.callback_metrics)
@@ -229,7 +241,7 @@ def test_unknown_backbone_is_a_config_error():
 def test_gpu_bf16_training_and_inference_with_hrnet_w32(tmp_path):
     torch.manual_seed(0)
     model = KeypointDetector(num_joints=3, backbone="hrnet_w32", input_size=64, heatmap_size=16, sigma=1.0)
-    trainer = detector_trainer(max_epochs=2, out_dir=tmp_path, accelerator="gpu", progress=False)
+    trainer = _trainer(max_epochs=2, out_dir=tmp_path, accelerator="gpu")
     assert trainer.precision == "bf16-mixed"
     dm = DotsDataModule()
     trainer.fit(model, datamodule=dm)
