@@ -75,7 +75,7 @@ def training_labels(run: str, W_gt: np.ndarray, s: Setting):
     mode = s.labels
     pseudo = (labels.accepted & ~labels.manual)[..., None]  # (N, V, 1)
     if np.isfinite(s.drop_residual):
-        drop = pseudo & (np.nan_to_num(labels.score, nan=0.0) > s.drop_residual)
+        drop = pseudo & (np.nan_to_num(labels.residual, nan=0.0) > s.drop_residual)
         labels.W = np.where(drop[..., None], np.nan, labels.W).astype(np.float32)
     if mode == "gt_same":
         labels.W = np.where(labels.accepted[..., None, None], W_gt, np.nan).astype(np.float32)

@@ -162,7 +162,7 @@ def main() -> None:
             print(f"| lowest {q:.0%} confidence | {drop.mean():.3f} | {bad[drop].mean():.3f} | "
                   f"{drop[bad].mean():.3f} |")
         pseudo = labels.accepted & ~labels.manual  # (N, V): what the next detector trains on
-        res = np.nan_to_num(labels.score, nan=0.0)[pseudo]
+        res = np.nan_to_num(labels.residual, nan=0.0)[pseudo]
         bad_labels = (err > 0.05)[pseudo]
         for t in (0.03, 0.05):
             drop = res > t

@@ -3,14 +3,14 @@ finished runs of synthetic scenes.
 
 For every iteration of each run it reads the labels (``iter_XX/labels.npz``: each joint's residual
 under the prior, its decision) and what the iteration chose from (``iter_XX/candidates.npz``: the
-detections and their heatmap confidence), and the scene's ground truth. A joint is *right* when the
+detections and their heatmap peak), and the scene's ground truth. A joint is *right* when the
 label is within 5% of the true box diagonal of the truth. It prints
 
 * the likelihood model fitted on the ``--fit`` runs (the coefficients ``SelectConfig.likelihood``
   defaults to), and on every run its expected calibration error (ECE, 10 bins) and the average
-  precision of ``1 - likelihood``, of the residual and of ``1 - confidence`` at flagging wrong
+  precision of ``1 - likelihood``, of the residual and of ``1 - peak`` at flagging wrong
   joints (higher is better);
-* for the detector iterations, what a heatmap-confidence floor (``select.min_confidence``) would do
+* for the detector iterations, what a heatmap-peak floor (``select.min_peak``) would do
   to the accepted joints: their precision and their coverage of the right visible joints.
 
     python benchmarks/likelihood.py --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
@@ -62,18 +62,18 @@ def joints_of(run: Path, scene: Path, detectors: dict[int, Path] | None = None) 
         diag = box_diagonal(W_gt)
         right = np.linalg.norm(labels.W - W_gt, axis=-1) / diag[..., None] <= 0.05
         thr = float(labels.meta.get("threshold", np.nan))
-        conf = np.full(labels.score.shape, np.nan)
+        conf = np.full(labels.residual.shape, np.nan)
         cpath = it / "candidates.npz"
         det = (labels.source == Source.DETECTOR)[..., None]
         if cpath.is_file():
             with np.load(cpath) as c:
-                conf = np.where(det, c["confidence"], np.nan)
+                conf = np.where(det, c["peak"], np.nan)
         elif detectors and k in detectors and prev_box is not None:
             conf = np.where(det, detector_confidence(detectors[k], scene, prev_box), np.nan)
         prev_box = labels.box
         keep = labels.mask & ~labels.manual[..., None]
-        out.append({"iteration": np.array(k), "ratio": (labels.score / thr)[keep],
-                    "confidence": conf[keep], "right": right[keep], "trusted": labels.trusted[keep],
+        out.append({"iteration": np.array(k), "ratio": (labels.residual / thr)[keep],
+                    "peak": conf[keep], "right": right[keep], "trusted": labels.trusted[keep],
                     "visible": vis[keep], "likelihood": labels.likelihood[keep]})
     return out
 
@@ -101,8 +101,8 @@ def main() -> None:
     model = LikelihoodModel()
     if args.fit:
         cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]])
-               for k in ("ratio", "confidence", "right")}
-        model = fit_likelihood(cat["ratio"], cat["confidence"], cat["right"])
+               for k in ("ratio", "peak", "right")}
+        model = fit_likelihood(cat["ratio"], cat["peak"], cat["right"])
     print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
           + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
 
@@ -110,25 +110,25 @@ def main() -> None:
           "| AP 1-confidence |\n|---|---|---|---|---|---|---|---|---|")
     for run, its in data.items():
         for d in its:
-            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["confidence"])
+            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
             wrong = ~d["right"]
             ece = calibration(lik, d["right"])[0]
             own = calibration(d["likelihood"], d["right"])[0] if np.isfinite(d["likelihood"]).any() else np.nan
-            has_c = np.isfinite(d["confidence"])
-            ap_c = average_precision(1 - d["confidence"][has_c], wrong[has_c]) if has_c.any() else np.nan
+            has_c = np.isfinite(d["peak"])
+            ap_c = average_precision(1 - d["peak"][has_c], wrong[has_c]) if has_c.any() else np.nan
             print(f"| {run.name} | {int(d['iteration'])} | {len(lik)} | {wrong.mean():.3f} | {ece:.3f} | {own:.3f} "
                   f"| {average_precision(1 - lik, wrong):.3f} | {average_precision(d['ratio'], wrong):.3f} "
                   f"| {ap_c:.3f} |")
 
-    print("\n| run | iteration | min_confidence | accepted joints | precision | coverage of right visible |"
+    print("\n| run | iteration | min_peak | accepted joints | precision | coverage of right visible |"
           "\n|---|---|---|---|---|---|")
     for run, its in data.items():
         for d in its:
-            if not np.isfinite(d["confidence"]).any():
+            if not np.isfinite(d["peak"]).any():
                 continue
             good = d["right"] & d["visible"]
             for floor in (0.0, 0.2, 0.3, 0.4, 0.5, 0.6):
-                acc = d["trusted"] & ~(d["confidence"] < floor)
+                acc = d["trusted"] & ~(d["peak"] < floor)
                 print(f"| {run.name} | {int(d['iteration'])} | {floor:.1f} | {acc.sum()} "
                       f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
 
@@ -136,10 +136,10 @@ def main() -> None:
           "| coverage of right visible |\n|---|---|---|---|---|---|")
     for run, its in data.items():
         for d in its:
-            if not np.isfinite(d["confidence"]).any():
+            if not np.isfinite(d["peak"]).any():
                 continue
             good = d["right"] & d["visible"]
-            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["confidence"])
+            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
             for t in (0.5, 0.7, 0.8, 0.9, 0.95):
                 acc = lik >= t
                 print(f"| {run.name} | {int(d['iteration'])} | {t:.2f} | {acc.sum()} "

@@ -96,7 +96,7 @@ def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> li
         one_view = wrong & (wrong.sum(1, keepdims=True) == 1)
         cands = d / "candidates.npz"
         exchanged = np.load(cands)["exchanged"] if cands.is_file() and "exchanged" in np.load(cands) else None
-        trusted = np.isin(labels.joint, (JointState.ACCEPTED, JointState.CORRECTED)) & auto
+        trusted = np.isin(labels.joint_state, (JointState.ACCEPTED, JointState.CORRECTED)) & auto
         extra: dict = {}
         if cands.is_file():  # the swap correction on the iteration's raw detections, after the fact
             from mbw.bootstrap.stages import correct_swaps
@@ -125,7 +125,7 @@ def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> li
             "trusted": float(trusted.sum() / auto.sum()),
             "trusted_wrong": float((trusted & wrong).sum() / max(1, trusted.sum())),
             "trusted_swaps": float((trusted & swap).sum() / max(1, (trusted & wrong).sum())),
-            "corrected": int((labels.joint == JointState.CORRECTED).sum()),
+            "corrected": int((labels.joint_state == JointState.CORRECTED).sum()),
             "exchanged": None if exchanged is None else int(exchanged.sum()),
             **extra,
         })

@@ -123,7 +123,7 @@ def joint_metrics(labels: LabelSet, W_gt: np.ndarray, diag: np.ndarray, visible:
     every = (right | ~labels.mask).all(-1) & labels.mask.any(-1)
     out["flag_precision"] = share(flag & every, flag)
     out["flag_coverage"] = float(flag.mean())
-    score = sample_scores(labels.score)
+    score = sample_scores(labels.residual)
     pseudo = ~labels.manual & np.isfinite(score)
     if pseudo.any():
         out["outlier_ap"] = average_precision(score[pseudo], ~every[pseudo])

@@ -1,5 +1,5 @@
 """Running a trained detector over a sequence: crops of every (frame, view) sample, batched
-prediction on the model's device, keypoints back in full-image pixels with a per-joint confidence
+prediction on the model's device, keypoints back in full-image pixels with each joint's heatmap peak
 (:func:`predict_keypoints`), or several hypotheses per joint: the top-k heatmap peaks of the
 crop and of its mirror image, kept apart (:func:`predict_hypotheses`).
 
@@ -48,23 +48,23 @@ def predict_keypoints(
 
     Returns:
         W: (N, V, P, 2) float32 full-image pixels, NaN where not predicted.
-        confidence: (N, V, P) float32 heatmap peak in [0, 1], NaN where not predicted.
+        peak: (N, V, P) float32 heatmap peak in [0, 1], NaN where not predicted.
     """
     P = model.hp.num_joints
     n, v = seq.num_frames, seq.num_views
     W = np.full((n, v, P, 2), np.nan, np.float32)
-    conf = np.full((n, v, P), np.nan, np.float32)
+    peak = np.full((n, v, P), np.nan, np.float32)
     samples = np.asarray(samples, np.int64).reshape(-1, 2)
     if len(samples) == 0:
-        return W, conf
+        return W, peak
     with contextlib.closing(_batches(model, seq, samples, box, batch_size, num_workers, progress)) as batches:
         for batch in batches:
             with _autocast(model.device):
                 out = model.predict_step(batch, 0)
             f, vw = out["frame"].cpu().numpy(), out["view"].cpu().numpy()
             W[f, vw] = out["keypoints"].float().cpu().numpy()
-            conf[f, vw] = out["confidence"].float().cpu().numpy()
-    return W, conf
+            peak[f, vw] = out["peak"].float().cpu().numpy()
+    return W, peak
 
 
 def _autocast(device: torch.device) -> contextlib.AbstractContextManager:

@@ -1,18 +1,18 @@
 """LabelSet: the few arrays every stage of mbw reads and writes.
 
-=========  ==============  ==========================================================
-name       shape           meaning
-=========  ==============  ==========================================================
-W          (N, V, P, 2)    2D keypoints in full-image pixels, NaN where missing
-manual     (N, V) bool     the sample is a manual label (never changed by mbw)
-score      (N, V, P)       per-joint residual under the prior (fraction of box diag)
-accepted   (N, V) bool     the sample is in the labeled set
-source     (N, V) int8     :class:`Source` of ``W``
-S          (N, P, 3)       canonical 3D per frame (up to similarity), NaN if unknown
-box        (N, V, 4)       x0, y0, x1, y1 per sample, NaN if unknown
-joint      (N, V, P) int8  :class:`JointState` of each joint (accepted, corrected, rejected)
-likelihood (N, V, P)       probability that the joint is right, in [0, 1], NaN where missing
-=========  ==============  ==========================================================
+===========  ==============  ==========================================================
+name         shape           meaning
+===========  ==============  ==========================================================
+W            (N, V, P, 2)    2D keypoints in full-image pixels, NaN where missing
+manual       (N, V) bool     the sample is a manual label (never changed by mbw)
+residual     (N, V, P)       per-joint residual under the prior (fraction of box diag)
+accepted     (N, V) bool     the sample is in the labeled set
+source       (N, V) int8     :class:`Source` of ``W``
+S            (N, P, 3)       canonical 3D per frame (up to similarity), NaN if unknown
+box          (N, V, 4)       x0, y0, x1, y1 per sample, NaN if unknown
+joint_state  (N, V, P) int8  :class:`JointState` of each joint (accepted, corrected, rejected)
+likelihood   (N, V, P)       probability that the joint is right, in [0, 1], NaN where missing
+===========  ==============  ==========================================================
 
 The joint mask is ``isfinite(W).all(-1)``. The detector trains on the accepted and corrected
 joints of accepted samples (:meth:`LabelSet.training_W`); a rejected joint keeps its best guess in
@@ -54,8 +54,8 @@ class JointState(enum.IntEnum):
     REJECTED = 3  # the best guess is kept in W but not trusted (not trained on)
 
 
-_ARRAYS = ("W", "manual", "score", "accepted", "source", "S", "box", "joint", "likelihood")
-_OPTIONAL = ("joint", "likelihood")  # absent from label sets written before per-joint decisions
+_ARRAYS = ("W", "manual", "residual", "accepted", "source", "S", "box", "joint_state", "likelihood")
+_OPTIONAL = ("joint_state", "likelihood")  # absent from label sets written before per-joint decisions
 
 
 @dataclass(init=False)
@@ -63,17 +63,17 @@ class LabelSet:
     """The labeled-set arrays for N frames, V views and P joints (see module docstring).
 
     Only ``W`` and ``manual`` are required; the other arrays default to "nothing known yet"
-    (NaN scores, 3D and boxes; accepted = manual; source MANUAL or NONE).
+    (NaN residuals, 3D and boxes; accepted = manual; source MANUAL or NONE).
     """
 
     W: np.ndarray  # (N, V, P, 2) float32
     manual: np.ndarray  # (N, V) bool
-    score: np.ndarray  # (N, V, P) float32
+    residual: np.ndarray  # (N, V, P) float32, fraction of the box diagonal
     accepted: np.ndarray  # (N, V) bool
     source: np.ndarray  # (N, V) int8
     S: np.ndarray  # (N, P, 3) float32
     box: np.ndarray  # (N, V, 4) float32
-    joint: np.ndarray  # (N, V, P) int8 JointState
+    joint_state: np.ndarray  # (N, V, P) int8 JointState
     likelihood: np.ndarray  # (N, V, P) float32 in [0, 1], NaN where missing
     meta: dict[str, Any]
 
@@ -81,12 +81,12 @@ class LabelSet:
         self,
         W: np.ndarray,
         manual: np.ndarray,
-        score: np.ndarray | None = None,
+        residual: np.ndarray | None = None,
         accepted: np.ndarray | None = None,
         source: np.ndarray | None = None,
         S: np.ndarray | None = None,
         box: np.ndarray | None = None,
-        joint: np.ndarray | None = None,
+        joint_state: np.ndarray | None = None,
         likelihood: np.ndarray | None = None,
         meta: dict[str, Any] | None = None,
     ) -> None:
@@ -95,8 +95,8 @@ class LabelSet:
             raise ValueError(f"W must be (N, V, P, 2), got {self.W.shape}")
         n, v, p, _ = self.W.shape
         self.manual = np.asarray(manual, dtype=bool).reshape(n, v)
-        if score is None:
-            score = np.full((n, v, p), np.nan, np.float32)
+        if residual is None:
+            residual = np.full((n, v, p), np.nan, np.float32)
         if accepted is None:
             accepted = self.manual.copy()
         if source is None:
@@ -105,16 +105,16 @@ class LabelSet:
             S = np.full((n, p, 3), np.nan, np.float32)
         if box is None:
             box = np.full((n, v, 4), np.nan, np.float32)
-        self.score = np.asarray(score, np.float32).reshape(n, v, p)
+        self.residual = np.asarray(residual, np.float32).reshape(n, v, p)
         self.accepted = np.asarray(accepted, bool).reshape(n, v)
         self.source = np.asarray(source, np.int8).reshape(n, v)
         self.S = np.asarray(S, np.float32).reshape(n, p, 3)
         self.box = np.asarray(box, np.float32).reshape(n, v, 4)
         present = self.mask
-        if joint is None:  # the sample's decision, for every joint it has
-            joint = np.where(present, np.where(self.accepted[..., None], JointState.ACCEPTED, JointState.REJECTED),
-                             JointState.NONE)
-        self.joint = np.asarray(joint, np.int8).reshape(n, v, p)
+        if joint_state is None:  # the sample's decision, for every joint it has
+            joint_state = np.where(present, np.where(self.accepted[..., None], JointState.ACCEPTED,
+                                                     JointState.REJECTED), JointState.NONE)
+        self.joint_state = np.asarray(joint_state, np.int8).reshape(n, v, p)
         if likelihood is None:
             likelihood = np.where(present & self.manual[..., None], 1.0, np.nan)
         self.likelihood = np.asarray(likelihood, np.float32).reshape(n, v, p)
@@ -141,7 +141,8 @@ class LabelSet:
     @property
     def trusted(self) -> np.ndarray:
         """(N, V, P) bool: the joint is trained on: accepted or corrected, in an accepted sample."""
-        return self.accepted[..., None] & np.isin(self.joint, (JointState.ACCEPTED, JointState.CORRECTED)) & self.mask
+        good = np.isin(self.joint_state, (JointState.ACCEPTED, JointState.CORRECTED))
+        return self.accepted[..., None] & good & self.mask
 
     @property
     def complete(self) -> np.ndarray:

@@ -2,8 +2,8 @@
 
 Pure numpy. A joint's evidence is its residual under the shape prior as a fraction of the
 filter's threshold (``ratio``: 1 at the threshold) and, for a detection, the detector's heatmap
-peak (``confidence`` in [0, 1]). :class:`LikelihoodModel` maps them to a probability with a
-logistic model (Platt scaling) on ``log(ratio)`` and ``confidence``; :func:`fit_likelihood` fits
+peak (``peak`` in [0, 1]). :class:`LikelihoodModel` maps them to a probability with a
+logistic model (Platt scaling) on ``log(ratio)`` and ``peak``; :func:`fit_likelihood` fits
 one from joints whose truth is known (``benchmarks/likelihood.py`` fits the defaults on a
 synthetic scene and measures their calibration on other scenes; see docs/benchmarks.md).
 "Right" means within 5% of the sample's box diagonal of the true position.
@@ -27,27 +27,27 @@ LIKELIHOOD_AT_THRESHOLD = 0.5
 
 @dataclass
 class LikelihoodModel:
-    """``P(right) = sigmoid(bias + residual * log(ratio) + confidence * heatmap)`` for detections,
+    """``P(right) = sigmoid(bias + residual * log(ratio) + peak * heatmap_peak)`` for detections,
     ``sigmoid(flow_bias + flow_residual * log(ratio))`` for joints without a heatmap (flow tracks,
     earlier labels). The defaults are fitted by ``benchmarks/likelihood.py`` on iterations 0 and 1
     of the demo (scene seed 0; docs/benchmarks.md, "Per-joint likelihood")."""
 
     bias: float = -3.583
     residual: float = -0.389
-    confidence: float = 4.961
+    peak: float = 4.961
     flow_bias: float = 1.774
     flow_residual: float = -0.478
 
-    def __call__(self, ratio: np.ndarray, confidence: np.ndarray | None = None) -> np.ndarray:
+    def __call__(self, ratio: np.ndarray, peak: np.ndarray | None = None) -> np.ndarray:
         """(...) residual ratios and heatmap peaks (NaN: no heatmap) -> (...) float32 in (0, 1),
         NaN where the ratio is NaN."""
         x = np.log(np.clip(np.asarray(ratio, np.float64), _MIN_RATIO, None))
         flow = self.flow_bias + self.flow_residual * x
-        if confidence is None:
+        if peak is None:
             z = flow
         else:
-            c = np.asarray(confidence, np.float64)
-            det = self.bias + self.residual * x + self.confidence * np.nan_to_num(c)
+            c = np.asarray(peak, np.float64)
+            det = self.bias + self.residual * x + self.peak * np.nan_to_num(c)
             z = np.where(np.isfinite(c), det, flow)
         with np.errstate(over="ignore"):
             return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
@@ -68,22 +68,22 @@ def _logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -
     return w
 
 
-def fit_likelihood(ratio: np.ndarray, confidence: np.ndarray, right: np.ndarray) -> LikelihoodModel:
+def fit_likelihood(ratio: np.ndarray, peak: np.ndarray, right: np.ndarray) -> LikelihoodModel:
     """Fit both parts of a :class:`LikelihoodModel` on joints with known truth.
 
     Args:
         ratio: (M,) residual / threshold.
-        confidence: (M,) heatmap peak, NaN for joints without a heatmap (fit the flow part).
+        peak: (M,) heatmap peak, NaN for joints without a heatmap (fit the flow part).
         right: (M,) bool, the joint is within 5% of the box diagonal of the truth.
     """
-    ratio, conf, y = (np.asarray(a, np.float64).ravel() for a in (ratio, confidence, right))
+    ratio, conf, y = (np.asarray(a, np.float64).ravel() for a in (ratio, peak, right))
     ok = np.isfinite(ratio) & np.isfinite(y)
     x = np.log(np.clip(ratio, _MIN_RATIO, None))
     model = LikelihoodModel()
     det = ok & np.isfinite(conf)
     if det.sum() >= 10 and 0 < y[det].mean() < 1:
         b, r, c = _logistic(np.stack([np.ones(det.sum()), x[det], conf[det]], 1), y[det])
-        model.bias, model.residual, model.confidence = float(b), float(r), float(c)
+        model.bias, model.residual, model.peak = float(b), float(r), float(c)
     flow = ok & ~np.isfinite(conf)
     if flow.sum() >= 10 and 0 < y[flow].mean() < 1:
         b, r = _logistic(np.stack([np.ones(flow.sum()), x[flow]], 1), y[flow])

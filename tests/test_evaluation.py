@@ -33,7 +33,7 @@ def test_joint_precision_and_coverage_count_trusted_joints_visible_and_occluded_
     joint[2, 1, 2] = JointState.CORRECTED
     manual = np.zeros(W.shape[:2], bool)
     manual[5] = True
-    labels = LabelSet(W=W, manual=manual, accepted=np.ones(W.shape[:2], bool), joint=joint)
+    labels = LabelSet(W=W, manual=manual, accepted=np.ones(W.shape[:2], bool), joint_state=joint)
     m = evaluate_labels(labels, SimpleNamespace(W=W_gt, visible=visible))
     assert m["joint_precision"] == pytest.approx(78 / 79) and m["joint_coverage"] == pytest.approx(79 / 80)
     assert m["joint_precision/visible"] == pytest.approx(59 / 60) and m["joint_coverage/visible"] == 1.0
@@ -48,11 +48,11 @@ def test_outlier_ap_ranks_the_wrong_samples_by_their_score():
     W = W_gt.copy()
     W[[2, 4, 6], 1, 2] += 40.0
     score = np.full(W.shape[:3], 0.01, np.float32)
-    labels = LabelSet(W=W, manual=np.zeros(W.shape[:2], bool), score=score)
+    labels = LabelSet(W=W, manual=np.zeros(W.shape[:2], bool), residual=score)
     gt = SimpleNamespace(W=W_gt, visible=visible)
     score[[2, 4, 6], 1, 2] = 0.3
     assert evaluate_labels(labels, gt)["outlier_ap"] == 1.0
-    labels.score = np.where(labels.score > 0.2, 0.001, 0.01 + np.arange(W.shape[0])[:, None, None] * 1e-3)
+    labels.residual = np.where(labels.residual > 0.2, 0.001, 0.01 + np.arange(W.shape[0])[:, None, None] * 1e-3)
     assert evaluate_labels(labels, gt)["outlier_ap"] < 0.3  # the wrong ones ranked last
 
 

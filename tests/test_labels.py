@@ -30,7 +30,7 @@ def test_defaults_and_shapes() -> None:
     np.testing.assert_array_equal(ls.source[0], [Source.MANUAL] * 2)
     np.testing.assert_array_equal(ls.source[1:], Source.NONE)
     assert ls.S.shape == (4, 3, 3) and np.isnan(ls.S).all()
-    assert ls.box.shape == (4, 2, 4) and np.isnan(ls.score).all()
+    assert ls.box.shape == (4, 2, 4) and np.isnan(ls.residual).all()
     assert ls.mask.shape == (4, 2, 3) and not ls.mask[1, 0].any() and not ls.mask[2, 1, 2]
     np.testing.assert_array_equal(ls.labeled_fraction(), [0.25, 0.25])
     with pytest.raises(ValueError):
@@ -47,7 +47,7 @@ def test_copy_is_deep() -> None:
 
 def test_save_load_round_trip(tmp_path: Path) -> None:
     ls = _labels()
-    ls.score[0] = 0.1
+    ls.residual[0] = 0.1
     ls.accepted[3, 1] = True
     ls.source[3, 1] = Source.FLOW
     ls.S[0] = 1.5
@@ -56,7 +56,7 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     ls.save(path)
     assert sorted(p.name for p in path.parent.iterdir()) == ["labels.json", "labels.npz"]
     back = LabelSet.load(path)
-    for k in ("W", "manual", "score", "accepted", "source", "S", "box"):
+    for k in ("W", "manual", "residual", "accepted", "source", "S", "box", "joint_state", "likelihood"):
         a, b = getattr(ls, k), getattr(back, k)
         assert a.dtype == b.dtype, k
         np.testing.assert_array_equal(a, b, err_msg=k)  # NaNs compare equal here
@@ -103,8 +103,8 @@ def test_load_bad_files(tmp_path: Path) -> None:
 
 def test_load_inconsistent_shapes(tmp_path: Path) -> None:
     ls = _labels()
-    arrays = {k: getattr(ls, k) for k in ("W", "manual", "score", "accepted", "source", "S", "box")}
-    arrays["score"] = np.zeros((5, 5))
+    arrays = {k: getattr(ls, k) for k in ("W", "manual", "residual", "accepted", "source", "S", "box")}
+    arrays["residual"] = np.zeros((5, 5))
     np.savez(tmp_path / "odd.npz", **arrays)
     with pytest.raises(InputError, match="odd.npz"):
         LabelSet.load(tmp_path / "odd.npz")
@@ -120,18 +120,19 @@ def test_per_joint_states_default_from_the_sample_and_load_from_files_written_be
     accepted = manual.copy()
     accepted[1, 1] = True
     labels = LabelSet(W=W, manual=manual, accepted=accepted)
-    assert (labels.joint[0, 0] == JointState.ACCEPTED).all() and (labels.joint[2] == JointState.REJECTED).all()
-    assert list(labels.joint[1, 1]) == [JointState.ACCEPTED] * 3 + [JointState.NONE]
+    assert (labels.joint_state[0, 0] == JointState.ACCEPTED).all()
+    assert (labels.joint_state[2] == JointState.REJECTED).all()
+    assert list(labels.joint_state[1, 1]) == [JointState.ACCEPTED] * 3 + [JointState.NONE]
     assert (labels.likelihood[0, 0] == 1).all() and np.isnan(labels.likelihood[1]).all()
     assert labels.complete[1, 1] and not labels.complete[2, 0]
-    # an old file: no joint/likelihood arrays
+    # an old file: no joint_state/likelihood arrays
     path = tmp_path / "old.npz"
-    np.savez(path, W=W, manual=manual, score=labels.score, accepted=accepted, source=labels.source, S=labels.S,
+    np.savez(path, W=W, manual=manual, residual=labels.residual, accepted=accepted, source=labels.source, S=labels.S,
              box=labels.box)
     old = LabelSet.load(path)
-    np.testing.assert_array_equal(old.joint, labels.joint)
-    labels.joint[1, 1, 0] = JointState.CORRECTED
+    np.testing.assert_array_equal(old.joint_state, labels.joint_state)
+    labels.joint_state[1, 1, 0] = JointState.CORRECTED
     labels.likelihood[1, 1, 0] = 0.25
     labels.save(tmp_path / "new.npz")
     new = LabelSet.load(tmp_path / "new.npz")
-    assert new.joint[1, 1, 0] == JointState.CORRECTED and new.likelihood[1, 1, 0] == 0.25
+    assert new.joint_state[1, 1, 0] == JointState.CORRECTED and new.likelihood[1, 1, 0] == 0.25

@@ -10,13 +10,13 @@ from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood
 
 def test_a_fit_recovers_the_generating_model_and_is_calibrated():
     rng = np.random.default_rng(0)
-    truth = LikelihoodModel(bias=-1.0, residual=-1.5, confidence=5.0, flow_bias=0.5, flow_residual=-2.0)
+    truth = LikelihoodModel(bias=-1.0, residual=-1.5, peak=5.0, flow_bias=0.5, flow_residual=-2.0)
     m = 20_000
     ratio = np.exp(rng.normal(-0.5, 1.0, m))
     conf = np.where(rng.random(m) < 0.5, rng.random(m), np.nan)  # half are flow joints: no heatmap
     right = rng.random(m) < truth(ratio, conf)
     fit = fit_likelihood(ratio, conf, right)
-    for name in ("bias", "residual", "confidence", "flow_bias", "flow_residual"):
+    for name in ("bias", "residual", "peak", "flow_bias", "flow_residual"):
         assert abs(getattr(fit, name) - getattr(truth, name)) < 0.2, name
     ece, table = calibration(fit(ratio, conf), right)
     assert ece < 0.02 and table[:, 2].sum() == m

@@ -368,7 +368,7 @@ class BootstrapCallback(L.Callback):
             self._train_started = None
         was_training = pl_module.training
         detector = cast(KeypointDetector, pl_module)  # the loop trains a KeypointDetector
-        W_det, conf_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))
+        W_det, peak_det = predict_detector(detector, dm, prev.box, self.predict_batch_size, self._progress(trainer))
         pl_module.train(was_training)
         timings["detector_predict"] = time.perf_counter() - t0
         interrupts.check()
@@ -377,15 +377,15 @@ class BootstrapCallback(L.Callback):
         W_det, exchanged = correct_swaps(W_det, dm.manual, dm.W_manual, dm.skeleton, self.swap_config)
         timings["swaps"] = time.perf_counter() - t1
         t1 = time.perf_counter()
-        # The prior trusts (and calibrates its threshold on) the manual labels only: calibrating on
-        # the grown labeled set let wrong pseudo-labels raise the threshold iteration after
-        # iteration. Detections everywhere else join its training as robust, down-weighted candidates.
+        # The prior trusts (and calibrates its threshold on) the manual labels only: on the grown
+        # labeled set, wrong pseudo-labels would raise the threshold iteration after iteration.
+        # Detections everywhere else join its training as robust, down-weighted candidates.
         W_train = np.where(dm.manual[..., None, None], dm.W_manual, W_det)
         prior = fit_filter(self.filter, W_train, dm.manual, dm.ground_truth, self._prior_logger(trainer, k),
                            **self.nested_device(trainer))
         timings["prior"] = time.perf_counter() - t1
-        cands = [score_candidates(prior, W_det, Source.DETECTOR, conf_det, exchanged)[0]]
-        detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "confidence": conf_det,
+        cands = [score_candidates(prior, W_det, Source.DETECTOR, peak_det, exchanged)[0]]
+        detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "peak": peak_det,
                       "residual": cands[0].residual, "threshold": np.asarray(cands[0].threshold, np.float32)}
         labels = select_labels(prev, cands, self.select_config)
         labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
@@ -407,7 +407,7 @@ class BootstrapCallback(L.Callback):
         """How many candidate joints the swap correction exchanged, and how many of them the
         labeled set trusts (state CORRECTED)."""
         return {"swaps/exchanged_joints": float(exchanged.sum()),
-                "swaps/corrected_joints": float((labels.joint == JointState.CORRECTED).sum())}
+                "swaps/corrected_joints": float((labels.joint_state == JointState.CORRECTED).sum())}
 
     def _complete(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule, k: int, labels: LabelSet,
                   prior: OutlierFilter, timings: dict[str, float], seconds: float,

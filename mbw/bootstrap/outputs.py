@@ -31,7 +31,7 @@ from mbw.io.atomic import atomic_path, write_text_atomic
 from mbw.io.zoo import (
     KEY_BBOX,
     KEY_CONFIDENCE,
-    KEY_JOINT_CONFIDENCE,
+    KEY_JOINT_TRUSTED,
     KEY_LIKELIHOOD,
     KEY_S_PRED,
     KEY_UNCERTAINTY,
@@ -64,7 +64,7 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior, bone: tuple[int, in
     m["labeled_fraction"] = float(labels.accepted.mean())
     for v, f in enumerate(frac):
         m[f"labeled_fraction/view{v}"] = float(f)
-    s = sample_scores(labels.score)
+    s = sample_scores(labels.residual)
     finite = s[np.isfinite(s)]
     for q in (50, 90, 99):
         m[f"residual/q{q}"] = float(np.percentile(finite, q)) if finite.size else float("nan")
@@ -85,7 +85,7 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior, bone: tuple[int, in
 def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, Any],
                    candidates: dict[str, np.ndarray] | None = None) -> Path:
     """``iter_XX/labels.npz`` and ``metrics.json``; with ``candidates`` also ``candidates.npz``:
-    what the iteration chose from (the detections, their heatmap confidence and residual), for
+    what the iteration chose from (the detections, their heatmap peak and residual), for
     analysis (``benchmarks/likelihood.py``, ``benchmarks/error_analysis.py``)."""
     d = iteration_dir(run_dir, k)
     d.mkdir(parents=True, exist_ok=True)
@@ -143,7 +143,7 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
     """One list of frame dicts per view: the input's keys untouched, the results added."""
     zoo = getattr(dm, "zoo", None)
     n, v = labels.num_frames, labels.num_views
-    s = sample_scores(labels.score)
+    s = sample_scores(labels.residual)
     complete, trusted, lik = labels.complete, labels.trusted, final_likelihood(labels)
     views = []
     for k in range(v):
@@ -155,7 +155,7 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
             base[KEY_S_PRED] = labels.S[i].astype(np.float64)
             base[KEY_BBOX] = labels.box[i, k].astype(np.float64)
             base[KEY_CONFIDENCE] = bool(complete[i, k])  # per sample: every joint trusted (MBW-Zoo)
-            base[KEY_JOINT_CONFIDENCE] = trusted[i, k].copy()
+            base[KEY_JOINT_TRUSTED] = trusted[i, k].copy()
             base[KEY_LIKELIHOOD] = lik[i, k].astype(np.float64)
             base[KEY_UNCERTAINTY] = float(s[i, k])
             frames.append(base)
@@ -169,7 +169,7 @@ def final_likelihood(labels: LabelSet) -> np.ndarray:
     residual (1 at zero, 0.5 at the threshold); NaN where the joint is missing."""
     from mbw.likelihood import likelihood_from_residual
 
-    lik_sample = likelihood_from_residual(sample_scores(labels.score), labels.meta.get("threshold"), labels.accepted)
+    lik_sample = likelihood_from_residual(sample_scores(labels.residual), labels.meta.get("threshold"), labels.accepted)
     lik = np.where(np.isfinite(labels.likelihood), labels.likelihood, lik_sample[..., None])
     lik = np.where(labels.manual[..., None], 1.0, lik)
     return np.where(labels.mask, lik, np.nan).astype(np.float32)
@@ -240,7 +240,7 @@ def write_report(run_dir: Path, dm, labels: LabelSet, history: list[dict], video
 
     rep = Path(run_dir) / "report"
     rep.mkdir(parents=True, exist_ok=True)
-    s = sample_scores(labels.score)
+    s = sample_scores(labels.residual)
     names = list(dm.sequence.view_names)
     thr = labels.meta.get("threshold")
     viz.save_figure(viz.plot_residual_histograms(s, thr, names), rep / "residual_histograms.png")
@@ -261,7 +261,7 @@ def log_iteration(trainer, dm, labels: LabelSet, code: np.ndarray | None, metric
     """TensorBoard images and figures for one iteration (skipped for other loggers)."""
     from mbw import viz
 
-    s = sample_scores(labels.score)
+    s = sample_scores(labels.residual)
     names = list(dm.sequence.view_names)
     for logger in trainer.loggers:
         exp = getattr(logger, "experiment", None)

@@ -5,7 +5,7 @@ detector predictions, the previous labels themselves) each scored by an outlier 
 :func:`select_labels` picks, per (frame, view), the accepted candidate with the lowest score,
 then decides per joint (:class:`SelectConfig`: by default a joint is accepted when its residual
 under the prior is within the filter's threshold, or corrected when it passes after a left/right
-swap was undone (:mod:`mbw.swaps`); a heatmap floor and a likelihood floor are options), else
+swap was undone (:mod:`mbw.swaps`); a heatmap-peak floor and a likelihood floor are options), else
 rejected (kept in ``W`` as the best guess, not trained on). Every joint gets a likelihood
 (:mod:`mbw.likelihood`). Accepted joints are denoised (replaced by the prior's reprojection).
 Manual labels are always kept, bit for bit, all joints accepted.
@@ -36,7 +36,7 @@ class SelectConfig:
         joint_factor: a joint is rejected when its residual is above this times the filter's
             threshold (with the default ``max`` score of a sample, an accepted sample's joints all
             pass at 1.0).
-        min_confidence: a detected joint is rejected when its heatmap peak is below this (0: the
+        min_peak: a detected joint is rejected when its heatmap peak is below this (0: the
             heatmap is not used).
         min_likelihood: a joint is rejected when its likelihood (:mod:`mbw.likelihood`) is below
             this (0: not used). With ``partial`` this is a per-joint selection: each joint in or
@@ -50,7 +50,7 @@ class SelectConfig:
     denoise: bool = True
     min_joint_fraction: float = 0.5
     joint_factor: float = 1.0
-    min_confidence: float = 0.0
+    min_peak: float = 0.0
     min_likelihood: float = 0.0
     partial: bool = False
     likelihood: LikelihoodModel = field(default_factory=LikelihoodModel)
@@ -63,11 +63,11 @@ class Candidate:
     W: np.ndarray  # (N, V, P, 2) raw candidate, pixels
     source: Source | np.ndarray  # one source, or (N, V) per sample
     W_hat: np.ndarray  # (N, V, P, 2) reprojection under the prior
-    score: np.ndarray  # (N, V) per-sample uncertainty (lower is better)
+    score: np.ndarray  # (N, V) per-sample score: the filter's reduction of the residuals (lower is better)
     residual: np.ndarray  # (N, V, P) per-joint residual
     accept: np.ndarray  # (N, V) bool
     threshold: float = float("inf")  # the filter's threshold on residuals
-    confidence: np.ndarray | None = None  # (N, V, P) heatmap peak of a detection in [0, 1]; None: no heatmap
+    peak: np.ndarray | None = None  # (N, V, P) heatmap peak of a detection in [0, 1]; None: no heatmap
     corrected: np.ndarray | None = None  # (N, V, P) bool the joint was corrected (a left/right swap undone)
 
 
@@ -81,9 +81,9 @@ def joint_decisions(cand: Candidate, config: SelectConfig, likelihood: np.ndarra
     if np.isfinite(cand.threshold):
         with np.errstate(invalid="ignore"):
             ok &= ~(cand.residual > config.joint_factor * cand.threshold)  # a joint with no residual passes
-    if cand.confidence is not None and config.min_confidence > 0:
+    if cand.peak is not None and config.min_peak > 0:
         with np.errstate(invalid="ignore"):
-            ok &= ~(cand.confidence < config.min_confidence)
+            ok &= ~(cand.peak < config.min_peak)
     if config.min_likelihood > 0:
         if likelihood is None:
             likelihood = joint_likelihood(cand, config.likelihood)
@@ -98,7 +98,7 @@ def joint_likelihood(cand: Candidate, model: LikelihoodModel) -> np.ndarray:
     residual (a filter without one) counts as at the threshold."""
     thr = cand.threshold if np.isfinite(cand.threshold) and cand.threshold > 0 else np.nan
     ratio = np.nan_to_num(np.asarray(cand.residual, np.float64) / thr, nan=1.0)
-    lik = model(ratio, cand.confidence)
+    lik = model(ratio, cand.peak)
     return np.where(np.isfinite(cand.W).all(-1), lik, np.nan).astype(np.float32)
 
 
@@ -106,10 +106,10 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
     """Build the next labeled set from scored candidates (see module docstring)."""
     n, v, p, _ = prev.W.shape
     W = np.full((n, v, p, 2), np.nan, np.float32)
-    score = np.full((n, v, p), np.nan, np.float32)
+    residual = np.full((n, v, p), np.nan, np.float32)
     accepted = np.zeros((n, v), bool)
     source = np.zeros((n, v), np.int8)
-    joint = np.zeros((n, v, p), np.int8)
+    joint_state = np.zeros((n, v, p), np.int8)
     likelihood = np.full((n, v, p), np.nan, np.float32)
     best = np.full((n, v), np.inf)
 
@@ -128,12 +128,12 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
         trusted = joint_ok & ok[..., None]
         denoised = np.where(trusted[..., None], cand.W_hat, cand.W) if config.denoise else cand.W
         W[better] = denoised[better]
-        score[better] = cand.residual[better]
+        residual[better] = cand.residual[better]
         accepted[better] = ok[better]
         good = JointState.ACCEPTED if cand.corrected is None else np.where(
             cand.corrected, JointState.CORRECTED, JointState.ACCEPTED)
         state = np.where(present, np.where(trusted, good, JointState.REJECTED), JointState.NONE)
-        joint[better] = state[better]
+        joint_state[better] = state[better]
         likelihood[better] = lik[better]
         src = np.broadcast_to(np.asarray(cand.source, np.int8), (n, v))
         source[better] = src[better]
@@ -142,10 +142,10 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
     if not config.revoke:
         keep = prev.accepted & ~accepted & ~prev.manual
         W[keep] = prev.W[keep]
-        score[keep] = prev.score[keep]
+        residual[keep] = prev.residual[keep]
         accepted[keep] = True
         source[keep] = prev.source[keep]
-        joint[keep] = prev.joint[keep]
+        joint_state[keep] = prev.joint_state[keep]
         likelihood[keep] = prev.likelihood[keep]
 
     man = prev.manual
@@ -153,20 +153,22 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
     accepted[man] = True
     source[man] = int(Source.MANUAL)
     present = np.isfinite(prev.W[man]).all(-1)
-    joint[man] = np.where(present, JointState.ACCEPTED, JointState.NONE)
+    joint_state[man] = np.where(present, JointState.ACCEPTED, JointState.NONE)
     likelihood[man] = np.where(present, 1.0, np.nan)
-    return LabelSet(W=W, manual=man.copy(), score=score, accepted=accepted, source=source,
-                    S=prev.S.copy(), box=prev.box.copy(), joint=joint, likelihood=likelihood, meta=dict(prev.meta))
+    return LabelSet(W=W, manual=man.copy(), residual=residual, accepted=accepted, source=source,
+                    S=prev.S.copy(), box=prev.box.copy(), joint_state=joint_state, likelihood=likelihood,
+                    meta=dict(prev.meta))
 
 
 def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]:
     """Rank frames to label next: rejected stretches, longest and worst first.
 
     A stretch is a run of consecutive frames in which at least one view is rejected. Each stretch
-    suggests one frame: the one with the most rejected views and the highest score in it.
+    suggests one frame: the one with the most rejected views and the highest residual in it (a
+    sample's residual: the largest of its joints').
     """
     rejected = ~labels.accepted  # (N, V)
-    s = np.nan_to_num(sample_scores(labels.score), nan=1.0)
+    s = np.nan_to_num(sample_scores(labels.residual), nan=1.0)
     frame_bad = np.any(rejected, axis=1)  # (N,)
     rows: list[dict] = []
     i, n = 0, len(frame_bad)
@@ -188,10 +190,10 @@ def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]
             "stretch_length": int(j - i + 1),
             "views_rejected": int(views_bad[k]),
             "views": ";".join(str(int(x)) for x in np.nonzero(rejected[idx[k]])[0]),
-            "score": float(worst[k]) if np.isfinite(worst[k]) else float("nan"),
+            "residual": float(worst[k]) if np.isfinite(worst[k]) else float("nan"),
         })
         i = j + 1
-    rows.sort(key=lambda r: (-r["stretch_length"] * r["views_rejected"], -np.nan_to_num(r["score"])))
+    rows.sort(key=lambda r: (-r["stretch_length"] * r["views_rejected"], -np.nan_to_num(r["residual"])))
     for rank, r in enumerate(rows, 1):
         r["rank"] = rank
     return rows[:max_rows] if max_rows else rows
@@ -200,13 +202,13 @@ def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]
 def frames_to_label_csv(rows: list[dict], view_names: list[str]) -> str:
     """The CSV text of :func:`frames_to_label` rows, with view names."""
     buf = io.StringIO()
-    fields = ["rank", "frame", "views", "views_rejected", "score", "stretch_start", "stretch_end",
+    fields = ["rank", "frame", "views", "views_rejected", "residual", "stretch_start", "stretch_end",
               "stretch_length"]
     w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
     for r in rows:
         r = dict(r)
         r["views"] = ";".join(view_names[int(x)] for x in r["views"].split(";") if x != "")
-        r["score"] = f"{r['score']:.4f}"
+        r["residual"] = f"{r['residual']:.4f}"
         w.writerow({k: r[k] for k in fields})
     return buf.getvalue()

@@ -53,14 +53,14 @@ def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_
 
 
 def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source | np.ndarray,
-                     confidence: np.ndarray | None = None, corrected: np.ndarray | None = None
+                     peak: np.ndarray | None = None, corrected: np.ndarray | None = None
                      ) -> tuple[Candidate, FilterResult]:
     """Score one candidate set (``source``: one, or (N, V) per sample) under a fitted outlier
-    filter; ``confidence`` (N, V, P) is the detector's heatmap peak of a detection set,
+    filter; ``peak`` (N, V, P) is the detector's heatmap peak of a detection set,
     ``corrected`` (N, V, P) bool the joints :func:`correct_swaps` exchanged."""
     res = prior.score(W)
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
-                     accept=res.accept, threshold=float(res.threshold), confidence=confidence,
+                     accept=res.accept, threshold=float(res.threshold), peak=peak,
                      corrected=corrected), res
 
 
@@ -100,7 +100,7 @@ def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float,
 def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray, batch_size: int,
                      progress: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Detector predictions on every sample of ``dm``: keypoints (N, V, P, 2) in pixels and
-    their heatmap confidence (N, V, P) in [0, 1]."""
+    their heatmap peak (N, V, P) in [0, 1]."""
     from mbw.inference import predict_keypoints
     from mbw.sequence import all_samples
 

@@ -5,7 +5,7 @@ order given (``OUTPUT/views.json`` maps names to inputs); views need not have th
 Without boxes the whole frame is the crop (or ``--box x0,y0,x1,y1`` for every frame). Writes
 per view ``OUTPUT/CAM_<k>.csv`` (DeepLabCut CSV, the heatmap peak as ``likelihood``),
 ``OUTPUT/annot/CAM_<k>.pkl`` (MBW-Zoo: ``W_Predictions``, ``BBox``, ``confidence`` = mean
-joint peak >= ``--min-confidence``, ``joint_confidence`` per joint, ``W_GT`` all NaN) and with
+joint peak >= ``--min-confidence``, ``joint_peak``: each joint's heatmap peak, ``W_GT`` all NaN) and with
 ``--labeled-video`` ``OUTPUT/CAM_<k>_labeled.mp4``. Inputs are never written to.
 """
 
@@ -97,29 +97,29 @@ def run(args: argparse.Namespace) -> int:
         boxes = np.full((n, 1, 4), np.nan, np.float32)
         if box is not None:
             boxes[:] = box
-        W, conf = predict_keypoints(model, seq, all_samples(n, 1), boxes, batch_size=args.batch_size, progress=progress)
-        W, conf = W[:, 0], conf[:, 0]  # (N, P, 2), (N, P)
+        W, peak = predict_keypoints(model, seq, all_samples(n, 1), boxes, batch_size=args.batch_size, progress=progress)
+        W, peak = W[:, 0], peak[:, 0]  # (N, P, 2), (N, P)
         used_box = np.broadcast_to(box if box is not None else np.array([0, 0, w - 1, h - 1], np.float32), (n, 4))
         if isinstance(src, ImageFolderSource):
             index: list[str | int] = [f.name for f in src.files[:n]]
         else:
             index = list(range(n))
-        write_dlc_csv(out / f"{name}.csv", W, conf, list(skeleton.names), scorer="mbw", index=index)
+        write_dlc_csv(out / f"{name}.csv", W, peak, list(skeleton.names), scorer="mbw", index=index)
         frames = make_frames(
             np.full_like(W[:, None], np.nan),
             W_pred=W[:, None],
             bbox=used_box[:, None],
-            confidence=(conf.mean(-1) >= args.min_confidence)[:, None],
+            confidence=(peak.mean(-1) >= args.min_confidence)[:, None],
         )[0]
-        for f, c in zip(frames, conf, strict=True):
-            f["joint_confidence"] = c.astype(np.float64)
+        for f, c in zip(frames, peak, strict=True):
+            f["joint_peak"] = c.astype(np.float64)
         write_view(out / "annot" / f"{name}.pkl", frames)
         if args.labeled_video:
             from mbw.viz import write_labeled_video
 
             fps = args.fps or (src.fps if isinstance(src, VideoSource) and src.fps > 0 else 30.0)
             write_labeled_video((seq.frame(0, i) for i in range(n)), W, skeleton, out / f"{name}_labeled.mp4", fps=fps)
-        print(f"{name}: {path} -> {n} frames, mean confidence {np.nanmean(conf):.2f}")
+        print(f"{name}: {path} -> {n} frames, mean heatmap peak {np.nanmean(peak):.2f}")
     from mbw.io.atomic import write_text_atomic
 
     views = {name: str(p) for name, p in zip(names, inputs, strict=True)}

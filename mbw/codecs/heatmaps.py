@@ -1,4 +1,4 @@
-"""Gaussian heatmap targets, sub-pixel peak decoding and peak confidence.
+"""Gaussian heatmap targets, sub-pixel peak decoding and each peak's value.
 
 Coordinates are in pixels with pixel *centres* at integers (the OpenCV convention). A heatmap
 of size ``h`` covers a crop of size ``input_size`` with stride ``s = input_size / h``; heatmap
@@ -72,8 +72,8 @@ def _refine_at(flat: Tensor, y: Tensor, x: Tensor, h: int, w: int) -> tuple[Tens
     dx, gx = torch.where(inner_x, dx, 0.0), torch.where(inner_x, gx, 0.0)
     dy, gy = torch.where(inner_y, dy, 0.0), torch.where(inner_y, gy, 0.0)
     coords = torch.stack([x.float() + dx, y.float() + dy], -1)
-    confidence = torch.where(peak > _EPS, peak * torch.exp(gx + gy), peak)
-    return coords, confidence.clamp(0.0, 1.0)
+    value = torch.where(peak > _EPS, peak * torch.exp(gx + gy), peak)
+    return coords, value.clamp(0.0, 1.0)
 
 
 def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
@@ -84,7 +84,7 @@ def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
 
     Returns:
         coords: (..., P, 2) x, y in heatmap pixels (sub-pixel).
-        confidence: (..., P) the value of the fitted sub-pixel peak, clipped to [0, 1] (1 for a
+        peak: (..., P) the value of the fitted sub-pixel peak, clipped to [0, 1] (1 for a
             clean target).
     """
     hm = heatmaps.float()
@@ -92,8 +92,8 @@ def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
     flat = hm.flatten(-2)  # (..., P, h*w)
     idx = flat.argmax(-1, keepdim=True)  # (..., P, 1)
     y = torch.div(idx, w, rounding_mode="floor")
-    coords, confidence = _refine_at(flat, y, idx - y * w, h, w)
-    return coords[..., 0, :], confidence[..., 0]
+    coords, peak = _refine_at(flat, y, idx - y * w, h, w)
+    return coords[..., 0, :], peak[..., 0]
 
 
 def heatmap_peaks(heatmaps: Tensor, k: int = 3, radius: int = 2) -> tuple[Tensor, Tensor]:

@@ -2,10 +2,10 @@
 frames it asks to label next (``RUN/frames_to_label.csv``), a status per joint and the command
 that goes on with the corrected labels.
 
-Joint status, from the last iteration's ``labels.npz`` (per-joint residuals and the threshold):
-``accepted`` (the sample is in the labeled set and the joint fits the prior), ``corrected``
-(the sample is accepted but this joint was replaced by the prior's reprojection) or ``rejected``
-(the sample is not in the labeled set). Without ``labels.npz`` a joint has its sample's status.
+Joint status (:class:`~mbw.labels.JointState`), from the last iteration's ``labels.npz`` (its
+``joint_state``): ``accepted`` (the joint is trusted: its sample is in the labeled set and the
+joint passed selection), ``corrected`` (trusted after a correction, e.g. a left/right swap undone)
+or ``rejected`` (not trusted). Without ``labels.npz`` a joint has its sample's status.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
+from mbw.labels import JointState
 
-ACCEPTED, CORRECTED, REJECTED = 0, 1, 2
-STATUS_NAMES = ("accepted", "corrected", "rejected")
+#: the status names the review page draws (``static/labeler.js``), by :class:`JointState`
+STATUS_NAMES = {JointState.ACCEPTED: "accepted", JointState.CORRECTED: "corrected", JointState.REJECTED: "rejected"}
 
 
 @dataclass
@@ -32,7 +33,7 @@ class RunResults:
     W: np.ndarray  # (N, V, P, 2) the run's labels
     accepted: np.ndarray  # (N, V) bool
     uncertainty: np.ndarray  # (N, V) residual under the prior (NaN where unscored)
-    status: np.ndarray  # (N, V, P) int8: ACCEPTED, CORRECTED or REJECTED
+    status: np.ndarray  # (N, V, P) int8 JointState: ACCEPTED, CORRECTED or REJECTED
     rows: list[dict]  # frames_to_label.csv rows, in rank order
     box: np.ndarray | None = None  # (N, V, 4) the run's box of each sample (x0, y0, x1, y1), if saved
 
@@ -54,7 +55,7 @@ def points_json(W: np.ndarray) -> list | None:
 
 
 def read_frames_to_label(path: Path, view_names: list[str], num_frames: int) -> list[dict]:
-    """Rows of ``frames_to_label.csv``: ``rank``, ``frame``, ``views`` (indices), ``score``..."""
+    """Rows of ``frames_to_label.csv``: ``rank``, ``frame``, ``views`` (indices), ``residual``..."""
     if not path.exists():
         return []
     rows = []
@@ -65,8 +66,8 @@ def read_frames_to_label(path: Path, view_names: list[str], num_frames: int) -> 
                 if not 0 <= frame < num_frames:
                     raise InputError(path, f"line {line}: frame {frame} is outside the {num_frames} frames")
                 views = [view_names.index(v) for v in (r.get("views") or "").split(";") if v in view_names]
-                score = float(r["score"]) if r.get("score") not in (None, "", "nan") else None
-                rows.append({"rank": int(r["rank"]), "frame": frame, "views": views, "score": score,
+                residual = float(r["residual"]) if r.get("residual") not in (None, "", "nan") else None
+                rows.append({"rank": int(r["rank"]), "frame": frame, "views": views, "residual": residual,
                              "stretch": [int(r["stretch_start"]), int(r["stretch_end"])]})
     except (KeyError, ValueError, TypeError) as exc:
         raise InputError(path, f"not a frames_to_label.csv written by mbw fit ({exc})") from None
@@ -106,16 +107,14 @@ def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int,
             u = f.get("uncertainty")
             if isinstance(u, int | float):
                 unc[i, v] = float(u)
-    status = np.where(accepted[..., None], ACCEPTED, REJECTED).astype(np.int8)
+    status = np.where(accepted[..., None], JointState.ACCEPTED, JointState.REJECTED).astype(np.int8)
     status = np.broadcast_to(status, W.shape[:3]).copy()
     npz = _last_iteration(run_dir)
     if npz is not None:
-        from mbw.labels import JointState
-
         ls = LabelSet.load(npz)
         if ls.W.shape == W.shape:  # the loop's own per-joint decisions
-            status = np.select([ls.joint == JointState.CORRECTED, ls.trusted], [CORRECTED, ACCEPTED],
-                               REJECTED).astype(np.int8)
+            status = np.select([ls.joint_state == JointState.CORRECTED, ls.trusted],
+                               [JointState.CORRECTED, JointState.ACCEPTED], JointState.REJECTED).astype(np.int8)
     rows = read_frames_to_label(run_dir / "frames_to_label.csv", list(view_names), num_frames)
     return RunResults(run_dir=run_dir, W=W, accepted=np.asarray(accepted, bool), uncertainty=unc,
                       status=status, rows=rows, box=zoo.bbox)

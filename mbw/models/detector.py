@@ -6,7 +6,7 @@ one heatmap per joint. Training uses Gaussian targets and an MSE loss weighted p
 blur on the augmented crops, AdamW with warm-up and cosine decay. Validation on the held-out
 split logs ``val/loss``, ``val/pck`` (PCK@``pck_threshold`` of the keypoints' box diagonal) and
 ``val/nme`` (mean error / box diagonal). Predictions are decoded to sub-pixel heatmap peaks,
-mapped back to full-image pixels, and keep the peak value as a per-joint confidence; running a
+mapped back to full-image pixels, and keep each joint's heatmap peak value (``peak``); running a
 detector over a whole sequence is :func:`mbw.inference.predict_keypoints`.
 """
 
@@ -223,14 +223,14 @@ class KeypointDetector(L.LightningModule):
         self._say_flip_off()
 
     def predict_crops(self, images: Tensor) -> tuple[Tensor, Tensor]:
-        """(B, 3, S, S) -> keypoints (B, P, 2) in crop pixels and confidence (B, P)."""
+        """(B, 3, S, S) -> keypoints (B, P, 2) in crop pixels and their heatmap peak (B, P)."""
         hm = self(images).float()  # (B, P, h, h)
         if self.flips:
             perm = self.skeleton.flip_permutation()
             hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
             hm = 0.5 * (hm + hm_f)
-        xy, conf = decode_heatmaps(hm)
-        return heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size), conf
+        xy, peak = decode_heatmaps(hm)
+        return heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size), peak
 
     # -- training ------------------------------------------------------------------------------
     @staticmethod
@@ -307,10 +307,10 @@ class KeypointDetector(L.LightningModule):
                 group["lr"] = lr
 
     def predict_step(self, batch: CropBatch, batch_idx: int) -> dict[str, Tensor]:
-        xy, conf = self.predict_crops(batch["image"])
+        xy, peak = self.predict_crops(batch["image"])
         A = batch["affine"].to(xy.dtype)  # (B, 2, 3) crop -> image
         img = xy @ A[:, :, :2].transpose(1, 2) + A[:, None, :, 2]  # (B, P, 2)
-        return {"keypoints": img, "confidence": conf, "frame": batch["frame"], "view": batch["view"]}
+        return {"keypoints": img, "peak": peak, "frame": batch["frame"], "view": batch["view"]}
 
 
 # -- checkpoints ----------------------------------------------------------------------------------

@@ -184,7 +184,7 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
     assert np.array_equal(saved.W, new.W, equal_nan=True) and np.array_equal(saved.accepted, new.accepted)
     # what it chose from is kept for analysis: the detections with their heatmap confidence
     with np.load(tmp_path / "iterations" / "iter_01" / "candidates.npz") as cands:
-        assert np.array_equal(cands["W"], W_det, equal_nan=True) and (cands["confidence"] == 0.9).all()
+        assert np.array_equal(cands["W"], W_det, equal_nan=True) and (cands["peak"] == 0.9).all()
         assert cands["residual"].shape == W_det.shape[:3] and float(cands["threshold"]) > 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mbw.bootstrap.select import (
     Candidate,
@@ -82,13 +83,14 @@ def test_frames_to_label_groups_stretches():
     labels.accepted[3:6, 0] = False
     labels.accepted[4, 1] = False
     labels.accepted[8, 1] = False
-    labels.score[:] = 0.01
-    labels.score[4, 0] = 0.3
+    labels.residual[:] = 0.01
+    labels.residual[4, 0] = 0.3
     rows = frames_to_label(labels)
     assert [r["stretch_start"] for r in rows] == [3, 8]
     assert rows[0]["frame"] == 4 and rows[0]["views_rejected"] == 2 and rows[0]["rank"] == 1
     text = frames_to_label_csv(rows, ["CAM_1", "CAM_2"])
-    assert text.splitlines()[0].startswith("rank,frame,views")
+    assert text.splitlines()[0] == "rank,frame,views,views_rejected,residual,stretch_start,stretch_end,stretch_length"
+    assert rows[0]["residual"] == pytest.approx(0.3)  # the stretch's worst sample residual
     assert "CAM_1;CAM_2" in text.splitlines()[1]
 
 
@@ -105,20 +107,20 @@ def test_joints_are_decided_one_by_one_and_manual_joints_are_always_accepted():
     conf = np.full((n, v, p), 0.9, np.float32)
     conf[3, 1, 0] = 0.1  # one low heatmap peak
     cand = Candidate(W=W, source=Source.DETECTOR, W_hat=W + 1, score=residual.max(-1),
-                     residual=residual, accept=residual.max(-1) <= 0.05, threshold=0.05, confidence=conf)
-    config = SelectConfig(min_confidence=0.3)
+                     residual=residual, accept=residual.max(-1) <= 0.05, threshold=0.05, peak=conf)
+    config = SelectConfig(min_peak=0.3)
     out = select_labels(prev, [cand], config)
-    assert (out.joint[0] == JointState.ACCEPTED).all() and (out.likelihood[0] == 1).all()  # manual
-    assert not out.accepted[1, 0] and (out.joint[1, 0] == JointState.REJECTED).all()
-    assert out.accepted[3, 1] and list(out.joint[3, 1]) == [JointState.REJECTED, JointState.ACCEPTED,
+    assert (out.joint_state[0] == JointState.ACCEPTED).all() and (out.likelihood[0] == 1).all()  # manual
+    assert not out.accepted[1, 0] and (out.joint_state[1, 0] == JointState.REJECTED).all()
+    assert out.accepted[3, 1] and list(out.joint_state[3, 1]) == [JointState.REJECTED, JointState.ACCEPTED,
                                                             JointState.ACCEPTED]
     assert out.W[3, 1, 0, 0] == 10.0 and out.W[3, 1, 1, 0] == 11.0  # only trusted joints are denoised
     assert np.isnan(out.training_W()[3, 1, 0]).all() and (out.training_W()[3, 1, 1] == 11.0).all()
-    assert out.joint[2, 0, 2] == JointState.NONE and np.isnan(out.likelihood[2, 0, 2])
+    assert out.joint_state[2, 0, 2] == JointState.NONE and np.isnan(out.likelihood[2, 0, 2])
     assert not out.complete[3, 1] and out.complete[2, 1]
     # ... unless partial samples are allowed: then its other joints are trained on
-    part = select_labels(prev, [cand], SelectConfig(min_confidence=0.3, partial=True))
-    assert part.accepted[1, 0] and list(part.joint[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
+    part = select_labels(prev, [cand], SelectConfig(min_peak=0.3, partial=True))
+    assert part.accepted[1, 0] and list(part.joint_state[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
                                                               JointState.ACCEPTED]
     # the likelihood follows the model: lower for the far joint and for the weak heatmap peak
     lik = out.likelihood
@@ -139,11 +141,11 @@ def test_per_joint_selection_by_likelihood_takes_each_joint_on_its_own_evidence(
     conf = np.full((n, v, p), 0.95, np.float32)
     conf[2, 1, :2] = 0.2  # two weak heatmap peaks: a sample with too few good joints left
     cand = Candidate(W=W, source=Source.DETECTOR, W_hat=W, score=residual.max(-1), residual=residual,
-                     accept=residual.max(-1) <= 0.05, threshold=0.05, confidence=conf)
+                     accept=residual.max(-1) <= 0.05, threshold=0.05, peak=conf)
     out = select_labels(prev, [cand], SelectConfig(min_likelihood=0.7, partial=True, joint_factor=100.0))
-    assert out.accepted[1, 0] and list(out.joint[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
+    assert out.accepted[1, 0] and list(out.joint_state[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED,
                                                             JointState.ACCEPTED]
-    assert not out.accepted[2, 1] and (out.joint[2, 1] == JointState.REJECTED).all()
+    assert not out.accepted[2, 1] and (out.joint_state[2, 1] == JointState.REJECTED).all()
     assert out.accepted[3].all() and (out.likelihood[3] >= 0.7).all()
 
 
@@ -162,7 +164,7 @@ def test_joints_the_swap_correction_exchanged_are_corrected_when_trusted():
     cand.corrected[1, 1, :2] = True  # exchanged, trusted
     cand.corrected[3, 0, :2] = True  # exchanged, but its sample is rejected
     out = select_labels(prev, [cand], SelectConfig())
-    assert (out.joint[1, 1, :2] == JointState.CORRECTED).all() and out.joint[1, 1, 2] == JointState.ACCEPTED
-    assert (out.joint[3, 0] == JointState.REJECTED).all()
-    assert (out.joint[0] == JointState.ACCEPTED).all()  # manual
+    assert (out.joint_state[1, 1, :2] == JointState.CORRECTED).all() and out.joint_state[1, 1, 2] == JointState.ACCEPTED
+    assert (out.joint_state[3, 0] == JointState.REJECTED).all()
+    assert (out.joint_state[0] == JointState.ACCEPTED).all()  # manual
     assert out.trusted[1, 1, :2].all()  # the detector trains on corrected joints

@@ -75,7 +75,7 @@ def test_video_writes_csv_zoo_and_labeled_video(tmp_path, ckpt, video):
         view = read_view(out / "annot" / f"CAM_{k}.pkl")
         assert len(view) == 5 and np.allclose(view[0]["W_Predictions"], W[0], atol=1e-3)
         assert np.allclose(view[0]["BBox"], [0, 0, 47, 39]) and isinstance(view[0]["confidence"], bool)
-        assert view[0]["joint_confidence"].shape == (3,) and np.isnan(view[0]["W_GT"]).all()
+        assert view[0]["joint_peak"].shape == (3,) and np.isnan(view[0]["W_GT"]).all()
         cap = cv2.VideoCapture(str(out / f"CAM_{k}_labeled.mp4"))
         assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 5
         cap.release()

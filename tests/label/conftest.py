@@ -42,18 +42,18 @@ def make_run(scene, run: Path) -> Path:
     accepted = np.ones(W.shape[:2], bool)
     accepted[10:15, 1] = False
     W[10:15, 1] += 6.0
-    score = np.full(W.shape[:3], 0.01, np.float32)
-    score[10:15, 1] = 0.2
-    score[20, 0, 3] = 0.5  # one joint of an accepted sample corrected by the loop
-    joint = np.where(accepted[..., None], JointState.ACCEPTED, JointState.REJECTED).repeat(W.shape[2], -1)
-    joint[20, 0, 3] = JointState.CORRECTED
+    residual = np.full(W.shape[:3], 0.01, np.float32)
+    residual[10:15, 1] = 0.2
+    residual[20, 0, 3] = 0.5  # one joint of an accepted sample corrected by the loop
+    joint_state = np.where(accepted[..., None], JointState.ACCEPTED, JointState.REJECTED).repeat(W.shape[2], -1)
+    joint_state[20, 0, 3] = JointState.CORRECTED
     frames = make_frames(np.full_like(W, np.nan), W_pred=W, confidence=accepted)
     for v, view in enumerate(frames):
         for i, f in enumerate(view):
-            f["uncertainty"] = float(score[i, v].max())
+            f["uncertainty"] = float(residual[i, v].max())
     save_zoo(run / "labels", sc.view_names, frames)
-    ls = LabelSet(W=W.astype(np.float32), manual=np.zeros_like(accepted), score=score, accepted=accepted,
-                  joint=joint, meta={"threshold": 0.05})
+    ls = LabelSet(W=W.astype(np.float32), manual=np.zeros_like(accepted), residual=residual, accepted=accepted,
+                  joint_state=joint_state, meta={"threshold": 0.05})
     (run / "iterations" / "iter_01").mkdir(parents=True)
     ls.save(run / "iterations" / "iter_01" / "labels.npz")
     (run / "frames_to_label.csv").write_text(frames_to_label_csv(frames_to_label(ls), sc.view_names))

@@ -179,6 +179,7 @@ def test_review_correction(server, browser) -> None:
     frame = int(browser.execute_script("return document.body.dataset.frame"))
     review = api(server, "/api/review")
     assert frame == review["rows"][0]["frame"] and 10 <= frame <= 14
+    assert f"{review['rows'][0]['residual']:.3f}" in browser.find_element(By.ID, "rows").text  # the list shows it
     run_w = np.array(browser.execute_script("return S.run.W[1]"), float)
     assert browser.execute_script("return S.run.status[1][0]") == "rejected"
     canvas = browser.find_elements(By.CSS_SELECTOR, "canvas[data-view]")[1]

@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 
 from mbw.errors import InputError
-from mbw.label.review import ACCEPTED, CORRECTED, REJECTED, continue_command, load_run
+from mbw.label.review import continue_command, load_run
+from mbw.labels import JointState
 
 
 def test_load_run(run_dir) -> None:
     res = load_run(run_dir, ["CAM_1", "CAM_2"], 40, 20)
     assert res.W.shape == (40, 2, 20, 2)
     assert (~res.accepted).sum() == 5 and not res.accepted[10:15, 1].any()
-    assert (res.status[10:15, 1] == REJECTED).all()
-    assert res.status[20, 0, 3] == CORRECTED and res.status[20, 0, 2] == ACCEPTED
+    assert (res.status[10:15, 1] == JointState.REJECTED).all()
+    assert res.status[20, 0, 3] == JointState.CORRECTED and res.status[20, 0, 2] == JointState.ACCEPTED
     assert [r["frame"] for r in res.rows] and 10 <= res.rows[0]["frame"] <= 14 and res.rows[0]["views"] == [1]
     f = res.frame(12)
     assert f["status"][1][0] == "rejected" and f["accepted"] == [True, False]

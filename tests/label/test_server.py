@@ -168,6 +168,7 @@ def test_review_api(root, run_dir) -> None:
     c, _ = authed(root, run_dir)
     r = c.get("/api/review").json()
     assert r["rows"][0]["frame"] in range(10, 15) and len(r["accepted"]) == 2 and len(r["accepted"][0]) == 40
+    assert r["rows"][0]["residual"] == pytest.approx(0.2)  # frames_to_label.csv's column, the worst sample's
     assert "--data.root" in r["command"]
     f = c.get("/api/frame/12").json()
     assert f["run"]["status"][1][0] == "rejected" and f["W"][1][0] is None

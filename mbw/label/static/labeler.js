@@ -372,7 +372,7 @@ function renderRows() {
   S.review.rows.forEach((r, k) => {
     const d = document.createElement("div");
     d.textContent = "#" + r.rank + " frame " + r.frame + "  " + r.views.map((v) => S.info.views[v]).join(",") +
-      (r.score === null ? "" : "  " + r.score.toFixed(3));
+      (r.residual === null ? "" : "  " + r.residual.toFixed(3));
     d.className = (r.frame === S.frame ? "current " : "") + (labeled.has(r.frame) ? "done" : "");
     d.onclick = () => loadFrame(k);
     box.appendChild(d);
