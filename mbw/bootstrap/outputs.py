@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from mbw.bootstrap.select import frames_to_label, frames_to_label_csv
 from mbw.evaluation import evaluate_labels
-from mbw.filters import sample_scores
+from mbw.filters import OutlierFilter, sample_scores
 from mbw.io.atomic import atomic_path, write_text_atomic
 from mbw.io.zoo import (
     KEY_BBOX,
@@ -56,7 +56,8 @@ def completed_iterations(run_dir: Path) -> list[int]:
     return sorted(found)
 
 
-def iteration_metrics(labels: LabelSet, ground_truth, prior, bone: tuple[int, int] | None = None) -> dict[str, Any]:
+def iteration_metrics(labels: LabelSet, ground_truth, prior: OutlierFilter,
+                      bone: tuple[int, int] | None = None) -> dict[str, Any]:
     """Scalars describing one iteration's labeled set (and its accuracy, with ground truth; PCK
     also normalised by ``bone``)."""
     m: dict[str, Any] = {}
@@ -68,10 +69,8 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior, bone: tuple[int, in
     finite = s[np.isfinite(s)]
     for q in (50, 90, 99):
         m[f"residual/q{q}"] = float(np.percentile(finite, q)) if finite.size else float("nan")
-    thr = getattr(prior, "threshold", None)
-    if thr is not None:
-        m["threshold"] = float(thr)
-    history = getattr(prior, "history", None)
+    m["threshold"] = float(prior.threshold)
+    history = prior.history
     if history:  # the prior's training curve: report its last entry
         for key, val in history[-1].items():
             if key not in ("epoch", "step") and isinstance(val, int | float):

@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mbw.label.suggest import Predictor
+
+if TYPE_CHECKING:
+    from mbw.prior import ShapePriorFilter
 
 
 def default_prior_config():
@@ -39,7 +42,7 @@ class PriorService:
         self.retrain_every = int(retrain_every)
         self.min_view_clicks = int(min_view_clicks)
         self.config = config
-        self.filter: Any = None  # a ShapePriorFilter once trained
+        self.filter: ShapePriorFilter | None = None  # once trained
         self.trained_on = 0  # trusted frames of the prior in use
         self.state = "none"  # none | training | ready | failed
         self.message = ""
@@ -51,7 +54,7 @@ class PriorService:
     # -- queries ---------------------------------------------------------------------------
     @property
     def threshold(self) -> float:
-        return float(getattr(self.filter, "threshold", 0.05))
+        return 0.05 if self.filter is None else float(self.filter.threshold)
 
     def predictor(self) -> Predictor | None:
         flt = self.filter
