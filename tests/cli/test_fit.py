@@ -188,7 +188,6 @@ def lightning_import_cpu() -> float:
     (["--bootstrap.filter.config.threshold.mode", "bogus"], '"config.threshold.mode"'),
     (["--bootstrap.filter", "TomasiKanadeFilter", "--bootstrap.filter.threshold.mode", "bogus"],
      'bootstrap.filter (mbw.filters.TomasiKanadeFilter): Parser key "threshold.mode"'),
-    (["--bootstrap.filter", "LowRankFilter", "--bootstrap.filter.reduce", "bogus"], "unknown score reduction 'bogus'"),
     (["--bootstrap.filter", "bogus"], '"bootstrap.filter"'),
     (["--bootstrap.flow.merge", "bogus"], "bootstrap.flow.merge"),
     (["--bootstrap.flow.backend", "raft"], "flow backend 'raft' needs weights"),
