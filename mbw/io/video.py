@@ -214,9 +214,18 @@ class VideoReader:
         k = int(self.index.key_before[i])
         self.seeks += 1
         ts = self.index.pts if self.index.seek_ts is None else self.index.seek_ts
-        container.seek(int(ts[k]), stream=stream, backward=True, any_frame=False)
+        self._seek_to(container, stream, int(ts[k]), i)
         self._frames = container.decode(stream)
         self._pos = None
+
+    def _seek_to(self, container, stream, ts: int, i: int) -> None:
+        """``container.seek`` to ``ts``; a demuxer that refuses (a damaged or foreign file) is the
+        file's problem, named as such."""
+        try:
+            container.seek(ts, stream=stream, backward=True, any_frame=False)
+        except av.FFmpegError as exc:
+            self._frames, self._pos = None, None
+            raise InputError(self.path, f"cannot seek to frame {i} ({_reason(exc)}): not a readable video") from None
 
     def _next_frame(self):
         try:
@@ -242,7 +251,7 @@ class VideoReader:
                 else:  # the seek landed past the frame: start from the beginning
                     container, stream = self._ensure_open()
                     self.seeks += 1
-                    container.seek(0, stream=stream, backward=True, any_frame=False)
+                    self._seek_to(container, stream, 0, i)
                     self._frames, self._pos = container.decode(stream), None
             target = int(self.index.pts[i])
             while True:

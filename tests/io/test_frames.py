@@ -131,6 +131,15 @@ def test_truncated_video_is_an_input_error(tmp_path: Path) -> None:
     assert "truncated" in str(e.value)
 
 
+def test_a_file_the_demuxer_will_not_seek_is_an_input_error(tmp_path: Path) -> None:
+    """A PNG signature named .mp4 (found by the fuzz suite): FFmpeg refuses the seek with EPERM."""
+    path = tmp_path / "v.mp4"
+    path.write_bytes(b"\x89PNG\r\n\x1a\n")
+    with pytest.raises(InputError) as e:
+        VideoSource(path, cache_size=0)
+    assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
 def test_damaged_video_fails_on_opening(tmp_path: Path) -> None:
     """The header still says 40 frames, but the later ones cannot be decoded."""
     path = tmp_path / "v.avi"
