@@ -120,6 +120,10 @@ class PriorTrainingConfig:
         joint_dropout: training dropout of single joints from the encoder input.
         view_dropout: training dropout of whole views from the code pooling.
         noise: training jitter of the encoder input (normalised units).
+        restarts: trainings from different initialisations, on the same held-out frames; the one
+            with the lowest validation error is kept. One training in a few ends in a poor local
+            minimum, with several times the others' validation error, a calibrated threshold that
+            accepts wrong joints and a 3D two to three times worse (docs/benchmarks.md, "Restarts").
 
     Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
     "Candidates"), and removed.
@@ -143,6 +147,7 @@ class PriorTrainingConfig:
     joint_dropout: float = 0.1
     view_dropout: float = 0.3
     noise: float = 0.005
+    restarts: int = 2
 
 
 @dataclass
@@ -391,9 +396,11 @@ class ShapePriorFilter(OutlierFilter):
         config: the prior's settings (the loop's ``bootstrap.filter.init_args.config``).
 
     Attributes after :meth:`fit`: ``module`` (the trained :class:`NRSfMPrior`), ``threshold``,
-    ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``,
-    ``val_scores`` (held-out trusted scores used for calibration). ``logger`` (None: none) takes
-    the training curve; :meth:`for_run` sets it and the device from the run.
+    ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``
+    (all restarts), ``val_scores`` (held-out trusted scores used for calibration),
+    ``restart_errors`` (each restart's best validation error) and ``restart`` (the one kept).
+    ``logger`` (None: none) takes the first restart's training curve; :meth:`for_run` sets it and
+    the device from the run.
     """
 
     def __init__(self, config: PriorConfig = _DEFAULT) -> None:
@@ -406,6 +413,9 @@ class ShapePriorFilter(OutlierFilter):
         self.val_scores: np.ndarray = np.zeros(0, np.float32)
         self.num_views: int | None = None
         self.joint_scale: np.ndarray | None = None  # (V, P) typical residual per view and joint
+        self.val_error: float = float("inf")  # the best validation error of the training kept
+        self.restart_errors: list[float] = []
+        self.restart: int = 0
 
     def for_run(self, context: FitContext) -> ShapePriorFilter:
         """An unfitted prior with this one's settings, on ``context``'s device (when it names one)
@@ -436,18 +446,34 @@ class ShapePriorFilter(OutlierFilter):
         return np.sort(frames[n_val:]), np.sort(frames[:n_val])
 
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
-        """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples; calibrate the threshold."""
+        """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples, ``training.restarts`` times
+        (the first restart's logger only); keep the lowest validation error; calibrate the threshold."""
         rt = self.config.runtime
         with _threads(rt.num_threads if rt.accelerator == "cpu" else None):
-            return self._fit(W, trusted)
+            fits = []
+            for r in range(max(1, self.config.training.restarts)):
+                f = self if r == 0 else ShapePriorFilter(self.config)
+                fits.append(f._fit(W, trusted, restart=r))
+        errors = [f.val_error for f in fits]
+        best = fits[int(np.argmin(errors))]
+        if best is not self:
+            logger = self.logger
+            self.__dict__.update(best.__dict__)
+            self.logger = logger
+        self.train_seconds = float(sum(f.train_seconds for f in fits))
+        self.restart_errors = errors
+        return self
 
-    def _fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
+    def _fit(self, W: np.ndarray, trusted: np.ndarray, restart: int = 0) -> ShapePriorFilter:
         W, trusted = _validate(W, trusted)
         # a sample with fewer than MIN_SAMPLE_JOINTS joints fixes no camera; in training, its
         # normalised 2D blows up (one two-joint flow track took the human demo's 3D from 39 mm to 230 mm)
         few = np.isfinite(W).all(-1).sum(-1) < MIN_SAMPLE_JOINTS  # (N, V)
         W = np.where(few[..., None, None], np.nan, W).astype(np.float32)
-        cfg, rt, seed = self.config.training, self.config.runtime, self.config.seed
+        cfg, rt = self.config.training, self.config.runtime
+        # the held-out frames come from the config's seed, the same for every restart
+        seed = self.config.seed + 7919 * restart
+        self.restart = restart
         N, V, P, _ = W.shape
         train_f, val_f = self._split(trusted)
         Wt = np.where(trusted[:, :, None, None], W, np.nan)
@@ -510,6 +536,7 @@ class ShapePriorFilter(OutlierFilter):
             )
             trainer.fit(self.module, train_dl, val_dl)
         self.train_seconds = time.perf_counter() - t0
+        self.val_error = keep.best
         self.module = self.module.cpu().eval()
         self.history = list(self.module.history)
         fit_res = self.score(W, calibrated=False)

@@ -196,3 +196,21 @@ def test_for_run_puts_the_prior_on_the_runs_device_and_logger_and_keeps_its_sett
     kept = template.for_run(FitContext(accelerator=None))  # None keeps the filter's own device
     assert kept.config.runtime == template.config.runtime
     assert template.frames_needed() == template.config.training.min_trusted_frames
+
+
+def test_restarts_keep_the_lowest_validation_error() -> None:
+    from dataclasses import replace
+
+    torch.set_num_threads(1)
+    W, _ = nonrigid_scene(frames=60)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[::5] = True
+    one = replace(CFG, training=replace(CFG.training, restarts=1, max_steps=100))
+    three = replace(one, training=replace(one.training, restarts=3))
+    a = ShapePriorFilter(one).fit(W, trusted)
+    b = ShapePriorFilter(three).fit(W, trusted)
+    assert a.restart_errors == [a.val_error] and a.restart == 0
+    assert len(b.restart_errors) == 3 and len(set(b.restart_errors)) == 3  # three initialisations
+    assert b.restart_errors[0] == pytest.approx(a.val_error, rel=1e-4)  # restart 0 is the single training
+    assert b.val_error == min(b.restart_errors) and b.restart == int(np.argmin(b.restart_errors))
+    assert b.train_seconds > a.train_seconds
