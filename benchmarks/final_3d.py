@@ -14,7 +14,6 @@ with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (t
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -69,14 +68,20 @@ def main() -> None:
     from mbw.prior import PriorConfig
     from mbw.skeleton import Skeleton
 
-    print("| run | 3D from | PA-MPJPE | train CPU s |\n|---|---|---|---|")
+    print("| run | 3D from | PA-MPJPE | on iteration 0's frames | train CPU s |\n|---|---|---|---|---|")
     for run, scene in zip(args.run, args.scene, strict=True):
         gt = load_ground_truth(scene / "ground_truth.npz")
         sk = Skeleton.load(scene / "skeleton.json")
         iters = sorted((run / "iterations").glob("iter_*"))
+        first = None  # iteration 0 has 3D only where it has labels: its frames compare every iteration fairly
         for d in iters:
-            m = json.loads((d / "metrics.json").read_text())
-            print(f"| {run.name} | loop, {d.name} | {m.get('pa_mpjpe', float('nan')):.5f} | |")
+            S_it = LabelSet.load(d / "labels.npz").S.astype(np.float64)
+            S_gt = np.asarray(gt.S, np.float64)[: len(S_it)]
+            ok = np.isfinite(S_it).all((-1, -2))
+            first = ok if first is None else first
+            both = ok & first
+            print(f"| {run.name} | loop, {d.name} | {pa_mpjpe(S_it[ok], S_gt[ok]):.5f} "
+                  f"| {pa_mpjpe(S_it[both], S_gt[both]):.5f} | |")
         labels = LabelSet.load(iters[-1] / "labels.npz")
         S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
         cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
@@ -96,8 +101,10 @@ def main() -> None:
             S, _ = lift_trusted(labels, cfg, sk)
             cpu = time.process_time() - t
             ok = np.isfinite(S).all((-1, -2))
+            both = ok & first
             print(f"| {run.name} | final trusted joints, {profile} prior | "
-                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} | {cpu:.0f} |", flush=True)
+                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} "
+                  f"| {pa_mpjpe(S[both].astype(np.float64), S_gt[both]):.5f} | {cpu:.0f} |", flush=True)
 
 
 if __name__ == "__main__":
