@@ -34,7 +34,7 @@ import torch
 
 from mbw.boxes import box_diagonal
 from mbw.errors import ConfigError
-from mbw.geometry import factorize_views, triangulate_dlt
+from mbw.geometry import factorize_views, triangulate_dlt, upright_rotation
 
 __all__ = [
     "FilterResult",
@@ -73,6 +73,18 @@ class FilterResult:
     #: weak-perspective camera of each sample: ``R`` (N, V, 2, 3) orthonormal rows, ``s`` (N, V)
     #: pixels per unit of ``S``, ``t`` (N, V, 2) pixels; None for filters without cameras
     cameras: dict[str, np.ndarray] | None = None
+
+    def upright(self) -> FilterResult:
+        """Turn each frame's ``S`` and its cameras' ``R`` together so that +z is the cameras' mean
+        "up" (:func:`mbw.geometry.upright_rotation`); the projections do not change. In place;
+        returns ``self``. A result without 3D or cameras is left as it is."""
+        if self.S is None or self.cameras is None or "R" not in self.cameras:
+            return self
+        R = torch.as_tensor(np.asarray(self.cameras["R"], np.float64))  # (N, V, 2, 3), NaN: no camera
+        Q = upright_rotation(torch.nan_to_num(R), torch.isfinite(R).all(-1).all(-1)).numpy()  # (N, 3, 3)
+        self.S = np.einsum("npj,nij->npi", self.S, Q).astype(np.asarray(self.S).dtype)
+        self.cameras = {**self.cameras, "R": np.einsum("nvaj,nij->nvai", R.numpy(), Q).astype(self.cameras["R"].dtype)}
+        return self
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ __all__ = [
     "projection_matrix",
     "rotation_matrix",
     "triangulate_dlt",
+    "upright_rotation",
 ]
 
 
@@ -428,3 +429,33 @@ def factorize_views(
     t_ = torch.where(vok[..., None], t_, nan)
     W_hat = torch.where((vok.unsqueeze(-1) & col_ok.unsqueeze(1)).unsqueeze(-1), W_hat, nan)
     return S.to(dtype), Mf.to(dtype), t_.to(dtype), W_hat.to(dtype)
+
+
+def upright_rotation(R: Tensor, mask: Tensor | None = None, eps: float = 1e-9) -> Tensor:
+    """Per frame, the rotation ``Q`` (B, 3, 3) that turns the cameras' "up" onto +z.
+
+    R (B, V, 2, 3) the views' weak-perspective rotations (``W ~ s * S @ R.T + t``: ``R[..., 1, :]``
+    is the direction that the image's y axis, downwards, sees), ``mask`` (B, V) the views to count
+    (default: all). Image up in view v is ``-R[v, 1]``; their mean over the views goes onto +z by
+    the smallest rotation. ``S @ Q.T`` with cameras ``R @ Q.T`` projects as before. A frame whose
+    views do not agree on a direction gets the identity. A rotation does not change a shape, so
+    Procrustes-aligned errors are the same before and after.
+    """
+    w = torch.ones(R.shape[:2], dtype=R.dtype, device=R.device) if mask is None else mask.to(R.dtype)
+    up = -(R[..., 1, :] * w.unsqueeze(-1)).sum(1)  # (B, 3)
+    norm = up.norm(dim=-1, keepdim=True)
+    u = up / norm.clamp_min(eps)
+    z = torch.zeros_like(u)
+    z[..., 2] = 1.0
+    axis = torch.linalg.cross(u, z, dim=-1)  # |axis| = sin(angle)
+    s, c = axis.norm(dim=-1), (u * z).sum(-1)
+    # u opposite to z: half a turn about x
+    axis = torch.where((s < 1e-6).unsqueeze(-1) & (c < 0).unsqueeze(-1), torch.tensor([1.0, 0, 0], dtype=u.dtype, device=u.device), axis)
+    k = axis / axis.norm(dim=-1, keepdim=True).clamp_min(eps)
+    K = torch.zeros(*k.shape[:-1], 3, 3, dtype=u.dtype, device=u.device)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - K.transpose(-1, -2)
+    angle = torch.atan2(s, c)
+    Q = (torch.eye(3, dtype=u.dtype, device=u.device) + torch.sin(angle)[..., None, None] * K
+         + (1 - torch.cos(angle))[..., None, None] * (K @ K))  # Rodrigues: Q u = z
+    return torch.where((norm < eps).unsqueeze(-1), torch.eye(3, dtype=u.dtype, device=u.device), Q)

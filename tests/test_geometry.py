@@ -305,3 +305,35 @@ def test_onp_survives_two_joints_whose_ridge_is_lost_to_float_rounding():
     mask[0, :2] = 1
     R, s, t = onp_weak_perspective(S, W, mask)
     assert torch.isfinite(R).all() and torch.isfinite(s).all() and torch.isfinite(t).all()
+
+
+def test_upright_rotation_turns_the_cameras_up_onto_z() -> None:
+    from mbw.geometry import upright_rotation
+
+    def upright(S, R):
+        Q = upright_rotation(R)
+        R_up = R @ Q.transpose(-1, -2).unsqueeze(1)
+        S_up = S @ Q.transpose(-1, -2)  # the same projections
+        assert torch.allclose(torch.einsum("bvij,bpj->bvpi", R_up, S_up), torch.einsum("bvij,bpj->bvpi", R, S))
+        return S_up
+
+    g = torch.Generator().manual_seed(3)
+    B, V, P = 6, 3, 9
+    S_world = torch.randn(B, P, 3, generator=g, dtype=D)
+    az = torch.rand(B, V, generator=g, dtype=D) * 2 * math.pi
+    zero = torch.zeros_like(az)
+    # level cameras: image x horizontal, image y (downwards) along -z
+    R_world = torch.stack([torch.stack([-torch.sin(az), torch.cos(az), zero], -1),
+                           torch.stack([zero, zero, -torch.ones_like(az)], -1)], -2)  # (B, V, 2, 3)
+    G = rotation_matrix(torch.randn(B, 3, generator=g, dtype=D))  # the prior's canonical frame per frame
+    S_can = S_world @ G.transpose(-1, -2)
+    R_can = R_world @ G.transpose(-1, -2).unsqueeze(1)
+    assert torch.allclose(torch.einsum("bvij,bpj->bvpi", R_can, S_can), torch.einsum("bvij,bpj->bvpi", R_world, S_world))
+    out = upright(S_can, R_can)
+    # up to a turn about z: heights and distances as in the world
+    assert torch.allclose(out[..., 2], S_world[..., 2], atol=1e-9)
+    assert torch.allclose(torch.cdist(out, out), torch.cdist(S_world, S_world), atol=1e-9)
+    # already upright, or upside down: left upright
+    assert torch.allclose(upright(S_world, R_world), S_world, atol=1e-12)
+    flip = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=D))
+    assert torch.allclose(upright(S_world @ flip, R_world @ flip)[..., 2], S_world[..., 2], atol=1e-9)

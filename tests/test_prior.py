@@ -214,3 +214,20 @@ def test_restarts_keep_the_lowest_validation_error() -> None:
     assert b.restart_errors[0] == pytest.approx(a.val_error, rel=1e-4)  # restart 0 is the single training
     assert b.val_error == min(b.restart_errors) and b.restart == int(np.argmin(b.restart_errors))
     assert b.train_seconds > a.train_seconds
+
+
+def test_upright_result_keeps_projections_and_points_the_cameras_up(fitted) -> None:
+    flt, W, S, _ = fitted
+    res = flt.score(W)
+    R0, S0 = res.cameras["R"].copy(), res.S.copy()
+    up = res.upright()
+    assert up is res
+    R, s, t = res.cameras["R"], res.cameras["s"], res.cameras["t"]
+    before = s[..., None, None] * np.einsum("nvij,npj->nvpi", R0, S0) + t[:, :, None]
+    after = s[..., None, None] * np.einsum("nvij,npj->nvpi", R, res.S) + t[:, :, None]
+    np.testing.assert_allclose(after, before, atol=1e-3)
+    image_up = -R[..., 1, :].mean(1)  # (N, 3)
+    image_up /= np.linalg.norm(image_up, axis=-1, keepdims=True)
+    np.testing.assert_allclose(image_up, np.broadcast_to([0.0, 0.0, 1.0], image_up.shape), atol=1e-5)
+    radius = np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1).mean()
+    assert abs(pa_mpjpe(res.S, S) - pa_mpjpe(S0, S)) < 1e-3 * radius  # a rotation per frame

@@ -209,8 +209,9 @@ def in_bone_units(labels: LabelSet, skeleton: Skeleton) -> LabelSet:
 
 
 def lift(prior: OutlierFilter, labels: LabelSet) -> tuple[LabelSet, np.ndarray | None]:
-    """``labels`` with ``S`` (3D per frame) from the prior, and the prior's code per frame."""
-    res = prior.score(labels.W)
+    """``labels`` with ``S`` (3D per frame) from the prior, upright where the prior has cameras
+    (:meth:`mbw.filters.FilterResult.upright`), and the prior's code per frame."""
+    res = prior.score(labels.W).upright()
     out = labels.copy()
     if res.S is not None:
         out.S = res.S.astype(np.float32)

@@ -231,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
         result = flt.score(W)
         labeled = trusted | result.accept
     assert flt is not None and result is not None
+    result.upright()  # S_Pred with +z up, the cameras turned with it
     assert result.S is not None  # the shape prior always gives 3D
     confidence = result.accept | trusted
     W_hat = result.W_hat
