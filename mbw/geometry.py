@@ -450,7 +450,8 @@ def upright_rotation(R: Tensor, mask: Tensor | None = None, eps: float = 1e-9) -
     axis = torch.linalg.cross(u, z, dim=-1)  # |axis| = sin(angle)
     s, c = axis.norm(dim=-1), (u * z).sum(-1)
     # u opposite to z: half a turn about x
-    axis = torch.where((s < 1e-6).unsqueeze(-1) & (c < 0).unsqueeze(-1), torch.tensor([1.0, 0, 0], dtype=u.dtype, device=u.device), axis)
+    x = torch.tensor([1.0, 0, 0], dtype=u.dtype, device=u.device)
+    axis = torch.where((s < 1e-6).unsqueeze(-1) & (c < 0).unsqueeze(-1), x, axis)
     k = axis / axis.norm(dim=-1, keepdim=True).clamp_min(eps)
     K = torch.zeros(*k.shape[:-1], 3, 3, dtype=u.dtype, device=u.device)
     K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]

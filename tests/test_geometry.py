@@ -328,7 +328,8 @@ def test_upright_rotation_turns_the_cameras_up_onto_z() -> None:
     G = rotation_matrix(torch.randn(B, 3, generator=g, dtype=D))  # the prior's canonical frame per frame
     S_can = S_world @ G.transpose(-1, -2)
     R_can = R_world @ G.transpose(-1, -2).unsqueeze(1)
-    assert torch.allclose(torch.einsum("bvij,bpj->bvpi", R_can, S_can), torch.einsum("bvij,bpj->bvpi", R_world, S_world))
+    proj = "bvij,bpj->bvpi"
+    assert torch.allclose(torch.einsum(proj, R_can, S_can), torch.einsum(proj, R_world, S_world))
     out = upright(S_can, R_can)
     # up to a turn about z: heights and distances as in the world
     assert torch.allclose(out[..., 2], S_world[..., 2], atol=1e-9)
