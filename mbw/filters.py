@@ -25,8 +25,9 @@ from __future__ import annotations
 import abc
 import copy
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
@@ -112,10 +113,13 @@ class OutlierFilter(abc.ABC):
         threshold: the accept threshold on sample scores, box-diagonal units (set by :meth:`fit`).
         history: the training curve of a filter that trains (list of dicts, the last one is
             reported), empty for the others.
+        fit_summary: scalars about the last :meth:`fit` that the run reports as ``prior/KEY``
+            (the shape prior: each restart's validation error and the one kept), empty for others.
     """
 
     threshold: float = float("inf")
     history: Sequence[dict[str, float]] = ()
+    fit_summary: Mapping[str, float] = MappingProxyType({})
 
     @abc.abstractmethod
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> OutlierFilter:

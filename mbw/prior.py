@@ -462,6 +462,8 @@ class ShapePriorFilter(OutlierFilter):
             self.logger = logger
         self.train_seconds = float(sum(f.train_seconds for f in fits))
         self.restart_errors = errors
+        self.fit_summary = {} if len(errors) < 2 else {
+            "restart": float(self.restart), **{f"restart{r}/val_error": float(e) for r, e in enumerate(errors)}}
         return self
 
     def _fit(self, W: np.ndarray, trusted: np.ndarray, restart: int = 0) -> ShapePriorFilter:

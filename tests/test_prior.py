@@ -214,6 +214,7 @@ def test_restarts_keep_the_lowest_validation_error() -> None:
     assert b.restart_errors[0] == pytest.approx(a.val_error, rel=1e-4)  # restart 0 is the single training
     assert b.val_error == min(b.restart_errors) and b.restart == int(np.argmin(b.restart_errors))
     assert b.train_seconds > a.train_seconds
+    assert b.fit_summary["restart"] == b.restart and len(b.fit_summary) == 4 and not a.fit_summary
 
 
 def test_upright_result_keeps_projections_and_points_the_cameras_up(fitted) -> None:

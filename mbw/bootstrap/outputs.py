@@ -76,11 +76,8 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior: OutlierFilter,
             if key not in ("epoch", "step") and isinstance(val, int | float):
                 m[f"prior/{key}"] = float(val)
         m["prior/steps"] = float(history[-1].get("step", len(history)))
-    errors = getattr(prior, "restart_errors", None)
-    if errors and len(errors) > 1:  # each restart's best validation error, and the one kept
-        for r, e in enumerate(errors):
-            m[f"prior/restart{r}/val_error"] = float(e)
-        m["prior/restart"] = float(getattr(prior, "restart", 0))
+    for key, val in prior.fit_summary.items():
+        m[f"prior/{key}"] = float(val)
     if ground_truth is not None:
         m.update(evaluate_labels(labels, ground_truth, bone=bone))
     return m

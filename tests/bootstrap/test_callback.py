@@ -131,7 +131,8 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
     outer = _trainer(tmp_path, "cuda:1")
     loop._iteration_zero(outer, tiny_dm)
     loop._detector_iteration(outer, torch.nn.Linear(1, 1), tiny_dm, 1)
-    assert asked == [("cuda", [1])] * 3, asked  # flow, prior of iteration 0, prior of iteration 1
+    # flow, then each restart of the prior of iterations 0 and 1
+    assert asked == [("cuda", [1])] * (1 + 2 * prior.training.restarts), asked
     # on the CPU (what mbw fit runs here): the CPU, one device
     assert BootstrapCallback.nested_device(real(accelerator="cpu", devices=1, logger=False)) == \
         {"accelerator": "cpu", "devices": 1}
