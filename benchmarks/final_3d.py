@@ -56,7 +56,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, nargs="+", required=True)
     p.add_argument("--scene", type=Path, nargs="+", required=True, help="one scene folder per run")
-    p.add_argument("--profiles", nargs="+", default=["loop", "lift"])
+    p.add_argument("--profiles", nargs="*", default=["loop", "lift"], help="none: only the loop's iterations")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
 
@@ -87,7 +87,9 @@ def main() -> None:
         cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
         loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
         # the prior's settings: bootstrap.filter.init_args.config (bootstrap.prior in older runs)
-        loop_prior = ((loop.get("filter") or {}).get("init_args") or {}).get("config", loop.get("prior"))
+        flt = loop.get("filter")  # a class_path and its init_args, or (runs written before) a name
+        loop_prior = (flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None
+        loop_prior = loop_prior or loop.get("prior")
         for profile in args.profiles:
             if profile == "loop":
                 from jsonargparse import ArgumentParser
