@@ -34,20 +34,18 @@ from __future__ import annotations
 import contextlib
 import copy
 import dataclasses
-import logging
 import os
 import time
-import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
-import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import BatchSampler, DataLoader, Dataset, WeightedRandomSampler
 
+from mbw.best_weights import BestWeights
 from mbw.errors import ConfigError, InputError
 from mbw.filters import (
     FilterResult,
@@ -319,26 +317,6 @@ class _FrameSet(Dataset):
         return {"W": self.W[i], "weight": self.weight[i], "trusted": self.trusted[i]}
 
 
-class _KeepBest(L.Callback):
-    """Keeps a copy of the weights with the lowest ``val_error`` and restores it at the end."""
-
-    def __init__(self) -> None:
-        self.best = float("inf")
-        self.state: dict[str, torch.Tensor] | None = None
-
-    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if trainer.sanity_checking:
-            return
-        v = trainer.callback_metrics.get("val_error")
-        if v is not None and float(v) < self.best:
-            self.best = float(v)
-            self.state = copy.deepcopy(pl_module.state_dict())
-
-    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if self.state is not None:
-            pl_module.load_state_dict(self.state)
-
-
 @contextlib.contextmanager
 def _threads(n: int | None) -> Iterator[None]:
     """Run with ``n`` intra-op torch threads (None: leave as is), restoring the old value."""
@@ -353,23 +331,78 @@ def _threads(n: int | None) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-@contextlib.contextmanager
-def _quiet() -> Iterator[None]:
-    """Silence Lightning's informational logging and data-loader warnings."""
-    loggers = [logging.getLogger(n) for n in ("lightning", "lightning.pytorch", "lightning.fabric")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.ERROR)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", ".*does not have many workers.*")
-        warnings.filterwarnings("ignore", ".*log_every_n_steps.*")
-        warnings.filterwarnings("ignore", ".*LeafSpec.*")
-        warnings.filterwarnings("ignore", ".*GPU available but not used.*")
-        try:
-            yield
-        finally:
-            for lg, lv in zip(loggers, levels, strict=True):
-                lg.setLevel(lv)
+def training_device(accelerator: str, devices: int | list[int]) -> torch.device:
+    """The one torch device the prior trains on for a Lightning-style ``accelerator`` and
+    ``devices`` (a count: the first device of that kind; a list of indices: its first, which is
+    each DDP rank's own device as the bootstrap loop passes it)."""
+    index = (devices[0] if devices else 0) if isinstance(devices, list) else 0
+    if accelerator == "auto":
+        accelerator = "cuda" if torch.cuda.is_available() else "mps" if torch.backends.mps.is_available() else "cpu"
+    if accelerator == "cpu":
+        return torch.device("cpu")
+    if accelerator == "mps":
+        return torch.device("mps")
+    return torch.device("cuda", int(index))
+
+
+def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cfg: PriorTrainingConfig,
+                device: torch.device, logger: Any = None) -> list[dict[str, float]]:
+    """Train ``module`` in a plain loop (the module's own ``training_step``, ``validation_step``
+    and ``configure_optimizers``); returns the history, one ``{"epoch", "step", "train_loss",
+    "val_error"}`` per validation.
+
+    An epoch is one pass over ``train_dl`` (``steps_per_epoch`` batches); a validation on
+    ``val_dl`` follows each complete epoch. Training stops after ``max_steps`` optimiser steps,
+    ``max_epochs`` epochs, ``patience`` validations without a lower ``val_error``, or a
+    non-finite one; the weights of the lowest ``val_error`` are restored at the end
+    (:class:`~mbw.best_weights.BestWeights`). ``logger`` (a Lightning logger, or None) receives
+    ``train_loss`` every ``steps_per_epoch`` steps and ``val_error`` after each validation.
+    """
+    module.to(device)
+    optim = module.configure_optimizers()
+    opt, sched = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
+    best, history, step, wait = BestWeights(), [], 0, 0
+
+    def on_device(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: v.to(device) for k, v in batch.items()}
+
+    for epoch in range(cfg.max_epochs):
+        module.train()
+        losses: list[float] = []
+        done = n_batches = 0
+        for n_batches, batch in enumerate(train_dl, 1):
+            module.steps_done = step
+            opt.zero_grad(set_to_none=True)
+            loss = module.training_step(on_device(batch), n_batches - 1)
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            losses.append(float(loss.detach()))
+            if logger is not None and step % cfg.steps_per_epoch == 0:
+                logger.log_metrics({"train_loss": losses[-1]}, step=step)
+            if step >= cfg.max_steps:
+                done = 1
+                break
+        if n_batches < len(train_dl):  # max_steps inside the epoch: no validation
+            break
+        module.eval()
+        with torch.no_grad():
+            errs = [float(module.validation_step(on_device(b), i)) for i, b in enumerate(val_dl)]
+        val = float(np.mean(errs)) if errs else float("nan")
+        if logger is not None:
+            logger.log_metrics({"val_error": val}, step=step)
+        history.append({"epoch": epoch, "step": step, "train_loss": sum(losses) / len(losses) if losses
+                        else float("nan"), "val_error": val})
+        if best.offer(val, module):
+            wait = 0
+        else:
+            wait += 1
+        if done or wait >= cfg.patience or not np.isfinite(val):
+            break
+    best.restore(module)
+    module.eval()
+    return history
 
 
 #: the fewest joints a sample needs to be trained on (a weak-perspective camera needs three)
@@ -512,35 +545,12 @@ class ShapePriorFilter(OutlierFilter):
         torch.manual_seed(seed)
         self.module = NRSfMPrior(P, **self.config.module_kwargs())
         self.num_views = V
-        keep = _KeepBest()
-        callbacks: list[L.Callback] = [
-            keep,
-            # checked after each validation: a run shorter than an epoch has no val_error yet
-            L.pytorch.callbacks.EarlyStopping(
-                monitor="val_error", patience=cfg.patience, mode="min", check_on_train_epoch_end=False
-            ),
-        ]
-        with _quiet():
-            trainer = L.Trainer(
-                accelerator=rt.accelerator,
-                devices=rt.devices,
-                max_steps=cfg.max_steps,
-                max_epochs=cfg.max_epochs,
-                enable_checkpointing=False,
-                logger=self.logger if self.logger is not None else False,
-                enable_progress_bar=rt.progress_bar,
-                enable_model_summary=False,
-                callbacks=callbacks,
-                num_sanity_val_steps=0,
-                inference_mode=False,
-                log_every_n_steps=cfg.steps_per_epoch,
-                deterministic=False,
-            )
-            trainer.fit(self.module, train_dl, val_dl)
+        self.history = train_prior(self.module, train_dl, val_dl, cfg, training_device(rt.accelerator, rt.devices),
+                                   self.logger)
         self.train_seconds = time.perf_counter() - t0
-        self.val_error = keep.best
+        errors = [h["val_error"] for h in self.history if np.isfinite(h["val_error"])]
+        self.val_error = min(errors) if errors else float("inf")  # the weights restored
         self.module = self.module.cpu().eval()
-        self.history = list(self.module.history)
         fit_res = self.score(W, calibrated=False)
         self.joint_scale = joint_scales(fit_res.residual)
         val = self.score(Wt[val_f], calibrated=False)

@@ -167,8 +167,8 @@ class NRSfMPrior(L.LightningModule):
             else None
         )
         self.decoder = ShapeDecoder(num_joints, all_dims)
-        self.history: list[dict[str, float]] = []
-        self._train_losses: list[float] = []
+        #: optimiser steps taken so far (set by the training loop; the candidates' loss scale anneals with it)
+        self.steps_done = 0
 
     @property
     def hp(self) -> NRSfMHParams:
@@ -281,7 +281,7 @@ class NRSfMPrior(L.LightningModule):
         w, _, _ = normalize_2d(W, mask)
         err = (out.w_hat - w).norm(dim=-1)  # (B, V, P)
         m = mask.to(W.dtype) * weight.unsqueeze(-1)
-        frac = min(1.0, self.global_step / max(1, hp.anneal_steps))
+        frac = min(1.0, self.steps_done / max(1, hp.anneal_steps))
         c_cand = hp.loss_scale * (5.0 - 4.0 * frac)
         rho = torch.where(
             trusted.unsqueeze(-1),
@@ -306,34 +306,17 @@ class NRSfMPrior(L.LightningModule):
         code = pool_views(view_code, vkeep.to(W.dtype))
         S = self.decoder(code)
         out = self._output(S, code, view_code, w, mask, centre, scale, W, vkeep.to(W.dtype), onp_iters=0)
-        loss = self._loss(out, W, weight, trusted)
-        self.log("train_loss", loss, prog_bar=True, batch_size=W.shape[0])
-        self._train_losses.append(float(loss.detach()))
-        return loss
+        return self._loss(out, W, weight, trusted)
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        """The mean reprojection error of a batch's present joints, as a fraction of each sample's
+        box diagonal (the early-stopping and model-selection metric)."""
         W = batch["W"]
         out = self.infer(W)
         diag = box_diagonal(out.W_hat)  # (B, V)
         frac = out.residual / diag.unsqueeze(-1)
         err = torch.nanmean(frac)
-        self.log("val_error", err, prog_bar=True, batch_size=W.shape[0])
         return err
-
-    def on_validation_epoch_end(self) -> None:
-        if self.trainer.sanity_checking:
-            return
-        val = self.trainer.callback_metrics.get("val_error")
-        train = sum(self._train_losses) / len(self._train_losses) if self._train_losses else float("nan")
-        self._train_losses = []
-        self.history.append(
-            {
-                "epoch": int(self.current_epoch),
-                "step": int(self.global_step),
-                "train_loss": float(train),
-                "val_error": float(val) if val is not None else float("nan"),
-            }
-        )
 
     def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
         # fused: one kernel per step instead of ~10 small ops per parameter (deterministic)

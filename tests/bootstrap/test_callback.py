@@ -104,11 +104,12 @@ def _trainer(root, device: str = "cpu"):
 
 def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_path, monkeypatch):
     """Flow (iteration 0) and the prior (iterations 0 and 1) get the loop's accelerator and device:
-    the outer trainer here pretends to run on the second GPU; a spy records what each nested
-    Trainer is asked for, then builds it on the CPU."""
+    the outer trainer here pretends to run on the second GPU; spies record what flow's nested
+    Trainer and the prior's training loop are asked for, then run them on the CPU."""
     import lightning
     import numpy as np
 
+    import mbw.prior
     from mbw.bootstrap import callback as cb_module
     from mbw.prior import PriorConfig, PriorTrainingConfig, ShapePriorFilter
     from mbw.tracking import FlowConfig
@@ -119,7 +120,12 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
         asked.append((kwargs.get("accelerator"), kwargs.get("devices")))
         return real(*args, **{**kwargs, "accelerator": "cpu", "devices": 1})
 
+    def prior_device(accelerator, devices):
+        asked.append((accelerator, devices))
+        return torch.device("cpu")
+
     monkeypatch.setattr(lightning, "Trainer", spy)
+    monkeypatch.setattr(mbw.prior, "training_device", prior_device)
     monkeypatch.setattr(tiny_dm, "labels", tiny_dm.labels)  # the loop replaces them: restored afterwards
     gt = tiny_dm.ground_truth.W.astype(np.float32)
     monkeypatch.setattr(cb_module, "predict_detector",
