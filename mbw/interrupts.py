@@ -1,7 +1,7 @@
 """Ctrl-C that always stops ``mbw fit`` the same way, wherever it lands.
 
 Lightning turns a ``KeyboardInterrupt`` inside ``Trainer.fit`` into ``sys.exit(1)`` (after
-ignoring further Ctrl-C), the shape prior and the flow stage run nested Trainers inside the outer
+ignoring further Ctrl-C), the flow stage runs a nested Trainer inside the outer
 one, and an interrupt that lands in a finaliser (``__del__``, a weakref callback) is printed and
 swallowed by Python. So what a user saw after Ctrl-C used to depend on where it landed: status 1,
 status 0 (the run went on), or death by the signal. :class:`CtrlC` records the request itself:

@@ -31,11 +31,11 @@ from typing import Any, Literal, cast, get_type_hints
 
 import lightning as L
 import numpy as np
-import torch
 from jsonargparse import lazy_instance
 from lightning.pytorch.utilities import rank_zero_info
 
 from mbw import interrupts
+from mbw.best_weights import BestWeights
 from mbw.bootstrap import outputs
 from mbw.bootstrap.child_logger import ChildLogger
 from mbw.bootstrap.select import SelectConfig, select_labels
@@ -139,9 +139,8 @@ class BootstrapCallback(L.Callback):
         self.resume = False  # set by the CLI for --resume
         self.resume_from: str | None = None  # the checkpoint it resumes from, if there is one
         self.history: list[dict[str, Any]] = []
-        self._best_val: float = float("inf")
-        self._best_tie: float = float("inf")
-        self._best_state: dict[str, torch.Tensor] | None = None
+        #: the iteration's best detector weights, by (monitor as "lower is better", tie-break)
+        self._best = BestWeights(worst=(float("inf"), float("inf")))
         self._train_started: float | None = None  # when the iteration's detector training began
 
     @classmethod
@@ -199,16 +198,16 @@ class BootstrapCallback(L.Callback):
     def state_dict(self) -> dict[str, Any]:
         # the best detector weights of the iteration in progress travel too, so a run resumed
         # from a mid-iteration checkpoint restores the same weights at the iteration's end
-        return {"completed": self.completed, "history": self.history, "best_val": self._best_val,
-                "best_tie": self._best_tie, "best_state": self._best_state}
+        return {"completed": self.completed, "history": self.history, "best_val": self._best.key[0],
+                "best_tie": self._best.key[1], "best_state": self._best.state}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.completed = int(state_dict.get("completed", -1))
         self.history = list(state_dict.get("history", []))
-        self._best_val = float(state_dict.get("best_val", float("inf")))
-        self._best_tie = float(state_dict.get("best_tie", float("inf")))
+        self._best = BestWeights(worst=(float(state_dict.get("best_val", float("inf"))),
+                                        float(state_dict.get("best_tie", float("inf")))))
         best = state_dict.get("best_state")
-        self._best_state = dict(best) if isinstance(best, dict) else None
+        self._best.state = dict(best) if isinstance(best, dict) else None
 
     # -- helpers -----------------------------------------------------------------------------
     def run_dir(self, trainer: L.Trainer) -> Path:
@@ -303,12 +302,10 @@ class BootstrapCallback(L.Callback):
             raise ConfigError(f"bootstrap.monitor: the detector logs no '{self.monitor}' in validation "
                               f"(it logs {', '.join(sorted(k for k in metrics if k.startswith('val'))) or 'nothing'})")
         val = float(metrics[self.monitor])
-        val = -val if self.monitor_mode == "max" else val  # _best_val is kept as "lower is better"
+        val = -val if self.monitor_mode == "max" else val  # kept as "lower is better"
         # a tie (PCK saturates on a small held-out set) goes to the lower validation loss
         tie = float(metrics["val/loss"]) if "val/loss" in metrics and self.monitor != "val/loss" else 0.0
-        if (val, tie) < (self._best_val, self._best_tie):
-            self._best_val, self._best_tie = val, tie
-            self._best_state = {k: v.detach().cpu().clone() for k, v in pl_module.state_dict().items()}
+        self._best.offer((val, tie), pl_module)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         # the detector's training time of an iteration: its first epoch's start (or, resumed, the
@@ -324,9 +321,8 @@ class BootstrapCallback(L.Callback):
         k = epoch // self.epochs_per_iteration
         if k <= self.completed:
             return
-        if self._best_state is not None:
-            pl_module.load_state_dict(self._best_state)
-        self._best_val, self._best_tie, self._best_state = float("inf"), float("inf"), None
+        self._best.restore(pl_module)
+        self._best = BestWeights(worst=(float("inf"), float("inf")))
         if self.iterations > 0:
             self._detector_iteration(trainer, pl_module, self.datamodule(trainer), k)
         if k >= max(1, self.iterations):
@@ -452,5 +448,5 @@ class BootstrapCallback(L.Callback):
     # make deepcopy (used by Lightning for some strategies) cheap and safe
     def __deepcopy__(self, memo):
         new = copy.copy(self)
-        new._best_state = None
+        new._best = BestWeights(worst=(float("inf"), float("inf")))
         return new

@@ -1,9 +1,10 @@
-"""A logger for the nested Trainers of a bootstrap iteration (the shape prior's), so their training
-curves land in the run's own TensorBoard, one scalar group per iteration.
+"""A logger for the shape prior's training in a bootstrap iteration, so its training curves land in
+the run's own TensorBoard, one scalar group per iteration.
 
-The nested Trainer gets a :class:`ChildLogger`; it forwards every scalar to the outer trainer's
-loggers under ``PREFIX/...`` (e.g. ``prior/iter_01/train_loss`` against the prior's own step) and
-ignores hyperparameters, which belong to the outer run.
+The prior's training loop (:func:`mbw.prior.training.train_prior`) gets a :class:`ChildLogger`;
+it forwards every scalar to the outer trainer's loggers under ``PREFIX/...`` (e.g.
+``prior/iter_01/train_loss`` against the prior's own step) and ignores hyperparameters, which
+belong to the outer run.
 """
 
 from __future__ import annotations

@@ -16,24 +16,23 @@ def test_best_weights_of_the_iteration_in_progress_travel_in_the_checkpoint(tmp_
     cb = BootstrapCallback(iterations=2, epochs_per_iteration=3)
     cb.completed = 1
     cb.history = [{"iteration": 0, "pck_auc": 0.1}, {"iteration": 1, "pck_auc": 0.7}]
-    cb._best_val = 0.25
-    cb._best_state = {"head.weight": torch.arange(6.0).view(2, 3), "head.bias": torch.tensor([1.5, -2.0])}
+    cb._best.offer((0.25, 0.5), torch.nn.Linear(3, 2))
     path = tmp_path / "last.ckpt"
     torch.save({"callbacks": {"BootstrapCallback": cb.state_dict()}}, path)
 
     restored = BootstrapCallback(iterations=2, epochs_per_iteration=3)
     restored.load_state_dict(load_checkpoint(path)["callbacks"]["BootstrapCallback"])
     assert restored.completed == 1 and restored.history == cb.history
-    assert restored._best_val == 0.25
-    assert restored._best_state.keys() == cb._best_state.keys()
-    for k, v in cb._best_state.items():
-        assert torch.equal(restored._best_state[k], v)
+    assert restored._best.key == (0.25, 0.5)
+    assert restored._best.state.keys() == cb._best.state.keys() == {"weight", "bias"}
+    for k, v in cb._best.state.items():
+        assert torch.equal(restored._best.state[k], v)
 
 
 def test_state_of_an_older_checkpoint_without_best_weights_loads() -> None:
     cb = BootstrapCallback()
     cb.load_state_dict({"completed": 0, "history": []})
-    assert cb.completed == 0 and cb._best_state is None and cb._best_val == float("inf")
+    assert cb.completed == 0 and cb._best.state is None and cb._best.key == (float("inf"), float("inf"))
 
 
 def _validated(cb: BootstrapCallback, metrics: dict[str, float], weight: float) -> None:
@@ -54,15 +53,15 @@ def test_model_selection_keeps_the_epoch_with_the_highest_val_pck_ties_to_the_lo
     _validated(cb, {"val/pck": 0.6, "val/loss": 0.1}, 1.0)
     _validated(cb, {"val/pck": 0.9, "val/loss": 0.5}, 2.0)  # higher PCK wins despite the higher loss
     _validated(cb, {"val/pck": 0.8, "val/loss": 0.01}, 3.0)
-    assert float(cb._best_state["weight"]) == 2.0
+    assert float(cb._best.state["weight"]) == 2.0
     _validated(cb, {"val/pck": 0.9, "val/loss": 0.4}, 4.0)  # a tie: the lower loss wins
     _validated(cb, {"val/pck": 0.9, "val/loss": 0.45}, 5.0)
-    assert float(cb._best_state["weight"]) == 4.0
+    assert float(cb._best.state["weight"]) == 4.0
 
     by_loss = BootstrapCallback(monitor="val/loss", monitor_mode="min")
     _validated(by_loss, {"val/pck": 0.6, "val/loss": 0.1}, 1.0)
     _validated(by_loss, {"val/pck": 0.9, "val/loss": 0.5}, 2.0)
-    assert float(by_loss._best_state["weight"]) == 1.0
+    assert float(by_loss._best.state["weight"]) == 1.0
 
 
 def test_a_monitor_the_detector_does_not_log_is_one_clear_error() -> None:
@@ -109,7 +108,7 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
     import lightning
     import numpy as np
 
-    import mbw.prior
+    import mbw.prior.filter
     from mbw.bootstrap import callback as cb_module
     from mbw.prior import PriorConfig, PriorTrainingConfig, ShapePriorFilter
     from mbw.tracking import FlowConfig
@@ -125,7 +124,7 @@ def test_every_nested_trainer_runs_on_the_outer_trainers_device(tiny_dm, tmp_pat
         return torch.device("cpu")
 
     monkeypatch.setattr(lightning, "Trainer", spy)
-    monkeypatch.setattr(mbw.prior, "training_device", prior_device)
+    monkeypatch.setattr(mbw.prior.filter, "training_device", prior_device)
     monkeypatch.setattr(tiny_dm, "labels", tiny_dm.labels)  # the loop replaces them: restored afterwards
     gt = tiny_dm.ground_truth.W.astype(np.float32)
     monkeypatch.setattr(cb_module, "predict_detector",

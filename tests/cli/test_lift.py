@@ -120,7 +120,7 @@ def test_too_few_trusted_frames(tmp_path: Path, capsys) -> None:
 def test_bad_prior_setting(tmp_path: Path, capsys) -> None:
     d = _write(tmp_path, _scene(), [0, 10, 20, 30])
     _fails(capsys, ["lift", "--input", str(d), "--output", str(tmp_path / "o"), "--prior-set", "model.depth=3"],
-           tmp_path / "o", "--prior-set: prior setting 'model.depth=3': unknown field 'depth'")
+           tmp_path / "o", "--prior-set: prior setting 'model.depth=3': unknown setting 'model.depth'")
 
 
 def test_joint_counts_differ(tmp_path: Path, capsys) -> None:

@@ -1,0 +1,236 @@
+"""Settings of the shape prior (:class:`PriorConfig`, in typed parts), as ``mbw fit`` reads
+them under ``bootstrap.prior`` and ``mbw lift --prior-set PART.FIELD=VALUE`` overrides them.
+
+Accept threshold (``PriorConfig.threshold``, a :class:`~mbw.filters.ThresholdRule`): by default
+``max(floor, factor * quantile(held-out trusted scores, q))`` = ``max(0.03, q95)`` of the scores
+of the held-out trusted frames, which the prior never trained on; ``mode='mad'`` uses
+``median + k * 1.4826 * MAD``; ``mode='fixed'`` with ``value`` sets an absolute threshold.
+Nothing is min-max normalised, so a threshold means the same on every run.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from mbw.filters import ThresholdRule, check_reduce
+
+__all__ = [
+    "PriorConfig", "PriorModelConfig", "PriorRuntimeConfig", "PriorScoringConfig", "PriorTrainingConfig",
+    "min_trusted_frames_needed",
+]
+
+
+#: robust losses of :class:`~mbw.models.nrsfm.NRSfMPrior`
+RobustLoss = Literal["gm", "huber", "l2"]
+#: Lightning-style accelerators the prior's training takes (:func:`~mbw.prior.training.training_device`)
+Accelerator = Literal["cpu", "gpu", "cuda", "mps", "auto"]
+
+
+@dataclass
+class PriorModelConfig:
+    """The network of :class:`~mbw.models.nrsfm.NRSfMPrior`.
+
+    Attributes:
+        dims: encoder/decoder dictionary sizes before the bottleneck.
+        bottleneck: size of the pooled shape code.
+        code_head: 'factor' (rank-one factorisation of the bottleneck blocks) or 'gram' (MLP on
+            their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
+        onp_iters: IRLS rounds of the weak-perspective camera solve.
+        view_iters: robust view re-weighting rounds at inference.
+
+    Test-time refinement, a linear (rank-3K) decoder, its low-rank initialisation and shape
+    normalisation were measured and rejected (docs/benchmarks.md, "Candidates"), and removed.
+    """
+
+    dims: tuple[int, ...] = (256, 128, 64)
+    bottleneck: int = 16
+    code_head: Literal["factor", "gram"] = "gram"
+    onp_iters: int = 2
+    view_iters: int = 2
+
+
+@dataclass
+class PriorTrainingConfig:
+    """How the prior is trained on the labels (and, robustly, on the candidates).
+
+    Attributes:
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        max_steps: hard cap on optimiser steps (also the length of the learning-rate decay).
+        max_epochs: cap on epochs (an epoch is ``steps_per_epoch`` batches).
+        steps_per_epoch: batches between validations.
+        batch_size: frames per batch.
+        patience: validations without improvement before early stopping.
+        val_fraction: share of trusted frames held out for early stopping and calibration.
+        min_trusted_frames: fewest trusted frames accepted by :meth:`ShapePriorFilter.fit`.
+        candidate_weight: loss weight of self-supervised candidate samples (0: trusted only).
+        trusted_share: share of each batch drawn from trusted frames when candidates are used.
+        loss: robust loss of candidate samples, 'gm' (Geman-McClure), 'huber' or 'l2'.
+        trusted_loss: loss of trusted samples.
+        anneal_steps: steps over which the candidates' robust scale falls from 5x to 1x.
+        loss_scale: robust loss scale in normalised units (RMS joint radius = 1).
+        joint_dropout: training dropout of single joints from the encoder input.
+        view_dropout: training dropout of whole views from the code pooling.
+        noise: training jitter of the encoder input (normalised units).
+        restarts: trainings from different initialisations, on the same held-out frames; the one
+            with the lowest validation error is kept. One training in a few ends in a poor local
+            minimum, with several times the others' validation error, a calibrated threshold that
+            accepts wrong joints and a 3D two to three times worse (docs/benchmarks.md, "Restarts").
+
+    Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
+    "Candidates"), and removed.
+    """
+
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    max_steps: int = 4000
+    max_epochs: int = 1000
+    steps_per_epoch: int = 25
+    batch_size: int = 64
+    patience: int = 80
+    val_fraction: float = 0.25
+    min_trusted_frames: int = 3
+    candidate_weight: float = 1.0
+    trusted_share: float = 0.2
+    loss: RobustLoss = "gm"
+    trusted_loss: RobustLoss = "huber"
+    anneal_steps: int = 600
+    loss_scale: float = 0.1
+    joint_dropout: float = 0.1
+    view_dropout: float = 0.3
+    noise: float = 0.005
+    restarts: int = 2
+
+
+@dataclass
+class PriorScoringConfig:
+    """How a sample's score, acceptance and denoised joints come from its reprojection.
+
+    Attributes:
+        reduce: per-sample score from per-joint residuals: 'max', 'mean' or 'qXX'. The
+            reprojection scored is the frame's one 3D shape seen by each of its views.
+        standardize: divide each joint's residual by its typical value per view and joint
+            (median over the samples given to ``fit``) before the score, rescaled to
+            box-diagonal units: removes the prior's systematic errors (weak perspective).
+        denoise_factor: ``W_hat`` keeps the candidate joints whose standardized residual is at
+            most this times the threshold and replaces the others by the reprojection
+            (None: every joint is replaced by the reprojection).
+        min_joint_fraction: a sample is accepted only if at least this share of joints is present.
+    """
+
+    reduce: str = "max"
+    standardize: bool = True
+    denoise_factor: float | None = 1.0
+    min_joint_fraction: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_reduce(self.reduce)
+
+
+@dataclass
+class PriorRuntimeConfig:
+    """Where and how the prior runs (no effect on results on a CPU).
+
+    Attributes:
+        accelerator: Lightning accelerator ('cpu', 'gpu', 'auto'); the bootstrap loop passes
+            the outer trainer's.
+        devices: Lightning devices of the training (a count, or device indices); the bootstrap
+            loop passes the outer trainer's device (under DDP, each rank's own).
+        progress_bar: show a progress bar of the training steps.
+        score_batch: frames per inference batch.
+        num_threads: torch intra-op threads while training and scoring on a CPU (None: torch's
+            default). The network is tiny, so one thread is fastest; more threads only contend.
+    """
+
+    accelerator: Accelerator = "cpu"
+    devices: int | list[int] = 1
+    progress_bar: bool = False
+    score_batch: int = 2048
+    num_threads: int | None = 1
+
+
+@dataclass
+class PriorConfig:
+    """Settings of the shape prior, in parts (all typed, usable as a LightningCLI argument:
+    ``--bootstrap.filter.config.training.max_steps 300``).
+
+    Attributes:
+        seed: seed of initialisation, splits and sampling.
+        model: the network (:class:`PriorModelConfig`).
+        training: training (:class:`PriorTrainingConfig`).
+        scoring: scores, acceptance and denoising (:class:`PriorScoringConfig`).
+        threshold: how the accept threshold is calibrated (:class:`~mbw.filters.ThresholdRule`).
+        runtime: accelerator, threads, batch sizes (:class:`PriorRuntimeConfig`).
+    """
+
+    seed: int = 0
+    model: PriorModelConfig = field(default_factory=PriorModelConfig)
+    training: PriorTrainingConfig = field(default_factory=PriorTrainingConfig)
+    scoring: PriorScoringConfig = field(default_factory=PriorScoringConfig)
+    threshold: ThresholdRule = field(default_factory=ThresholdRule)
+    runtime: PriorRuntimeConfig = field(default_factory=PriorRuntimeConfig)
+
+    def module_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`~mbw.models.nrsfm.NRSfMPrior` (besides ``num_joints``)."""
+        m, t = self.model, self.training
+        return dict(
+            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, onp_iters=m.onp_iters,
+            view_iters=m.view_iters, lr=t.lr, weight_decay=t.weight_decay,
+            loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
+            noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
+        )
+
+    def with_overrides(self, assignments: list[str]) -> PriorConfig:
+        """A copy with ``PART.FIELD=VALUE`` overrides applied (``training.max_steps=4000``,
+        ``model.dims=256,128,64``, ``scoring.denoise_factor=none``, ``seed=3``), each value parsed
+        and checked by jsonargparse against the field's type, as ``mbw fit`` parses
+        ``--bootstrap.prior.PART.FIELD VALUE``. Unknown parts or fields, values that do not parse
+        and choices not allowed raise ValueError."""
+        from jsonargparse import ArgumentParser
+
+        args = []
+        for a in assignments:
+            key, eq, text = a.partition("=")
+            if not eq or not key.strip():
+                raise ValueError(f"prior setting {a!r}: expected PART.FIELD=VALUE")
+            text = text.strip()
+            if "," in text and not text.startswith("["):  # a tuple written without brackets
+                text = f"[{text}]"
+            args.append(f"--prior.{key.strip()}={'null' if text.lower() == 'none' else text}")
+        parser = ArgumentParser(exit_on_error=False)
+        parser.add_argument("--prior", type=PriorConfig, default=copy.deepcopy(self))
+        try:
+            cfg = parser.instantiate(parser.parse_args(args)).prior
+        except Exception as exc:  # jsonargparse's ArgumentError, or a part's own check (ConfigError)
+            message = " ".join(str(exc).replace('"prior.', '"').split())
+            if message.startswith("unrecognized arguments:"):
+                names = [w.removeprefix("--prior.").partition("=")[0] for w in message.split()[2:]]
+                message = "unknown setting " + ", ".join(map(repr, names))
+            raise ValueError(f"prior setting {' '.join(assignments)!r}: {message}") from None
+        cfg.model.dims = tuple(cfg.model.dims)
+        return cfg
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (for saving; :meth:`from_dict` inverts it)."""
+        d = dataclasses.asdict(self)
+        d["model"]["dims"] = list(d["model"]["dims"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PriorConfig:
+        parts = {"model": PriorModelConfig, "training": PriorTrainingConfig, "scoring": PriorScoringConfig,
+                 "threshold": ThresholdRule, "runtime": PriorRuntimeConfig}
+        unknown = set(d) - set(parts) - {"seed"}
+        if unknown:
+            raise ValueError(f"unknown prior settings {sorted(unknown)}")
+        kw: dict[str, Any] = {name: part(**d.get(name, {})) for name, part in parts.items()}
+        kw["model"].dims = tuple(kw["model"].dims)
+        return cls(seed=int(d.get("seed", 0)), **kw)
+
+
+def min_trusted_frames_needed(config: PriorConfig | None = None) -> int:
+    """Fewest trusted frames :meth:`ShapePriorFilter.fit` accepts."""
+    return (config or PriorConfig()).training.min_trusted_frames

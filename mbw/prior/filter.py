@@ -1,0 +1,221 @@
+"""The shape prior as an outlier filter (:class:`ShapePriorFilter`): fit, predict, score.
+
+:class:`ShapePriorFilter` wraps :class:`~mbw.models.nrsfm.NRSfMPrior` behind the
+:class:`~mbw.filters.OutlierFilter` interface.
+
+Training data (:mod:`mbw.prior.data`): the trusted samples (Huber loss; the frames are split into
+train and held-out validation frames, ``val_fraction``), plus, when ``candidate_weight > 0``,
+every candidate sample of the non-validation frames, self-supervised with the robust
+(Geman-McClure) loss whose scale is annealed, weighted by ``candidate_weight``; ``trusted_share``
+of each batch comes from the trusted frames. With 1-2% trusted frames the candidates are what
+teaches the shape space; the saturating loss keeps gross outliers from pulling the prior. Early
+stopping watches the held-out trusted frames' reprojection error, and the best weights are
+restored (:mod:`mbw.prior.training`).
+
+Score of a sample (:class:`~mbw.prior.config.PriorScoringConfig`): its joints' reprojection
+residuals (fractions of the box diagonal of the reprojection) are standardized per view and joint
+(``standardize=True``: divided by the median residual of that joint in that view over the samples
+given to ``fit``, times the mean of those medians, so the unit stays box-diagonal fractions; this
+removes the prior's systematic errors, e.g. weak perspective on wide-angle lenses), then reduced
+over the joints (``reduce``, default the worst joint). The accept threshold follows
+``PriorConfig.threshold`` (:mod:`mbw.prior.config`).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbw.filters import FilterResult, FitContext, OutlierFilter, calibrate_threshold, joint_scales, make_result
+from mbw.models.nrsfm import NRSfMPrior
+from mbw.prior.config import PriorConfig, min_trusted_frames_needed
+from mbw.prior.data import split_frames, training_loaders
+from mbw.prior.persistence import load_prior, save_prior
+from mbw.prior.training import torch_threads, train_prior, training_device
+
+__all__ = ["MIN_SAMPLE_JOINTS", "ShapePriorFilter"]
+
+
+#: the fewest joints a sample needs to be trained on (a weak-perspective camera needs three)
+MIN_SAMPLE_JOINTS = 3
+
+
+def _validate(W: np.ndarray, trusted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    W = np.asarray(W, np.float32)
+    if W.ndim != 4 or W.shape[-1] != 2:
+        raise ValueError(f"W must be (N, V, P, 2), got {W.shape}")
+    trusted = np.asarray(trusted, bool)
+    if trusted.shape != W.shape[:2]:
+        raise ValueError(f"trusted must be (N, V) = {W.shape[:2]}, got {trusted.shape}")
+    return W, trusted
+
+
+_DEFAULT = PriorConfig()
+
+
+class ShapePriorFilter(OutlierFilter):
+    """The multi-view NRSfM prior as an :class:`~mbw.filters.OutlierFilter`.
+
+    Args:
+        config: the prior's settings (the loop's ``bootstrap.filter.init_args.config``).
+
+    Attributes after :meth:`fit`: ``module`` (the trained :class:`NRSfMPrior`), ``threshold``,
+    ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``
+    (all restarts), ``val_scores`` (held-out trusted scores used for calibration),
+    ``restart_errors`` (each restart's best validation error) and ``restart`` (the one kept).
+    ``logger`` (None: none) takes the first restart's training curve; :meth:`for_run` sets it and
+    the device from the run.
+    """
+
+    def __init__(self, config: PriorConfig = _DEFAULT) -> None:
+        self.config = copy.deepcopy(config)
+        self.logger: Any = None
+        self.module: NRSfMPrior | None = None
+        self.threshold: float = float(self.config.threshold.floor)
+        self.history: list[dict[str, float]] = []
+        self.train_seconds: float = 0.0
+        self.val_scores: np.ndarray = np.zeros(0, np.float32)
+        self.num_views: int | None = None
+        self.joint_scale: np.ndarray | None = None  # (V, P) typical residual per view and joint
+        self.val_error: float = float("inf")  # the best validation error of the training kept
+        self.restart_errors: list[float] = []
+        self.restart: int = 0
+
+    def for_run(self, context: FitContext) -> ShapePriorFilter:
+        """An unfitted prior with this one's settings, on ``context``'s device (when it names one)
+        and with its training curve to ``context.logger``."""
+        config = self.config
+        if context.accelerator is not None:
+            config = replace(config, runtime=replace(config.runtime, accelerator=context.accelerator,
+                                                     devices=context.devices))
+        out = ShapePriorFilter(config)
+        out.logger = context.logger
+        return out
+
+    def frames_needed(self) -> int:
+        return min_trusted_frames_needed(self.config)
+
+    # ------------------------------------------------------------------ training
+    def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
+        """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples, ``training.restarts`` times
+        (the first restart's logger only); keep the lowest validation error; calibrate the threshold."""
+        rt = self.config.runtime
+        with torch_threads(rt.num_threads if rt.accelerator == "cpu" else None):
+            fits = []
+            for r in range(max(1, self.config.training.restarts)):
+                f = self if r == 0 else ShapePriorFilter(self.config)
+                fits.append(f._fit(W, trusted, restart=r))
+        errors = [f.val_error for f in fits]
+        best = fits[int(np.argmin(errors))]
+        if best is not self:
+            logger = self.logger
+            self.__dict__.update(best.__dict__)
+            self.logger = logger
+        self.train_seconds = float(sum(f.train_seconds for f in fits))
+        self.restart_errors = errors
+        self.fit_summary = {} if len(errors) < 2 else {
+            "restart": float(self.restart), **{f"restart{r}/val_error": float(e) for r, e in enumerate(errors)}}
+        return self
+
+    def _fit(self, W: np.ndarray, trusted: np.ndarray, restart: int = 0) -> ShapePriorFilter:
+        W, trusted = _validate(W, trusted)
+        # a sample with fewer than MIN_SAMPLE_JOINTS joints fixes no camera; in training, its
+        # normalised 2D blows up (one two-joint flow track took the human demo's 3D from 39 mm to 230 mm)
+        few = np.isfinite(W).all(-1).sum(-1) < MIN_SAMPLE_JOINTS  # (N, V)
+        W = np.where(few[..., None, None], np.nan, W).astype(np.float32)
+        cfg, rt = self.config.training, self.config.runtime
+        # the held-out frames come from the config's seed, the same for every restart
+        seed = self.config.seed + 7919 * restart
+        self.restart = restart
+        V, P = W.shape[1:3]
+        train_f, val_f = split_frames(trusted, cfg, self.config.seed)
+        Wt = np.where(trusted[:, :, None, None], W, np.nan)
+        t0 = time.perf_counter()
+        train_dl, val_dl = training_loaders(W, trusted, train_f, val_f, cfg, seed)
+        torch.manual_seed(seed)
+        self.module = NRSfMPrior(P, **self.config.module_kwargs())
+        self.num_views = V
+        self.history = train_prior(self.module, train_dl, val_dl, cfg, training_device(rt.accelerator, rt.devices),
+                                   self.logger, rt.progress_bar)
+        self.train_seconds = time.perf_counter() - t0
+        errors = [h["val_error"] for h in self.history if np.isfinite(h["val_error"])]
+        self.val_error = min(errors) if errors else float("inf")  # the weights restored
+        self.module = self.module.cpu().eval()
+        fit_res = self.score(W, calibrated=False)
+        self.joint_scale = joint_scales(fit_res.residual)
+        val = self.score(Wt[val_f], calibrated=False)
+        self.val_scores = val.score[trusted[val_f]]
+        self.threshold = calibrate_threshold(self.val_scores, self.config.threshold)
+        return self
+
+    # ------------------------------------------------------------------ scoring
+    def predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
+        """Raw outputs for ``W`` (N, V, P, 2): ``S`` (N, P, 3), ``code`` (N, K), ``W_hat``
+        (N, V, P, 2) (the reprojection), ``R`` (N, V, 2, 3), ``s`` (N, V), ``t`` (N, V, 2),
+        ``view_weight`` (N, V). Views without any joint are NaN in ``W_hat``, ``R``, ``s``,
+        ``t``; frames without any view are NaN in ``S`` and ``code``."""
+        if self.module is None:
+            raise RuntimeError("call fit() or load() before score()")
+        with torch_threads(self.config.runtime.num_threads):
+            return self._predict(np.asarray(W, np.float32))
+
+    def _predict(self, W: np.ndarray) -> dict[str, np.ndarray]:
+        assert self.module is not None
+        keys = ("S", "code", "W_hat", "R", "s", "t", "view_weight")
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        self.module.eval()
+        for i in range(0, W.shape[0], self.config.runtime.score_batch):
+            res = self.module.infer(torch.as_tensor(W[i : i + self.config.runtime.score_batch]))
+            for k in keys:
+                parts[k].append(getattr(res, k).detach().cpu().numpy())
+        out: dict[str, np.ndarray] = {k: np.concatenate(v) if v else np.zeros(0) for k, v in parts.items()}
+        view_ok = np.isfinite(W).all(-1).any(-1)  # (N, V): a view without joints has no camera
+        frame_ok = view_ok.any(1)
+        for k in ("W_hat", "R", "s", "t"):
+            out[k][~view_ok] = np.nan
+        for k in ("S", "code"):
+            out[k][~frame_ok] = np.nan
+        return out
+
+    def score(self, W: np.ndarray, calibrated: bool = True) -> FilterResult:
+        """Score every sample of ``W`` (N, V, P, 2) (see :class:`~mbw.filters.FilterResult`).
+
+        The score of a sample is the worst joint's residual after :func:`~mbw.filters.standardize`
+        with :attr:`joint_scale` (the typical residual per view and joint on the fit samples),
+        in box-diagonal units. ``W_hat`` is the reprojection, or with ``denoise_factor`` set the
+        candidates with only their poorly fitted (and missing) joints replaced by it.
+        """
+        W = np.asarray(W, np.float32)
+        out = self.predict(W)
+        thr = self.threshold if calibrated else float("inf")
+        cfg = self.config.scoring
+        res = make_result(
+            W,
+            out["W_hat"],
+            thr,
+            cfg.reduce,
+            cfg.min_joint_fraction,
+            S=out["S"],
+            code=out["code"],
+            joint_scale=self.joint_scale if cfg.standardize else None,
+            denoise_factor=cfg.denoise_factor if calibrated else None,
+        )
+        res.W_reproj = out["W_hat"].astype(np.float32)
+        res.cameras = {"R": out["R"], "s": out["s"], "t": out["t"]}
+        return res
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> None:
+        """Write weights, config and threshold to ``path`` (:func:`~mbw.prior.persistence.save_prior`)."""
+        save_prior(self, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ShapePriorFilter:
+        """Read a filter written by :meth:`save` (:func:`~mbw.prior.persistence.load_prior`)."""
+        return load_prior(path, cls)
