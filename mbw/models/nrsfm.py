@@ -24,15 +24,18 @@ which teaches completion), and small 2D jitter. In-plane rotation needs no augme
 encoder is exactly equivariant to camera roll (see :mod:`mbw.models.nrsfm_layers`).
 
 Inference (:meth:`NRSfMPrior.infer`) adds robust view pooling (views whose reprojection is poor
-lose weight in the pooled code, a few rounds) and optional test-time refinement of the code
-against all views with the robust loss.
+lose weight in the pooled code, a few rounds).
+
+The settings are declared once: :class:`PriorModelConfig` (the network) and
+:class:`PriorTrainingConfig` (loss, augmentation, optimiser, and the data settings the training
+loop reads), the ``model`` and ``training`` parts of :class:`~mbw.prior.config.PriorConfig`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import copy
 from dataclasses import dataclass
-from typing import Protocol, cast
+from typing import Literal
 
 import lightning as L
 import torch
@@ -51,7 +54,92 @@ from mbw.models.nrsfm_layers import (
     robust_weights,
 )
 
-__all__ = ["NRSfMHParams", "NRSfMOutput", "NRSfMPrior", "robust_loss"]
+__all__ = ["NRSfMOutput", "NRSfMPrior", "PriorModelConfig", "PriorTrainingConfig", "RobustLoss", "robust_loss"]
+
+
+#: robust losses of :class:`NRSfMPrior`
+RobustLoss = Literal["gm", "huber", "l2"]
+
+
+@dataclass
+class PriorModelConfig:
+    """The network of :class:`NRSfMPrior`.
+
+    Attributes:
+        dims: encoder/decoder dictionary sizes before the bottleneck.
+        bottleneck: size of the pooled shape code.
+        code_head: how the unrotated code is read from the bottleneck blocks: 'factor' (the
+            leading factor of their rank-one factorisation) or 'gram' (a small MLP on the k x k
+            Gram matrix of the blocks, which is invariant to the camera side of every block and
+            keeps what the leading factor drops).
+        onp_iters: IRLS rounds of the weak-perspective camera solve at inference (training uses
+            the plain weighted solve; the robust loss already discounts bad joints).
+        view_iters: robust view re-weighting rounds at inference.
+
+    Test-time refinement, a linear (rank-3K) decoder, its low-rank initialisation and shape
+    normalisation were measured and rejected (docs/benchmarks.md, "Candidates"), and removed.
+    """
+
+    dims: tuple[int, ...] = (256, 128, 64)
+    bottleneck: int = 16
+    code_head: Literal["factor", "gram"] = "gram"
+    onp_iters: int = 2
+    view_iters: int = 2
+
+
+@dataclass
+class PriorTrainingConfig:
+    """How the prior is trained on the labels (and, robustly, on the candidates).
+
+    Attributes:
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        max_steps: hard cap on optimiser steps (also the length of the learning-rate decay).
+        max_epochs: cap on epochs (an epoch is ``steps_per_epoch`` batches).
+        steps_per_epoch: batches between validations.
+        batch_size: frames per batch.
+        patience: validations without improvement before early stopping.
+        val_fraction: share of trusted frames held out for early stopping and calibration.
+        min_trusted_frames: fewest trusted frames accepted by :meth:`mbw.prior.ShapePriorFilter.fit`.
+        candidate_weight: loss weight of self-supervised candidate samples (0: trusted only).
+        trusted_share: share of each batch drawn from trusted frames when candidates are used.
+        loss: robust loss of candidate samples, 'gm' (Geman-McClure), 'huber' or 'l2'.
+        trusted_loss: loss of trusted samples.
+        anneal_steps: steps over which the candidates' robust scale falls linearly from 5x
+            ``loss_scale`` to ``loss_scale`` (a saturated loss gives no gradient early on).
+        loss_scale: robust loss scale in normalised units (RMS joint radius = 1).
+        joint_dropout: training dropout of single joints from the encoder input.
+        view_dropout: training dropout of whole views from the code pooling.
+        noise: training jitter of the encoder input (normalised units).
+        restarts: trainings from different initialisations, on the same held-out frames; the one
+            with the lowest validation error is kept (:class:`mbw.prior.ShapePriorFilter`). One
+            training in a few ends in a poor local minimum, with several times the others'
+            validation error, a calibrated threshold that accepts wrong joints and a 3D two to
+            three times worse (docs/benchmarks.md, "Restarts").
+
+    Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
+    "Candidates"), and removed.
+    """
+
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    max_steps: int = 4000
+    max_epochs: int = 1000
+    steps_per_epoch: int = 25
+    batch_size: int = 64
+    patience: int = 80
+    val_fraction: float = 0.25
+    min_trusted_frames: int = 3
+    candidate_weight: float = 1.0
+    trusted_share: float = 0.2
+    loss: RobustLoss = "gm"
+    trusted_loss: RobustLoss = "huber"
+    anneal_steps: int = 600
+    loss_scale: float = 0.1
+    joint_dropout: float = 0.1
+    view_dropout: float = 0.3
+    noise: float = 0.005
+    restarts: int = 2
 
 
 @dataclass
@@ -83,79 +171,32 @@ def robust_loss(err: Tensor, kind: str, c: float) -> Tensor:
     raise ValueError(f"unknown loss {kind!r} (use 'gm', 'huber' or 'l2')")
 
 
-class NRSfMHParams(Protocol):
-    """:attr:`NRSfMPrior.hparams` as typed attributes (see the class's arguments)."""
-
-    num_joints: int
-    dims: Sequence[int]
-    bottleneck: int
-    lr: float
-    weight_decay: float
-    loss: str
-    loss_scale: float
-    joint_dropout: float
-    view_dropout: float
-    noise: float
-    onp_iters: int
-    view_iters: int
-    trusted_loss: str
-    anneal_steps: int
-    lr_decay_steps: int
-    code_head: str
-
-
 class NRSfMPrior(L.LightningModule):
     """Multi-view NRSfM shape prior trained from 2D reprojection only.
 
     Args:
         num_joints: P.
-        dims: encoder dictionary sizes k1..k_{n-1} (the bottleneck is appended).
-        bottleneck: size of the pooled code.
-        lr, weight_decay: AdamW settings.
-        loss, loss_scale: robust loss kind ('gm', 'huber', 'l2') and its scale (normalised
-            units: a sample's RMS joint distance from its centre is 1).
-        joint_dropout: probability of hiding a present joint from the encoder in training.
-        view_dropout: probability of hiding a view from the pooling in training (one view
-            always stays).
-        noise: std of 2D jitter added to the encoder input in training (normalised units).
-        onp_iters: IRLS rounds of the camera solve at inference (training uses the plain
-            weighted solve; the robust loss already discounts bad joints).
-        view_iters: rounds of robust view re-weighting at inference.
-        trusted_loss: loss kind for trusted samples (``loss`` is used for candidates).
-        anneal_steps: the candidates' robust scale falls linearly from 5x ``loss_scale`` to
-            ``loss_scale`` over these steps (a saturated loss gives no gradient early on).
-        lr_decay_steps: cosine decay of the learning rate to 5% over these steps.
-        code_head: how the unrotated code is read from the bottleneck blocks: 'factor' (the
-            leading factor of the rank-one factorisation, size ``bottleneck``) or 'gram' (a
-            small MLP on the k x k Gram matrix of the blocks, which is invariant to the camera
-            side of every block and keeps what the leading factor drops).
+        model: the network (:class:`PriorModelConfig`; default: its defaults).
+        training: the loss, its annealing, the augmentation and the optimiser
+            (:class:`PriorTrainingConfig`; the learning rate decays over ``max_steps``).
+
+    The settings are declared once, in these two dataclasses (the ``model`` and ``training``
+    parts of :class:`~mbw.prior.config.PriorConfig`); the module reads them as
+    :attr:`model_config` and :attr:`training_config`.
     """
 
-    def __init__(
-        self,
-        num_joints: int,
-        dims: Sequence[int] = (256, 128, 64),
-        bottleneck: int = 16,
-        lr: float = 2e-3,
-        weight_decay: float = 1e-4,
-        loss: str = "gm",
-        loss_scale: float = 0.1,
-        joint_dropout: float = 0.1,
-        view_dropout: float = 0.3,
-        noise: float = 0.005,
-        onp_iters: int = 2,
-        view_iters: int = 2,
-        trusted_loss: str = "huber",
-        anneal_steps: int = 600,
-        lr_decay_steps: int = 4000,
-        code_head: str = "gram",
-    ) -> None:
+    def __init__(self, num_joints: int, model: PriorModelConfig | None = None,
+                 training: PriorTrainingConfig | None = None) -> None:
         super().__init__()
-        self.save_hyperparameters()
+        self.num_joints = int(num_joints)
+        self.model_config = copy.deepcopy(model) if model is not None else PriorModelConfig()
+        self.training_config = copy.deepcopy(training) if training is not None else PriorTrainingConfig()
+        m = self.model_config
+        dims, bottleneck, code_head = list(m.dims), m.bottleneck, m.code_head
         all_dims = [*dims, bottleneck]
         if code_head not in ("factor", "gram"):
             raise ValueError(f"unknown code_head {code_head!r} (use 'factor' or 'gram')")
-        self.encoder = BlockSparseEncoder(num_joints, all_dims if code_head == "factor" else list(dims))
+        self.encoder = BlockSparseEncoder(num_joints, all_dims if code_head == "factor" else dims)
         k = int(dims[-1])
         self.gram_head = (
             torch.nn.Sequential(
@@ -169,11 +210,6 @@ class NRSfMPrior(L.LightningModule):
         self.decoder = ShapeDecoder(num_joints, all_dims)
         #: optimiser steps taken so far (set by the training loop; the candidates' loss scale anneals with it)
         self.steps_done = 0
-
-    @property
-    def hp(self) -> NRSfMHParams:
-        """:attr:`hparams` with typed attributes (Lightning types it a plain mapping)."""
-        return cast(NRSfMHParams, self.hparams)
 
     # ------------------------------------------------------------------ core
     def encode(self, w: Tensor, mask: Tensor) -> Tensor:
@@ -199,8 +235,8 @@ class NRSfMPrior(L.LightningModule):
             Sv,
             w.reshape(B * V, P, 2),
             mask.reshape(B * V, P).to(w.dtype),
-            iters=self.hp.onp_iters if iters is None else iters,
-            c=self.hp.loss_scale,
+            iters=self.model_config.onp_iters if iters is None else iters,
+            c=self.training_config.loss_scale,
             kind="gm",
         )
         return R.reshape(B, V, 2, 3), s.reshape(B, V), t.reshape(B, V, 2), w_hat.reshape(B, V, P, 2)
@@ -259,9 +295,9 @@ class NRSfMPrior(L.LightningModule):
         view_code = self.encode(w, mask)
         present = mask.any(-1).to(W.dtype)
         vw = present
-        c = self.hp.loss_scale
+        c = self.training_config.loss_scale
         code = pool_views(view_code, vw)
-        for _ in range(self.hp.view_iters):
+        for _ in range(self.model_config.view_iters):
             S = self.decoder(code)
             _, _, _, w_hat = self._cameras(S, w, mask)
             err = (w_hat - w).norm(dim=-1)  # (B, V, P) normalised
@@ -276,7 +312,7 @@ class NRSfMPrior(L.LightningModule):
     def _loss(self, out: NRSfMOutput, W: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
         """Per-joint reprojection loss in normalised units, weighted per sample: the
         ``trusted_loss`` on trusted samples, the (annealed) robust ``loss`` on the others."""
-        hp = self.hp
+        hp = self.training_config
         mask = torch.isfinite(W).all(-1)
         w, _, _ = normalize_2d(W, mask)
         err = (out.w_hat - w).norm(dim=-1)  # (B, V, P)
@@ -292,7 +328,7 @@ class NRSfMPrior(L.LightningModule):
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
-        hp = self.hp
+        hp = self.training_config
         mask = torch.isfinite(W).all(-1)  # (B, V, P)
         w, centre, scale = normalize_2d(W, mask)
         # encoder input: joint dropout + jitter; loss and OnP use every present joint
@@ -320,8 +356,8 @@ class NRSfMPrior(L.LightningModule):
 
     def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
         # fused: one kernel per step instead of ~10 small ops per parameter (deterministic)
-        opt = torch.optim.AdamW(self.parameters(), lr=self.hp.lr, weight_decay=self.hp.weight_decay, fused=True)
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(
-            opt, T_max=max(1, self.hp.lr_decay_steps), eta_min=0.05 * self.hp.lr
-        )
+        t = self.training_config
+        opt = torch.optim.AdamW(self.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=True)
+        # cosine decay of the learning rate to 5% over the step limit
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t.max_steps), eta_min=0.05 * t.lr)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from mbw.filters import ThresholdRule, check_reduce
+from mbw.models.nrsfm import PriorModelConfig, PriorTrainingConfig
 
 __all__ = [
     "PriorConfig", "PriorModelConfig", "PriorRuntimeConfig", "PriorScoringConfig", "PriorTrainingConfig",
@@ -23,86 +24,8 @@ __all__ = [
 ]
 
 
-#: robust losses of :class:`~mbw.models.nrsfm.NRSfMPrior`
-RobustLoss = Literal["gm", "huber", "l2"]
 #: Lightning-style accelerators the prior's training takes (:func:`~mbw.prior.training.training_device`)
 Accelerator = Literal["cpu", "gpu", "cuda", "mps", "auto"]
-
-
-@dataclass
-class PriorModelConfig:
-    """The network of :class:`~mbw.models.nrsfm.NRSfMPrior`.
-
-    Attributes:
-        dims: encoder/decoder dictionary sizes before the bottleneck.
-        bottleneck: size of the pooled shape code.
-        code_head: 'factor' (rank-one factorisation of the bottleneck blocks) or 'gram' (MLP on
-            their Gram matrix); see :class:`~mbw.models.nrsfm.NRSfMPrior`.
-        onp_iters: IRLS rounds of the weak-perspective camera solve.
-        view_iters: robust view re-weighting rounds at inference.
-
-    Test-time refinement, a linear (rank-3K) decoder, its low-rank initialisation and shape
-    normalisation were measured and rejected (docs/benchmarks.md, "Candidates"), and removed.
-    """
-
-    dims: tuple[int, ...] = (256, 128, 64)
-    bottleneck: int = 16
-    code_head: Literal["factor", "gram"] = "gram"
-    onp_iters: int = 2
-    view_iters: int = 2
-
-
-@dataclass
-class PriorTrainingConfig:
-    """How the prior is trained on the labels (and, robustly, on the candidates).
-
-    Attributes:
-        lr: AdamW learning rate.
-        weight_decay: AdamW weight decay.
-        max_steps: hard cap on optimiser steps (also the length of the learning-rate decay).
-        max_epochs: cap on epochs (an epoch is ``steps_per_epoch`` batches).
-        steps_per_epoch: batches between validations.
-        batch_size: frames per batch.
-        patience: validations without improvement before early stopping.
-        val_fraction: share of trusted frames held out for early stopping and calibration.
-        min_trusted_frames: fewest trusted frames accepted by :meth:`ShapePriorFilter.fit`.
-        candidate_weight: loss weight of self-supervised candidate samples (0: trusted only).
-        trusted_share: share of each batch drawn from trusted frames when candidates are used.
-        loss: robust loss of candidate samples, 'gm' (Geman-McClure), 'huber' or 'l2'.
-        trusted_loss: loss of trusted samples.
-        anneal_steps: steps over which the candidates' robust scale falls from 5x to 1x.
-        loss_scale: robust loss scale in normalised units (RMS joint radius = 1).
-        joint_dropout: training dropout of single joints from the encoder input.
-        view_dropout: training dropout of whole views from the code pooling.
-        noise: training jitter of the encoder input (normalised units).
-        restarts: trainings from different initialisations, on the same held-out frames; the one
-            with the lowest validation error is kept. One training in a few ends in a poor local
-            minimum, with several times the others' validation error, a calibrated threshold that
-            accepts wrong joints and a 3D two to three times worse (docs/benchmarks.md, "Restarts").
-
-    Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
-    "Candidates"), and removed.
-    """
-
-    lr: float = 2e-3
-    weight_decay: float = 1e-4
-    max_steps: int = 4000
-    max_epochs: int = 1000
-    steps_per_epoch: int = 25
-    batch_size: int = 64
-    patience: int = 80
-    val_fraction: float = 0.25
-    min_trusted_frames: int = 3
-    candidate_weight: float = 1.0
-    trusted_share: float = 0.2
-    loss: RobustLoss = "gm"
-    trusted_loss: RobustLoss = "huber"
-    anneal_steps: int = 600
-    loss_scale: float = 0.1
-    joint_dropout: float = 0.1
-    view_dropout: float = 0.3
-    noise: float = 0.005
-    restarts: int = 2
 
 
 @dataclass
@@ -172,16 +95,6 @@ class PriorConfig:
     scoring: PriorScoringConfig = field(default_factory=PriorScoringConfig)
     threshold: ThresholdRule = field(default_factory=ThresholdRule)
     runtime: PriorRuntimeConfig = field(default_factory=PriorRuntimeConfig)
-
-    def module_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :class:`~mbw.models.nrsfm.NRSfMPrior` (besides ``num_joints``)."""
-        m, t = self.model, self.training
-        return dict(
-            dims=tuple(m.dims), bottleneck=m.bottleneck, code_head=m.code_head, onp_iters=m.onp_iters,
-            view_iters=m.view_iters, lr=t.lr, weight_decay=t.weight_decay,
-            loss=t.loss, loss_scale=t.loss_scale, joint_dropout=t.joint_dropout, view_dropout=t.view_dropout,
-            noise=t.noise, trusted_loss=t.trusted_loss, anneal_steps=t.anneal_steps, lr_decay_steps=t.max_steps,
-        )
 
     def with_overrides(self, assignments: list[str]) -> PriorConfig:
         """A copy with ``PART.FIELD=VALUE`` overrides applied (``training.max_steps=4000``,

@@ -139,7 +139,7 @@ class ShapePriorFilter(OutlierFilter):
         t0 = time.perf_counter()
         train_dl, val_dl = training_loaders(W, trusted, train_f, val_f, cfg, seed)
         torch.manual_seed(seed)
-        self.module = NRSfMPrior(P, **self.config.module_kwargs())
+        self.module = NRSfMPrior(P, self.config.model, self.config.training)
         self.num_views = V
         self.history = train_prior(self.module, train_dl, val_dl, cfg, training_device(rt.accelerator, rt.devices),
                                    self.logger, rt.progress_bar)

@@ -25,7 +25,7 @@ def save_prior(flt: Any, path: str | os.PathLike) -> None:
     payload = {
         "state_dict": flt.module.state_dict(),
         "config": flt.config.to_dict(),
-        "num_joints": flt.module.hp.num_joints,
+        "num_joints": flt.module.num_joints,
         "num_views": flt.num_views,
         "threshold": flt.threshold,
         "joint_scale": None if flt.joint_scale is None else torch.as_tensor(flt.joint_scale),
@@ -52,7 +52,7 @@ def load_prior(path: str | os.PathLike, cls: type) -> Any:
         raise InputError(path, f"shape prior settings not understood ({exc}); written by another mbw version? "
                          "Fit it again") from None
     flt = cls(config)
-    flt.module = NRSfMPrior(int(payload["num_joints"]), **flt.config.module_kwargs())
+    flt.module = NRSfMPrior(int(payload["num_joints"]), flt.config.model, flt.config.training)
     flt.module.load_state_dict(payload["state_dict"])
     flt.module.eval()
     flt.num_views = payload.get("num_views")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from mbw.models.nrsfm import NRSfMPrior, robust_loss
+from mbw.models.nrsfm import NRSfMPrior, PriorModelConfig, robust_loss
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     block_shrink,
@@ -40,7 +40,7 @@ def _views(frames: int = 8, views: int = 2, joints: int = 9, seed: int = 0) -> t
 @pytest.fixture(scope="module", params=["gram", "factor"])
 def model(request) -> NRSfMPrior:
     torch.manual_seed(0)
-    m = NRSfMPrior(9, dims=(16, 12), bottleneck=6, code_head=request.param)
+    m = NRSfMPrior(9, PriorModelConfig(dims=(16, 12), bottleneck=6, code_head=request.param))
     return m.eval()
 
 
@@ -168,3 +168,15 @@ def test_robust_losses() -> None:
     assert torch.isclose(hub[2], torch.tensor(2 * 0.1 * 10 - 0.01))
     with pytest.raises(ValueError):
         robust_loss(e, "nope", 0.1)
+
+
+def test_the_module_reads_its_settings_from_the_two_configs() -> None:
+    from mbw.models.nrsfm import PriorTrainingConfig
+
+    model, training = PriorModelConfig(dims=(16, 12), bottleneck=3), PriorTrainingConfig(lr=0.1, max_steps=7)
+    m = NRSfMPrior(5, model, training)
+    model.bottleneck, training.lr = 99, 1.0  # a copy: later edits of the configs do not reach the module
+    assert m.model_config.bottleneck == 3 and m.training_config.lr == 0.1
+    assert m.encode(torch.zeros(2, 2, 5, 2), torch.ones(2, 2, 5, dtype=torch.bool)).shape == (2, 2, 3)
+    optim = m.configure_optimizers()
+    assert optim["optimizer"].param_groups[0]["lr"] == 0.1 and optim["lr_scheduler"]["scheduler"].T_max == 7

@@ -8,20 +8,6 @@ import pytest
 from mbw.prior import PriorConfig
 
 
-def test_config_defaults_agree_with_the_module() -> None:
-    """One set of defaults: NRSfMPrior built without arguments is the prior PriorConfig() trains."""
-    import inspect
-
-    from mbw.models.nrsfm import NRSfMPrior
-
-    defaults = {k: p.default for k, p in inspect.signature(NRSfMPrior.__init__).parameters.items()
-                if p.default is not inspect.Parameter.empty}
-    kwargs = PriorConfig().module_kwargs()
-    assert set(kwargs) == set(defaults)
-    for key, value in kwargs.items():
-        assert tuple(defaults[key]) == value if key == "dims" else defaults[key] == value, key
-
-
 def test_config_round_trips_through_a_dict_and_rejects_unknown_parts(prior_config) -> None:
     d = prior_config.to_dict()
     assert PriorConfig.from_dict(d) == prior_config

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from mbw.prior import PriorTrainingConfig
+from mbw.prior import PriorModelConfig, PriorTrainingConfig
 
 
 def test_the_device_follows_the_accelerator_and_devices() -> None:
@@ -27,7 +27,8 @@ def test_training_stops_early_and_restores_the_best_validation_weights(nonrigid_
 
     W, _ = nonrigid_scene(frames=40)
     torch.manual_seed(0)
-    module = NRSfMPrior(W.shape[2], dims=(24, 12), bottleneck=4, lr=0.05)  # a large lr: the error jumps
+    module = NRSfMPrior(W.shape[2], PriorModelConfig(dims=(24, 12), bottleneck=4),
+                        PriorTrainingConfig(lr=0.05))  # a large lr: the error jumps
     batch = {"W": torch.as_tensor(W), "weight": torch.ones(W.shape[:2]), "trusted": torch.ones(W.shape[:2], dtype=bool)}
     train = DataLoader([batch] * 5, batch_size=None)
     val = DataLoader([{"W": torch.as_tensor(W[:10])}], batch_size=None)
@@ -48,7 +49,7 @@ def test_training_stops_at_max_steps_without_validating_a_partial_epoch(nonrigid
     from mbw.prior import train_prior
 
     W, _ = nonrigid_scene(frames=20)
-    module = NRSfMPrior(W.shape[2], dims=(24, 12), bottleneck=4)
+    module = NRSfMPrior(W.shape[2], PriorModelConfig(dims=(24, 12), bottleneck=4))
     batch = {"W": torch.as_tensor(W), "weight": torch.ones(W.shape[:2]), "trusted": torch.ones(W.shape[:2], dtype=bool)}
     history = train_prior(module, DataLoader([batch] * 4, batch_size=None),
                           DataLoader([{"W": torch.as_tensor(W)}], batch_size=None),
