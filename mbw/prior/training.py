@@ -4,8 +4,8 @@
 
 Early stopping watches the held-out trusted frames' reprojection error, and the best weights are
 restored (:class:`~mbw.best_weights.BestWeights`). The loop replaces a nested Lightning Trainer:
-the same steps, optimiser and schedule, bit for bit, at about two thirds of the CPU time
-(docs/benchmarks.md, "mbw lift speed").
+the same steps, optimiser and schedule, bit for bit, with about 17% less training CPU
+(docs/benchmarks.md, "`mbw lift` speed: the prior's training loop").
 """
 
 from __future__ import annotations
