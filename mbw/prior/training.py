@@ -72,7 +72,6 @@ def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cf
     optim = module.configure_optimizers()
     opt, sched = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
     best, history, step, since_best = BestWeights(), [], 0, 0
-
     bar = tqdm(total=cfg.max_steps, desc="prior", unit="step", disable=not progress, leave=False)
 
     def on_device(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -81,7 +80,7 @@ def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cf
     for epoch in range(cfg.max_epochs):
         module.train()
         losses: list[float] = []
-        done = n_batches = 0
+        at_limit, n_batches = False, 0
         for n_batches, batch in enumerate(train_dl, 1):
             module.steps_done = step
             opt.zero_grad(set_to_none=True)
@@ -95,7 +94,7 @@ def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cf
             if logger is not None and step % cfg.steps_per_epoch == 0:
                 logger.log_metrics({"train_loss": losses[-1]}, step=step)
             if step >= cfg.max_steps:
-                done = 1
+                at_limit = True
                 break
         if n_batches < len(train_dl):  # max_steps inside the epoch: no validation
             break
@@ -111,7 +110,7 @@ def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cf
             since_best = 0
         else:
             since_best += 1
-        if done or since_best >= cfg.patience or not np.isfinite(val):
+        if at_limit or since_best >= cfg.patience or not np.isfinite(val):
             break
     bar.close()
     best.restore(module)
