@@ -197,8 +197,10 @@ def test_a_bad_choice_exits_2_when_parsed(bad, says, tmp_path, lightning_import_
     """A choice that cannot work stops when the config is read: one line, exit 2, in seconds,
     before the data or anything else is touched (the scene is never generated). The time is the
     command's CPU time (mostly importing torch and Lightning), so that a loaded machine does not
-    make the test fail: importing Lightning alone takes 4-8 s of it on a shared 2-core box, so the
-    bound is that import's time plus 5 s."""
+    make the test fail: importing Lightning alone takes 4-8 s of it on a shared 2-core box. Under
+    load the child's CPU time grows faster than the bare import's (14.2 s against 7.7 s, where a
+    quiet run took 10.8 against 8.3), so the bound is twice that import plus 5 s: still far below
+    building the scene, the work that must not happen."""
     cpu = _child_cpu(_fit_subprocess, "--config", "conf/demo.yaml", *bad, "--trainer.default_root_dir",
                      str(tmp_path / "run"), "--data.init_args.cache_dir", str(tmp_path / "scenes"))
     r = cpu.result
@@ -206,7 +208,7 @@ def test_a_bad_choice_exits_2_when_parsed(bad, says, tmp_path, lightning_import_
     lines = [line for line in r.stderr.strip().splitlines() if not line.startswith("Seed set to")]
     assert "Traceback" not in r.stderr and len(lines) == 1, r.stderr[-2000:]
     assert lines[0].startswith("mbw: error: ") and says in lines[0]
-    assert cpu < lightning_import_cpu + 5.0, f"{cpu:.1f} s of CPU ({lightning_import_cpu:.1f} s to import)"
+    assert cpu < 2 * lightning_import_cpu + 5.0, f"{cpu:.1f} s of CPU ({lightning_import_cpu:.1f} s to import)"
     assert not (tmp_path / "run").exists() and not (tmp_path / "scenes").exists()
 
 
