@@ -19,7 +19,7 @@ skeleton, and prints, all normalised by the true box diagonal:
   again, and how well its per-joint heatmap confidence flags its own joints that are more than
   5% off (precision and recall of dropping the least confident, and average precision), against
   the run's per-joint prior residual flagging such joints in the iteration's accepted pseudo-labels;
-* with ``--hypotheses``: whether the correction stage (:mod:`mbw.bootstrap.correct`) can fix the
+* with ``--hypotheses``: whether the correction stage (``benchmarks/correction.py``) can fix the
   gross joints (more than 5% off). On the final detector's predictions of every sample, and with
   ``--detector1 CKPT`` (iteration 1's detector) on iteration 1's accepted pseudo-labels: how often
   each kind of hypothesis (top-1 peak, top-2/3 peaks, the mirrored pass, the flow track, the prior's
@@ -199,22 +199,23 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
 
     import torch
 
-    from mbw.bootstrap.correct import (
+    from benchmarks.correction import (
         CorrectConfig,
         Kind,
         correct,
         hypothesis_set,
         leave_one_out,
-        limb_chains,
+        predict_hypotheses,
         swap_test,
     )
     from mbw.datamodules import MBWZooDataModule
-    from mbw.inference import predict_hypotheses, predict_keypoints
+    from mbw.inference import predict_keypoints
     from mbw.labels import JointState, LabelSet
     from mbw.metrics import pck_auc
     from mbw.models.detector import load_detector
     from mbw.prior import ShapePriorFilter
     from mbw.sequence import all_samples
+    from mbw.swaps import limb_chains
 
     torch.set_num_threads(1)
     dm = MBWZooDataModule(root=args.scene)

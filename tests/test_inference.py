@@ -1,11 +1,11 @@
-"""A detector over a sequence: top-k hypotheses per joint, the crop and its mirror image kept apart."""
+"""A detector over a sequence: keypoints in image pixels, their heatmap peak, the model's mode kept."""
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from mbw.inference import predict_hypotheses, predict_keypoints
+from mbw.inference import predict_keypoints
 from mbw.models.detector import KeypointDetector
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
@@ -39,32 +39,24 @@ def blobs(size=(96, 80)):
     return MultiViewSequence.from_arrays(frames), pts[None], second
 
 
-def test_top_k_peaks_in_image_pixels_and_mirror_pass_swaps_twins():
-    seq, W, second = blobs()
-    model = ColourPeaks.from_skeleton(SKELETON, **TINY)
-    samples = np.array([[0, 0], [0, 1]])
-    box = np.full((1, 2, 4), np.nan)
-    hyp = predict_hypotheses(model, seq, samples, box, k=2, batch_size=1, progress=False)
-    assert hyp.xy.shape == (1, 2, 3, 2, 2) and hyp.value.shape == (1, 2, 3, 2)
-    assert np.abs(hyp.xy[..., 0, :] - W).max() < 2.0  # the first peak of each joint is its blob
-    assert np.abs(hyp.xy[0, :, 0, 1] - second).max() < 2.0  # the dimmer red blob is joint 0's second peak
-    assert (hyp.value[0, :, 0, 0] > hyp.value[0, :, 0, 1]).all()
-    # the mirrored pass sees the same blobs, but names the left ear's blob the right ear's
-    assert hyp.xy_flip is not None and hyp.value_flip is not None
-    assert np.abs(hyp.xy_flip[..., 0, :] - W[:, :, [0, 2, 1]]).max() < 2.0
-    # predict_keypoints (no flip test here) gives the first peak and its value
-    pred, conf = predict_keypoints(model, seq, samples, box, batch_size=2, progress=False)
-    assert np.allclose(pred, hyp.xy[..., 0, :], atol=1e-3) and np.allclose(conf, hyp.value[..., 0], atol=1e-4)
-
-
-def test_no_mirror_pass_without_pairs_and_unpredicted_samples_stay_missing():
+def test_keypoints_in_image_pixels_with_their_peak_and_the_mode_restored():
     seq, W, _ = blobs()
-    sk = Skeleton(names=SKELETON.names, bones=SKELETON.bones)
-    model = ColourPeaks.from_skeleton(sk, **TINY)
+    model = ColourPeaks.from_skeleton(SKELETON, **TINY)
     model.train()
-    hyp = predict_hypotheses(model, seq, np.array([[0, 1]]), np.full((1, 2, 4), np.nan), k=3, progress=False)
-    assert hyp.xy_flip is None and hyp.value_flip is None
-    assert np.isnan(hyp.xy[0, 0]).all() and np.isnan(hyp.value[0, 0]).all()
-    assert np.abs(hyp.xy[0, 1, :, 0] - W[0, 1]).max() < 2.0
-    assert model.training  # the mode is restored
-    assert torch.is_grad_enabled()
+    box = np.full((1, 2, 4), np.nan)
+    pred, conf = predict_keypoints(model, seq, np.array([[0, 0], [0, 1]]), box, batch_size=1, progress=False)
+    assert pred.shape == (1, 2, 3, 2) and conf.shape == (1, 2, 3)
+    assert np.abs(pred - W).max() < 2.0  # each joint on its blob, not on the dimmer second red blob
+    assert ((conf > 0.5) & (conf <= 1.0)).all()
+    assert model.training and torch.is_grad_enabled()  # the mode is restored
+
+
+def test_unpredicted_samples_stay_missing_and_no_samples_predict_nothing():
+    seq, W, _ = blobs()
+    model = ColourPeaks.from_skeleton(SKELETON, **TINY)
+    box = np.full((1, 2, 4), np.nan)
+    pred, conf = predict_keypoints(model, seq, np.array([[0, 1]]), box, batch_size=2, progress=False)
+    assert np.isnan(pred[0, 0]).all() and np.isnan(conf[0, 0]).all()
+    assert np.abs(pred[0, 1] - W[0, 1]).max() < 2.0
+    pred, conf = predict_keypoints(model, seq, np.zeros((0, 2), int), box, progress=False)
+    assert np.isnan(pred).all() and np.isnan(conf).all()

@@ -17,13 +17,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: unreached on purpose, each with its reason. A new entry needs one too.
 ALLOWED = {
-    # The correction stage: measured, not in the loop (docs/benchmarks.md). Its fate (wired in with
-    # a measurement, or moved out of mbw/) is issue 23's, the loop engineer's; until then it stays.
-    "mbw.bootstrap.stages.correct_candidates",
-    "mbw.bootstrap.stages.predict_detector_hypotheses",
-    "mbw.bootstrap.correct.*",
-    "mbw.inference.predict_hypotheses",
-    "mbw.codecs.heatmaps.heatmap_peaks",
     # Library API without a caller in a command: used by the tests and benchmarks as building
     # blocks (a fixture's cameras, a metric of a table, an in-memory sequence). Each is a candidate
     # for moving out of mbw/ or into a command; listed so that no new one joins them unnoticed.

@@ -7,7 +7,6 @@ knows about the others' internals, and none writes files.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from lightning.pytorch.loggers import Logger
@@ -21,10 +20,6 @@ from mbw.models.detector import KeypointDetector
 from mbw.skeleton import Skeleton
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
-
-if TYPE_CHECKING:
-    from mbw.bootstrap.correct import CorrectConfig
-    from mbw.inference import Hypotheses
 
 
 @dataclass
@@ -108,56 +103,6 @@ def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, b
     assert seq is not None, "call dm.setup() first"
     return predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), box, batch_size=batch_size,
                              progress=progress)
-
-
-def predict_detector_hypotheses(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray,
-                                batch_size: int, k: int = 3, progress: bool = True) -> Hypotheses:
-    """The top-``k`` heatmap peaks of every joint of every sample of ``dm``, the crop and its mirror
-    image apart (:class:`mbw.inference.Hypotheses`)."""
-    from mbw.inference import predict_hypotheses
-    from mbw.sequence import all_samples
-
-    seq = dm.sequence
-    assert seq is not None, "call dm.setup() first"
-    return predict_hypotheses(model, seq, all_samples(seq.num_frames, seq.num_views), box, k=k,
-                              batch_size=batch_size, progress=progress)
-
-
-def correct_candidates(prior: OutlierFilter, W: np.ndarray, manual: np.ndarray, skeleton: Skeleton,
-                       hypotheses: Hypotheses | None = None, W_flow: np.ndarray | None = None,
-                       config: CorrectConfig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Correct single joints of candidates ``W`` (N, V, P, 2) (:func:`mbw.bootstrap.correct.correct`).
-
-    Hypotheses per joint: the candidate, ``hypotheses``' peaks (an :class:`mbw.inference.Hypotheses`
-    of the same samples, or None), the flow track ``W_flow`` where finite, the left/right twin's
-    candidate; the multi-view consistency is under the fitted ``prior`` (its full reprojection
-    ``W_reproj`` where it has one, else ``W_hat``). Limb chains come from ``skeleton``'s pairs and
-    bones. ``manual`` (N, V) samples are returned bit for bit, every joint ACCEPTED.
-
-    Returns:
-        W: (N, V, P, 2) float32 corrected candidates (a rejected joint keeps its candidate).
-        joint: (N, V, P) int8 :class:`mbw.labels.JointState` per joint.
-        cost: (N, V, P) float32 the joint's distance to the prior's prediction, box diagonals.
-    """
-    from mbw.bootstrap.correct import correct, hypothesis_set, limb_chains
-    from mbw.labels import JointState
-
-    def reproject(X: np.ndarray) -> np.ndarray:
-        res = prior.score(X)
-        return res.W_reproj if res.W_reproj is not None else res.W_hat
-
-    W = np.asarray(W, np.float32)
-    h = hypotheses
-    hyp = hypothesis_set(W, None if h is None else h.xy, None if h is None else h.value,
-                         None if h is None else h.xy_flip, None if h is None else h.value_flip, W_flow, None,
-                         skeleton.flip_permutation() if skeleton.pairs else None)
-    res = correct(hyp, reproject, limb_chains(skeleton.pairs, skeleton.bones), config)
-    man = np.asarray(manual, bool)
-    out = np.where(man[..., None, None], W, res.W).astype(np.float32)
-    present = np.isfinite(W).all(-1)
-    joint = np.where(man[..., None], np.where(present, JointState.ACCEPTED, JointState.NONE), res.decision)
-    cost = np.where(man[..., None], 0.0, res.cost).astype(np.float32)
-    return out, joint.astype(np.int8), cost
 
 
 def correct_swaps(W: np.ndarray, manual: np.ndarray, W_manual: np.ndarray, skeleton: Skeleton,

@@ -4,10 +4,9 @@ Coordinates are in pixels with pixel *centres* at integers (the OpenCV conventio
 of size ``h`` covers a crop of size ``input_size`` with stride ``s = input_size / h``; heatmap
 pixel ``j`` covers crop pixels ``[j*s, (j+1)*s)``, so ``u = (j + 0.5) * s - 0.5``.
 
-Decoding takes the argmax (or, for hypotheses, the top-k non-maximum-suppressed local maxima) and
-refines it per axis with a parabola through the log-values of the peak and its two neighbours.
-For a Gaussian peak the log is exactly quadratic, so an encoded target decodes back to its
-sub-pixel position (up to float rounding).
+Decoding takes the argmax and refines it per axis with a parabola through the log-values of the
+peak and its two neighbours. For a Gaussian peak the log is exactly quadratic, so an encoded
+target decodes back to its sub-pixel position (up to float rounding).
 """
 
 from __future__ import annotations
@@ -94,55 +93,6 @@ def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
     y = torch.div(idx, w, rounding_mode="floor")
     coords, peak = _refine_at(flat, y, idx - y * w, h, w)
     return coords[..., 0, :], peak[..., 0]
-
-
-def heatmap_peaks(heatmaps: Tensor, k: int = 3, radius: int = 2) -> tuple[Tensor, Tensor]:
-    """The ``k`` highest local maxima of each map, non-maximum suppressed, sub-pixel decoded.
-
-    A pixel is a peak when it is the maximum of the ``(2 radius + 1)``-square window around it
-    (ties on a plateau keep one pixel), so two peaks are more than ``radius`` pixels apart on
-    some axis. Each peak is refined as :func:`decode_heatmaps` refines the global maximum, so
-    the first peak is :func:`decode_heatmaps`' answer.
-
-    Args:
-        heatmaps: (..., P, h, w).
-        k: peaks per map.
-        radius: suppression radius in heatmap pixels (0: every pixel is a peak).
-
-    Returns:
-        coords: (..., P, k, 2) x, y in heatmap pixels, NaN where a map has fewer than ``k``
-            positive peaks; highest first.
-        values: (..., P, k) the fitted peak values in [0, 1], 0 where there is no peak.
-    """
-    hm = heatmaps.float()
-    lead, (h, w) = hm.shape[:-2], hm.shape[-2:]
-    flat = hm.flatten(-2)  # (..., P, h*w)
-    if radius > 0:
-        pooled = torch.nn.functional.max_pool2d(
-            hm.reshape(-1, 1, h, w), 2 * radius + 1, stride=1, padding=radius
-        ).reshape(hm.shape)
-        is_peak = hm >= pooled
-        # on a plateau keep the first pixel (row-major) of each window's equal maxima
-        idx = torch.arange(h * w, device=hm.device, dtype=torch.float32).reshape(1, 1, h, w)
-        first = -torch.nn.functional.max_pool2d(
-            torch.where(is_peak.reshape(-1, 1, h, w), -idx, -float(h * w)), 2 * radius + 1, stride=1,
-            padding=radius,
-        ).reshape(hm.shape)
-        is_peak = is_peak & (idx.reshape(h, w) <= first)
-        masked = torch.where(is_peak, hm, torch.full_like(hm, -float("inf"))).flatten(-2)
-    else:
-        masked = flat
-    kk = min(k, h * w)
-    top, pos = masked.topk(kk, dim=-1)  # (..., P, kk)
-    y = torch.div(pos, w, rounding_mode="floor")
-    coords, values = _refine_at(flat, y, pos - y * w, h, w)
-    found = torch.isfinite(top) & (top > _EPS)
-    coords = torch.where(found[..., None], coords, torch.full_like(coords, float("nan")))
-    values = torch.where(found, values, torch.zeros_like(values))
-    if kk < k:  # maps smaller than k pixels
-        coords = torch.cat([coords, coords.new_full((*lead, k - kk, 2), float("nan"))], -2)
-        values = torch.cat([values, values.new_zeros((*lead, k - kk))], -1)
-    return coords, values
 
 
 def crop_to_heatmap(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:

@@ -37,40 +37,6 @@ def test_pass_through_filter_accepts_samples_with_enough_joints():
     np.testing.assert_array_equal(res.W_hat, W)
 
 
-def test_correct_candidates_fixes_a_joint_from_the_mirrored_pass_and_keeps_manual_samples():
-    from mbw.bootstrap.stages import correct_candidates
-    from mbw.filters import TriangulationFilter
-    from mbw.inference import Hypotheses
-    from mbw.labels import JointState
-    from mbw.skeleton import Skeleton
-
-    rng = np.random.default_rng(1)
-    proj = np.zeros((3, 3, 4))  # three affine cameras
-    for v, yaw in enumerate((0.0, 0.9, -1.1)):
-        R = np.array([[np.cos(yaw), 0, np.sin(yaw)], [0, 1, 0], [-np.sin(yaw), 0, np.cos(yaw)]])
-        proj[v, :2, :3], proj[v, :2, 3], proj[v, 2, 3] = 40 * R[:2], (160, 120), 1
-    X = rng.normal(0, 1, (6, 3)) + np.linspace(0, 0.5, 10)[:, None, None] * np.array([1.0, 0, 0])  # (N, P, 3)
-    W = (np.einsum("vij,npj->nvpi", proj[:, :2, :3], X) + proj[None, :, None, :2, 3]).astype(np.float32)
-    sk = Skeleton(names=("a", "l1", "r1", "l2", "r2", "b"), bones=((0, 1), (0, 2), (1, 3), (2, 4), (0, 5)),
-                  pairs=((1, 3), (2, 4)))
-    cand = W.copy()
-    cand[5, 0, 5] = W[5, 0, 0]  # joint 5 on joint 0 in view 0
-    manual = np.zeros((10, 3), bool)
-    manual[2] = True
-    cand[2, 1, 4] += 30.0  # a manual label the prior disagrees with: still kept as it is
-    flip = np.stack([cand, cand], -2)  # (N, V, P, 2, 2) the mirrored pass: the right place at frame 5
-    flip[5, 0, 5, 0] = W[5, 0, 5]
-    hyp = Hypotheses(xy=cand[..., None, :], value=np.full((10, 3, 6, 1), 0.8, np.float32), xy_flip=flip,
-                     value_flip=np.full((10, 3, 6, 2), 0.8, np.float32))
-    out, joint, cost = correct_candidates(TriangulationFilter(proj), cand, manual, sk, hyp)
-    assert joint[5, 0, 5] == JointState.CORRECTED and np.abs(out[5, 0, 5] - W[5, 0, 5]).max() < 1e-3
-    assert np.array_equal(out[2], cand[2]) and (joint[2] == JointState.ACCEPTED).all() and (cost[2] == 0).all()
-    rest = np.ones(joint.shape, bool)
-    rest[5, :, 5] = rest[2] = False
-    assert (joint[rest] == JointState.ACCEPTED).all() and np.array_equal(out[rest], cand[rest])
-    assert out.dtype == np.float32 and joint.shape == cost.shape == (10, 3, 6)
-
-
 def test_correct_swaps_stage_leaves_manual_samples_and_can_be_switched_off():
     from mbw.bootstrap.stages import correct_swaps
     from mbw.swaps import SwapConfig

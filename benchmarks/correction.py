@@ -1,12 +1,15 @@
-"""Correcting wrong joints of candidate labels: per joint and view, one of a few hypotheses, or none.
+"""The correction stage, measured and not in the loop (docs/benchmarks.md, "Can the wrong joints be
+corrected?"): per joint and view, one of a few hypotheses, or none. Used by
+``benchmarks/error_analysis.py --hypotheses``; kept here, outside ``mbw/``, so the measurement can be
+rerun.
 
 Pure numpy (the shape prior enters only as a ``reproject`` function, (M, V, P, 2) -> (M, V, P, 2)
 pixels, e.g. ``lambda W: prior.score(W).W_reproj``). For every (frame, view, joint) the
 hypotheses are the candidate itself, the detector's top-k heatmap peaks of the crop and of its
-mirror image (:func:`mbw.inference.predict_hypotheses`), the flow track where there is one, the
-left/right twin's candidate, and the prior's prediction of the joint from the other views and the
-rest of the skeleton (:func:`leave_one_out`: the reprojection with that joint of that view
-removed). All distances are fractions of the sample's box diagonal.
+mirror image (:func:`predict_hypotheses`, peaks by :func:`heatmap_peaks`), the flow track where
+there is one, the left/right twin's candidate, and the prior's prediction of the joint from the
+other views and the rest of the skeleton (:func:`leave_one_out`: the reprojection with that joint of
+that view removed). All distances are fractions of the sample's box diagonal.
 
 1. :func:`swap_test`: per limb chain (the left/right pairs joined by bones, e.g. a whole front
    leg), swap the chain's twins in one view and keep the swap when the prior's residual of the
@@ -19,26 +22,30 @@ removed). All distances are fractions of the sample's box diagonal.
 3. :func:`correct` runs both, with ``rounds`` of recomputing the leave-one-out predictions from
    the corrected joints, and returns the corrected ``W``, a decision per joint
    (:class:`mbw.labels.JointState`: accepted, corrected, rejected) and the chosen hypothesis'
-   distance to the prior's prediction (its cost).
+   distance to the prior's prediction (its cost). :func:`correct_candidates` is how the loop would
+   call it on a fitted outlier filter.
 """
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import numpy as np
+import torch
+from torch import Tensor
 
 from mbw.boxes import box_diagonal
+from mbw.codecs.heatmaps import _EPS, _refine_at, heatmap_to_crop  # the decoder's own peak refinement
+from mbw.filters import OutlierFilter
+from mbw.inference import _autocast, _batches  # the detector's own crops and batches
 from mbw.labels import JointState
+from mbw.models.detector import KeypointDetector
+from mbw.skeleton import Skeleton
 from mbw.swaps import limb_chains
-
-__all__ = [
-    "CorrectConfig", "CorrectionResult", "HypothesisSet", "Kind", "choose", "correct",
-    "hypothesis_set", "leave_one_out", "limb_chains", "swap_test", "viterbi",
-]
 
 Reproject = Callable[[np.ndarray], np.ndarray]
 
@@ -339,3 +346,155 @@ def correct(hyp: HypothesisSet, reproject: Reproject, chains: list[list[tuple[in
     return CorrectionResult(W=current, decision=decision.astype(np.int8), cost=cost.astype(np.float32),
                             choice=choice.astype(np.int16), kind=kinds.astype(np.int8), swapped=swapped,
                             chains=chains)
+
+
+def heatmap_peaks(heatmaps: Tensor, k: int = 3, radius: int = 2) -> tuple[Tensor, Tensor]:
+    """The ``k`` highest local maxima of each map, non-maximum suppressed, sub-pixel decoded.
+
+    A pixel is a peak when it is the maximum of the ``(2 radius + 1)``-square window around it
+    (ties on a plateau keep one pixel), so two peaks are more than ``radius`` pixels apart on
+    some axis. Each peak is refined as :func:`decode_heatmaps` refines the global maximum, so
+    the first peak is :func:`decode_heatmaps`' answer.
+
+    Args:
+        heatmaps: (..., P, h, w).
+        k: peaks per map.
+        radius: suppression radius in heatmap pixels (0: every pixel is a peak).
+
+    Returns:
+        coords: (..., P, k, 2) x, y in heatmap pixels, NaN where a map has fewer than ``k``
+            positive peaks; highest first.
+        values: (..., P, k) the fitted peak values in [0, 1], 0 where there is no peak.
+    """
+    hm = heatmaps.float()
+    lead, (h, w) = hm.shape[:-2], hm.shape[-2:]
+    flat = hm.flatten(-2)  # (..., P, h*w)
+    if radius > 0:
+        pooled = torch.nn.functional.max_pool2d(
+            hm.reshape(-1, 1, h, w), 2 * radius + 1, stride=1, padding=radius
+        ).reshape(hm.shape)
+        is_peak = hm >= pooled
+        # on a plateau keep the first pixel (row-major) of each window's equal maxima
+        idx = torch.arange(h * w, device=hm.device, dtype=torch.float32).reshape(1, 1, h, w)
+        first = -torch.nn.functional.max_pool2d(
+            torch.where(is_peak.reshape(-1, 1, h, w), -idx, -float(h * w)), 2 * radius + 1, stride=1,
+            padding=radius,
+        ).reshape(hm.shape)
+        is_peak = is_peak & (idx.reshape(h, w) <= first)
+        masked = torch.where(is_peak, hm, torch.full_like(hm, -float("inf"))).flatten(-2)
+    else:
+        masked = flat
+    kk = min(k, h * w)
+    top, pos = masked.topk(kk, dim=-1)  # (..., P, kk)
+    y = torch.div(pos, w, rounding_mode="floor")
+    coords, values = _refine_at(flat, y, pos - y * w, h, w)
+    found = torch.isfinite(top) & (top > _EPS)
+    coords = torch.where(found[..., None], coords, torch.full_like(coords, float("nan")))
+    values = torch.where(found, values, torch.zeros_like(values))
+    if kk < k:  # maps smaller than k pixels
+        coords = torch.cat([coords, coords.new_full((*lead, k - kk, 2), float("nan"))], -2)
+        values = torch.cat([values, values.new_zeros((*lead, k - kk))], -1)
+    return coords, values
+
+
+@dataclass
+class Hypotheses:
+    """Several candidate positions per joint from one detector, in full-image pixels.
+
+    ``k`` peaks per joint, highest first; NaN positions (value 0) where a heatmap has fewer peaks
+    or the sample was not predicted (value NaN there).
+    """
+
+    xy: np.ndarray  # (N, V, P, k, 2) the top-k peaks of the crop's heatmaps
+    value: np.ndarray  # (N, V, P, k) their fitted peak values in [0, 1]
+    #: (N, V, P, k, 2) the top-k peaks of the mirrored crop's heatmaps, mirrored back with the
+    #: joints' left/right twins swapped; None when the skeleton has no left/right pairs
+    xy_flip: np.ndarray | None
+    value_flip: np.ndarray | None  # (N, V, P, k) or None
+
+
+@torch.inference_mode()
+def predict_hypotheses(
+    model: KeypointDetector,
+    seq,
+    samples: np.ndarray,
+    box: np.ndarray,
+    k: int = 3,
+    radius: int = 2,
+    batch_size: int = 32,
+    num_workers: int = 0,
+    progress: bool = True,
+) -> Hypotheses:
+    """The top-``k`` heatmap peaks of every joint of (frame, view) ``samples``, for the crop and,
+    when the model's skeleton has left/right pairs, separately for its mirror image.
+
+    Peaks are non-maximum suppressed within ``radius`` heatmap pixels and sub-pixel decoded
+    (:func:`heatmap_peaks`). The mirrored pass maps the mirrored crop's
+    heatmaps back (flip, then the skeleton's flip permutation), so both passes name the same
+    joints; they are not averaged, so a pass that swapped a left/right pair stays visible as
+    such. Arguments as :func:`mbw.inference.predict_keypoints`.
+    """
+    hp = model.hp
+    P = hp.num_joints
+    n, v = seq.num_frames, seq.num_views
+    xy = np.full((n, v, P, k, 2), np.nan, np.float32)
+    val = np.full((n, v, P, k), np.nan, np.float32)
+    pairs = model.skeleton.pairs
+    xy_f = xy.copy() if pairs else None
+    val_f = val.copy() if pairs else None
+    perm = model.skeleton.flip_permutation()
+    samples = np.asarray(samples, np.int64).reshape(-1, 2)
+    if len(samples) == 0:
+        return Hypotheses(xy, val, xy_f, val_f)
+
+    def to_image(hm: Tensor, A: Tensor) -> tuple[np.ndarray, np.ndarray]:
+        c, pv = heatmap_peaks(hm.float(), k=k, radius=radius)  # (B, P, k, 2), (B, P, k)
+        c = heatmap_to_crop(c, hp.input_size, hp.heatmap_size)
+        img = torch.einsum("bpkj,bij->bpki", c, A[:, :, :2]) + A[:, None, None, :, 2]
+        return img.cpu().numpy(), pv.cpu().numpy()
+
+    with contextlib.closing(_batches(model, seq, samples, box, batch_size, num_workers, progress)) as batches:
+        for batch in batches:
+            images, A = batch["image"], batch["affine"].float()  # A: (B, 2, 3) crop -> image
+            f, vw = batch["frame"].cpu().numpy(), batch["view"].cpu().numpy()
+            with _autocast(model.device):
+                hm = model(images)
+                hm_f = model(images.flip(-1)).flip(-1)[:, perm] if pairs else None
+            xy[f, vw], val[f, vw] = to_image(hm, A)
+            if hm_f is not None and xy_f is not None and val_f is not None:
+                xy_f[f, vw], val_f[f, vw] = to_image(hm_f, A)
+    return Hypotheses(xy, val, xy_f, val_f)
+
+
+def correct_candidates(prior: OutlierFilter, W: np.ndarray, manual: np.ndarray, skeleton: Skeleton,
+                       hypotheses: Hypotheses | None = None, W_flow: np.ndarray | None = None,
+                       config: CorrectConfig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Correct single joints of candidates ``W`` (N, V, P, 2) (:func:`correct`).
+
+    Hypotheses per joint: the candidate, ``hypotheses``' peaks (a :class:`Hypotheses`
+    of the same samples, or None), the flow track ``W_flow`` where finite, the left/right twin's
+    candidate; the multi-view consistency is under the fitted ``prior`` (its full reprojection
+    ``W_reproj`` where it has one, else ``W_hat``). Limb chains come from ``skeleton``'s pairs and
+    bones. ``manual`` (N, V) samples are returned bit for bit, every joint ACCEPTED.
+
+    Returns:
+        W: (N, V, P, 2) float32 corrected candidates (a rejected joint keeps its candidate).
+        joint: (N, V, P) int8 :class:`mbw.labels.JointState` per joint.
+        cost: (N, V, P) float32 the joint's distance to the prior's prediction, box diagonals.
+    """
+    def reproject(X: np.ndarray) -> np.ndarray:
+        res = prior.score(X)
+        return res.W_reproj if res.W_reproj is not None else res.W_hat
+
+    W = np.asarray(W, np.float32)
+    h = hypotheses
+    hyp = hypothesis_set(W, None if h is None else h.xy, None if h is None else h.value,
+                         None if h is None else h.xy_flip, None if h is None else h.value_flip, W_flow, None,
+                         skeleton.flip_permutation() if skeleton.pairs else None)
+    res = correct(hyp, reproject, limb_chains(skeleton.pairs, skeleton.bones), config)
+    man = np.asarray(manual, bool)
+    out = np.where(man[..., None, None], W, res.W).astype(np.float32)
+    present = np.isfinite(W).all(-1)
+    joint = np.where(man[..., None], np.where(present, JointState.ACCEPTED, JointState.NONE), res.decision)
+    cost = np.where(man[..., None], 0.0, res.cost).astype(np.float32)
+    return out, joint.astype(np.int8), cost
