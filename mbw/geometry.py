@@ -27,10 +27,7 @@ __all__ = [
     "nearest_orthonormal_rows",
     "onp_weak_perspective",
     "procrustes",
-    "project_perspective",
     "project_weak",
-    "projection_matrix",
-    "rotation_matrix",
     "triangulate_dlt",
     "upright_rotation",
 ]
@@ -56,25 +53,6 @@ def _zero_missing(x: Tensor, w: Tensor) -> Tensor:
 def _masked_mean(x: Tensor, w: Tensor, eps: float) -> Tensor:
     """Weighted mean over joints: x (..., P, D), w (..., P) -> (..., D)."""
     return (x * w.unsqueeze(-1)).sum(-2) / (w.sum(-1, keepdim=True) + eps)
-
-
-def rotation_matrix(axis_angle: Tensor) -> Tensor:
-    """Rodrigues' formula: axis-angle (..., 3) -> rotation (..., 3, 3); smooth at angle 0."""
-    theta2 = (axis_angle * axis_angle).sum(-1, keepdim=True)  # (..., 1)
-    small = theta2 < 1e-8
-    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    theta = theta2_safe.sqrt()
-    # sin(t)/t and (1 - cos(t))/t^2, with Taylor expansions near 0
-    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
-    x, y, z = axis_angle.unbind(-1)
-    zero = torch.zeros_like(x)
-    kx = torch.stack(
-        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
-         torch.stack([-y, x, zero], -1)], -2,
-    )  # (..., 3, 3)
-    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
-    return eye + a.unsqueeze(-1) * kx + b.unsqueeze(-1) * (kx @ kx)
 
 
 def nearest_orthonormal_rows(a: Tensor, eps: float = 1e-12) -> tuple[Tensor, Tensor]:
@@ -114,11 +92,6 @@ def complete_rotation(r2: Tensor) -> Tensor:
     return torch.cat([r2, r3.unsqueeze(-2)], -2)
 
 
-def projection_matrix(K: Tensor, R: Tensor, t: Tensor) -> Tensor:
-    """``K [R | t]``: K (..., 3, 3), R (..., 3, 3), t (..., 3) -> (..., 3, 4)."""
-    return K @ torch.cat([R, t.unsqueeze(-1)], -1)
-
-
 # --------------------------------------------------------------------------- projection
 
 
@@ -128,17 +101,6 @@ def project_weak(S: Tensor, R: Tensor, s: Tensor, t: Tensor) -> Tensor:
     Leading dimensions may be any (broadcastable) batch shape ``...`` instead of ``B``.
     """
     return s[..., None, None] * (S @ R.transpose(-1, -2)) + t.unsqueeze(-2)
-
-
-def project_perspective(X: Tensor, K: Tensor, R: Tensor, t: Tensor) -> Tensor:
-    """Pinhole projection: X (..., P, 3) world, K/R (..., 3, 3), t (..., 3) -> pixels (..., P, 2).
-
-    No clamping of the depth: points behind or on the camera plane give large or
-    non-finite pixels, which callers should mask by depth if that matters.
-    """
-    xc = X @ R.transpose(-1, -2) + t.unsqueeze(-2)  # (..., P, 3) camera coordinates
-    xh = xc @ K.transpose(-1, -2)  # (..., P, 3) homogeneous pixels
-    return xh[..., :2] / xh[..., 2:3]
 
 
 # --------------------------------------------------------------------------- OnP

@@ -22,7 +22,6 @@ import torch
 from mbw.geometry import procrustes
 
 __all__ = [
-    "accepted_precision_recall",
     "average_precision",
     "best_mirror",
     "bone_length",
@@ -284,19 +283,3 @@ def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
     return float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
 
 
-def accepted_precision_recall(
-    scores: np.ndarray, labels: np.ndarray, threshold: float
-) -> tuple[float, float]:
-    """Quality of the samples accepted at ``score <= threshold``.
-
-    Returns ``(precision, recall)``: the fraction of accepted samples that are inliers
-    (``labels`` False), and the fraction of inliers that are accepted (NaN if undefined).
-    """
-    s, y = _clean_scores(scores, labels)
-    acc = s <= threshold
-    good = ~y
-    n_acc, n_good = acc.sum(), good.sum()
-    tp = (acc & good).sum()
-    precision = float(tp / n_acc) if n_acc else float("nan")
-    recall = float(tp / n_good) if n_good else float("nan")
-    return precision, recall

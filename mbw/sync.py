@@ -557,12 +557,6 @@ def align_labels(W: np.ndarray, frame_index: Sequence[np.ndarray]) -> tuple[np.n
     return out, skipped
 
 
-def shift_labels(W: np.ndarray, offsets: Sequence[int], num_frames: int) -> np.ndarray:
-    """Labels in each view's own frame numbers ``W`` (N, V, P, 2) -> aligned frames
-    (num_frames, V, P, 2): aligned frame ``t`` of view ``v`` is its frame ``t + offsets[v]``."""
-    return align_labels(W, [int(o) + np.arange(num_frames) for o in offsets])[0]
-
-
 def warn_skipped(skipped: np.ndarray, view_names: Sequence[str], source: str | os.PathLike) -> None:
     """One line on stderr per view whose labeled frames the aligned frames skip (:func:`align_labels`)."""
     import sys

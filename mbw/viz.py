@@ -23,7 +23,6 @@ from mbw.skeleton import Skeleton
 
 __all__ = [
     "draw_keypoints",
-    "figure_to_array",
     "plot_code_scatter",
     "plot_residual_histograms",
     "plot_skeleton_3d",
@@ -218,13 +217,6 @@ def plot_code_scatter(code: np.ndarray, residual: np.ndarray, title: str | None 
         ax.set_title(title)
     fig.tight_layout()
     return fig
-
-
-def figure_to_array(fig: Figure) -> np.ndarray:
-    """Render a figure to an RGB image (H, W, 3) uint8 (e.g. for TensorBoard ``add_image``)."""
-    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
-    canvas.draw()
-    return np.array(canvas.buffer_rgba(), dtype=np.uint8)[..., :3]
 
 
 def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 100) -> Path:

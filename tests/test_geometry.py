@@ -1,4 +1,5 @@
-"""Tests for mbw.geometry: OnP, Procrustes, DLT triangulation, factorisation, projections."""
+"""Tests for mbw.geometry: OnP, Procrustes, DLT triangulation, factorisation, projections. The
+scenes' rotations and pinhole cameras are built here (Rodrigues, ``K [R | t]``), not in mbw."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import math
 
 import pytest
 import torch
+from torch import Tensor
 
 from mbw.geometry import (
     complete_rotation,
@@ -13,15 +15,47 @@ from mbw.geometry import (
     nearest_orthonormal_rows,
     onp_weak_perspective,
     procrustes,
-    project_perspective,
     project_weak,
-    projection_matrix,
-    rotation_matrix,
     triangulate_dlt,
 )
 
 torch.set_num_threads(1)
 D = torch.float64
+
+
+def rotation_matrix(axis_angle: Tensor) -> Tensor:
+    """Rodrigues' formula: axis-angle (..., 3) -> rotation (..., 3, 3); smooth at angle 0."""
+    theta2 = (axis_angle * axis_angle).sum(-1, keepdim=True)  # (..., 1)
+    small = theta2 < 1e-8
+    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = theta2_safe.sqrt()
+    # sin(t)/t and (1 - cos(t))/t^2, with Taylor expansions near 0
+    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
+    x, y, z = axis_angle.unbind(-1)
+    zero = torch.zeros_like(x)
+    kx = torch.stack(
+        [torch.stack([zero, -z, y], -1), torch.stack([z, zero, -x], -1),
+         torch.stack([-y, x, zero], -1)], -2,
+    )  # (..., 3, 3)
+    eye = torch.eye(3, dtype=axis_angle.dtype, device=axis_angle.device)
+    return eye + a.unsqueeze(-1) * kx + b.unsqueeze(-1) * (kx @ kx)
+
+
+def projection_matrix(K: Tensor, R: Tensor, t: Tensor) -> Tensor:
+    """``K [R | t]``: K (..., 3, 3), R (..., 3, 3), t (..., 3) -> (..., 3, 4)."""
+    return K @ torch.cat([R, t.unsqueeze(-1)], -1)
+
+
+def project_perspective(X: Tensor, K: Tensor, R: Tensor, t: Tensor) -> Tensor:
+    """Pinhole projection: X (..., P, 3) world, K/R (..., 3, 3), t (..., 3) -> pixels (..., P, 2).
+
+    No clamping of the depth: points behind or on the camera plane give large or
+    non-finite pixels, which callers should mask by depth if that matters.
+    """
+    xc = X @ R.transpose(-1, -2) + t.unsqueeze(-2)  # (..., P, 3) camera coordinates
+    xh = xc @ K.transpose(-1, -2)  # (..., P, 3) homogeneous pixels
+    return xh[..., :2] / xh[..., 2:3]
 
 
 def _gen(seed: int = 0) -> torch.Generator:

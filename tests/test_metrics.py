@@ -9,7 +9,6 @@ import pytest
 
 from mbw.boxes import box_diagonal
 from mbw.metrics import (
-    accepted_precision_recall,
     average_precision,
     best_mirror,
     bone_length,
@@ -170,13 +169,3 @@ def test_precision_recall_curve_hand_worked() -> None:
     np.testing.assert_allclose(precision, [1.0, 2 / 3, 0.5])
     np.testing.assert_allclose(recall, [0.5, 1.0, 1.0])
     assert average_precision(scores, labels) == pytest.approx(0.5 + 0.5 * 2 / 3)
-
-
-def test_accepted_precision_recall() -> None:
-    scores = np.array([0.1, 0.2, 0.5, 0.9])
-    labels = np.array([False, True, False, True])
-    # accepted at <= 0.3: samples 0 (inlier) and 1 (outlier); inliers are 0 and 2
-    assert accepted_precision_recall(scores, labels, 0.3) == pytest.approx((0.5, 0.5))
-    assert accepted_precision_recall(scores, labels, 1.0) == pytest.approx((0.5, 1.0))
-    p, r = accepted_precision_recall(scores, labels, 0.0)
-    assert math.isnan(p) and r == 0.0

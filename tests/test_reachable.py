@@ -17,25 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: unreached on purpose, each with its reason. A new entry needs one too.
 ALLOWED = {
-    # Library API without a caller in a command: used by the tests and benchmarks as building
-    # blocks (a fixture's cameras, a metric of a table, an in-memory sequence). Each is a candidate
-    # for moving out of mbw/ or into a command; listed so that no new one joins them unnoticed.
-    "mbw.geometry.project_perspective",  # tests' perspective cameras
-    "mbw.geometry.projection_matrix",
-    "mbw.geometry.rotation_matrix",
-    "mbw.metrics.mpjpe",  # benchmarks/nrsfm.py, lift_speed.py
-    "mbw.metrics.accepted_precision_recall",  # tests only
-    "mbw.models.nrsfm_layers.block_shrink",  # tests: the reference the encoder's fused shrink equals
-    "mbw.viz.figure_to_array",  # tests only
-    "mbw.likelihood.fit_likelihood",  # benchmarks/likelihood.py fits the shipped coefficients
-    "mbw.likelihood.calibration",
-    "mbw.label.priors.PriorService.wait",  # tests and benchmarks/label.py wait for the thread
-    "mbw.sequence.MultiViewSequence.from_arrays",  # in-memory sequences (tests)
-    "mbw.sync.shift_labels",  # tests only
-    "mbw.models.detector.KeypointDetector.from_skeleton",  # benchmarks/detector*.py, label.py (issue 20's file)
-    # Readers of what `mbw export` writes (io/, issue 22's): the round-trip tests read exports back.
-    "mbw.io.csv3d.read_csv3d",
-    "mbw.io.video.video_info",
+    # Public library API that no command calls; each is a building block a user's script calls.
+    "mbw.metrics.mpjpe",  # 3D error without alignment (benchmarks/nrsfm.py, lift_speed.py, final_3d.py)
+    "mbw.likelihood.fit_likelihood",  # refits the likelihood model for a new category (benchmarks/likelihood.py)
+    "mbw.likelihood.calibration",  # its reliability table (benchmarks/likelihood.py)
+    "mbw.label.priors.PriorService.wait",  # blocks until the service's training thread ends (benchmarks/label.py)
+    "mbw.sequence.MultiViewSequence.from_arrays",  # a sequence from frames in memory
+    "mbw.models.detector.KeypointDetector.from_skeleton",  # a new detector for a skeleton (benchmarks/detector*.py)
+    "mbw.io.csv3d.read_csv3d",  # reads back the 3D CSV that `mbw export` writes
 }
 
 

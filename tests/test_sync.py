@@ -18,7 +18,6 @@ from mbw.sync import (
     load_sync,
     save_sync,
     sequence_offsets,
-    shift_labels,
     signal_lag,
 )
 
@@ -79,7 +78,7 @@ def test_sequence_offsets_and_shifted_labels() -> None:
     offs = sequence_offsets(sync, ["CAM_1", "CAM_2", "CAM_3"])
     assert offs == [4, 0, 6]  # CAM_2 started 4 frames late: skip CAM_1's first 4 frames
     W = np.arange(10 * 3 * 1 * 2, dtype=np.float32).reshape(10, 3, 1, 2)
-    out = shift_labels(W, offs, 4)
+    out = align_labels(W, [o + np.arange(4) for o in offs])[0]  # aligned frame t of view v: its t + offset
     np.testing.assert_array_equal(out[0, 1], W[0, 1])
     np.testing.assert_array_equal(out[0, 0], W[4, 0])
     np.testing.assert_array_equal(out[3, 2], W[9, 2])

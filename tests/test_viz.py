@@ -7,17 +7,26 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from mbw.skeleton import Skeleton
 from mbw.viz import (
     draw_keypoints,
-    figure_to_array,
     plot_code_scatter,
     plot_residual_histograms,
     plot_skeleton_3d,
     save_figure,
     write_labeled_video,
 )
+
+
+def figure_to_array(fig: Figure) -> np.ndarray:
+    """Render a figure to an RGB image (H, W, 3) uint8 (e.g. for TensorBoard ``add_image``)."""
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.array(canvas.buffer_rgba(), dtype=np.uint8)[..., :3]
+
 
 SKEL = Skeleton(names=("a", "b", "c"), bones=((0, 1), (1, 2)))
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

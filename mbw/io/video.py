@@ -296,17 +296,6 @@ class VideoReader:
                 pass
 
 
-def video_info(path: str | os.PathLike) -> tuple[int, int]:
-    """(width, height) of the first video stream."""
-    path = Path(path)
-    container = _open(path)
-    try:
-        s = _video_stream(path, container)
-        return int(s.codec_context.width), int(s.codec_context.height)
-    finally:
-        container.close()
-
-
 def read_audio(path: str | os.PathLike, rate: int = 8000) -> tuple[np.ndarray, float] | None:
     """The first audio track as mono float32 samples at ``rate`` Hz and the container time (s) of
     its first sample; None when the file has no audio."""

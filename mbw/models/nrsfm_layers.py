@@ -28,7 +28,6 @@ from mbw.geometry import onp_weak_perspective, project_weak
 __all__ = [
     "BlockSparseEncoder",
     "ShapeDecoder",
-    "block_shrink",
     "denormalize_2d",
     "factorize_code",
     "normalize_2d",
@@ -63,15 +62,6 @@ def denormalize_2d(w: Tensor, centre: Tensor, scale: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------- encoder
-
-
-def block_shrink(psi: Tensor, threshold: Tensor, eps: float = 1e-9) -> Tensor:
-    """Block soft threshold: psi (B, K, 3, 2), threshold (K,) >= 0 -> (B, K, 3, 2).
-
-    Each 3x2 block is scaled by ``relu(|block|_F - threshold) / |block|_F``."""
-    norm = (psi * psi).sum((-1, -2)).add(eps).sqrt()  # (B, K)
-    gain = torch.relu(norm - threshold) / norm
-    return psi * gain[..., None, None]
 
 
 class BlockSparseEncoder(nn.Module):
@@ -116,7 +106,7 @@ class BlockSparseEncoder(nn.Module):
         gain = torch.exp(self.mask_gain(1.0 - m).clamp(-5, 5))  # (B, k1): 1 when all present
         psi = psi * gain.unsqueeze(1)
         for d, raw in zip(self.dicts, self.raw_thresholds, strict=True):
-            norm = (psi * psi).sum(1).add(1e-9).sqrt()  # (B, k_i), as in block_shrink
+            norm = (psi * psi).sum(1).add(1e-9).sqrt()  # (B, k_i)
             psi = psi * (torch.relu(norm - nn.functional.softplus(raw)) / norm).unsqueeze(1)
             psi = psi @ d  # (B, 6, k_{i+1})
         return psi

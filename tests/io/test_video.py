@@ -11,7 +11,7 @@ import pytest
 
 from mbw.errors import InputError
 from mbw.io.frames import VideoSource
-from mbw.io.video import VideoReader, build_index, read_audio, video_info, write_video
+from mbw.io.video import VideoReader, build_index, read_audio, write_video
 
 W, H, BITS = 64, 32, 8
 
@@ -104,7 +104,7 @@ def test_written_video_is_h264_yuv420p_and_odd_sizes_are_padded(tmp_path: Path) 
     with av.open(str(path)) as c:
         s = c.streams.video[0]
         assert s.codec_context.name == "h264" and s.codec_context.pix_fmt == "yuv420p"
-    assert video_info(path) == (32, 22)
+        assert (s.codec_context.width, s.codec_context.height) == (32, 22)
 
 
 def test_audio_round_trip(tmp_path: Path) -> None:

@@ -8,17 +8,25 @@ import math
 import numpy as np
 import pytest
 import torch
+from torch import Tensor
 
 from mbw.models.nrsfm import NRSfMPrior, PriorModelConfig, robust_loss
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
-    block_shrink,
     denormalize_2d,
     factorize_code,
     normalize_2d,
     pool_views,
     robust_onp,
 )
+
+
+def block_shrink(psi: Tensor, threshold: Tensor, eps: float = 1e-9) -> Tensor:
+    """Block soft threshold, the reference the encoder's fused shrink equals: psi (B, K, 3, 2),
+    threshold (K,) >= 0 -> (B, K, 3, 2). Each 3x2 block is scaled by ``relu(|block|_F - threshold) / |block|_F``."""
+    norm = (psi * psi).sum((-1, -2)).add(eps).sqrt()  # (B, K)
+    gain = torch.relu(norm - threshold) / norm
+    return psi * gain[..., None, None]
 
 
 def _rot(a: float, b: float, c: float) -> np.ndarray:
