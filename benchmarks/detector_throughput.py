@@ -179,7 +179,7 @@ class PerSamplePhotometric(torch.nn.Module):
 
 def demo_datamodule(s: Setting, every: int, cache: str | None):
     """The demo scene's DataModule with a labeled set: manual labels + true keypoints every ``every`` frames."""
-    from mbw.bootstrap.stages import compute_boxes
+    from mbw.boxes import sequence_boxes
     from mbw.datamodules import SyntheticDataModule
     from mbw.labels import LabelSet
 
@@ -194,7 +194,7 @@ def demo_datamodule(s: Setting, every: int, cache: str | None):
     labels = LabelSet(W=np.where(accepted[..., None, None], W_gt, np.nan).astype(np.float32), manual=dm.manual,
                       accepted=accepted)
     seq = dm.sequence
-    labels.box = compute_boxes(W_gt, [seq.image_size(v) for v in range(seq.num_views)], pad=0.1, smooth=5)
+    labels.box = sequence_boxes(W_gt, [seq.image_size(v) for v in range(seq.num_views)], pad=0.1, window=5)
     dm.set_labels(labels)
     return dm
 

@@ -1,26 +1,49 @@
-"""Boxes per (frame, view) from 2D keypoints, and their temporal smoothing.
+"""Boxes per (frame, view) from 2D keypoints, and their temporal smoothing: the one home of boxes.
 
-A box is ``x0, y0, x1, y1`` in full-image pixels, NaN where unknown. From flow candidates the
-box is the keypoints' extent grown by ``pad`` times its larger side on every side (the MBW
-appendix pads the candidate boxes so that a detector crop keeps the whole animal); from denoised
-detections it is recomputed with ``pad=0``. Boxes are clipped to the image and never smaller
-than ``min_size`` pixels per side (a single joint still gives a box).
+A box is ``x0, y0, x1, y1`` in full-image pixels, NaN where unknown. Padding is always the same
+thing: ``pad`` times the keypoints' larger extent (width or height of their tight box), added on
+every side; a padded box is never smaller than ``min_size`` pixels per side (a single joint still
+gives a box) and is clipped to the image.
 
-The one home of boxes from keypoints: :func:`tight_boxes` (the extent of the present joints),
-:func:`boxes_from_keypoints` (padded and clipped), :func:`box_diagonal` (the normaliser of every
-error in box-diagonal units, for numpy arrays and torch tensors alike).
+* :func:`tight_boxes`: the extent of the present joints, unpadded and unclipped (``mbw lift``'s
+  MBW-Zoo ``bbox``, COCO boxes, the crops of a labeled sample).
+* :func:`box_diagonal`: the normaliser of every error in box-diagonal units (numpy and torch).
+* :func:`boxes_from_keypoints`: padded and clipped, per sample.
+* :func:`smooth_boxes`: a moving average over frames.
+* :func:`sequence_boxes`: padded, smoothed and, with ``grow``, completed over time: every sample
+  of a sequence gets a box (``mbw track`` without completion; the loop with it).
+* :func:`label_boxes`: the loop's boxes, from a labeled set and the iteration's candidates, with
+  :class:`BoxConfig`'s padding (the MBW appendix pads the candidate boxes so that a detector
+  crop keeps the whole animal; boxes around denoised detections are padded less).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
-#: default padding of boxes from flow candidates, as a fraction of the larger side, per side
+#: default padding of :func:`boxes_from_keypoints` and ``mbw track``, a fraction of the larger side, per side
 CANDIDATE_PAD = 0.1
+
+
+@dataclass
+class BoxConfig:
+    """The loop's boxes per sample (:func:`label_boxes`).
+
+    Args:
+        pad: padding around flow candidates and manual labels (iteration 0): this fraction of the
+            keypoints' larger extent, added on every side.
+        pad_detections: the same padding around denoised detections (later iterations).
+        smooth: temporal smoothing window, frames (1: none).
+    """
+
+    pad: float = 0.25
+    pad_detections: float = 0.1
+    smooth: int = 5
 
 
 def _sizes(image_size: tuple[int, int] | Sequence | np.ndarray, lead: tuple[int, ...]) -> np.ndarray:
@@ -152,3 +175,52 @@ def smooth_boxes(box: np.ndarray, window: int = 5, max_gap: int | None = None) -
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.where(ok, s / np.maximum(c, 1), np.nan)  # unknown stays unknown
     return out.reshape(box.shape).astype(np.float32)
+
+
+def sequence_boxes(W: np.ndarray, image_sizes: Sequence[tuple[int, int]] | np.ndarray, pad: float, window: int,
+                   grow: float | None = 1.3) -> np.ndarray:
+    """(N, V, 4) float32 boxes of every sample of a sequence from keypoints ``W`` (N, V, P, 2).
+
+    Each box is :func:`boxes_from_keypoints` of the sample (``pad`` times the keypoints' larger
+    extent on every side, at least 8 pixels per side, clipped to ``image_sizes[v]``, (width,
+    height) per view), then :func:`smooth_boxes` over ``window`` frames (``window`` 1: none).
+
+    ``grow`` None leaves the samples without keypoints (beyond the smoothing's gap filling) NaN.
+    Otherwise they get a box interpolated in time between the nearest known boxes of their view
+    (held constant beyond the first and last), enlarged by ``grow`` about its centre since the
+    animal may have moved, clipped to the image; a view with no keypoints at all gets the whole
+    image.
+    """
+    n, v = W.shape[:2]
+    box = np.full((n, v, 4), np.nan, np.float32)
+    idx = np.arange(n)
+    for k in range(v):
+        w, h = image_sizes[k]
+        b = boxes_from_keypoints(W[:, k], image_sizes[k], pad=pad)
+        if window > 1:
+            b = smooth_boxes(b, window=window)
+        known = np.isfinite(b).all(-1)
+        if grow is not None and not known.any():
+            b[:] = (0, 0, w, h)
+        elif grow is not None and not known.all():
+            for c in range(4):
+                b[~known, c] = np.interp(idx[~known], idx[known], b[known, c])
+            centre = 0.5 * (b[~known, :2] + b[~known, 2:])
+            half = 0.5 * grow * (b[~known, 2:] - b[~known, :2])
+            b[~known] = np.concatenate([centre - half, centre + half], -1)
+            b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0, w)
+            b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0, h)
+        box[:, k] = b
+    return box
+
+
+def label_boxes(W: np.ndarray, accepted: np.ndarray, candidates: np.ndarray,
+                image_sizes: Sequence[tuple[int, int]] | np.ndarray, config: BoxConfig,
+                detections: bool) -> np.ndarray:
+    """The loop's (N, V, 4) boxes: :func:`sequence_boxes` (completed over time) around the labels
+    ``W`` (N, V, P, 2) where ``accepted`` (N, V), else around the iteration's (rejected)
+    ``candidates``, which are mostly in the right place even when a joint or two is off. Padded
+    by ``config.pad_detections`` when the candidates are ``detections``, else by ``config.pad``."""
+    pad = config.pad_detections if detections else config.pad
+    return sequence_boxes(np.where(accepted[..., None, None], W, candidates), image_sizes, pad=pad,
+                          window=config.smooth)

@@ -1,4 +1,5 @@
-"""Boxes from keypoints (padding, minimum size, clipping, per-view sizes) and temporal smoothing."""
+"""Boxes from keypoints (padding, minimum size, clipping, per-view sizes), temporal smoothing,
+boxes over a sequence (completed over time or not) and the loop's boxes of a labeled set."""
 
 from __future__ import annotations
 
@@ -8,7 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from mbw.boxes import box_diagonal, boxes_from_keypoints, smooth_boxes, tight_boxes
+from mbw.boxes import (
+    BoxConfig,
+    box_diagonal,
+    boxes_from_keypoints,
+    label_boxes,
+    sequence_boxes,
+    smooth_boxes,
+    tight_boxes,
+)
 
 
 def test_padding_is_a_fraction_of_the_larger_side_on_every_side():
@@ -82,3 +91,49 @@ def test_box_diagonal_is_the_same_for_numpy_and_torch_and_differentiable() -> No
     torch.nansum(d_t).backward()
     assert torch.isfinite(Wt.grad).all()
     np.testing.assert_allclose(tight_boxes(Wt).detach().numpy(), tight_boxes(W), equal_nan=True)
+
+
+def test_boxes_interpolate_between_known_frames_and_grow():
+    n, p = 11, 4
+    W = np.full((n, 1, p, 2), np.nan, np.float32)
+    W[0, 0] = [[10, 10], [20, 10], [10, 20], [20, 20]]
+    W[10, 0] = W[0, 0] + 40
+    box = sequence_boxes(W, [(100, 80)], pad=0.0, window=1, grow=1.0)
+    np.testing.assert_allclose(box[0, 0], [10, 10, 20, 20], atol=1e-4)
+    np.testing.assert_allclose(box[5, 0], [30, 30, 40, 40], atol=1e-4)  # half way
+    grown = sequence_boxes(W, [(100, 80)], pad=0.0, window=1, grow=2.0)
+    np.testing.assert_allclose(grown[5, 0], [25, 25, 45, 45], atol=1e-4)
+    np.testing.assert_allclose(grown[0, 0], [10, 10, 20, 20], atol=1e-4)  # known boxes unchanged
+
+
+def test_boxes_clip_and_fall_back_to_the_whole_image():
+    W = np.full((3, 2, 2, 2), np.nan, np.float32)
+    W[1, 0] = [[-5, -5], [50, 50]]
+    box = sequence_boxes(W, [(40, 30), (64, 48)], pad=0.0, window=1)
+    assert box[:, 0].min() >= 0 and box[:, 0, 2].max() <= 40 and box[:, 0, 3].max() <= 30
+    np.testing.assert_array_equal(box[:, 1], np.tile([0, 0, 64, 48], (3, 1)))
+
+
+def test_sequence_boxes_without_completion_are_the_padded_smoothed_boxes_of_each_sample():
+    rng = np.random.default_rng(0)
+    W = rng.uniform(10, 90, (12, 2, 5, 2)).astype(np.float32)
+    W[3:5, 0] = np.nan  # a two-frame gap in view 0: filled by the smoothing
+    W[:, 1, :, :] = np.where(np.arange(12)[:, None, None] < 9, W[:, 1], np.nan)  # view 1 ends early
+    sizes = [(100, 80), (96, 96)]
+    got = sequence_boxes(W, sizes, pad=0.1, window=5, grow=None)
+    ref = smooth_boxes(boxes_from_keypoints(W, np.array(sizes, np.float64), pad=0.1), window=5)
+    np.testing.assert_array_equal(got, ref)
+    assert np.isnan(got[9:, 1]).all()  # not completed
+    assert np.isfinite(sequence_boxes(W, sizes, pad=0.1, window=5)).all()  # completed
+
+
+def test_label_boxes_take_the_labels_where_accepted_and_the_candidates_elsewhere_with_their_padding():
+    W = np.zeros((2, 1, 2, 2), np.float32)
+    W[:, 0] = [[20, 20], [40, 40]]
+    cand = W + 10
+    accepted = np.array([[True], [False]])
+    config = BoxConfig(pad=0.5, pad_detections=0.0, smooth=1)
+    box = label_boxes(W, accepted, cand, [(100, 100)], config, detections=False)
+    np.testing.assert_allclose(box[:, 0], [[10, 10, 50, 50], [20, 20, 60, 60]])
+    box = label_boxes(W, accepted, cand, [(100, 100)], config, detections=True)
+    np.testing.assert_allclose(box[:, 0], [[20, 20, 40, 40], [30, 30, 50, 50]])

@@ -2,7 +2,7 @@
 
 from mbw.bootstrap.callback import BootstrapCallback
 from mbw.bootstrap.select import SelectConfig
-from mbw.bootstrap.stages import BoxConfig
+from mbw.boxes import BoxConfig
 from mbw.tracking import FlowConfig
 
 __all__ = ["BootstrapCallback", "BoxConfig", "FlowConfig", "SelectConfig"]

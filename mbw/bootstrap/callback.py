@@ -40,8 +40,6 @@ from mbw.bootstrap import outputs
 from mbw.bootstrap.child_logger import ChildLogger
 from mbw.bootstrap.select import SelectConfig, select_labels
 from mbw.bootstrap.stages import (
-    BoxConfig,
-    compute_boxes,
     correct_swaps,
     fit_filter,
     in_bone_units,
@@ -50,6 +48,7 @@ from mbw.bootstrap.stages import (
     propagate_labels,
     score_candidates,
 )
+from mbw.boxes import BoxConfig, label_boxes
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import ConfigError, InputError
 from mbw.evaluation import reference_bone
@@ -349,7 +348,7 @@ class BootstrapCallback(L.Callback):
         timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW, corrected=exchanged)
         labels = select_labels(manual_labels, [cand], self.select_config)
-        labels.box = self._boxes(dm, labels, W_flow, self.box_config.pad)
+        labels.box = self._boxes(dm, labels, W_flow, detections=False)
         self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0,
                        swaps=self._swap_metrics(exchanged, labels))
 
@@ -384,19 +383,17 @@ class BootstrapCallback(L.Callback):
         detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "peak": peak_det,
                       "residual": cands[0].residual, "threshold": np.asarray(cands[0].threshold, np.float32)}
         labels = select_labels(prev, cands, self.select_config)
-        labels.box = self._boxes(dm, labels, W_det, self.box_config.pad_detections)
+        labels.box = self._boxes(dm, labels, W_det, detections=True)
         self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections,
                        swaps=self._swap_metrics(exchanged, labels))
 
     def _boxes(self, dm: MultiViewKeypointDataModule, labels: LabelSet, candidates: np.ndarray,
-               pad: float) -> np.ndarray:
-        """Boxes from the labels where accepted, else from this iteration's (rejected) candidates,
-        which are mostly in the right place even when a joint or two is off."""
+               detections: bool) -> np.ndarray:
+        """:func:`mbw.boxes.label_boxes` of ``labels`` and this iteration's ``candidates``."""
         seq = dm.sequence
         assert seq is not None  # set by dm.setup()
         sizes = [seq.image_size(v) for v in range(seq.num_views)]
-        W = np.where(labels.accepted[..., None, None], labels.W, candidates)
-        return compute_boxes(W, sizes, pad=pad, smooth=self.box_config.smooth)
+        return label_boxes(labels.W, labels.accepted, candidates, sizes, self.box_config, detections)
 
     @staticmethod
     def _swap_metrics(exchanged: np.ndarray, labels: LabelSet) -> dict[str, float]:

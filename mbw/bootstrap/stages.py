@@ -6,8 +6,6 @@ knows about the others' internals, and none writes files.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from lightning.pytorch.loggers import Logger
 
@@ -20,21 +18,6 @@ from mbw.models.detector import KeypointDetector
 from mbw.skeleton import Skeleton
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
-
-
-@dataclass
-class BoxConfig:
-    """Boxes per sample.
-
-    Args:
-        pad: padding around candidate keypoints, as a fraction of the box size (iteration 0).
-        pad_detections: padding around denoised detections (later iterations).
-        smooth: temporal smoothing window, frames.
-    """
-
-    pad: float = 0.25
-    pad_detections: float = 0.1
-    smooth: int = 5
 
 
 def propagate_labels(dm: MultiViewKeypointDataModule, config: FlowConfig, cache_dir: str | None, progress: bool = True,
@@ -57,39 +40,6 @@ def score_candidates(prior: OutlierFilter, W: np.ndarray, source: Source | np.nd
     return Candidate(W=W, source=source, W_hat=res.W_hat, score=res.score, residual=res.residual,
                      accept=res.accept, threshold=float(res.threshold), peak=peak,
                      corrected=corrected), res
-
-
-def compute_boxes(W: np.ndarray, image_sizes: list[tuple[int, int]], pad: float, smooth: int,
-                  grow: float = 1.3) -> np.ndarray:
-    """(N, V, 4) boxes around ``W`` per sample, smoothed over time, clipped to the image.
-
-    Frames without keypoints get a box interpolated in time between the nearest known boxes
-    (held constant beyond the first and last), enlarged by ``grow`` since the animal may have moved;
-    a view with no keypoints at all gets the whole image.
-    """
-    from mbw.boxes import boxes_from_keypoints, smooth_boxes
-
-    n, v = W.shape[:2]
-    box = np.full((n, v, 4), np.nan, np.float32)
-    idx = np.arange(n)
-    for k in range(v):
-        w, h = image_sizes[k]
-        b = boxes_from_keypoints(W[:, k], image_sizes[k], pad=pad)
-        if smooth > 1:
-            b = smooth_boxes(b, window=smooth)
-        known = np.isfinite(b).all(-1)
-        if not known.any():
-            b[:] = (0, 0, w, h)
-        elif not known.all():
-            for c in range(4):
-                b[~known, c] = np.interp(idx[~known], idx[known], b[known, c])
-            centre = 0.5 * (b[~known, :2] + b[~known, 2:])
-            half = 0.5 * grow * (b[~known, 2:] - b[~known, :2])
-            b[~known] = np.concatenate([centre - half, centre + half], -1)
-            b[:, [0, 2]] = np.clip(b[:, [0, 2]], 0, w)
-            b[:, [1, 3]] = np.clip(b[:, [1, 3]], 0, h)
-        box[:, k] = b
-    return box
 
 
 def predict_detector(model: KeypointDetector, dm: MultiViewKeypointDataModule, box: np.ndarray, batch_size: int,

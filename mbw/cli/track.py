@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mbw.boxes import CANDIDATE_PAD
 from mbw.errors import InputError
 from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_W_PRED, is_view_name
 from mbw.tracking import FlowConfig, TrackResult
@@ -55,12 +56,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="drop tracks arriving at the next label further than this fraction of the keypoint "
                         "diagonal (default: off)")
     parser.add_argument("--batch-size", type=int, default=d.batch_size, help="segments tracked in lockstep")
-    parser.add_argument("--box-pad", type=float, default=0.1, help="box padding, fraction of the larger side")
-    parser.add_argument("--box-window", type=int, default=5, help="frames in the box smoothing window")
+    parser.add_argument("--box-pad", type=float, default=CANDIDATE_PAD,
+                        help="box padding: this fraction of the keypoints' larger extent on every side")
+    parser.add_argument("--box-window", type=_positive, default=5,
+                        help="frames in the box smoothing window (1: no smoothing)")
     parser.add_argument(
         "--cache-dir", type=Path, default=None, help="reuse tracks cached here (default: none)"
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _positive(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {n}")
+    return n
 
 
 def flow_config(args: argparse.Namespace) -> FlowConfig:
@@ -99,7 +109,7 @@ def _check_no_extra_views(images: Path, annot: Path, names: list[str]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mbw.boxes import boxes_from_keypoints, smooth_boxes
+    from mbw.boxes import sequence_boxes
     from mbw.io.zoo import load_zoo, save_zoo
     from mbw.models.flow import propagate
     from mbw.models.flow_backends import check_weights_file
@@ -144,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
             W_all[:n, v], fb[:n, v], dist[:n, v] = part.W[:, 0], part.fb_error[:, 0], part.distance[:, 0]
         result = TrackResult(W=W_all, fb_error=fb, distance=dist)
     sizes = np.array([seq.image_size(v) for v in range(seq.num_views)], np.float64)  # (V, 2)
-    box = smooth_boxes(boxes_from_keypoints(result.W, sizes, pad=args.box_pad), window=args.box_window)
+    box = sequence_boxes(result.W, sizes, pad=args.box_pad, window=args.box_window, grow=None)
     valid = result.valid  # (N, V, P)
     confidence = manual | valid.all(-1)
 
