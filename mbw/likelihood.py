@@ -7,9 +7,6 @@ logistic model (Platt scaling) on ``log(ratio)`` and ``peak``; :func:`fit_likeli
 one from joints whose truth is known (``benchmarks/likelihood.py`` fits the defaults on a
 synthetic scene and measures their calibration on other scenes; see docs/benchmarks.md).
 "Right" means within 5% of the sample's box diagonal of the true position.
-
-:func:`likelihood_from_residual` is the older per-sample stand-in, for runs written before
-per-joint likelihoods existed.
 """
 
 from __future__ import annotations
@@ -20,9 +17,6 @@ import numpy as np
 
 #: the smallest residual ratio the model sees (log(0) is not a feature)
 _MIN_RATIO = 1e-3
-
-#: likelihood of a sample whose residual under the prior equals the acceptance threshold
-LIKELIHOOD_AT_THRESHOLD = 0.5
 
 
 @dataclass
@@ -105,15 +99,3 @@ def calibration(prob: np.ndarray, right: np.ndarray, bins: int = 10) -> tuple[fl
     filled = table[:, 2] > 0
     ece = float((table[filled, 2] * np.abs(table[filled, 0] - table[filled, 1])).sum() / max(1, len(p)))
     return ece, table
-
-
-def likelihood_from_residual(residual: np.ndarray, threshold: float | None, accepted: np.ndarray) -> np.ndarray:
-    """A likelihood in (0, 1] from a residual under the prior (lower is better): 1 at zero, 0.5 at
-    the acceptance ``threshold``, halving with every further threshold; without a threshold the
-    accept flag (1 or 0)."""
-    residual = np.asarray(residual, np.float64)
-    if threshold is None or not np.isfinite(threshold) or threshold <= 0:
-        return np.asarray(accepted, np.float32)
-    with np.errstate(invalid="ignore"):
-        lik = LIKELIHOOD_AT_THRESHOLD ** (np.clip(residual, 0, None) / threshold)
-    return np.where(np.isfinite(lik), lik, np.asarray(accepted, np.float64)).astype(np.float32)

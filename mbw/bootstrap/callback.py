@@ -57,6 +57,7 @@ from mbw.io.checkpoint import load_checkpoint
 from mbw.labels import JointState, LabelSet, Source
 from mbw.models.detector import KeypointDetector
 from mbw.prior import ShapePriorFilter
+from mbw.run_dir import RunDir
 from mbw.swaps import SwapConfig
 from mbw.tracking import FlowConfig
 
@@ -209,8 +210,9 @@ class BootstrapCallback(L.Callback):
         self._best.state = dict(best) if isinstance(best, dict) else None
 
     # -- helpers -----------------------------------------------------------------------------
-    def run_dir(self, trainer: L.Trainer) -> Path:
-        return Path(trainer.default_root_dir)
+    @staticmethod
+    def run_dir(trainer: L.Trainer) -> RunDir:
+        return RunDir(trainer.default_root_dir)
 
     @staticmethod
     def datamodule(trainer: L.Trainer) -> MultiViewKeypointDataModule:
@@ -250,12 +252,12 @@ class BootstrapCallback(L.Callback):
         dm = self.datamodule(trainer)
         self.check_inputs(dm)
         completed = self._completed_in_checkpoint(self.resume_from or trainer.ckpt_path)
-        if completed is None and (outputs.iteration_dir(self.run_dir(trainer), 0) / "labels.npz").is_file() \
-                and self.resume:
+        run = self.run_dir(trainer)
+        if completed is None and run.iteration_labels(0).is_file() and self.resume:
             completed = 0  # killed before the first checkpoint: iteration 0 (flow, prior) is on disk
         if completed is not None and completed >= 0:
             self.completed = completed
-            path = outputs.iteration_dir(self.run_dir(trainer), completed) / "labels.npz"
+            path = run.iteration_labels(completed)
             dm.set_labels(LabelSet.load(path))
             rank_zero_info(f"mbw: resuming after iteration {completed} ({path})")
             return
@@ -330,13 +332,13 @@ class BootstrapCallback(L.Callback):
     # -- the iterations --------------------------------------------------------------------
     def _iteration_zero(self, trainer: L.Trainer, dm: MultiViewKeypointDataModule) -> None:
         t0 = time.perf_counter()
-        run_dir = self.run_dir(trainer)
+        run = self.run_dir(trainer)
         timings: dict[str, float] = {}
         manual_labels = dm.labels
         assert manual_labels is not None and dm.manual is not None and dm.W_manual is not None  # set by dm.setup()
         interrupts.check()
         device = self.nested_device(trainer)
-        W_flow = propagate_labels(dm, self.flow_config, str(run_dir / "cache"), self._progress(trainer), **device)
+        W_flow = propagate_labels(dm, self.flow_config, str(run.cache), self._progress(trainer), **device)
         timings["flow"] = time.perf_counter() - t0
         interrupts.check()
         t1 = time.perf_counter()
@@ -426,21 +428,20 @@ class BootstrapCallback(L.Callback):
         rank_zero_info(outputs.summary_line(k, metrics))
 
     def _finish(self, trainer: L.Trainer, pl_module: L.LightningModule, dm: MultiViewKeypointDataModule) -> None:
-        run_dir = self.run_dir(trainer)
+        run = self.run_dir(trainer)
         labels = dm.labels
         assert labels is not None  # set by dm.setup(), replaced by every iteration
         labels = in_bone_units(labels, dm.skeleton)  # the 3D users get: median bone length 1
         interrupts.check()
         if trainer.is_global_zero:
-            outputs.write_final(run_dir, dm, labels)
-        outputs.save_checkpoint(trainer, run_dir / "detector.ckpt")  # every rank: a collective under DDP
+            outputs.write_final(run, dm, labels)
+        outputs.save_checkpoint(trainer, run.detector)  # every rank: a collective under DDP
         if not trainer.is_global_zero:
             return
         if self.report:
-            outputs.write_report(run_dir, dm, labels, self.history, self.report_video_frames)
+            outputs.write_report(run, dm, labels, self.history, self.report_video_frames)
         rank_zero_info(outputs.summary_table(self.history))
-        rank_zero_info(f"mbw: results in {run_dir / 'labels'}; next frames to label in "
-                       f"{run_dir / 'frames_to_label.csv'}")
+        rank_zero_info(f"mbw: results in {run.labels}; next frames to label in {run.frames_to_label}")
 
     # make deepcopy (used by Lightning for some strategies) cheap and safe
     def __deepcopy__(self, memo):

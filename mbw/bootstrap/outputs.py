@@ -1,16 +1,12 @@
-"""The run directory: per-iteration results, final labels, checkpoint, report and monitoring.
+"""What the loop writes into its run directory (:class:`mbw.run_dir.RunDir`, the layout's owner):
+per-iteration results, final labels, checkpoint, report and monitoring.
 
-::
-
-    RUN/iterations/iter_XX/labels.npz (+ .json)   the labeled set after iteration XX
-    RUN/iterations/iter_XX/metrics.json           labeled fraction, residuals, timings (+ accuracy)
-    RUN/labels/CAM_<k>.pkl                        final MBW-Zoo labels (W_GT unchanged, W_Predictions,
-                                                  S_Pred, BBox, confidence, uncertainty)
-    RUN/labels/CAM_<k>.csv                        the same 2D in DeepLabCut's CSV format
-    RUN/labels/skeleton.json, sources.json        the skeleton; each view's video and frame offset
-    RUN/detector.ckpt                             the final detector (for ``mbw predict``)
-    RUN/frames_to_label.csv                       rejected stretches ranked: what to label next
-    RUN/report/*.png, RUN/report/CAM_<k>.mp4      plots and short labeled videos
+* :func:`save_iteration`: ``iter_XX/labels.npz`` (+ .json), ``metrics.json``, ``candidates.npz``;
+* :func:`write_final`: ``labels/CAM_<k>.pkl`` (MBW-Zoo: W_GT unchanged, W_Predictions, S_Pred,
+  BBox, confidence, per-joint confidence and likelihood, uncertainty), ``labels/CAM_<k>.csv``
+  (the same 2D in DeepLabCut's CSV format), ``labels/skeleton.json``, ``labels/sources.json``
+  and ``frames_to_label.csv``;
+* :func:`save_checkpoint` (``detector.ckpt``), :func:`write_report` (``report/``).
 
 Every file is written atomically.
 """
@@ -40,20 +36,7 @@ from mbw.io.zoo import (
     save_zoo,
 )
 from mbw.labels import LabelSet
-
-
-def iteration_dir(run_dir: Path, k: int) -> Path:
-    return Path(run_dir) / "iterations" / f"iter_{k:02d}"
-
-
-def completed_iterations(run_dir: Path) -> list[int]:
-    """The iterations whose labels are saved under ``run_dir``, in order."""
-    found = []
-    for d in (Path(run_dir) / "iterations").glob("iter_*"):
-        suffix = d.name[len("iter_"):]
-        if suffix.isdigit() and (d / "labels.npz").is_file():
-            found.append(int(suffix))
-    return sorted(found)
+from mbw.run_dir import RunDir, Sources
 
 
 def iteration_metrics(labels: LabelSet, ground_truth, prior: OutlierFilter,
@@ -83,18 +66,18 @@ def iteration_metrics(labels: LabelSet, ground_truth, prior: OutlierFilter,
     return m
 
 
-def save_iteration(run_dir: Path, k: int, labels: LabelSet, metrics: dict[str, Any],
+def save_iteration(run: RunDir, k: int, labels: LabelSet, metrics: dict[str, Any],
                    candidates: dict[str, np.ndarray] | None = None) -> Path:
     """``iter_XX/labels.npz`` and ``metrics.json``; with ``candidates`` also ``candidates.npz``:
     what the iteration chose from (the detections, their heatmap peak and residual), for
     analysis (``benchmarks/likelihood.py``, ``benchmarks/error_analysis.py``)."""
-    d = iteration_dir(run_dir, k)
+    d = run.iteration(k)
     d.mkdir(parents=True, exist_ok=True)
-    labels.save(d / "labels.npz")
+    labels.save(run.iteration_labels(k))
     if candidates:
-        with atomic_path(d / "candidates.npz") as tmp, open(tmp, "wb") as f:
+        with atomic_path(run.iteration_candidates(k)) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **cast(dict[str, Any], candidates))
-    write_text_atomic(d / "metrics.json", json.dumps(metrics, indent=1, default=float) + "\n")
+    write_text_atomic(run.iteration_metrics(k), json.dumps(metrics, indent=1, default=float) + "\n")
     return d
 
 
@@ -165,42 +148,37 @@ def _final_frames(dm, labels: LabelSet) -> list[list[dict]]:
 
 
 def final_likelihood(labels: LabelSet) -> np.ndarray:
-    """(N, V, P) the likelihood written with the final labels: the label set's per-joint one; for
-    a joint without (a label set from before per-joint likelihoods) the sample's, from its
-    residual (1 at zero, 0.5 at the threshold); NaN where the joint is missing."""
-    from mbw.likelihood import likelihood_from_residual
-
-    lik_sample = likelihood_from_residual(sample_scores(labels.residual), labels.meta.get("threshold"), labels.accepted)
-    lik = np.where(np.isfinite(labels.likelihood), labels.likelihood, lik_sample[..., None])
-    lik = np.where(labels.manual[..., None], 1.0, lik)
+    """(N, V, P) the likelihood written with the final labels: the label set's per-joint one, 1 for
+    manual labels, NaN where the joint is missing."""
+    lik = np.where(labels.manual[..., None], 1.0, labels.likelihood)
     return np.where(labels.mask, lik, np.nan).astype(np.float32)
 
 
-def write_final(run_dir: Path, dm, labels: LabelSet) -> None:
+def write_final(run: RunDir, dm, labels: LabelSet) -> None:
     """Final labels (MBW-Zoo pkl and DeepLabCut CSV per view) and the frames to label next."""
     from mbw.io.dlc import write_dlc_csv
 
-    out = Path(run_dir) / "labels"
+    out = run.labels
     names = list(dm.sequence.view_names)
     save_zoo(out, names, _final_frames(dm, labels))
-    dm.skeleton.save(out / "skeleton.json")  # for ``mbw export``
+    dm.skeleton.save(run.skeleton)  # for ``mbw export``
     seq = dm.sequence
-    sources = {"videos": {nm: str(Path(src.path).resolve()) for nm, src in zip(names, seq.sources, strict=True)
-                          if not str(src.path).startswith("<")},
-               "offsets": dict(zip(names, (int(o) for o in seq.offsets), strict=True))}
+    sources = Sources(videos={nm: str(Path(src.path).resolve()) for nm, src in zip(names, seq.sources, strict=True)
+                              if not str(src.path).startswith("<")},
+                      offsets=dict(zip(names, (int(o) for o in seq.offsets), strict=True)))
     imported = Path(getattr(dm, "root", None) or "/nonexistent") / "views.json"  # written by ``mbw import``
     if imported.is_file():
         try:
-            sources["names"] = {str(k): str(v) for k, v in json.loads(imported.read_text())["views"].items()}
+            sources.names = {str(k): str(v) for k, v in json.loads(imported.read_text())["views"].items()}
         except (OSError, ValueError, KeyError, TypeError, AttributeError):
             pass  # only cosmetic: exports then use the CAM_<k> names
-    write_text_atomic(out / "sources.json", json.dumps(sources, indent=1) + "\n")
+    run.write_sources(sources)
     lik = final_likelihood(labels)
     for k, name in enumerate(names):
         # DeepLabCut's likelihood column: each joint's likelihood (mbw.likelihood; 1 for manual labels)
         write_dlc_csv(out / f"{name}.csv", labels.W[:, k], lik[:, k], list(dm.skeleton.names))
     rows = frames_to_label(labels)
-    write_text_atomic(Path(run_dir) / "frames_to_label.csv", frames_to_label_csv(rows, names))
+    write_text_atomic(run.frames_to_label, frames_to_label_csv(rows, names))
 
 
 def save_checkpoint(trainer, path: Path) -> None:
@@ -235,11 +213,11 @@ def _plot_history(history: list[dict]):
     return fig
 
 
-def write_report(run_dir: Path, dm, labels: LabelSet, history: list[dict], video_frames: int) -> None:
+def write_report(run: RunDir, dm, labels: LabelSet, history: list[dict], video_frames: int) -> None:
     """PNG plots and a short labeled video per view under ``RUN/report``."""
     from mbw import viz
 
-    rep = Path(run_dir) / "report"
+    rep = run.report
     rep.mkdir(parents=True, exist_ok=True)
     s = sample_scores(labels.residual)
     names = list(dm.sequence.view_names)

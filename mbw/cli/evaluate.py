@@ -20,6 +20,7 @@ from mbw.io.atomic import write_text_atomic
 from mbw.io.ground_truth import load_ground_truth
 from mbw.labels import LabelSet
 from mbw.metrics import pck
+from mbw.run_dir import RunDir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,20 +34,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "skeleton's head bone when it has one, as the paper: head-neck or nose-neck)")
 
 
-def evaluate_run(run: Path, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
+def evaluate_run(run: RunDir, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
     """One dict of metrics per completed iteration of ``run``."""
-    paths = sorted((run / "iterations").glob("iter_*/labels.npz"))
-    if not paths:
-        raise InputError(run, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
+    done = run.completed_iterations()
+    if not done:
+        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
     rows = []
-    for p in paths:
+    for k in done:
+        p = run.iteration_labels(k)
         labels = LabelSet.load(p)
         if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
             raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
         m = evaluate_labels(labels, gt, tolerance, bone)
         W_gt = gt.W[: labels.num_frames]
         per_joint = np.asarray(pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True))  # (P,)
-        rows.append({"iteration": int(p.parent.name.split("_")[-1]),
+        rows.append({"iteration": k,
                      "labeled_fraction": float(labels.accepted.mean()), **m,
                      "pck@0.1_per_joint": [float(x) for x in per_joint]})
     return rows
@@ -63,12 +65,12 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-def _bone(run_dir: Path, given: str | None) -> tuple[int, int] | None:
+def _bone(run: RunDir, given: str | None) -> tuple[int, int] | None:
     """The reference bone: ``--bone a,b`` by joint names (the run's skeleton), else its head bone."""
     from mbw.evaluation import reference_bone
     from mbw.skeleton import Skeleton
 
-    path = run_dir / "labels" / "skeleton.json"
+    path = run.skeleton
     skeleton = Skeleton.load(path) if path.is_file() else None
     if given is None:
         return reference_bone(skeleton) if skeleton is not None else None
@@ -81,13 +83,13 @@ def _bone(run_dir: Path, given: str | None) -> tuple[int, int] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    run_dir = Path(args.run)
-    if not run_dir.is_dir():
-        raise InputError(run_dir, "run directory not found")
+    run_dir = RunDir(args.run)
+    if not run_dir.root.is_dir():
+        raise InputError(run_dir.root, "run directory not found")
     gt = load_ground_truth(Path(args.ground_truth))
     rows = evaluate_run(run_dir, gt, args.threshold, _bone(run_dir, args.bone))
     print(format_table(rows))
-    out = Path(args.output) if args.output else run_dir / "evaluation.json"
+    out = Path(args.output) if args.output else run_dir.evaluation
     write_text_atomic(out, json.dumps(rows, indent=1) + "\n")
     print(f"mbw: wrote {out}")
     return 0

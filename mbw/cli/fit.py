@@ -23,12 +23,12 @@ from jsonargparse import ArgumentError
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
-from mbw.bootstrap import outputs
 from mbw.bootstrap.callback import BootstrapCallback
 from mbw.datamodules.base import MultiViewKeypointDataModule
 from mbw.errors import ConfigError
 from mbw.interrupts import CtrlC
 from mbw.models.detector import KeypointDetector
+from mbw.run_dir import RunDir
 
 
 class MBWCLI(LightningCLI):
@@ -66,7 +66,7 @@ class MBWCLI(LightningCLI):
 
     def instantiate_trainer(self, **kwargs):
         cfg = self._get(self.config_init, "trainer", default={})
-        root = Path(cfg.get("default_root_dir") or ".")
+        run = RunDir(cfg.get("default_root_dir") or ".")
         callbacks = list(kwargs.pop("callbacks", None) or [])
         if any(isinstance(c, BootstrapCallback) for c in cfg.get("callbacks") or []):
             raise ConfigError("the bootstrap loop is configured in the top-level 'bootstrap:' section, "
@@ -74,7 +74,7 @@ class MBWCLI(LightningCLI):
         # ``last.ckpt`` after every epoch, in a fixed place, so --resume finds it
         callbacks.append(
             ModelCheckpoint(
-                dirpath=root / "checkpoints",
+                dirpath=run.checkpoints,
                 filename="epoch{epoch:03d}",
                 save_last=True,
                 save_top_k=1,
@@ -94,7 +94,7 @@ class MBWCLI(LightningCLI):
         ckpt = cfg.get("ckpt_path")
         resume = ckpt is not None
         if ckpt == "last":
-            path = Path(self.trainer.default_root_dir) / "checkpoints" / "last.ckpt"
+            path = RunDir(self.trainer.default_root_dir).last_checkpoint
             ckpt = str(path) if path.is_file() else None
             if ckpt is None:
                 print(f"mbw: nothing to resume in {path.parent}; starting a new run", file=sys.stderr)
@@ -131,9 +131,9 @@ def main(argv: list[str]) -> int:
 def _interrupted_message(args: list[str]) -> str:
     """What Ctrl-C left and how to continue, from the run directory named by the command line."""
     run = _run_dir(args)
-    done = outputs.completed_iterations(run) if run is not None else []
-    where = run if run is not None else Path("RUN")
-    saved = (f"iterations 0-{done[-1]} are saved in {where / 'iterations'}" if done
+    done = RunDir(run).completed_iterations() if run is not None else []
+    where = RunDir(run if run is not None else "RUN")
+    saved = (f"iterations 0-{done[-1]} are saved in {where.iterations}" if done
              else "no iteration had completed")
     cmd = " ".join(["python -m mbw fit", *(a for a in args if a not in ("--ckpt_path", "last")), "--resume"])
     return f"mbw: interrupted: {saved}; continue with the same command plus --resume: {cmd}"

@@ -68,13 +68,15 @@ def load_tracks(path: Path, root: Path | None = None, pcutoff: float = PCUTOFF) 
     skeleton that differs from ``root``'s (``skeleton.json`` names, or the joint count of
     ``root/annot``) is an InputError naming the tracks file."""
     from mbw.io.zoo import KEY_LIKELIHOOD, load_zoo, view_files
+    from mbw.run_dir import RunDir
     from mbw.skeleton import Skeleton
 
     path = Path(path)
     if not path.exists():
         raise InputError(path, "tracks not found (an MBW-Zoo folder, its annot/, or a run directory)")
-    is_run = (path / "labels").is_dir()
-    annot = path / "labels" if is_run else path / "annot" if (path / "annot").is_dir() else path
+    run = RunDir(path)
+    is_run = run.is_finished()
+    annot = run.labels if is_run else path / "annot" if (path / "annot").is_dir() else path
     files = view_files(annot)
     zoo = load_zoo(annot)
     W = zoo.W_gt.copy()
@@ -90,14 +92,9 @@ def load_tracks(path: Path, root: Path | None = None, pcutoff: float = PCUTOFF) 
                     pred[i, v, ~(lik >= pcutoff)] = np.nan
         W = np.where(zoo.manual[..., None, None], W, pred)
     offsets = [0] * zoo.num_views
-    if is_run and (annot / "sources.json").exists():
-        from mbw.io.jsonfile import read_json
-
-        doc = read_json(annot / "sources.json", "sources JSON")
-        try:
-            offsets = [int(dict(doc.get("offsets", {})).get(n, 0)) for n in zoo.view_names]
-        except (AttributeError, TypeError, ValueError):
-            raise InputError(annot / "sources.json", "offsets must be whole frames per view") from None
+    if is_run:
+        used = run.read_sources().offsets
+        offsets = [used.get(n, 0) for n in zoo.view_names]
     if any(offsets):  # the run's frame t of view v is the view's own frame t + offsets[v]
         n = zoo.num_frames + max(offsets)
         own = np.full((n, *W.shape[1:]), np.nan, np.float32)

@@ -24,7 +24,6 @@ import numpy as np
 from mbw.errors import InputError
 from mbw.io.atomic import default_mode
 from mbw.io.zoo import KEY_LIKELIHOOD, KEY_SOURCE_SCORE, load_zoo, make_frames, save_zoo
-from mbw.likelihood import likelihood_from_residual
 from mbw.skeleton import Skeleton
 
 
@@ -245,71 +244,49 @@ def _pad(S: np.ndarray, n: int) -> np.ndarray:
 # -- export: from a run directory ----------------------------------------------------------------
 
 
-def _threshold(run: Path) -> float | None:
-    its = sorted((run / "iterations").glob("iter_*/metrics.json"))
-    if not its:
-        return None
-    try:
-        thr = json.loads(its[-1].read_text()).get("threshold")
-    except (OSError, ValueError):
-        raise InputError(its[-1], "not a readable metrics JSON") from None
-    return float(thr) if isinstance(thr, int | float) else None
-
-
 def load_run(run: str | os.PathLike) -> MultiViewKeypoints:
     """The final labels of a run directory (``RUN/labels``): every sample's 2D (``W_Predictions``)
-    with a likelihood per joint, the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton,
-    each view's video and offset, and the view names it had before ``mbw import`` (``sources.json``).
+    with each joint's likelihood (``likelihood``: see :mod:`mbw.likelihood`; 1 for manual labels),
+    the manual flags (``W_GT``), the 3D (``S_Pred``), the skeleton, each view's video and offset,
+    and the view names it had before ``mbw import`` (``sources.json``)."""
+    from mbw.run_dir import RunDir
 
-    The likelihood is each joint's (``likelihood`` in the labels, written by ``mbw fit``: see
-    :mod:`mbw.likelihood`); for a run from before per-joint likelihoods, the sample's residual under
-    the prior (:func:`mbw.likelihood.likelihood_from_residual`), the same for all its joints. 1 for manual labels.
-    """
-    run = Path(run)
-    labels = run / "labels"
-    if not labels.is_dir():
-        raise InputError(run, "not a finished run: no labels/ folder (mbw fit writes it at the end)")
-    skel_path = labels / "skeleton.json"
+    rd = RunDir(run)
+    labels = rd.labels
+    if not rd.is_finished():
+        raise InputError(rd.root, "not a finished run: no labels/ folder (mbw fit writes it at the end)")
     zoo = load_zoo(labels)
-    skeleton = Skeleton.load(skel_path) if skel_path.exists() else Skeleton.generic(zoo.num_joints)
+    if not rd.skeleton.is_file():
+        raise InputError(rd.skeleton, "not found (mbw fit writes it with the final labels)")
+    skeleton = Skeleton.load(rd.skeleton)
     if skeleton.num_joints != zoo.num_joints:
-        raise InputError(skel_path, f"has {skeleton.num_joints} joints but the labels have {zoo.num_joints}")
+        raise InputError(rd.skeleton, f"has {skeleton.num_joints} joints but the labels have {zoo.num_joints}")
     if zoo.W_pred is None:
         raise InputError(labels, "the labels have no W_Predictions (not written by mbw fit?)")
     n, v = zoo.num_frames, zoo.num_views
     manual = zoo.manual
     W = np.where(manual[..., None, None], zoo.W_gt, zoo.W_pred)
-    residual = np.array([[float(zoo.frames[k][i].get("uncertainty", np.nan)) for k in range(v)] for i in range(n)])
-    accepted = zoo.confidence if zoo.confidence is not None else np.ones((n, v), bool)
-    lik = likelihood_from_residual(residual, _threshold(run), accepted)
-    lik = np.where(manual, 1.0, lik)
-    lik3 = np.repeat(lik[..., None], zoo.num_joints, -1)
+    lik3 = np.ones((n, v, zoo.num_joints))
     for k in range(v):
         for i in range(n):
+            if manual[i, k]:
+                continue
             joint_lik = zoo.frames[k][i].get(KEY_LIKELIHOOD)
-            if joint_lik is not None and not manual[i, k]:
-                try:
-                    lik3[i, k] = np.asarray(joint_lik, np.float64).reshape(zoo.num_joints)
-                except (TypeError, ValueError):
-                    raise InputError(labels, f"{zoo.view_names[k]} frame {i}: '{KEY_LIKELIHOOD}' is not "
-                                     f"{zoo.num_joints} numbers") from None
+            if joint_lik is None:
+                raise InputError(labels, f"{zoo.view_names[k]} frame {i}: no '{KEY_LIKELIHOOD}' "
+                                 "(not written by mbw fit?)")
+            try:
+                lik3[i, k] = np.asarray(joint_lik, np.float64).reshape(zoo.num_joints)
+            except (TypeError, ValueError):
+                raise InputError(labels, f"{zoo.view_names[k]} frame {i}: '{KEY_LIKELIHOOD}' is not "
+                                 f"{zoo.num_joints} numbers") from None
     lik3 = np.where(np.isfinite(W).all(-1), lik3, np.nan).astype(np.float32)
     S = None if zoo.S_pred is None else zoo.S_pred[:, 0]
-    sources: dict[str, str] = {}
-    offsets: dict[str, int] = {}
-    original: dict[str, str] = {}
-    src_path = labels / "sources.json"
-    if src_path.exists():
-        try:
-            doc = json.loads(src_path.read_text())
-            sources, offsets = dict(doc.get("videos", {})), {k: int(o) for k, o in doc.get("offsets", {}).items()}
-            original = {str(k): str(v) for k, v in doc.get("names", {}).items()}
-        except (OSError, ValueError, AttributeError, TypeError):
-            raise InputError(src_path, "not a readable sources JSON") from None
-    videos = [Path(sources[nm]) if nm in sources else None for nm in zoo.view_names]
-    names = [original.get(nm, nm) for nm in zoo.view_names]  # the names the views had before import
+    src = rd.read_sources()
+    videos = [Path(src.videos[nm]) if nm in src.videos else None for nm in zoo.view_names]
+    names = [src.names.get(nm, nm) for nm in zoo.view_names]  # the names the views had before import
     if len(set(names)) != len(names):
         names = list(zoo.view_names)
     return MultiViewKeypoints(view_names=names, W=W, skeleton=skeleton, manual=manual,
                               likelihood=lik3, videos=videos, S=S, source=str(labels),
-                              offsets=[offsets.get(nm, 0) for nm in zoo.view_names])
+                              offsets=[src.offsets.get(nm, 0) for nm in zoo.view_names])

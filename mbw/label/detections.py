@@ -20,8 +20,6 @@ from typing import Any
 
 import numpy as np
 
-CHECKPOINT = "detector.ckpt"
-
 
 class LockedFrames:
     """``seq`` (a :class:`~mbw.sequence.MultiViewSequence`) whose :meth:`frame` holds ``lock``."""
@@ -63,8 +61,9 @@ class DetectorProposals:
         InputError (naming the file) for a checkpoint that is unreadable, unsafe or of another
         skeleton."""
         from mbw.models.detector import load_detector
+        from mbw.run_dir import RunDir
 
-        path = Path(run_dir) / CHECKPOINT
+        path = RunDir(run_dir).detector
         if not path.exists():
             return None
         out = cls(load_detector(path, skeleton=skeleton, map_location="cpu"), seq, box, lock)

@@ -5,7 +5,7 @@ that goes on with the corrected labels.
 Joint status (:class:`~mbw.labels.JointState`), from the last iteration's ``labels.npz`` (its
 ``joint_state``): ``accepted`` (the joint is trusted: its sample is in the labeled set and the
 joint passed selection), ``corrected`` (trusted after a correction, e.g. a left/right swap undone)
-or ``rejected`` (not trusted). Without ``labels.npz`` a joint has its sample's status.
+or ``rejected`` (not trusted).
 """
 
 from __future__ import annotations
@@ -74,22 +74,18 @@ def read_frames_to_label(path: Path, view_names: list[str], num_frames: int) -> 
     return rows
 
 
-def _last_iteration(run_dir: Path) -> Path | None:
-    its = sorted((run_dir / "iterations").glob("iter_*/labels.npz"))
-    return its[-1] if its else None
-
-
 def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int, num_joints: int) -> RunResults:
     """Read a run directory written by ``mbw fit`` on the same recording; InputError naming the
     file when it does not match the views, frames or joints."""
     from mbw.io.zoo import load_zoo
     from mbw.labels import LabelSet
+    from mbw.run_dir import RunDir
 
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise InputError(run_dir, "run folder not found")
-    labels_dir = run_dir / "labels"
-    if not labels_dir.is_dir():
+    run = RunDir(run_dir)
+    if not run.root.is_dir():
+        raise InputError(run.root, "run folder not found")
+    labels_dir = run.labels
+    if not run.is_finished():
         raise InputError(labels_dir, "no final labels here (the run has not finished: rerun fit with --resume)")
     zoo = load_zoo(labels_dir)
     if zoo.view_names != list(view_names):
@@ -98,41 +94,35 @@ def load_run(run_dir: str | os.PathLike, view_names: list[str], num_frames: int,
         raise InputError(labels_dir, f"the run has {zoo.num_frames} frames, the recording {num_frames}")
     if zoo.num_joints != num_joints or zoo.W_pred is None:
         raise InputError(labels_dir, f"the run's labels have {zoo.num_joints} joints, the skeleton {num_joints}")
+    if zoo.confidence is None:
+        raise InputError(labels_dir, "the labels have no 'confidence' (not written by mbw fit)")
     W = zoo.W_pred.astype(np.float64)
-    accepted: np.ndarray = (zoo.confidence if zoo.confidence is not None
-                            else np.asarray(np.isfinite(W).all(-1).all(-1)))
+    accepted = zoo.confidence
     unc = np.full(accepted.shape, np.nan)
     for v, view in enumerate(zoo.frames):
         for i, f in enumerate(view):
             u = f.get("uncertainty")
             if isinstance(u, int | float):
                 unc[i, v] = float(u)
-    status = np.where(accepted[..., None], JointState.ACCEPTED, JointState.REJECTED).astype(np.int8)
-    status = np.broadcast_to(status, W.shape[:3]).copy()
-    npz = _last_iteration(run_dir)
-    if npz is not None:
-        ls = LabelSet.load(npz)
-        if ls.W.shape == W.shape:  # the loop's own per-joint decisions
-            status = np.select([ls.joint_state == JointState.CORRECTED, ls.trusted],
-                               [JointState.CORRECTED, JointState.ACCEPTED], JointState.REJECTED).astype(np.int8)
-    rows = read_frames_to_label(run_dir / "frames_to_label.csv", list(view_names), num_frames)
-    return RunResults(run_dir=run_dir, W=W, accepted=np.asarray(accepted, bool), uncertainty=unc,
+    last = run.last_iteration()
+    if last is None:
+        raise InputError(run.iterations, "no iteration's labels.npz (the run's per-joint decisions)")
+    ls = LabelSet.load(run.iteration_labels(last))
+    if ls.W.shape != W.shape:
+        raise InputError(run.iteration_labels(last), f"has labels {ls.W.shape}, the final labels {W.shape}")
+    status = np.select([ls.joint_state == JointState.CORRECTED, ls.trusted],  # the loop's own per-joint decisions
+                       [JointState.CORRECTED, JointState.ACCEPTED], JointState.REJECTED).astype(np.int8)
+    rows = read_frames_to_label(run.frames_to_label, list(view_names), num_frames)
+    return RunResults(run_dir=run.root, W=W, accepted=np.asarray(accepted, bool), uncertainty=unc,
                       status=status, rows=rows, box=zoo.bbox)
-
-
-def find_config(run_dir: Path) -> Path | None:
-    """The config LightningCLI saved for the run (``config.yaml`` in it or its logs), if any."""
-    for pattern in ("config.yaml", "lightning_logs/version_*/config.yaml"):
-        found = sorted(run_dir.glob(pattern), key=lambda p: p.stat().st_mtime)
-        if found:
-            return found[-1]
-    return None
 
 
 def continue_command(root: Path, run_dir: Path, sync: Path | None = None) -> str:
     """The ``mbw fit`` command that trains again with the corrected manual labels, into a new run
     folder beside the old one (the old run is kept as it is); with the views' ``sync.json``."""
-    cfg = find_config(run_dir)
+    from mbw.run_dir import RunDir
+
+    cfg = RunDir(run_dir).config()
     new = run_dir.with_name(run_dir.name + "-2")
     k = 2
     while new.exists():

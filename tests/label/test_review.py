@@ -40,3 +40,11 @@ def test_continue_command(run_dir, root) -> None:
     (run_dir / "lightning_logs" / "version_0").mkdir(parents=True)
     (run_dir / "lightning_logs" / "version_0" / "config.yaml").write_text("trainer: {}\n")
     assert "lightning_logs/version_0/config.yaml" in continue_command(root, run_dir)
+
+
+def test_a_run_without_its_per_joint_decisions_is_refused(run_dir) -> None:
+    import shutil
+
+    shutil.rmtree(run_dir / "iterations")
+    with pytest.raises(InputError, match="iterations: no iteration's labels.npz"):
+        load_run(run_dir, ["CAM_1", "CAM_2"], 40, 20)
