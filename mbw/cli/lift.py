@@ -42,6 +42,7 @@ import numpy as np
 from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.filters import ThresholdRule
+from mbw.io.atomic import check_outside
 from mbw.io.zoo import (
     KEY_BBOX,
     KEY_CAMERA_R,
@@ -191,21 +192,16 @@ def _check(
         )
 
 
-def _same_or_inside(a: Path, b: Path) -> bool:
-    a, b = a.resolve(), b.resolve()
-    return a == b or b in a.parents
-
-
 def run(args: argparse.Namespace) -> int:
     source, names, frames, W, trusted, files, note = _load(args)
     out_dir: Path = args.output
-    if source is not None and _same_or_inside(out_dir, source):
-        raise InputError(out_dir, f"the output folder must not be (inside) the input folder {source}")
+    if source is not None:
+        check_outside(out_dir, source)
     for f in files:
         if out_dir.resolve() == Path(f).resolve().parent:
             raise InputError(out_dir, f"the output folder must not be the folder of the input {Path(f).name}")
-    if args.save_prior is not None and source is not None and _same_or_inside(args.save_prior, source):
-        raise InputError(args.save_prior, f"must not be written into the input folder {source}")
+    if args.save_prior is not None and source is not None:
+        check_outside(args.save_prior, source, "the prior file (--save-prior)")
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(out_dir, "exists and is not a folder")
     if args.rounds < 1:

@@ -49,18 +49,11 @@ def parse_box(text: str | None) -> np.ndarray | None:
     return box
 
 
-def _inside(child: Path, parent: Path) -> bool:
-    try:
-        child.resolve().relative_to(parent.resolve())
-    except ValueError:
-        return False
-    return True
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from mbw.inference import predict_keypoints
+    from mbw.io.atomic import check_outside
     from mbw.io.dlc import write_dlc_csv
     from mbw.io.frames import ImageFolderSource, VideoSource, open_source
     from mbw.io.zoo import make_frames, write_view
@@ -78,8 +71,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(p, "--video expects video files; use --frames for folders of images")
         if args.frames and p.exists() and not p.is_dir():
             raise InputError(p, "--frames expects folders of images; use --video for video files")
-        if p.is_dir() and _inside(out, p):
-            raise InputError(out, f"the output folder must not be inside the input folder {p}")
+        if p.is_dir():
+            check_outside(out, p)
     sources = [open_source(p) for p in inputs]  # InputError for missing/unreadable inputs
     skeleton = Skeleton.load(args.skeleton) if args.skeleton is not None else None
     device = "cuda" if args.device == "auto" and torch.cuda.is_available() else args.device

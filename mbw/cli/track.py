@@ -18,6 +18,7 @@ import numpy as np
 
 from mbw.boxes import CANDIDATE_PAD
 from mbw.errors import InputError
+from mbw.io.atomic import check_outside
 from mbw.io.zoo import KEY_BBOX, KEY_CONFIDENCE, KEY_W_PRED, is_view_name
 from mbw.tracking import FlowConfig, TrackResult
 
@@ -85,14 +86,6 @@ def flow_config(args: argparse.Namespace) -> FlowConfig:
     )
 
 
-def _inside(child: Path, parent: Path) -> bool:
-    try:
-        child.resolve().relative_to(parent.resolve())
-    except ValueError:
-        return False
-    return True
-
-
 def _check_no_extra_views(images: Path, annot: Path, names: list[str]) -> None:
     """A ``CAM_<k>`` view under ``images`` without ``annot/CAM_<k>.pkl`` is an InputError."""
     from mbw.io.frames import VIDEO_SUFFIXES
@@ -118,8 +111,7 @@ def run(args: argparse.Namespace) -> int:
     inp, out = Path(args.input), Path(args.output)
     if not inp.is_dir():
         raise InputError(inp, "input folder not found")
-    if _inside(out, inp):
-        raise InputError(out, f"the output folder must not be inside the input folder {inp}")
+    check_outside(out, inp)
     flow = flow_config(args)  # settings that cannot work fail here (FlowConfig checks them)
     if flow.weights is not None:
         check_weights_file(flow.weights, "raft_small" if flow.backend == "raft_small" else "raft_large")

@@ -1,4 +1,5 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename.
+"""Atomic file writes: write to a temporary name in the same folder, then rename; and the rule
+that nothing is written into an input folder (:func:`check_outside`).
 
 The temporary file gets the mode the file would have had from a plain ``open(path, "w")``: that
 of the file it replaces, or ``0o666`` less the user's umask for a new one (``mkstemp`` alone
@@ -13,6 +14,16 @@ import stat
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+
+from mbw.errors import InputError
+
+
+def check_outside(path: str | os.PathLike, folder: str | os.PathLike, what: str = "the output folder") -> None:
+    """InputError naming ``path`` when it is the input ``folder`` or inside it: mbw never writes
+    into its input. Call it before any work."""
+    p, f = Path(path).resolve(), Path(folder).resolve()
+    if p == f or f in p.parents:
+        raise InputError(path, f"{what} must not be inside the input folder {folder}")
 
 
 def default_mode(directory: bool = False) -> int:

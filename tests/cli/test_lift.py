@@ -159,7 +159,7 @@ def test_output_must_differ_from_input(tmp_path: Path, capsys) -> None:
     d = _write(tmp_path, _scene(), [0, 10, 20, 30])
     before = _hashes(d)
     assert main(["lift", "--input", str(d), "--output", str(d)]) == 2
-    assert "must not be (inside) the input folder" in capsys.readouterr().err
+    assert "the output folder must not be inside the input folder" in capsys.readouterr().err
     assert _hashes(d) == before
 
 
@@ -175,7 +175,7 @@ def test_save_prior_not_into_input(tmp_path: Path, capsys) -> None:
     d = _write(tmp_path, _scene(), [0, 10, 20, 30])
     before = _hashes(d)
     argv = ["lift", "--input", str(d), "--output", str(tmp_path / "o"), "--save-prior", str(d / "p.pt")]
-    _fails(capsys, argv, tmp_path / "o", "must not be written into the input folder")
+    _fails(capsys, argv, tmp_path / "o", "the prior file (--save-prior) must not be inside the input folder")
     assert _hashes(d) == before
 
 

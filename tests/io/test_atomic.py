@@ -1,4 +1,5 @@
-"""Atomic writes: all-or-nothing, and the files get the mode a plain write would give them."""
+"""Atomic writes: all-or-nothing, and the files get the mode a plain write would give them; nothing
+is written into an input folder."""
 
 import os
 import stat
@@ -61,3 +62,18 @@ def test_synth_outputs_are_readable_by_the_group_under_umask_022(tmp_path, umask
     files = [p for p in out.rglob("*") if p.is_file()]
     assert files and {_mode(p) for p in files} == {0o644}
     assert {_mode(p) for p in [out, *out.rglob("*")] if p.is_dir()} == {0o755}
+
+
+def test_check_outside_refuses_the_input_folder_and_what_is_below_it(tmp_path) -> None:
+    from mbw.errors import InputError
+    from mbw.io.atomic import check_outside
+
+    inp = tmp_path / "in"
+    (inp / "sub").mkdir(parents=True)
+    for bad in (inp, inp / "sub" / "out", tmp_path / "x" / ".." / "in" / "new"):
+        with pytest.raises(InputError, match="the output folder must not be inside the input folder"):
+            check_outside(bad, inp)
+    check_outside(tmp_path / "in-2", inp)  # a sibling whose name starts the same is outside
+    check_outside(tmp_path, inp)
+    with pytest.raises(InputError, match=r"^.*p\.pt: the prior must not be inside"):
+        check_outside(inp / "p.pt", inp, "the prior")
