@@ -77,7 +77,7 @@ def fit(root: Path, run: Path) -> None:
 @pytest.mark.parametrize("make, export_as", [(dlc_project, ("dlc", "csv3d", "nwb")), (slp_file, ("slp", "coco"))])
 def test_import_fit_export(scene, tmp_path, tree_hash, capsys, make, export_as) -> None:
     pytest.importorskip("sleap_io")
-    from mbw.cli.importer import read_source
+    from mbw.io.formats import read_source
 
     sc, zoo, videos = scene
     src = make(scene, tmp_path)
