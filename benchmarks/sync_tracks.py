@@ -28,8 +28,8 @@ import time
 import numpy as np
 import torch
 
-from mbw.cli.sync import MIN_TRACK_FRAMES
 from mbw.sync import SyncResult, is_trusted, lag_contrast, track_offsets
+from mbw.sync_recording import MIN_TRACK_FRAMES
 from mbw.synth import generate_scene
 
 

@@ -150,7 +150,7 @@ def test_predicted_instances_are_candidates_and_scores_above_1_map_to_likelihood
     np.testing.assert_allclose(f5[KEY_SOURCE_SCORE], [1.1, 0.3], rtol=1e-6)
     np.testing.assert_allclose(f5[KEY_LIKELIHOOD], [1.0, 0.3], rtol=1e-6)
     # mbw sync --pcutoff 0.6 reads the likelihood: the joint scored 1.1 stays, the one at 0.3 goes
-    from mbw.cli.sync import load_tracks
+    from mbw.sync_recording import load_tracks
 
     W = load_tracks(root / "annot", root, 0.6).W
     assert np.isfinite(W[5, 0, 0]).all() and np.isnan(W[5, 0, 1]).all()
