@@ -27,7 +27,7 @@ only read):
   without keypoints in that frame);
 * ``uncertainty`` (float: the worst joint's residual as a fraction of the box diagonal),
   ``confidence`` (bool: accepted, always True for trusted samples) and ``BBox`` (x0, y0, x1,
-  y1 of ``W_Denoised``).
+  y1 of ``W_Denoised``). The work is :mod:`mbw.lifting`'s.
 """
 
 from __future__ import annotations
@@ -39,30 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
-from mbw.boxes import tight_boxes
 from mbw.errors import InputError
 from mbw.filters import ThresholdRule
 from mbw.io.atomic import check_outside
-from mbw.io.zoo import (
-    KEY_BBOX,
-    KEY_CAMERA_R,
-    KEY_CAMERA_S,
-    KEY_CAMERA_T,
-    KEY_CONFIDENCE,
-    KEY_S_PRED,
-    KEY_UNCERTAINTY,
-    KEY_W_DENOISED,
-    KEY_W_GT,
-    KEY_W_PRED,
-    KEY_W_REPROJ,
-    load_zoo,
-    save_zoo,
-    stack_likelihood,
-)
-from mbw.prior import PriorConfig, ShapePriorFilter
-
-#: without manual labels, samples whose every joint is at least this likely are trusted
-TRUST_LIKELIHOOD = 0.95
+from mbw.io.zoo import save_zoo
+from mbw.lifting import TRUST_LIKELIHOOD, check_input, fit_rounds, lifted_frames, load_input
+from mbw.prior import PriorConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,102 +80,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _read_trusted_frames(path: Path, n: int) -> np.ndarray:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot read ({exc})") from None
-    try:
-        idx = np.array([int(t) for t in text.replace(",", " ").split()], dtype=np.int64)
-    except ValueError:
-        raise InputError(
-            path, "expected integer frame indices separated by spaces, commas or newlines"
-        ) from None
-    bad = idx[(idx < 0) | (idx >= n)]
-    if bad.size:
-        raise InputError(path, f"frame index {int(bad[0])} is out of range for {n} frames")
-    return np.unique(idx)
-
-
-def _load(
-    args: argparse.Namespace,
-) -> tuple[Path | None, list[str], list[list[dict]], np.ndarray, np.ndarray, list[Path], str | None]:
-    """-> (source dir, view names, frames, W (N,V,P,2), trusted (N,V), per-view source files, the
-    line saying which samples are trusted when they come from likelihoods)."""
-    if args.dlc:
-        from mbw.io.dlc import read_dlc_views
-
-        if args.input is not None:
-            raise InputError(args.input, "give either --input or --dlc, not both")
-        W, lik, _ = read_dlc_views(args.dlc)
-        note = None
-        if args.trusted_frames is None:
-            trusted, note = _trust_by_likelihood(W, lik, args.trust_likelihood, args.dlc[0])
-        else:
-            idx = _read_trusted_frames(args.trusted_frames, W.shape[0])
-            trusted = np.zeros(W.shape[:2], bool)
-            trusted[idx] = True
-            trusted &= np.isfinite(W).all(-1).any(-1)
-        names = [f"CAM_{k + 1}" for k in range(W.shape[1])]
-        W_gt = np.where(trusted[:, :, None, None], W, np.nan)
-        frames = [
-            [
-                {KEY_W_GT: W_gt[i, v].astype(np.float64), KEY_W_PRED: W[i, v].astype(np.float64)}
-                for i in range(W.shape[0])
-            ]
-            for v in range(W.shape[1])
-        ]
-        return None, names, frames, W.astype(np.float32), trusted, list(args.dlc), note
-    if args.input is None:
-        raise InputError(None, "give --input DIR (MBW-Zoo annotations) or --dlc CSV... --trusted-frames FILE")
-    z = load_zoo(args.input)
-    files = [args.input / f"{n}.pkl" for n in z.view_names]
-    if z.W_pred is None:
-        raise InputError(args.input, f"no frame has '{KEY_W_PRED}' (the candidates to lift)")
-    trusted = z.manual  # (N, V)
-    W = np.where(trusted[:, :, None, None], z.W_gt, z.W_pred).astype(np.float32)
-    note = None
-    if not trusted.any():  # predictions alone (e.g. a network's output, imported)
-        lik = stack_likelihood(z, files)
-        if lik is None:
-            lik = np.full(W.shape[:3], np.nan, np.float32)
-        trusted, note = _trust_by_likelihood(W, lik, args.trust_likelihood, args.input)
-    return args.input, z.view_names, z.frames, W, trusted, files, note
-
-
-def _trust_by_likelihood(W: np.ndarray, lik: np.ndarray, threshold: float, where: Path) -> tuple[np.ndarray, str]:
-    """(N, V) bool: with no manual label, the samples whose every joint is present with a
-    likelihood of at least ``threshold``; and the line that says so."""
-    if not 0 < threshold <= 1:
-        raise InputError(None, f"--trust-likelihood must be in (0, 1], got {threshold}")
-    with np.errstate(invalid="ignore"):
-        trusted = np.all(np.isfinite(W).all(-1) & (lik >= threshold), axis=-1)
-    return trusted, (f"mbw lift: no manual labels in {os.fspath(where)}: trusting the {int(trusted.sum())} of "
-                     f"{int(np.isfinite(W).all(-1).any(-1).sum())} samples whose every joint has likelihood >= "
-                     f"{threshold:g} (--trust-likelihood)")
-
-
-def _check(
-    W: np.ndarray, trusted: np.ndarray, files: list[Path], source: Path | None, cfg: PriorConfig, hint: str = ""
-) -> None:
-    present = np.isfinite(W).all(-1)  # (N, V, P)
-    for v in range(W.shape[1]):
-        if not present[:, v].any():
-            raise InputError(files[v], "every keypoint of this view is NaN (no usable 2D)")
-    n_trusted = int(trusted.any(1).sum())
-    if n_trusted < cfg.training.min_trusted_frames:
-        where = source if source is not None else files[0]
-        raise InputError(
-            where,
-            f"only {n_trusted} trusted frame(s); the shape prior needs at least "
-            f"{cfg.training.min_trusted_frames} frames with trusted 2D labels{hint}",
-        )
-
-
 def run(args: argparse.Namespace) -> int:
-    source, names, frames, W, trusted, files, note = _load(args)
+    inp = load_input(args.input, args.dlc, args.trusted_frames, args.trust_likelihood)
+    source, names, frames, W, trusted, files, note = (inp.source, inp.names, inp.frames, inp.W, inp.trusted,
+                                                      inp.files, inp.note)
     out_dir: Path = args.output
     if source is not None:
         check_outside(out_dir, source)
@@ -214,45 +104,13 @@ def run(args: argparse.Namespace) -> int:
         cfg.threshold = ThresholdRule(mode="fixed", value=float(args.threshold), floor=cfg.threshold.floor)
     if args.max_steps is not None:
         cfg.training.max_steps = int(args.max_steps)
-    _check(W, trusted, files, source, cfg, "" if note is None else
-           f" ({note.split(': ', 1)[1]}: lower --trust-likelihood, or label a few frames with mbw label)")
+    check_input(inp, cfg, "" if note is None else
+                f" ({note.split(': ', 1)[1]}: lower --trust-likelihood, or label a few frames with mbw label)")
     if note is not None:
         print(note, file=sys.stderr)
 
-    labeled = trusted.copy()
-    flt: ShapePriorFilter | None = None
-    result = None
-    for _ in range(args.rounds):
-        flt = ShapePriorFilter(cfg).fit(W, labeled)
-        result = flt.score(W)
-        labeled = trusted | result.accept
-    assert flt is not None and result is not None
-    result.upright()  # S_Pred with +z up, the cameras turned with it
-    assert result.S is not None  # the shape prior always gives 3D
-    confidence = result.accept | trusted
-    W_hat = result.W_hat
-    assert result.W_reproj is not None and result.cameras is not None
-    cams = result.cameras
-    box = tight_boxes(W_hat)  # (N, V, 4); NaN for samples with no joint
-    out_frames: list[list[dict]] = []
-    for v in range(len(names)):
-        view = []
-        for i, frame in enumerate(frames[v]):
-            d = dict(frame)
-            d[KEY_S_PRED] = result.S[i].astype(np.float64)
-            d[KEY_W_REPROJ] = result.W_reproj[i, v].astype(np.float64)
-            d[KEY_W_DENOISED] = W_hat[i, v].astype(np.float64)
-            d[KEY_CAMERA_R] = cams["R"][i, v].astype(np.float64)
-            d[KEY_CAMERA_S] = float(cams["s"][i, v])
-            d[KEY_CAMERA_T] = cams["t"][i, v].astype(np.float64)
-            d[KEY_UNCERTAINTY] = (
-                float(result.score[i, v]) if np.isfinite(result.score[i, v]) else float("nan")
-            )
-            d[KEY_CONFIDENCE] = bool(confidence[i, v])
-            d[KEY_BBOX] = box[i, v].astype(np.float64)
-            view.append(d)
-        out_frames.append(view)
-    save_zoo(out_dir, names, out_frames)
+    flt, result = fit_rounds(W, trusted, cfg, args.rounds)
+    save_zoo(out_dir, names, lifted_frames(frames, result, trusted))
     if args.save_prior is not None:
         flt.save(args.save_prior)
     cand = np.isfinite(W).all(-1).any(-1) & ~trusted

@@ -1,0 +1,39 @@
+"""The lift's pieces without the command: trusted frames from a file, trust from likelihoods, the
+rounds (the whole lift: tests/cli/test_lift.py through ``mbw lift``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mbw.errors import InputError
+from mbw.lifting import fit_rounds, read_trusted_frames, trust_by_likelihood
+from mbw.prior import PriorConfig
+
+
+def test_trusted_frames_are_read_sorted_once_and_in_range(tmp_path):
+    p = tmp_path / "t.txt"
+    p.write_text("4, 1\n4 0")
+    assert read_trusted_frames(p, 5).tolist() == [0, 1, 4]
+    p.write_text("1 5")
+    with pytest.raises(InputError, match="frame index 5 is out of range for 5 frames"):
+        read_trusted_frames(p, 5)
+    p.write_text("1 x")
+    with pytest.raises(InputError, match="expected integer frame indices"):
+        read_trusted_frames(p, 5)
+
+
+def test_trust_by_likelihood_needs_every_joint_present_and_likely(tmp_path):
+    W = np.zeros((3, 1, 2, 2))
+    W[2, 0, 1] = np.nan
+    lik = np.array([[[0.99, 0.96]], [[0.99, 0.5]], [[0.99, 0.99]]])
+    trusted, note = trust_by_likelihood(W, lik, 0.95, tmp_path)
+    assert trusted[:, 0].tolist() == [True, False, False]
+    assert "trusting the 1 of 3 samples" in note
+    with pytest.raises(InputError, match="--trust-likelihood must be in"):
+        trust_by_likelihood(W, lik, 0.0, tmp_path)
+
+
+def test_rounds_below_one_are_refused():
+    with pytest.raises(ValueError, match="rounds must be at least 1"):
+        fit_rounds(np.zeros((4, 2, 3, 2)), np.ones((4, 2), bool), PriorConfig(), rounds=0)
