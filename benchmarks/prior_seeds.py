@@ -1,0 +1,55 @@
+"""The shape prior's seed against its 3D: train the loop's prior on a finished run's final trusted
+joints once per seed (one training each, no restarts) and print each training's best validation
+error, calibrated threshold and PA-MPJPE, so that a failed training shows next to the good ones.
+
+    python benchmarks/prior_seeds.py --run RUN --scene SCENE --seeds 0 1 2 3
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--run", type=Path, required=True, help="a finished mbw fit run on a synthetic scene")
+    p.add_argument("--scene", type=Path, required=True, help="its scene folder (ground truth)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    args = p.parse_args()
+
+    import yaml
+    from jsonargparse import ArgumentParser
+
+    from benchmarks.final_3d import _known
+    from mbw.io.ground_truth import load_ground_truth
+    from mbw.labels import LabelSet
+    from mbw.metrics import pa_mpjpe
+    from mbw.prior import PriorConfig, ShapePriorFilter
+
+    labels = LabelSet.load(sorted((args.run / "iterations").glob("iter_*"))[-1] / "labels.npz")
+    S_gt = np.asarray(load_ground_truth(args.scene / "ground_truth.npz").S, np.float64)[: labels.num_frames]
+    cfgs = sorted(args.run.glob("lightning_logs/version_*/config.yaml"))
+    loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
+    flt = loop.get("filter")
+    values = ((flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None) or loop.get("prior") or {}
+    ap = ArgumentParser()
+    ap.add_argument("--prior", type=PriorConfig)
+    base = ap.instantiate(ap.parse_object({"prior": _known(PriorConfig, values)})).prior
+    trusted = labels.trusted
+    W = np.where(trusted[..., None], labels.W, np.nan).astype(np.float32)
+    print("| prior seed | best validation error | threshold | PA-MPJPE | train s |\n|---|---|---|---|---|")
+    for seed in args.seeds:
+        cfg = replace(base, seed=seed, training=replace(base.training, restarts=1))
+        prior = ShapePriorFilter(cfg).fit(W, trusted.any(-1))
+        S = np.asarray(prior.score(labels.W.astype(np.float32)).S, np.float64)
+        ok = np.isfinite(S).all((-1, -2))
+        print(f"| {seed} | {prior.val_error:.4f} | {prior.threshold:.4f} | {pa_mpjpe(S[ok], S_gt[ok]):.4f} "
+              f"| {prior.train_seconds:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
