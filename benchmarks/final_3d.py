@@ -52,6 +52,25 @@ def _known(cls, values: dict) -> dict:
     return out
 
 
+def run_prior_config(run: Path):
+    """The :class:`mbw.prior.PriorConfig` a finished run's loop used, from its saved config:
+    ``bootstrap.filter.init_args.config`` (``bootstrap.prior`` in runs written before the filter's
+    class_path), without options removed since."""
+    import yaml
+    from jsonargparse import ArgumentParser
+
+    from mbw.prior import PriorConfig
+
+    cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
+    loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
+    flt = loop.get("filter")  # a class_path and its init_args, or (runs written before) a name
+    values = (flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None
+    values = values or loop.get("prior") or {}
+    ap = ArgumentParser()
+    ap.add_argument("--prior", type=PriorConfig)
+    return ap.instantiate(ap.parse_object({"prior": _known(PriorConfig, values)})).prior
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, nargs="+", required=True)
@@ -60,7 +79,6 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
 
-    import yaml
 
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet
@@ -84,19 +102,9 @@ def main() -> None:
                   f"| {pa_mpjpe(S_it[both], S_gt[both]):.5f} | |")
         labels = LabelSet.load(iters[-1] / "labels.npz")
         S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
-        cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
-        loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
-        # the prior's settings: bootstrap.filter.init_args.config (bootstrap.prior in older runs)
-        flt = loop.get("filter")  # a class_path and its init_args, or (runs written before) a name
-        loop_prior = (flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None
-        loop_prior = loop_prior or loop.get("prior")
         for profile in args.profiles:
             if profile == "loop":
-                from jsonargparse import ArgumentParser
-
-                ap = ArgumentParser()
-                ap.add_argument("--prior", type=PriorConfig)
-                cfg = ap.instantiate(ap.parse_object({"prior": _known(PriorConfig, loop_prior or {})})).prior
+                cfg = run_prior_config(run)
             else:
                 cfg = PriorConfig(seed=args.seed)
             t = time.process_time()

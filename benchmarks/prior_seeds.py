@@ -21,24 +21,15 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     args = p.parse_args()
 
-    import yaml
-    from jsonargparse import ArgumentParser
-
-    from benchmarks.final_3d import _known
+    from benchmarks.final_3d import run_prior_config
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet
     from mbw.metrics import pa_mpjpe
-    from mbw.prior import PriorConfig, ShapePriorFilter
+    from mbw.prior import ShapePriorFilter
 
     labels = LabelSet.load(sorted((args.run / "iterations").glob("iter_*"))[-1] / "labels.npz")
     S_gt = np.asarray(load_ground_truth(args.scene / "ground_truth.npz").S, np.float64)[: labels.num_frames]
-    cfgs = sorted(args.run.glob("lightning_logs/version_*/config.yaml"))
-    loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
-    flt = loop.get("filter")
-    values = ((flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None) or loop.get("prior") or {}
-    ap = ArgumentParser()
-    ap.add_argument("--prior", type=PriorConfig)
-    base = ap.instantiate(ap.parse_object({"prior": _known(PriorConfig, values)})).prior
+    base = run_prior_config(args.run)
     trusted = labels.trusted
     W = np.where(trusted[..., None], labels.W, np.nan).astype(np.float32)
     print("| prior seed | best validation error | threshold | PA-MPJPE | train s |\n|---|---|---|---|---|")
