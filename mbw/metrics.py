@@ -150,18 +150,21 @@ def pck_auc(
 
 
 def mpjpe(
-    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, per_joint: bool = False
+    pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None, per_joint: bool = False,
+    per_frame: bool = False,
 ) -> float | np.ndarray:
-    """Mean per-joint position error over joints finite in both (and in ``mask``).
+    """Mean per-joint position error over joints finite in both (and in ``mask``), without any
+    alignment (:func:`pa_mpjpe` aligns first and then calls this).
 
-    pred, gt (..., P, D) -> float, or (P,) with ``per_joint``.
+    pred, gt (..., P, D) -> float, or (P,) with ``per_joint``, or (...,) per frame with
+    ``per_frame`` (NaN where a frame has no joint counted).
     """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     m = _mask(gt, mask) & np.isfinite(pred).all(-1)
     err = np.where(m, np.sqrt(((np.nan_to_num(pred) - np.nan_to_num(gt)) ** 2).sum(-1)), 0.0)
-    if per_joint:
-        axes = tuple(range(err.ndim - 1))
+    if per_joint or per_frame:
+        axes = tuple(range(err.ndim - 1)) if per_joint else -1
         with np.errstate(invalid="ignore", divide="ignore"):
             return err.sum(axes) / m.sum(axes)
     return float(err.sum() / m.sum()) if m.any() else float("nan")
@@ -189,13 +192,6 @@ def procrustes_align(
     return out
 
 
-def _pa_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    aligned = procrustes_align(pred, gt, mask)
-    m = _mask(gt, mask) & np.isfinite(aligned).all(-1)
-    err = np.where(m, np.sqrt(((np.nan_to_num(aligned) - np.nan_to_num(gt)) ** 2).sum(-1)), 0.0)
-    return err, m
-
-
 def best_mirror(
     pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None
 ) -> tuple[np.ndarray, bool]:
@@ -205,10 +201,8 @@ def best_mirror(
     frame) and returns ``(pred or mirrored pred, mirrored)``.
     """
     pred = np.asarray(pred, dtype=np.float64)
-    e0, m0 = _pa_errors(pred, gt, mask)
-    e1, m1 = _pa_errors(pred * MIRROR, gt, mask)
-    a = e0.sum() / max(m0.sum(), 1)
-    b = e1.sum() / max(m1.sum(), 1)
+    a = mpjpe(procrustes_align(pred, gt, mask), gt, mask)
+    b = mpjpe(procrustes_align(pred * MIRROR, gt, mask), gt, mask)
     return (pred * MIRROR, True) if b < a else (pred, False)
 
 
@@ -231,11 +225,7 @@ def pa_mpjpe(
         raise ValueError(f"pred must be (N, P, 3), got {pred.shape}")
     if choose_mirror:
         pred, _ = best_mirror(pred, gt, mask)
-    err, m = _pa_errors(pred, gt, mask)
-    if per_frame:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return err.sum(-1) / m.sum(-1)
-    return float(err.sum() / m.sum()) if m.any() else float("nan")
+    return mpjpe(procrustes_align(pred, gt, mask), gt, mask, per_frame=per_frame)
 
 
 # --------------------------------------------------------------------------- outlier detection

@@ -94,6 +94,9 @@ def test_mpjpe_hand_worked() -> None:
     pred[1, 2] = np.nan  # not counted
     assert mpjpe(pred, gt) == pytest.approx((10 + 5 * 4) / 5)
     np.testing.assert_allclose(mpjpe(pred, gt, per_joint=True), [7.5, 5.0, 5.0])
+    np.testing.assert_allclose(mpjpe(pred, gt, per_frame=True), [(10 + 5 + 5) / 3, 5.0])
+    pred[1] = np.nan
+    assert np.isnan(mpjpe(pred, gt, per_frame=True)[1])
 
 
 def _shapes(N: int = 6, P: int = 10, seed: int = 0) -> np.ndarray:

@@ -18,7 +18,6 @@ ROOT = Path(__file__).resolve().parents[1]
 #: unreached on purpose, each with its reason. A new entry needs one too.
 ALLOWED = {
     # Public library API that no command calls; each is a building block a user's script calls.
-    "mbw.metrics.mpjpe",  # 3D error without alignment (benchmarks/nrsfm.py, lift_speed.py, final_3d.py)
     "mbw.likelihood.fit_likelihood",  # refits the likelihood model for a new category (benchmarks/likelihood.py)
     "mbw.likelihood.calibration",  # its reliability table (benchmarks/likelihood.py)
     "mbw.label.priors.PriorService.wait",  # blocks until the service's training thread ends (benchmarks/label.py)
