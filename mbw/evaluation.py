@@ -6,13 +6,16 @@ Procrustes-aligned per frame, with one mirror choice for the whole sequence.
 
 from __future__ import annotations
 
+import zipfile
 from typing import Any
 
 import numpy as np
 
 from mbw.boxes import box_diagonal
+from mbw.errors import InputError
 from mbw.filters import sample_scores
 from mbw.labels import LabelSet
+from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood, fitted_parts
 from mbw.metrics import average_precision, bone_length, pa_mpjpe, pck, pck_auc
 from mbw.skeleton import Skeleton
 
@@ -128,3 +131,113 @@ def joint_metrics(labels: LabelSet, W_gt: np.ndarray, diag: np.ndarray, visible:
     if pseudo.any():
         out["outlier_ap"] = average_precision(score[pseudo], ~every[pseudo])
     return out
+
+
+def likelihood_evidence(labels: LabelSet, W_gt: np.ndarray, peak: np.ndarray | None = None,
+                        tolerance: float = 0.05) -> dict[str, np.ndarray]:
+    """The pseudo-label joints of ``labels`` (present, not manual), flat: ``ratio`` (residual over
+    the iteration's threshold, ``labels.meta["threshold"]``), ``peak`` (the heatmap peak of a
+    detection, from ``peak`` (N, V, P), the iteration's ``candidates.npz``; NaN for the other
+    joints), ``right`` (within ``tolerance`` of the true box diagonal) and the run's own
+    ``likelihood``: what :func:`mbw.likelihood.fit_likelihood` and :func:`mbw.likelihood.calibration`
+    take."""
+    from mbw.labels import Source
+
+    W_gt = np.asarray(W_gt, np.float64)[: labels.num_frames]
+    err = np.sqrt(((labels.W.astype(np.float64) - W_gt) ** 2).sum(-1)) / box_diagonal(W_gt)[..., None]
+    right = np.nan_to_num(err, nan=np.inf) <= tolerance
+    threshold = float(labels.meta.get("threshold", np.nan))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = labels.residual.astype(np.float64) / threshold
+    detected = (labels.source == Source.DETECTOR)[..., None]
+    peaks = np.full(labels.residual.shape, np.nan)
+    if peak is not None:
+        peaks = np.where(detected, np.asarray(peak, np.float64), np.nan)
+    keep = labels.mask & ~labels.manual[..., None] & np.isfinite(W_gt).all(-1)
+    return {"ratio": ratio[keep], "peak": peaks[keep], "right": right[keep],
+            "likelihood": labels.likelihood.astype(np.float64)[keep]}
+
+
+def evaluate_run(run, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
+    """One dict of metrics per completed iteration of ``run`` (a :class:`~mbw.run_dir.RunDir`):
+    :func:`evaluate_labels`, the labeled fraction, PCK@0.1 per joint and, where the labels have a
+    likelihood, its calibration on the pseudo-label joints (``likelihood_ece``, the expected
+    calibration error, and ``likelihood_reliability``: mean likelihood, share right and joints per
+    tenth of the likelihood; :func:`mbw.likelihood.calibration`)."""
+    done = run.completed_iterations()
+    if not done:
+        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
+    rows = []
+    for k in done:
+        p = run.iteration_labels(k)
+        labels = LabelSet.load(p)
+        if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
+            raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
+        m = evaluate_labels(labels, gt, tolerance, bone)
+        W_gt = gt.W[: labels.num_frames]
+        per_joint = np.asarray(pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True))  # (P,)
+        row = {"iteration": k, "labeled_fraction": float(labels.accepted.mean()), **m,
+               "pck@0.1_per_joint": [float(x) for x in per_joint]}
+        ev = likelihood_evidence(labels, W_gt, tolerance=tolerance)
+        if np.isfinite(ev["likelihood"]).any():
+            ece, table = calibration(ev["likelihood"], ev["right"])
+            row["likelihood_ece"] = ece
+            row["likelihood_reliability"] = [[None if not np.isfinite(x) else float(x) for x in r[:2]] + [int(r[2])]
+                                             for r in table]
+        rows.append(row)
+    return rows
+
+
+def run_likelihood_evidence(run, gt, tolerance: float = 0.05) -> dict[str, np.ndarray]:
+    """:func:`likelihood_evidence` of every completed iteration of ``run``, joined (the heatmap
+    peaks from each iteration's ``candidates.npz``, where there is one)."""
+    parts = []
+    for k in run.completed_iterations():
+        labels = LabelSet.load(run.iteration_labels(k))
+        peak = None
+        cand = run.iteration_candidates(k)
+        if cand.is_file():
+            try:
+                with np.load(cand, allow_pickle=False) as c:
+                    peak = c["peak"] if "peak" in c.files else None
+            except (OSError, ValueError, zipfile.BadZipFile) as exc:
+                raise InputError(cand, f"not a readable .npz ({exc})") from None
+            if peak is not None and peak.shape != labels.residual.shape:
+                raise InputError(cand, f"peak {peak.shape} does not match the labels {labels.residual.shape}")
+        parts.append(likelihood_evidence(labels, gt.W, peak, tolerance))
+    return {key: np.concatenate([d[key] for d in parts]) if parts else np.zeros(0) for key in
+            ("ratio", "peak", "right", "likelihood")}
+
+
+def fit_run_likelihood(run, gt, tolerance: float = 0.05) -> tuple[LikelihoodModel, dict[str, Any]]:
+    """The likelihood model (:func:`mbw.likelihood.fit_likelihood`) refitted on the pseudo-label
+    joints of every iteration of ``run`` against ``gt``, and what it was fitted on: ``joints``,
+    ``parts`` (``detection`` and/or ``flow``: a part without enough joints keeps the defaults) and
+    the expected calibration error of the run's own likelihood and of the refitted one on these
+    joints (``ece_run``, ``ece_fitted``: in sample). InputError when neither part can be fitted."""
+    ev = run_likelihood_evidence(run, gt, tolerance)
+    det, flow = fitted_parts(ev["ratio"], ev["peak"], ev["right"])
+    if not (det or flow):
+        raise InputError(run.root, "too few pseudo-label joints with a residual to fit the likelihood (at least "
+                         "10 detections or 10 flow joints, some right and some wrong against the ground truth)")
+    model = fit_likelihood(ev["ratio"], ev["peak"], ev["right"])
+    ok = np.isfinite(ev["ratio"])
+    fitted = model(ev["ratio"][ok], ev["peak"][ok])
+    have = np.isfinite(ev["likelihood"][ok])
+    info = {"joints": int(ok.sum()), "parts": [n for n, f in (("detection", det), ("flow", flow)) if f],
+            "ece_run": calibration(ev["likelihood"][ok], ev["right"][ok])[0] if have.any() else float("nan"),
+            "ece_fitted": calibration(fitted, ev["right"][ok])[0]}
+    return model, info
+
+
+def likelihood_config(model: LikelihoodModel, comment: str) -> str:
+    """A config part holding ``model`` as ``bootstrap.select.likelihood``, to give ``mbw fit``
+    after the run's config (``--config RUN.yaml --config THIS.yaml``), with ``comment`` on top."""
+    import dataclasses
+
+    import yaml
+
+    body = yaml.safe_dump({"bootstrap": {"select": {"likelihood": {k: round(float(v), 4) for k, v in
+                                                                   dataclasses.asdict(model).items()}}}},
+                          sort_keys=False)
+    return "".join(f"# {line}\n" for line in comment.splitlines()) + body

@@ -5,7 +5,9 @@ filter's threshold (``ratio``: 1 at the threshold) and, for a detection, the det
 peak (``peak`` in [0, 1]). :class:`LikelihoodModel` maps them to a probability with a
 logistic model (Platt scaling) on ``log(ratio)`` and ``peak``; :func:`fit_likelihood` fits
 one from joints whose truth is known (``benchmarks/likelihood.py`` fits the defaults on a
-synthetic scene and measures their calibration on other scenes; see docs/benchmarks.md).
+synthetic scene and measures their calibration on other scenes; see docs/benchmarks.md;
+``mbw evaluate --fit-likelihood`` refits them on a run with ground truth) and :func:`calibration`
+measures how well a probability is calibrated (``mbw evaluate`` reports it).
 "Right" means within 5% of the sample's box diagonal of the true position.
 """
 
@@ -62,24 +64,41 @@ def _logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -
     return w
 
 
+#: the fewest joints with known truth, some right and some wrong, that a part of the model is fitted on
+MIN_FIT_JOINTS = 10
+
+
+def fitted_parts(ratio: np.ndarray, peak: np.ndarray, right: np.ndarray) -> tuple[bool, bool]:
+    """Whether :func:`fit_likelihood` fits the detection part and the flow part on these joints:
+    each needs :data:`MIN_FIT_JOINTS` joints with a finite ratio, some right and some wrong (the
+    other part keeps its defaults)."""
+    ratio, conf, y = (np.asarray(a, np.float64).ravel() for a in (ratio, peak, right))
+    ok = np.isfinite(ratio) & np.isfinite(y)
+    det, flow = ok & np.isfinite(conf), ok & ~np.isfinite(conf)
+    enough = [bool(m.sum() >= MIN_FIT_JOINTS and 0 < y[m].mean() < 1) for m in (det, flow)]
+    return enough[0], enough[1]
+
+
 def fit_likelihood(ratio: np.ndarray, peak: np.ndarray, right: np.ndarray) -> LikelihoodModel:
-    """Fit both parts of a :class:`LikelihoodModel` on joints with known truth.
+    """Fit both parts of a :class:`LikelihoodModel` on joints with known truth (a part without
+    enough joints keeps its defaults: :func:`fitted_parts`).
 
     Args:
         ratio: (M,) residual / threshold.
         peak: (M,) heatmap peak, NaN for joints without a heatmap (fit the flow part).
         right: (M,) bool, the joint is within 5% of the box diagonal of the truth.
     """
+    fit_det, fit_flow = fitted_parts(ratio, peak, right)
     ratio, conf, y = (np.asarray(a, np.float64).ravel() for a in (ratio, peak, right))
     ok = np.isfinite(ratio) & np.isfinite(y)
     x = np.log(np.clip(ratio, _MIN_RATIO, None))
     model = LikelihoodModel()
     det = ok & np.isfinite(conf)
-    if det.sum() >= 10 and 0 < y[det].mean() < 1:
+    if fit_det:
         b, r, c = _logistic(np.stack([np.ones(det.sum()), x[det], conf[det]], 1), y[det])
         model.bias, model.residual, model.peak = float(b), float(r), float(c)
     flow = ok & ~np.isfinite(conf)
-    if flow.sum() >= 10 and 0 < y[flow].mean() < 1:
+    if fit_flow:
         b, r = _logistic(np.stack([np.ones(flow.sum()), x[flow]], 1), y[flow])
         model.flow_bias, model.flow_residual = float(b), float(r)
     return model

@@ -69,3 +69,25 @@ def test_pck_by_the_head_bone_and_which_bone_that_is():
     W = W_gt + [1.0, 0.0]  # a tenth of the bone: correct at half of the 0-0.2 thresholds
     m = evaluate_labels(LabelSet(W=W, manual=np.zeros(W.shape[:2], bool)), SimpleNamespace(W=W_gt), bone=(2, 3))
     assert m["pck_auc_bone"] == pytest.approx(0.5, abs=0.06)
+
+
+def test_likelihood_evidence_is_each_pseudo_label_joint_with_its_ratio_peak_and_truth():
+    from mbw.evaluation import likelihood_evidence
+    from mbw.labels import Source
+
+    W_gt = np.zeros((2, 1, 3, 2), np.float32)
+    W_gt[..., 1, :] = [30.0, 40.0]  # box diagonal 50
+    W = W_gt.copy()
+    W[1, 0, 2] += [2.0, 0.0]  # 4% off: right at 0.05, wrong at 0.03
+    W[1, 0, 0] = np.nan  # missing: left out
+    labels = LabelSet(W=W, manual=np.array([[True], [False]]), residual=np.full((2, 1, 3), 0.02, np.float32),
+                      source=np.array([[Source.MANUAL], [Source.DETECTOR]], np.int8),
+                      likelihood=np.full((2, 1, 3), 0.7, np.float32), meta={"threshold": 0.04})
+    peak = np.arange(6, dtype=np.float32).reshape(2, 1, 3) / 10
+    ev = likelihood_evidence(labels, W_gt, peak, tolerance=0.05)
+    np.testing.assert_allclose(ev["ratio"], [0.5, 0.5])  # frame 1's joints 1 and 2 only
+    np.testing.assert_allclose(ev["peak"], [0.4, 0.5])
+    assert ev["right"].tolist() == [True, True] and np.allclose(ev["likelihood"], 0.7)
+    assert likelihood_evidence(labels, W_gt, peak, tolerance=0.03)["right"].tolist() == [True, False]
+    labels.source[1, 0] = Source.FLOW  # no heatmap behind a flow track
+    assert np.isnan(likelihood_evidence(labels, W_gt, peak)["peak"]).all()

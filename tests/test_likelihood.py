@@ -32,3 +32,17 @@ def test_the_likelihood_falls_with_the_residual_rises_with_the_heatmap_and_is_na
     flow = model(np.array([0.5, 0.5]), np.array([np.nan, 0.5]))
     assert flow[0] == model(np.array([0.5]))[0]  # no heatmap: the flow part
     assert np.isfinite(model(np.array([0.0]))).all()  # a zero residual is not log(0)
+
+
+def test_a_part_is_fitted_only_on_enough_joints_some_right_and_some_wrong():
+    from mbw.likelihood import MIN_FIT_JOINTS, fitted_parts
+
+    m = MIN_FIT_JOINTS
+    ratio, right = np.ones(2 * m), np.arange(2 * m) % 2 == 0
+    det_and_flow = np.where(np.arange(2 * m) < m, 0.5, np.nan)
+    assert fitted_parts(ratio, det_and_flow, right) == (True, True)
+    assert fitted_parts(ratio[1:], det_and_flow[1:], right[1:]) == (False, True)  # m - 1 detections
+    assert fitted_parts(ratio, det_and_flow, np.ones(2 * m, bool)) == (False, False)  # all right
+    fit = fit_likelihood(ratio[1:], det_and_flow[1:], right[1:])
+    assert (fit.bias, fit.residual, fit.peak) == (LikelihoodModel().bias, LikelihoodModel().residual,
+                                                  LikelihoodModel().peak)

@@ -1,8 +1,12 @@
 """``mbw evaluate --run DIR --ground-truth FILE``: accuracy of every iteration of a run.
 
 Reads ``RUN/iterations/iter_XX/labels.npz`` and a ground-truth ``.npz`` (``W`` (N,V,P,2), optional
-``S`` (N,P,3); the synthetic scenes' ``ground_truth.npz``), prints a table and writes
-``RUN/evaluation.json`` (or ``--output``).
+``S`` (N,P,3); the synthetic scenes' ``ground_truth.npz``), prints a table (with the calibration
+of the run's per-joint likelihood: its expected calibration error per iteration and the last
+iteration's reliability table) and writes ``RUN/evaluation.json`` (or ``--output``). With
+``--fit-likelihood FILE.yaml`` it refits the likelihood's coefficients on the run's pseudo-label
+joints against the ground truth and writes them as a config part for ``mbw fit --config``. The
+work is :mod:`mbw.evaluation`'s.
 """
 
 from __future__ import annotations
@@ -11,15 +15,10 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
-from mbw.boxes import box_diagonal
 from mbw.errors import InputError
-from mbw.evaluation import evaluate_labels
+from mbw.evaluation import evaluate_run, fit_run_likelihood, likelihood_config
 from mbw.io.atomic import write_text_atomic
 from mbw.io.ground_truth import load_ground_truth
-from mbw.labels import LabelSet
-from mbw.metrics import pck
 from mbw.run_dir import RunDir
 
 
@@ -32,36 +31,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bone", metavar="JOINT,JOINT",
                         help="also normalise PCK by the true 2D length of this bone (joint names; default the "
                              "skeleton's head bone when it has one, as the paper: head-neck or nose-neck)")
-
-
-def evaluate_run(run: RunDir, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
-    """One dict of metrics per completed iteration of ``run``."""
-    done = run.completed_iterations()
-    if not done:
-        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
-    rows = []
-    for k in done:
-        p = run.iteration_labels(k)
-        labels = LabelSet.load(p)
-        if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
-            raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
-        m = evaluate_labels(labels, gt, tolerance, bone)
-        W_gt = gt.W[: labels.num_frames]
-        per_joint = np.asarray(pck(labels.W, W_gt, box_diagonal(W_gt), 0.1, per_joint=True))  # (P,)
-        rows.append({"iteration": k,
-                     "labeled_fraction": float(labels.accepted.mean()), **m,
-                     "pck@0.1_per_joint": [float(x) for x in per_joint]})
-    return rows
+    parser.add_argument("--fit-likelihood", metavar="FILE.yaml",
+                        help="refit the per-joint likelihood on this run's pseudo-labels against the ground truth "
+                             "(right: within --threshold) and write it as a config part: mbw fit --config RUN.yaml "
+                             "--config FILE.yaml")
 
 
 def format_table(rows: list[dict]) -> str:
     cols = ["iteration", "labeled_fraction", "pck_auc", "pck@0.05", "pck@0.1", "pck_auc_bone", "accepted_precision",
-            "joint_precision", "joint_coverage", "joint_coverage/visible", "flag_precision", "outlier_ap", "pa_mpjpe"]
+            "joint_precision", "joint_coverage", "joint_coverage/visible", "flag_precision", "outlier_ap", "pa_mpjpe",
+            "likelihood_ece"]
     cols = [c for c in cols if any(c in r for r in rows)]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in rows:
         out.append("| " + " | ".join(
             (f"{r[c]:.0f}" if c == "iteration" else f"{r[c]:.4f}") if c in r else "" for c in cols) + " |")
+    return "\n".join(out)
+
+
+def format_reliability(row: dict) -> str:
+    """The reliability table of one iteration's likelihood: per tenth, the mean likelihood, the
+    share of joints right and their count."""
+    out = [f"likelihood calibration, iteration {row['iteration']} (pseudo-label joints): "
+           f"ECE {row['likelihood_ece']:.4f}",
+           "| likelihood | mean | right | joints |", "|---|---|---|---|"]
+    bins = len(row["likelihood_reliability"])
+    for b, (mean, right, count) in enumerate(row["likelihood_reliability"]):
+        if count:
+            out.append(f"| {b / bins:.1f}-{(b + 1) / bins:.1f} | {mean:.3f} | {right:.3f} | {count} |")
     return "\n".join(out)
 
 
@@ -87,9 +84,25 @@ def run(args: argparse.Namespace) -> int:
     if not run_dir.root.is_dir():
         raise InputError(run_dir.root, "run directory not found")
     gt = load_ground_truth(Path(args.ground_truth))
+    fit_to = Path(args.fit_likelihood) if args.fit_likelihood else None
+    if fit_to is not None and fit_to.is_dir():
+        raise InputError(fit_to, "--fit-likelihood names a folder; give a .yaml file to write")
     rows = evaluate_run(run_dir, gt, args.threshold, _bone(run_dir, args.bone))
+    fitted = fit_run_likelihood(run_dir, gt, args.threshold) if fit_to is not None else None
     print(format_table(rows))
+    calibrated = [r for r in rows if "likelihood_ece" in r]
+    if calibrated:
+        print(format_reliability(calibrated[-1]))
     out = Path(args.output) if args.output else run_dir.evaluation
     write_text_atomic(out, json.dumps(rows, indent=1) + "\n")
     print(f"mbw: wrote {out}")
+    if fit_to is not None and fitted is not None:
+        model, info = fitted
+        write_text_atomic(fit_to, likelihood_config(model, (
+            f"the per-joint likelihood refitted by mbw evaluate on {run_dir.root} against {args.ground_truth}:\n"
+            f"{info['joints']} pseudo-label joints, parts fitted: {', '.join(info['parts'])}; right: within "
+            f"{args.threshold:g} of the box diagonal\n"
+            f"use: mbw fit --config YOUR_CONFIG.yaml --config {fit_to.name}")))
+        print(f"mbw: wrote {fit_to} (likelihood fitted on {info['joints']} joints, {' and '.join(info['parts'])}; "
+              f"ECE on them {info['ece_run']:.4f} -> {info['ece_fitted']:.4f}, in sample)")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from mbw.cli import main
 from mbw.labels import LabelSet
@@ -50,3 +51,100 @@ def test_evaluate_bad_inputs_exit_2(tmp_path, capsys):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "junk.npz")]) == 2
     assert "junk.npz" in capsys.readouterr().err
+
+
+TRUTH = {"bias": -1.0, "residual": -1.5, "peak": 5.0, "flow_bias": 0.5, "flow_residual": -2.0}
+
+
+def _run_with_likelihood(tmp_path, n=400, v=2, p=6):
+    """Iteration 0 from flow, iteration 1 from detections (with ``candidates.npz``): a joint is
+    right (0.5% of the box diagonal off) with the probability TRUTH gives its ratio and peak, else
+    20% off; the run's own likelihood is a constant 0.35."""
+    from mbw.labels import Source
+    from mbw.likelihood import LikelihoodModel
+
+    rng = np.random.default_rng(1)
+    truth = LikelihoodModel(**TRUTH)
+    W_gt = rng.uniform(0, 100, (n, v, p, 2)).astype(np.float32)
+    W_gt[..., 0, :] = 0.0
+    W_gt[..., 1, :] = 100.0  # box diagonal 100 * sqrt(2)
+    np.savez(tmp_path / "gt.npz", W=W_gt)
+    manual = np.zeros((n, v), bool)
+    manual[:4] = True
+    run = tmp_path / "run"
+    for k, source in enumerate((Source.FLOW, Source.DETECTOR)):
+        ratio = np.exp(rng.normal(-0.5, 1.0, (n, v, p)))
+        peak = rng.random((n, v, p)) if source == Source.DETECTOR else None
+        right = rng.random((n, v, p)) < truth(ratio, peak)
+        off = np.where(right, 0.005, 0.2) * 100 * np.sqrt(2)
+        W = W_gt + off[..., None] * np.array([1.0, 0.0], np.float32)
+        W[manual] = W_gt[manual]
+        labels = LabelSet(W=W, manual=manual, residual=(ratio * 0.05).astype(np.float32),
+                          accepted=np.ones((n, v), bool), source=np.full((n, v), source, np.int8),
+                          likelihood=np.full((n, v, p), 0.35, np.float32), meta={"threshold": 0.05})
+        labels.save(run / "iterations" / f"iter_{k:02d}" / "labels.npz")
+        if peak is not None:
+            np.savez(run / "iterations" / f"iter_{k:02d}" / "candidates.npz", peak=peak.astype(np.float32))
+    return run
+
+
+def test_evaluate_reports_the_likelihoods_calibration_and_refits_it_for_mbw_fit(tmp_path, capsys):
+    import yaml
+
+    run = _run_with_likelihood(tmp_path)
+    fitted = tmp_path / "likelihood.yaml"
+    argv = ["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz")]
+    assert main([*argv, "--fit-likelihood", str(fitted)]) == 0
+    out = capsys.readouterr().out
+    rows = json.loads((run / "evaluation.json").read_text())
+    for row in rows:  # a constant 0.35 where most joints are right: badly calibrated
+        (used,) = [r for r in row["likelihood_reliability"] if r[2]]  # mean, share right, joints
+        assert used[0] == pytest.approx(0.35) and used[2] == 400 * 2 * 6 - 4 * 2 * 6  # the pseudo-labels
+        assert used[1] > 0.6 and row["likelihood_ece"] == pytest.approx(used[1] - 0.35)
+        assert row["likelihood_reliability"][3] == used
+    assert "likelihood_ece" in out.splitlines()[0]
+    assert "likelihood calibration, iteration 1 (pseudo-label joints): ECE" in out
+    assert "| 0.3-0.4 | 0.350 |" in out
+    doc = yaml.safe_load(fitted.read_text())
+    for name, value in TRUTH.items():  # the coefficients that made the data, found again
+        assert abs(doc["bootstrap"]["select"]["likelihood"][name] - value) < 0.3, name
+    assert fitted.read_text().startswith("# the per-joint likelihood refitted by mbw evaluate")
+    assert "parts fitted: detection, flow" in fitted.read_text()
+    line = [s for s in out.splitlines() if s.startswith(f"mbw: wrote {fitted}")][0]
+    ece_run, ece_fit = (float(x) for x in line.split("ECE on them ")[1].split(",")[0].split(" -> "))
+    assert ece_fit < 0.05 < ece_run
+
+
+def test_mbw_fit_takes_the_refitted_likelihood_as_a_second_config(tmp_path, capsys):
+    from pathlib import Path
+
+    import yaml
+
+    run = _run_with_likelihood(tmp_path)
+    fitted = tmp_path / "likelihood.yaml"
+    argv = ["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz"), "--fit-likelihood", str(fitted)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    demo = Path(__file__).resolve().parents[2] / "conf" / "demo.yaml"
+    with pytest.raises(SystemExit) as done:
+        main(["fit", "--config", str(demo), "--config", str(fitted), "--print_config"])
+    assert done.value.code in (0, None)
+    printed = yaml.safe_load(capsys.readouterr().out)
+    assert printed["bootstrap"]["select"]["likelihood"] == yaml.safe_load(fitted.read_text())["bootstrap"]["select"][
+        "likelihood"]
+
+
+def test_fit_likelihood_bad_inputs_exit_2_before_writing(tmp_path, capsys):
+    run = _run_dir(tmp_path)  # no likelihood, no residuals: nothing to fit on
+    argv = ["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz")]
+    assert main([*argv, "--fit-likelihood", str(tmp_path / "l.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert "too few pseudo-label joints with a residual to fit the likelihood" in err and err.count("\n") == 1
+    assert not (tmp_path / "l.yaml").exists() and not (run / "evaluation.json").exists()
+    assert main([*argv, "--fit-likelihood", str(tmp_path)]) == 2
+    assert "--fit-likelihood names a folder" in capsys.readouterr().err
+    run = _run_with_likelihood(tmp_path / "b") if (tmp_path / "b").mkdir() is None else None
+    (run / "iterations" / "iter_01" / "candidates.npz").write_bytes(b"junk")
+    assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "b" / "gt.npz"),
+                 "--fit-likelihood", str(tmp_path / "l.yaml")]) == 2
+    assert "candidates.npz: not a readable .npz" in capsys.readouterr().err
