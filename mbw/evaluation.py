@@ -241,3 +241,27 @@ def likelihood_config(model: LikelihoodModel, comment: str) -> str:
                                                                    dataclasses.asdict(model).items()}}}},
                           sort_keys=False)
     return "".join(f"# {line}\n" for line in comment.splitlines()) + body
+
+
+def evaluate_run_3d(run, S_gt: np.ndarray) -> list[dict]:
+    """Per completed iteration of ``run``: the labeled fraction and the PA-MPJPE of its 3D against
+    3D ground truth ``S_gt`` (N, P, 3) (frames where either has no 3D are left out)."""
+    done = run.completed_iterations()
+    if not done:
+        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
+    rows = []
+    for k in done:
+        p = run.iteration_labels(k)
+        labels = LabelSet.load(p)
+        if S_gt.shape[1] != labels.num_joints or len(S_gt) < labels.num_frames:
+            raise InputError(p, f"labels of {labels.num_frames} frames x {labels.num_joints} joints do not match "
+                             f"the 3D ground truth {S_gt.shape}")
+        S = labels.S.astype(np.float64)
+        gt = np.asarray(S_gt, np.float64)[: labels.num_frames]
+        frames = np.isfinite(S).all((-1, -2)) & np.isfinite(gt).all(-1).any(-1)
+        row: dict[str, Any] = {"iteration": k, "labeled_fraction": float(labels.accepted.mean()),
+                               "frames_3d": int(frames.sum())}
+        if frames.any():
+            row["pa_mpjpe"] = pa_mpjpe(S[frames], gt[frames])
+        rows.append(row)
+    return rows

@@ -21,7 +21,6 @@ ALLOWED = {
     "mbw.label.priors.PriorService.wait",  # blocks until the service's training thread ends (benchmarks/label.py)
     "mbw.sequence.MultiViewSequence.from_arrays",  # a sequence from frames in memory
     "mbw.models.detector.KeypointDetector.from_skeleton",  # a new detector for a skeleton (benchmarks/detector*.py)
-    "mbw.io.csv3d.read_csv3d",  # reads back the 3D CSV that `mbw export` writes
 }
 
 

@@ -3,7 +3,9 @@
 Reads ``RUN/iterations/iter_XX/labels.npz`` and a ground-truth ``.npz`` (``W`` (N,V,P,2), optional
 ``S`` (N,P,3); the synthetic scenes' ``ground_truth.npz``), prints a table (with the calibration
 of the run's per-joint likelihood: its expected calibration error per iteration and the last
-iteration's reliability table) and writes ``RUN/evaluation.json`` (or ``--output``). With
+iteration's reliability table) and writes ``RUN/evaluation.json`` (or ``--output``). Ground truth
+in 3D only, a CSV in the layout ``mbw export --format csv3d`` writes (``frame, <joint>_x,
+<joint>_y, <joint>_z, ...``, the run's joints in any order), gives each iteration's PA-MPJPE. With
 ``--fit-likelihood FILE.yaml`` it refits the likelihood's coefficients on the run's pseudo-label
 joints against the ground truth and writes them as a config part for ``mbw fit --config``. The
 work is :mod:`mbw.evaluation`'s.
@@ -16,15 +18,17 @@ import json
 from pathlib import Path
 
 from mbw.errors import InputError
-from mbw.evaluation import evaluate_run, fit_run_likelihood, likelihood_config
+from mbw.evaluation import evaluate_run, evaluate_run_3d, fit_run_likelihood, likelihood_config
 from mbw.io.atomic import write_text_atomic
-from mbw.io.ground_truth import load_ground_truth
+from mbw.io.ground_truth import load_ground_truth, load_ground_truth_3d
 from mbw.run_dir import RunDir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", required=True, help="a run directory written by `mbw fit`")
-    parser.add_argument("--ground-truth", required=True, help="ground truth .npz with W (N,V,P,2) [and S]")
+    parser.add_argument("--ground-truth", required=True,
+                        help="ground truth .npz with W (N,V,P,2) [and S], or 3D only: a CSV frame, <joint>_x, "
+                             "<joint>_y, <joint>_z, ... (as mbw export --format csv3d writes) for the PA-MPJPE")
     parser.add_argument("--output", help="JSON file to write (default RUN/evaluation.json)")
     parser.add_argument("--threshold", type=float, default=0.05,
                         help="accepted-sample tolerance, fraction of the box diagonal (default 0.05)")
@@ -38,14 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def format_table(rows: list[dict]) -> str:
-    cols = ["iteration", "labeled_fraction", "pck_auc", "pck@0.05", "pck@0.1", "pck_auc_bone", "accepted_precision",
-            "joint_precision", "joint_coverage", "joint_coverage/visible", "flag_precision", "outlier_ap", "pa_mpjpe",
-            "likelihood_ece"]
+    cols = ["iteration", "labeled_fraction", "frames_3d", "pck_auc", "pck@0.05", "pck@0.1", "pck_auc_bone",
+            "accepted_precision", "joint_precision", "joint_coverage", "joint_coverage/visible", "flag_precision",
+            "outlier_ap", "pa_mpjpe", "likelihood_ece"]
     cols = [c for c in cols if any(c in r for r in rows)]
     out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    whole = ("iteration", "frames_3d")
     for r in rows:
         out.append("| " + " | ".join(
-            (f"{r[c]:.0f}" if c == "iteration" else f"{r[c]:.4f}") if c in r else "" for c in cols) + " |")
+            (f"{r[c]:.0f}" if c in whole else f"{r[c]:.4f}") if c in r else "" for c in cols) + " |")
     return "\n".join(out)
 
 
@@ -79,12 +84,29 @@ def _bone(run: RunDir, given: str | None) -> tuple[int, int] | None:
     return skeleton.names.index(names[0]), skeleton.names.index(names[1])
 
 
+def _run_3d(args: argparse.Namespace, run_dir: RunDir) -> int:
+    """``--ground-truth`` a 3D CSV: the PA-MPJPE of every iteration's 3D."""
+    from mbw.skeleton import Skeleton
+
+    names = list(Skeleton.load(run_dir.skeleton).names) if run_dir.skeleton.is_file() else None
+    rows = evaluate_run_3d(run_dir, load_ground_truth_3d(Path(args.ground_truth), names))
+    print(format_table(rows))
+    out = Path(args.output) if args.output else run_dir.evaluation
+    write_text_atomic(out, json.dumps(rows, indent=1) + "\n")
+    print(f"mbw: wrote {out}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     run_dir = RunDir(args.run)
     if not run_dir.root.is_dir():
         raise InputError(run_dir.root, "run directory not found")
-    gt = load_ground_truth(Path(args.ground_truth))
     fit_to = Path(args.fit_likelihood) if args.fit_likelihood else None
+    if Path(args.ground_truth).suffix.lower() == ".csv":
+        if fit_to is not None:
+            raise InputError(Path(args.ground_truth), "--fit-likelihood needs 2D ground truth (an .npz with W)")
+        return _run_3d(args, run_dir)
+    gt = load_ground_truth(Path(args.ground_truth))
     if fit_to is not None and fit_to.is_dir():
         raise InputError(fit_to, "--fit-likelihood names a folder; give a .yaml file to write")
     rows = evaluate_run(run_dir, gt, args.threshold, _bone(run_dir, args.bone))

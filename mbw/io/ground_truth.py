@@ -56,3 +56,18 @@ def load_ground_truth(path: str | os.PathLike, num_frames: int | None = None) ->
         proj=proj,
         arrays=arrays,
     )
+
+
+def load_ground_truth_3d(path: str | os.PathLike, names: list[str] | None = None) -> np.ndarray:
+    """3D ground truth (N, P, 3) from a CSV in the layout ``mbw export --format csv3d`` writes
+    (``frame, <joint>_x, <joint>_y, <joint>_z, ...``, :func:`mbw.io.csv3d.read_csv3d`), its joints
+    in the order of ``names`` (a run's skeleton) when given: the CSV must name the same joints, in
+    any order. Anything else is an InputError naming the file."""
+    from mbw.io.csv3d import read_csv3d
+
+    S, found = read_csv3d(path)
+    if names is None:
+        return S
+    if sorted(found) != sorted(names) or len(set(found)) != len(found):
+        raise InputError(path, f"joints {', '.join(found)} are not the run's joints {', '.join(names)}")
+    return S[:, [found.index(n) for n in names]]

@@ -148,3 +148,49 @@ def test_fit_likelihood_bad_inputs_exit_2_before_writing(tmp_path, capsys):
     assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "b" / "gt.npz"),
                  "--fit-likelihood", str(tmp_path / "l.yaml")]) == 2
     assert "candidates.npz: not a readable .npz" in capsys.readouterr().err
+
+
+def test_evaluate_against_3d_ground_truth_from_a_csv(tmp_path, capsys):
+    from mbw.io.csv3d import write_csv3d
+    from mbw.skeleton import Skeleton
+
+    run = _run_dir(tmp_path)  # iteration 1's 3D is the truth scaled by 2; iteration 0 has none
+    names = [f"j{k}" for k in range(5)]
+    Skeleton(names=tuple(names), bones=((0, 1),)).save(run / "labels" / "skeleton.json")
+    S_gt = np.load(tmp_path / "gt.npz")["S"]
+    order = [3, 0, 4, 1, 2]  # the CSV's joints in another order
+    write_csv3d(tmp_path / "gt3d.csv", S_gt[:, order], [names[k] for k in order])
+    argv = ["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt3d.csv")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    rows = json.loads((run / "evaluation.json").read_text())
+    assert [r["frames_3d"] for r in rows] == [0, 10] and "pa_mpjpe" not in rows[0]
+    assert abs(rows[1]["pa_mpjpe"]) < 1e-4  # a scaled copy aligns exactly, joints matched by name
+    assert out.splitlines()[0] == "| iteration | labeled_fraction | frames_3d | pa_mpjpe |"
+    write_csv3d(tmp_path / "shuffled.csv", S_gt, [names[k] for k in order])  # names that lie about the columns
+    assert main([*argv[:-1], str(tmp_path / "shuffled.csv")]) == 0
+    assert json.loads((run / "evaluation.json").read_text())[1]["pa_mpjpe"] > 0.1
+
+
+def test_evaluate_3d_csv_bad_inputs_exit_2(tmp_path, capsys):
+    from mbw.io.csv3d import write_csv3d
+
+    run = _run_dir(tmp_path)
+    S_gt = np.load(tmp_path / "gt.npz")["S"]
+    argv = ["evaluate", "--run", str(run), "--ground-truth"]
+    write_csv3d(tmp_path / "short.csv", S_gt[:4], [f"j{k}" for k in range(5)])
+    assert main([*argv, str(tmp_path / "short.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "do not match the 3D ground truth (4, 5, 3)" in err and err.count("\n") == 1
+    write_csv3d(tmp_path / "gt3d.csv", S_gt, [f"j{k}" for k in range(5)])
+    assert main([*argv, str(tmp_path / "gt3d.csv"), "--fit-likelihood", str(tmp_path / "l.yaml")]) == 2
+    assert "--fit-likelihood needs 2D ground truth" in capsys.readouterr().err
+    from mbw.skeleton import Skeleton
+
+    Skeleton(names=("a", "b", "c", "d", "e"), bones=((0, 1),)).save(run / "labels" / "skeleton.json")
+    assert main([*argv, str(tmp_path / "gt3d.csv")]) == 2
+    assert "gt3d.csv: joints j0, j1, j2, j3, j4 are not the run's joints a, b, c, d, e" in capsys.readouterr().err
+    (tmp_path / "junk.csv").write_text("x,y\n1,2\n")
+    assert main([*argv, str(tmp_path / "junk.csv")]) == 2
+    assert "junk.csv: not a 3D keypoint CSV" in capsys.readouterr().err
+    assert not (run / "evaluation.json").exists()

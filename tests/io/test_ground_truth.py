@@ -31,3 +31,17 @@ def test_bad_files_are_one_line_naming_the_file(tmp_path, content, message) -> N
     with pytest.raises(InputError, match=message) as exc:
         load_ground_truth(path)
     assert str(path) in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_3d_ground_truth_from_a_csv_in_the_runs_joint_order(tmp_path):
+    from mbw.io.csv3d import write_csv3d
+    from mbw.io.ground_truth import load_ground_truth_3d
+
+    S = np.arange(2 * 3 * 3, dtype=np.float32).reshape(2, 3, 3)
+    write_csv3d(tmp_path / "gt.csv", S, ["b", "c", "a"])
+    np.testing.assert_array_equal(load_ground_truth_3d(tmp_path / "gt.csv"), S)
+    np.testing.assert_array_equal(load_ground_truth_3d(tmp_path / "gt.csv", ["a", "b", "c"]), S[:, [2, 0, 1]])
+    with pytest.raises(InputError, match="are not the run's joints a, b, d"):
+        load_ground_truth_3d(tmp_path / "gt.csv", ["a", "b", "d"])
+    with pytest.raises(InputError, match="file not found"):
+        load_ground_truth_3d(tmp_path / "none.csv")
