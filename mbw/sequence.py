@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mbw.errors import InputError
-from mbw.io.frames import VIDEO_SUFFIXES, ArraySource, FrameSource, open_source
+from mbw.io.frames import VIDEO_SUFFIXES, FrameSource, open_source
 from mbw.io.zoo import is_view_name, natural_key
 from mbw.skeleton import Skeleton
 
@@ -141,13 +141,6 @@ class MultiViewSequence:
         )
 
     # -- construction ----------------------------------------------------------------------
-    @classmethod
-    def from_arrays(
-        cls, frames: Sequence[Sequence[np.ndarray]], view_names: Sequence[str] | None = None
-    ) -> MultiViewSequence:
-        """Views from frames already in memory: ``frames[view][index]`` (H, W, 3) uint8 RGB."""
-        return cls([ArraySource(f, name=f"<memory view {k}>") for k, f in enumerate(frames)], view_names)
-
     @classmethod
     def from_paths(
         cls,

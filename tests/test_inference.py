@@ -6,6 +6,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from mbw.inference import predict_keypoints
+from mbw.io.frames import ArraySource
 from mbw.models.detector import KeypointDetector
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
@@ -36,7 +37,7 @@ def blobs(size=(96, 80)):
         x, y = second[v]
         img[..., 0] += 150 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 5.0**2))
         frames.append([img.clip(0, 255).astype(np.uint8)])
-    return MultiViewSequence.from_arrays(frames), pts[None], second
+    return MultiViewSequence([ArraySource(f) for f in frames]), pts[None], second
 
 
 def test_keypoints_in_image_pixels_with_their_peak_and_the_mode_restored():

@@ -19,7 +19,6 @@ ROOT = Path(__file__).resolve().parents[1]
 ALLOWED = {
     # Public library API that no command calls; each is a building block a user's script calls.
     "mbw.label.priors.PriorService.wait",  # blocks until the service's training thread ends (benchmarks/label.py)
-    "mbw.sequence.MultiViewSequence.from_arrays",  # a sequence from frames in memory
     "mbw.models.detector.KeypointDetector.from_skeleton",  # a new detector for a skeleton (benchmarks/detector*.py)
 }
 

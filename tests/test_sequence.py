@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mbw.errors import InputError
-from mbw.io.frames import ImageFolderSource, VideoSource
+from mbw.io.frames import ArraySource, ImageFolderSource, VideoSource
 from mbw.sequence import MultiViewSequence, validate_labels
 from mbw.skeleton import Skeleton
 
@@ -176,9 +176,9 @@ def test_validate_labels_view_count(seq: MultiViewSequence) -> None:
         validate_labels(seq, W[:, :1], manual[:, :1], "labels.pkl")
 
 
-def test_from_arrays_serves_frames_already_in_memory():
+def test_a_sequence_of_frames_already_in_memory():
     frames = [[np.full((4, 6, 3), i + 10 * v, np.uint8) for i in range(3)] for v in range(2)]
-    seq = MultiViewSequence.from_arrays(frames)
+    seq = MultiViewSequence([ArraySource(f) for f in frames])
     assert (seq.num_views, seq.num_frames, seq.image_size(1)) == (2, 3, (6, 4))
     assert seq.view_names == ["CAM_1", "CAM_2"]
     assert seq.frame(1, 2)[0, 0, 0] == 12

@@ -8,6 +8,7 @@ from mbw.boxes import tight_boxes
 from mbw.codecs.crops import apply_affine, augment_matrix
 from mbw.codecs.heatmaps import crop_to_heatmap, decode_heatmaps
 from mbw.datamodules.crops import KeypointCropDataset
+from mbw.io.frames import ArraySource
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
@@ -34,7 +35,7 @@ def dotted_scene(n: int = 3, size: tuple[int, int] = (160, 120), radius: int = 6
             img[(xx - x) ** 2 + (yy - y) ** 2 <= radius**2] = COLOURS[j]
         W[i, 0] = pts
         frames.append(img)
-    return MultiViewSequence.from_arrays([frames]), W
+    return MultiViewSequence([ArraySource(f) for f in [frames]]), W
 
 
 def nearest_colour(rgb: np.ndarray) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mbw.io.frames import ArraySource
 from mbw.label.selection import candidate_frames, default_count, kmeans_pick, suggest_frames
 from mbw.sequence import MultiViewSequence
 
@@ -20,7 +21,7 @@ def segments_sequence(n: int = 90) -> MultiViewSequence:
             img[:, : 10 + v * 20] = 255 - level
             frames.append(np.clip(img + rng.integers(0, 6, img.shape), 0, 255).astype(np.uint8))
         views.append(frames)
-    return MultiViewSequence.from_arrays(views)
+    return MultiViewSequence([ArraySource(f) for f in views])
 
 
 def test_default_count() -> None:

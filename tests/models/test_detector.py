@@ -15,6 +15,7 @@ from mbw.boxes import tight_boxes
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.errors import ConfigError, InputError
 from mbw.inference import predict_keypoints
+from mbw.io.frames import ArraySource
 from mbw.models.detector import KeypointDetector, load_detector
 from mbw.sequence import MultiViewSequence, all_samples
 from mbw.skeleton import Skeleton
@@ -44,7 +45,7 @@ def scene(n=4, views=1, size=(96, 80), seed=0):
                 img[(xx - x) ** 2 + (yy - y) ** 2 <= 9] = COLOURS[j]
             W[i, v] = pts
             frames[v].append(img)
-    return MultiViewSequence.from_arrays(frames), W
+    return MultiViewSequence([ArraySource(f) for f in frames]), W
 
 
 def test_overfits_a_handful_of_crops():

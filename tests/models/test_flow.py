@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import mbw.models.flow as flow_module
+from mbw.io.frames import ArraySource
 from mbw.models.flow import FlowPropagation, propagate, run_propagation
 from mbw.sequence import MultiViewSequence
 from mbw.tracking import DIR_BACKWARD, DIR_FORWARD, FlowConfig, Segment, plan_segments
@@ -37,7 +38,7 @@ def occluder_sequence(seed: int, n: int = 24, h: int = 96, w: int = 160) -> list
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_point_driven_into_occlusion_is_lost_and_others_are_kept(backend, seed):
     frames = occluder_sequence(seed)
-    module = FlowPropagation(MultiViewSequence.from_arrays([frames]), backend=backend)
+    module = FlowPropagation(MultiViewSequence([ArraySource(f) for f in [frames]]), backend=backend)
     pts = np.array([[60.0, 48], [30, 15]], np.float32)  # joint 0 gets covered near frame 12
     (tr,) = module.predict_step([(Segment(0, 0, len(frames) - 1), pts)])
     truth = 60 + np.arange(1, len(frames))
@@ -50,7 +51,7 @@ def test_point_driven_into_occlusion_is_lost_and_others_are_kept(backend, seed):
 
 def test_lockstep_batch_equals_one_segment_at_a_time():
     frames = [occluder_sequence(5)[:10], occluder_sequence(6)[:10]]
-    seq = MultiViewSequence.from_arrays(frames)
+    seq = MultiViewSequence([ArraySource(f) for f in frames])
     items = [
         (Segment(0, 0, 9), np.array([[30.0, 15], [100, 80]], np.float32)),
         (Segment(1, 9, 2), np.array([[40.0, 20]], np.float32)),
@@ -70,7 +71,7 @@ def test_trainer_predict_runs_every_segment_and_dense_flow_is_shared():
     manual[[0, 11], 0] = True
     W_manual = np.full((12, 1, 1, 2), np.nan, np.float32)
     W_manual[0, 0], W_manual[11, 0] = [[30, 15]], [[41, 15]]
-    module = FlowPropagation(MultiViewSequence.from_arrays([frames]), backend="dis")
+    module = FlowPropagation(MultiViewSequence([ArraySource(f) for f in [frames]]), backend="dis")
     tracks = run_propagation(module, W_manual, manual, batch_size=2, progress=False)
     assert [t.segment for t in tracks] == plan_segments(manual)
     # forward and backward segments of the gap share each pair's flow
@@ -107,7 +108,7 @@ def test_propagation_from_two_labels_meets_in_the_middle():
     manual = np.zeros((n, 1), bool)
     manual[[0, n - 1], 0] = True
     W_manual[0, 0], W_manual[n - 1, 0] = gt[0], gt[n - 1] + 0.25  # labels need not agree with the flow
-    r = propagate(MultiViewSequence.from_arrays([frames]), W_manual, manual, progress=False)
+    r = propagate(MultiViewSequence([ArraySource(f) for f in [frames]]), W_manual, manual, progress=False)
     assert r.W.shape == (n, 1, 6, 2) and r.fb_error.shape == (n, 1, 6) and r.distance.shape == (n, 1)
     assert r.valid.all()
     np.testing.assert_array_equal(r.W[[0, n - 1], 0], W_manual[[0, n - 1], 0])  # labels kept exactly
@@ -122,7 +123,7 @@ def test_propagation_from_two_labels_meets_in_the_middle():
 def test_propagate_checks_label_shapes():
     frames, _ = shifted_sequence(4)
     with pytest.raises(ValueError, match="W_manual must be"):
-        seq = MultiViewSequence.from_arrays([frames])
+        seq = MultiViewSequence([ArraySource(f) for f in [frames]])
         propagate(seq, np.zeros((5, 1, 2, 2)), np.zeros((5, 1), bool), progress=False)
 
 
@@ -133,7 +134,7 @@ def test_cache_hit_on_the_second_call_and_miss_on_new_settings(tmp_path, monkeyp
     manual = np.zeros((n, 1), bool)
     manual[0, 0] = True
     W_manual[0, 0] = [[40, 40], [60, 50], [80, 30]]
-    seq = MultiViewSequence.from_arrays([frames])
+    seq = MultiViewSequence([ArraySource(f) for f in [frames]])
     first = propagate(seq, W_manual, manual, cache_dir=str(tmp_path), progress=False)
     assert len(list(tmp_path.glob("tracks-*.npz"))) == 1
 
