@@ -18,8 +18,12 @@ ROOT = Path(__file__).resolve().parents[1]
 #: unreached on purpose, each with its reason. A new entry needs one too.
 ALLOWED = {
     # Public library API that no command calls; each is a building block a user's script calls.
-    "mbw.label.priors.PriorService.wait",  # blocks until the service's training thread ends (benchmarks/label.py)
-    "mbw.models.detector.KeypointDetector.from_skeleton",  # a new detector for a skeleton (benchmarks/detector*.py)
+    # blocks until the prior's training thread ends: only tests/label call it; mbw label does not wait
+    # at shutdown (the prior holds nothing to save, and waiting would hold up Ctrl-C)
+    "mbw.label.priors.PriorService.wait",
+    # a new detector for a skeleton: benchmarks/detector*.py and label.py, and the tests (tests/cli/test_predict.py,
+    # tests/reliability/test_bad_input.py) build one; mbw fit builds its detector through LightningCLI's links
+    "mbw.models.detector.KeypointDetector.from_skeleton",
 }
 
 
