@@ -11,8 +11,9 @@ backward segment both reach a frame, each joint keeps the track with the lower *
 forward-backward error (``merge="error"``) or a distance-weighted blend (``merge="blend"``).
 
 Nothing here imports the rest of mbw: :func:`mbw.models.flow.propagate` is the entry point the
-bootstrap loop and ``mbw track`` (:mod:`mbw.folder_tracking`) call; it runs the :class:`mbw.models.flow.FlowPropagation`
-LightningModule through ``trainer.predict`` and merges its tracks with :func:`merge_tracks`.
+bootstrap loop and ``mbw track`` (:mod:`mbw.folder_tracking`) call; it runs the
+:class:`mbw.models.flow.FlowPropagation` LightningModule through ``trainer.predict`` and merges
+its tracks with :func:`merge_tracks`.
 """
 
 from __future__ import annotations
