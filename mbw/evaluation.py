@@ -7,6 +7,8 @@ Procrustes-aligned per frame, with one mirror choice for the whole sequence.
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -158,19 +160,25 @@ def likelihood_evidence(labels: LabelSet, W_gt: np.ndarray, peak: np.ndarray | N
             "likelihood": labels.likelihood.astype(np.float64)[keep]}
 
 
+def iteration_labels(run) -> Iterator[tuple[int, Path, LabelSet]]:
+    """Each completed iteration of ``run`` (a :class:`~mbw.run_dir.RunDir`): its number, the path
+    of its labels and the labels; InputError when it has none."""
+    done = run.completed_iterations()
+    if not done:
+        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
+    for k in done:
+        p = run.iteration_labels(k)
+        yield k, p, LabelSet.load(p)
+
+
 def evaluate_run(run, gt, tolerance: float = 0.05, bone: tuple[int, int] | None = None) -> list[dict]:
     """One dict of metrics per completed iteration of ``run`` (a :class:`~mbw.run_dir.RunDir`):
     :func:`evaluate_labels`, the labeled fraction, PCK@0.1 per joint and, where the labels have a
     likelihood, its calibration on the pseudo-label joints (``likelihood_ece``, the expected
     calibration error, and ``likelihood_reliability``: mean likelihood, share right and joints per
     tenth of the likelihood; :func:`mbw.likelihood.calibration`)."""
-    done = run.completed_iterations()
-    if not done:
-        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
     rows = []
-    for k in done:
-        p = run.iteration_labels(k)
-        labels = LabelSet.load(p)
+    for k, p, labels in iteration_labels(run):
         if labels.W.shape[1:] != gt.W.shape[1:] or len(gt.W) < labels.num_frames:
             raise InputError(p, f"labels {labels.W.shape} do not match the ground truth {gt.W.shape}")
         m = evaluate_labels(labels, gt, tolerance, bone)
@@ -192,8 +200,7 @@ def run_likelihood_evidence(run, gt, tolerance: float = 0.05) -> dict[str, np.nd
     """:func:`likelihood_evidence` of every completed iteration of ``run``, joined (the heatmap
     peaks from each iteration's ``candidates.npz``, where there is one)."""
     parts = []
-    for k in run.completed_iterations():
-        labels = LabelSet.load(run.iteration_labels(k))
+    for k, _, labels in iteration_labels(run):
         peak = None
         cand = run.iteration_candidates(k)
         if cand.is_file():
@@ -246,13 +253,8 @@ def likelihood_config(model: LikelihoodModel, comment: str) -> str:
 def evaluate_run_3d(run, S_gt: np.ndarray) -> list[dict]:
     """Per completed iteration of ``run``: the labeled fraction and the PA-MPJPE of its 3D against
     3D ground truth ``S_gt`` (N, P, 3) (frames where either has no 3D are left out)."""
-    done = run.completed_iterations()
-    if not done:
-        raise InputError(run.root, "no iterations found (expected RUN/iterations/iter_XX/labels.npz)")
     rows = []
-    for k in done:
-        p = run.iteration_labels(k)
-        labels = LabelSet.load(p)
+    for k, p, labels in iteration_labels(run):
         if S_gt.shape[1] != labels.num_joints or len(S_gt) < labels.num_frames:
             raise InputError(p, f"labels of {labels.num_frames} frames x {labels.num_joints} joints do not match "
                              f"the 3D ground truth {S_gt.shape}")

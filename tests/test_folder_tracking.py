@@ -23,23 +23,20 @@ def _folder(root: Path, lengths: list[int], views: list[int]) -> np.ndarray:
     each, labeled on their first and last frame; returns the true (N, V, P, 2) keypoints."""
     rng = np.random.default_rng(0)
     tex = cv2.GaussianBlur(rng.random((H + 40, W + 40, 3)).astype(np.float32), (0, 0), 1.5)
-    tex = ((tex - tex.min()) / np.ptp(tex) * 255).astype(np.uint8)
-    p0 = rng.uniform([25, 20], [60, 45], (P, 2))
-    n = max(lengths)
-    gt = np.full((n, len(views), P, 2), np.nan)
-    for k, (v, length) in enumerate(zip(views, lengths, strict=True)):
-        vx, vy = SHIFTS[v]
-        d = root / "images" / f"CAM_{k + 1}"
-        d.mkdir(parents=True)
-        for i in range(length):
-            img = tex[20 - int(vy * i): 20 - int(vy * i) + H, 20 - int(vx * i): 20 - int(vx * i) + W]
-            cv2.imwrite(str(d / f"{i:04d}.png"), cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR))
-            gt[i, k] = p0 + [vx * i, vy * i]
-    W_gt = np.full_like(gt, np.nan)
-    for k, length in enumerate(lengths):
-        W_gt[[0, length - 1], k] = gt[[0, length - 1], k]
-    save_zoo(root / "annot", [f"CAM_{k + 1}" for k in range(len(views))], make_frames(W_gt))
-    return gt
+    tex = cv2.normalize(tex, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    start = rng.uniform([25, 20], [60, 45], (P, 2))
+    truth = np.full((max(lengths), len(views), P, 2), np.nan)
+    labels = np.full_like(truth, np.nan)
+    for k, (shift, length) in enumerate(zip(np.array(SHIFTS)[views], lengths, strict=True)):
+        (root / "images" / f"CAM_{k + 1}").mkdir(parents=True)
+        steps = np.arange(length)[:, None] * shift  # (L, 2) x, y moved by frame i
+        truth[:length, k] = start + steps[:, None]
+        labels[[0, length - 1], k] = truth[[0, length - 1], k]
+        for i, (dx, dy) in enumerate(steps.astype(int)):
+            moved = np.roll(tex, (dy, dx), axis=(0, 1))[20:20 + H, 20:20 + W]
+            cv2.imwrite(str(root / "images" / f"CAM_{k + 1}" / f"{i:04d}.png"), moved[..., ::-1])
+    save_zoo(root / "annot", [f"CAM_{k + 1}" for k in range(len(views))], make_frames(labels))
+    return truth
 
 
 def _pred(root: Path, k: int) -> np.ndarray:

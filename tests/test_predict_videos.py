@@ -17,15 +17,16 @@ from mbw.models.detector import KeypointDetector
 from mbw.predict_videos import PredictConfig, check_inputs, predict_videos
 from mbw.skeleton import Skeleton
 
-SKELETON = Skeleton(names=("head", "left", "right"), bones=((0, 1), (0, 2)), pairs=((1, 2),))
+JOINTS = Skeleton(names=("nose", "tail"), bones=((0, 1),))
 
 
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
-    torch.manual_seed(0)
-    model = KeypointDetector.from_skeleton(SKELETON, backbone="hrnet_tiny_w8", input_size=32, heatmap_size=8)
-    path = tmp_path_factory.mktemp("ckpt") / "detector.ckpt"
-    torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, path)
+    """An untrained detector's checkpoint, as mbw fit saves one (the tests check the plumbing)."""
+    torch.manual_seed(1)
+    detector = KeypointDetector.from_skeleton(JOINTS, backbone="hrnet_tiny_w8", input_size=32, heatmap_size=8)
+    saved = {"state_dict": detector.state_dict(), "hyper_parameters": dict(detector.hparams)}
+    torch.save(saved, path := tmp_path_factory.mktemp("ckpt") / "detector.ckpt")
     return path
 
 
@@ -45,7 +46,7 @@ def test_frame_folders_of_different_lengths_each_written_with_their_box(tmp_path
                                                                          .is_file())))
     assert seen == [("CAM_1", True), ("CAM_2", True)]  # called once each view is written
     assert [(v.name, v.path, v.num_frames, v.peak.shape) for v in done] == [
-        ("CAM_1", inputs[0], 3, (3, 3)), ("CAM_2", inputs[1], 2, (2, 3))]
+        ("CAM_1", inputs[0], 3, (3, 2)), ("CAM_2", inputs[1], 2, (2, 2))]
     for view in done:
         frames = read_view(tmp_path / "out" / "annot" / f"{view.name}.pkl")
         assert len(frames) == view.num_frames
@@ -54,7 +55,7 @@ def test_frame_folders_of_different_lengths_each_written_with_their_box(tmp_path
         W, likelihood, names, index = read_dlc_csv(tmp_path / "out" / f"{view.name}.csv")
         np.testing.assert_allclose(likelihood, view.peak, rtol=1e-5)
         np.testing.assert_allclose(W, np.stack([f["W_Predictions"] for f in frames]), rtol=1e-5)
-        assert names == list(SKELETON.names) and index == [f"img{i}.png" for i in range(view.num_frames)]
+        assert names == list(JOINTS.names) and index == [f"img{i}.png" for i in range(view.num_frames)]
     doc = json.loads((tmp_path / "out" / "views.json").read_text())
     assert doc == {"views": {"CAM_1": str(inputs[0]), "CAM_2": str(inputs[1])}, "ckpt": str(ckpt)}
     assert not (tmp_path / "out" / "CAM_1_labeled.mp4").exists()
