@@ -31,7 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "<joint>_y, <joint>_z, ... (as mbw export --format csv3d writes) for the PA-MPJPE")
     parser.add_argument("--output", help="JSON file to write (default RUN/evaluation.json)")
     parser.add_argument("--threshold", type=float, default=0.05,
-                        help="accepted-sample tolerance, fraction of the box diagonal (default 0.05)")
+                        help="tolerance of a right sample or joint (accepted precision, the likelihood's calibration), "
+                             "fraction of the box diagonal (default 0.05)")
     parser.add_argument("--bone", metavar="JOINT,JOINT",
                         help="also normalise PCK by the true 2D length of this bone (joint names; default the "
                              "skeleton's head bone when it has one, as the paper: head-neck or nose-neck)")
