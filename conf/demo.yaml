@@ -19,6 +19,10 @@ model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
     backbone: hrnet_tiny_w16
+    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+      input_size: 128
+      heatmap_size: 32
+      sigma: 1.5
     lr: 0.005
     flip_test: true
 data:
@@ -30,8 +34,5 @@ data:
     height: 240
     scene_seed: 0
     label_fraction: 0.015
-    input_size: 128
-    heatmap_size: 32
-    sigma: 1.5
     batch_size: 16
     samples_per_epoch: 3200

@@ -16,14 +16,15 @@ model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
     backbone: hrnet_w32
+    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+      input_size: 256
+      heatmap_size: 64
+      sigma: 2.0
     lr: 0.001
 data:
   class_path: mbw.datamodules.MBWZooDataModule
   init_args:
     root: REQUIRED_SET_WITH_--data.root
-    input_size: 256
-    heatmap_size: 64
-    sigma: 2.0
     batch_size: 32
     num_workers: 4
     samples_per_epoch: 16000

@@ -72,18 +72,7 @@ def _batches(model: KeypointDetector, seq, samples: np.ndarray, box: np.ndarray,
              progress: bool) -> Generator[CropBatch, None, None]:
     """Crops of ``samples`` on the model's device, batched, with the model in eval mode (its mode is
     restored after the last batch, or when the generator is closed)."""
-    hp = model.hp
-    ds = KeypointCropDataset(
-        seq,
-        samples,
-        None,
-        box,
-        input_size=hp.input_size,
-        heatmap_size=hp.heatmap_size,
-        sigma=hp.sigma,
-        augment=False,
-        num_joints=hp.num_joints,
-    )
+    ds = KeypointCropDataset(seq, samples, None, box, codec=model.codec, augment=False, num_joints=model.hp.num_joints)
     loader = torch.utils.data.DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=num_workers)
     was_training = model.training
     model.eval()

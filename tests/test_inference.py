@@ -5,6 +5,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.inference import predict_keypoints
 from mbw.io.frames import ArraySource
 from mbw.models.detector import KeypointDetector
@@ -12,7 +13,7 @@ from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
 
 SKELETON = Skeleton(names=("nose", "left_ear", "right_ear"), bones=((0, 1), (0, 2)), pairs=((1, 2),))
-TINY = dict(backbone="hrnet_tiny_w8", input_size=64, heatmap_size=16, sigma=1.0)
+TINY = dict(backbone="hrnet_tiny_w8", codec=HeatmapCodec(64, 16, 1.0))
 
 
 class ColourPeaks(KeypointDetector):
@@ -20,7 +21,7 @@ class ColourPeaks(KeypointDetector):
     heatmap size): its peaks are where the picture's blobs of that colour are."""
 
     def forward(self, images: Tensor) -> Tensor:
-        return F.avg_pool2d(images, self.hp.input_size // self.hp.heatmap_size)
+        return F.avg_pool2d(images, self.codec.input_size // self.codec.heatmap_size)
 
 
 def blobs(size=(96, 80)):

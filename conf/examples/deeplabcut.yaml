@@ -15,11 +15,12 @@ model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
     backbone: hrnet_tiny_w8
+    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+      input_size: 128
+      heatmap_size: 32
+      sigma: 1.5
 data:
   class_path: mbw.datamodules.DeepLabCutDataModule
   init_args:
     videos: [cam1.mp4, cam2.mp4]
     labels: [cam1.csv, cam2.csv]
-    input_size: 128
-    heatmap_size: 32
-    sigma: 1.5

@@ -6,7 +6,9 @@ The model is the detector (any :class:`~mbw.models.detector.KeypointDetector` su
 data any :class:`~mbw.datamodules.MultiViewKeypointDataModule` subclass, and the loop itself is
 the :class:`~mbw.bootstrap.BootstrapCallback`, configured in its own top-level ``bootstrap:``
 section; the trainer's ``max_epochs`` and dataloader reload are derived from it. The detector's
-joint count, names, bones and left/right pairs are linked from the DataModule's skeleton.
+joint count, names, bones and left/right pairs are linked from the DataModule's skeleton; the
+heatmap codec (crop size, heatmap size, sigma) is the detector's (``model.init_args.codec``), linked
+into the DataModule, and set there only.
 ``--resume`` continues the run in ``default_root_dir`` after its last completed iteration (it is
 ``--ckpt_path last``).
 """
@@ -17,15 +19,17 @@ import re
 import sys
 import warnings
 from pathlib import Path
+from typing import Any
 
 import yaml
-from jsonargparse import ArgumentError
+from jsonargparse import ArgumentError, Namespace
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 
 from mbw.bootstrap.callback import BootstrapCallback
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules.base import MultiViewKeypointDataModule
-from mbw.errors import ConfigError
+from mbw.errors import ConfigError, MbwError
 from mbw.interrupts import CtrlC
 from mbw.models.detector import KeypointDetector
 from mbw.run_dir import RunDir
@@ -33,7 +37,7 @@ from mbw.run_dir import RunDir
 
 class MBWCLI(LightningCLI):
     """LightningCLI with the bootstrap loop as its own section, the skeleton linked into the
-    detector, and a resumable checkpoint."""
+    detector, the detector's codec into the DataModule, and a resumable checkpoint."""
 
     def add_arguments_to_parser(self, parser) -> None:
         # the loop is always there: its own top-level section (``--bootstrap.filter.config.training.max_steps``)
@@ -46,17 +50,31 @@ class MBWCLI(LightningCLI):
                               compute_fn=BootstrapCallback.reload_every, apply_on="parse")
         # each iteration gets its own learning-rate schedule (warm-up and cosine) on its labeled set
         parser.link_arguments("bootstrap.epochs_per_iteration", "model.init_args.schedule_epochs", apply_on="parse")
+        # the codec has one place, the detector; the DataModule's crops and targets take the same
+        parser.link_arguments(("model.init_args.codec", "data.init_args.codec"), "data.init_args.codec",
+                              compute_fn=self.detector_codec, apply_on="parse")
         # the skeleton reaches the detector by this one route
         for src, dst in (
             ("num_joints", "num_joints"),
             ("flip_pairs", "flip_pairs"),
             ("joint_names", "joint_names"),
             ("bones", "bones"),
-            ("input_size", "input_size"),
-            ("heatmap_size", "heatmap_size"),
-            ("sigma", "sigma"),
         ):
             parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
+
+    @staticmethod
+    def detector_codec(model_codec: Any, data_codec: Any) -> Any:
+        """The DataModule's codec: the detector's, checked here (while parsing, before any work).
+        A different one given to the DataModule is refused (it would be overridden), so a config
+        cannot hold two codecs."""
+        values = _codec_values(model_codec)
+        try:
+            HeatmapCodec(**values)
+        except ConfigError as exc:
+            raise ConfigError(f"model.init_args.codec: {exc}") from None
+        if data_codec is not None and _codec_values(data_codec) != values:
+            raise ConfigError("data.init_args.codec is the detector's codec: set model.init_args.codec instead")
+        return model_codec
 
     def before_instantiate_classes(self) -> None:
         # the loop's settings check themselves (e.g. FlowConfig: RAFT needs weights) before the
@@ -116,7 +134,8 @@ def main(argv: list[str]) -> int:
             _run_cli(args)
         except ArgumentError as exc:  # jsonargparse: unknown key, wrong type, missing value
             where = _config_file(args)
-            msg = _condense(" ".join(str(exc).split()))
+            ours = _our_error(exc)  # e.g. a check of ours that jsonargparse ran while parsing
+            msg = str(ours) if ours is not None else _condense(" ".join(str(exc).split()))
             raise ConfigError(f"{where}: {msg}" if where else msg) from None
         except (KeyboardInterrupt, SystemExit):
             # Lightning turns Ctrl-C into sys.exit(1), also in the nested prior/flow Trainers
@@ -155,6 +174,24 @@ def _run_dir(args: list[str]) -> Path | None:
         root = (cfg or {}).get("trainer", {}).get("default_root_dir") if isinstance(cfg, dict) else None
         found = Path(root) if root else found
     return found
+
+
+def _codec_values(value: Any) -> dict[str, Any]:
+    """A parsed codec's fields: jsonargparse gives a codec as a Namespace of its fields, or once
+    linked into the DataModule's optional one, with ``class_path`` and ``init_args``."""
+    values = value.as_dict() if isinstance(value, Namespace) else dict(value)
+    values = values.get("init_args", values)
+    return {k: v for k, v in values.items() if not k.startswith("__")}
+
+
+def _our_error(exc: BaseException) -> MbwError | None:
+    """The :class:`~mbw.errors.MbwError` that ``exc`` was raised from, if any."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, MbwError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
 
 
 def _condense(msg: str) -> str:

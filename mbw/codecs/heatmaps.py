@@ -1,4 +1,9 @@
-"""Gaussian heatmap targets, sub-pixel peak decoding and each peak's value.
+"""The heatmap codec: Gaussian targets, sub-pixel peak decoding and each peak's value.
+
+:class:`HeatmapCodec` is the one home of the crop size, the heatmap size and the target sigma
+(as mmpose's codec objects). The detector holds it (``model.init_args.codec`` in a config, saved
+in its checkpoint) and decodes with it; ``mbw fit`` links the same object into the DataModule,
+whose crops encode their targets with it.
 
 Coordinates are in pixels with pixel *centres* at integers (the OpenCV convention). A heatmap
 of size ``h`` covers a crop of size ``input_size`` with stride ``s = input_size / h``; heatmap
@@ -11,10 +16,94 @@ target decodes back to its sub-pixel position (up to float rounding).
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
 import torch
 from torch import Tensor
 
+from mbw.errors import ConfigError
+
 _EPS = 1e-10
+
+
+@dataclass(frozen=True)
+class HeatmapCodec:
+    """Square crops of ``input_size`` pixels encoded as ``heatmap_size`` Gaussian heatmaps.
+
+    Args:
+        input_size: crop side in pixels.
+        heatmap_size: heatmap side in pixels, at most ``input_size`` (the stride
+            ``input_size / heatmap_size`` need not be an integer).
+        sigma: standard deviation of the Gaussian targets, in heatmap pixels.
+
+    Settings that cannot work are a :class:`~mbw.errors.ConfigError` when the codec is built
+    (``mbw fit`` builds it while parsing the config, before any work).
+    """
+
+    input_size: int = 256
+    heatmap_size: int = 64
+    sigma: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("input_size", "heatmap_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"{name} must be a positive integer (pixels), got {value!r}")
+        if self.heatmap_size > self.input_size:
+            raise ConfigError(f"heatmap_size ({self.heatmap_size}) must not exceed input_size "
+                              f"({self.input_size})")
+        sigma = self.sigma
+        if isinstance(sigma, bool) or not isinstance(sigma, int | float) or not (math.isfinite(sigma) and sigma > 0):
+            raise ConfigError(f"sigma must be a finite number > 0 (heatmap pixels), got {sigma!r}")
+        object.__setattr__(self, "sigma", float(sigma))  # 2 and 2.0 are one codec
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values, as the detector's checkpoint holds them (no objects of ours): the codec
+        is ``HeatmapCodec(**codec.as_dict())``."""
+        return dataclasses.asdict(self)
+
+    @property
+    def stride(self) -> float:
+        """Crop pixels per heatmap pixel."""
+        return self.input_size / self.heatmap_size
+
+    def to_heatmap(self, xy: Tensor) -> Tensor:
+        """(..., 2) crop pixels -> heatmap pixels."""
+        return (xy + 0.5) / self.stride - 0.5
+
+    def to_crop(self, xy: Tensor) -> Tensor:
+        """(..., 2) heatmap pixels -> crop pixels."""
+        return (xy + 0.5) * self.stride - 0.5
+
+    def encode(self, keypoints: Tensor) -> tuple[Tensor, Tensor]:
+        """Training targets of keypoints in crop pixels.
+
+        Args:
+            keypoints: (..., P, 2) float crop pixels; NaN where missing.
+
+        Returns:
+            heatmaps: (..., P, h, h) float32; all zeros for a joint that is missing or outside
+                the heatmap.
+            weight: (..., P) float32: 1 where the joint is a target, else 0.
+        """
+        h = self.heatmap_size
+        xy = self.to_heatmap(keypoints)  # (..., P, 2)
+        inside = torch.isfinite(xy).all(-1) & (xy >= -0.5).all(-1) & (xy < h - 0.5).all(-1)
+        xy = torch.where(inside[..., None], xy, torch.full_like(xy, float("nan")))
+        return gaussian_heatmaps(xy, (h, h), self.sigma), inside.float()
+
+    def blank(self, num_joints: int) -> Tensor:
+        """(P, h, h) zeros: the target of a crop without keypoints (inference)."""
+        return torch.zeros(num_joints, self.heatmap_size, self.heatmap_size)
+
+    def decode(self, heatmaps: Tensor) -> tuple[Tensor, Tensor]:
+        """(..., P, h, h) heatmaps -> keypoints (..., P, 2) in crop pixels (sub-pixel) and each
+        joint's peak (..., P) (:func:`decode_heatmaps`)."""
+        xy, peak = decode_heatmaps(heatmaps)
+        return self.to_crop(xy), peak
 
 
 def gaussian_heatmaps(keypoints: Tensor, size: tuple[int, int], sigma: float) -> Tensor:
@@ -93,15 +182,3 @@ def decode_heatmaps(heatmaps: Tensor) -> tuple[Tensor, Tensor]:
     y = torch.div(idx, w, rounding_mode="floor")
     coords, peak = _refine_at(flat, y, idx - y * w, h, w)
     return coords[..., 0, :], peak[..., 0]
-
-
-def crop_to_heatmap(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:
-    """(..., 2) crop pixels -> heatmap pixels."""
-    s = input_size / heatmap_size
-    return (xy + 0.5) / s - 0.5
-
-
-def heatmap_to_crop(xy: Tensor, input_size: int, heatmap_size: int) -> Tensor:
-    """(..., 2) heatmap pixels -> crop pixels."""
-    s = input_size / heatmap_size
-    return (xy + 0.5) * s - 0.5

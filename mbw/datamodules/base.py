@@ -18,6 +18,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_info
 from torch.utils.data import DataLoader, RandomSampler
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet
 from mbw.sequence import MultiViewSequence
@@ -31,9 +32,10 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
     :meth:`load_skeleton` (and optionally :meth:`load_ground_truth`).
 
     Args:
-        input_size: detector crop size in pixels (square).
-        heatmap_size: detector heatmap size in pixels (square).
-        sigma: Gaussian heatmap sigma, in heatmap pixels.
+        codec: the detector's heatmap codec (crop size, heatmap size, sigma), which the
+            detector's crops and their targets are made with. ``mbw fit`` links it from the
+            detector (``model.init_args.codec``, its one place in a config); a script passes the
+            detector's ``codec``. None: not given yet (the detector's loaders need it).
         margin: crop margin around each box, as a fraction of the box size.
         batch_size: detector minibatch size.
         num_workers: DataLoader workers.
@@ -51,9 +53,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        input_size: int = 256,
-        heatmap_size: int = 64,
-        sigma: float = 2.0,
+        codec: HeatmapCodec | None = None,
         margin: float = 0.15,
         batch_size: int = 16,
         num_workers: int = 0,
@@ -64,9 +64,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         frame_cache_mb: float = 512,
     ) -> None:
         super().__init__()
-        self.input_size = input_size
-        self.heatmap_size = heatmap_size
-        self.sigma = sigma
+        self.codec = codec
         self.margin = margin
         self.batch_size = batch_size
         self.num_workers = num_workers
@@ -189,6 +187,8 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         # augmentation keyed by the epoch: a run resumed from a checkpoint draws the same crops
         epoch = self.trainer.current_epoch if self.trainer is not None else 0
         assert self.sequence is not None and self.labels is not None, "call setup() first"
+        if self.codec is None:
+            raise ValueError(f"{type(self).__name__} has no codec: give it the detector's (codec=model.codec)")
         frames = self.sequence
         if self.frame_cache_mb > 0:
             from mbw.datamodules.crops import FrameCache
@@ -198,8 +198,8 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
             frames = self._frame_cache
         return KeypointCropDataset(
             frames, samples, self.labels.training_W() if with_targets else None, self.labels.box,
-            input_size=self.input_size, heatmap_size=self.heatmap_size, sigma=self.sigma,
-            augment=augment, skeleton=self.skeleton, margin=self.margin, seed=self.seed * 100_003 + int(epoch),
+            codec=self.codec, augment=augment, skeleton=self.skeleton, margin=self.margin,
+            seed=self.seed * 100_003 + int(epoch),
         )
 
     def _loader(self, samples: np.ndarray, augment: bool, shuffle: bool) -> DataLoader:

@@ -25,7 +25,7 @@ from mbw.codecs.crops import (
     square_box,
     warp_crop,
 )
-from mbw.codecs.heatmaps import crop_to_heatmap, gaussian_heatmaps
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.skeleton import Skeleton
 
 __all__ = ["CropBatch", "CropSample", "FrameCache", "KeypointCropDataset"]
@@ -84,9 +84,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         W: (N, V, P, 2) targets in full-image pixels, NaN where missing; None for inference.
         box: (N, V, 4) x0, y0, x1, y1. A NaN box falls back to the targets' tight box, then
             to the whole image (without margin).
-        input_size: crop side in pixels.
-        heatmap_size: heatmap side in pixels.
-        sigma: Gaussian sigma in heatmap pixels.
+        codec: the crop and heatmap sizes and the targets' sigma (the detector's codec).
         augment: random scale, rotation, shift and (with a skeleton that has left/right pairs)
             flip; items are marked for photometric augmentation.
         skeleton: gives the joint permutation of a flip; without pairs no flip is done.
@@ -101,9 +99,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         samples: np.ndarray,
         W: np.ndarray | None,
         box: np.ndarray,
-        input_size: int = 256,
-        heatmap_size: int = 64,
-        sigma: float = 2.0,
+        codec: HeatmapCodec,
         augment: bool = False,
         skeleton: Skeleton | None = None,
         margin: float = 0.15,
@@ -121,9 +117,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         if num_joints is None:
             raise ValueError("num_joints is needed when W is None and no skeleton is given")
         self.num_joints = int(num_joints)
-        self.input_size = int(input_size)
-        self.heatmap_size = int(heatmap_size)
-        self.sigma = float(sigma)
+        self.codec = codec
         self.augment = bool(augment)
         self.margin = float(margin)
         self.seed = int(seed)
@@ -155,7 +149,7 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         """(3, 3) image -> crop for a sample without augmentation."""
         box, margin = self.crop_box(frame, view)
         centre, side = square_box(box, margin)
-        return crop_matrix(centre, float(side), self.input_size)
+        return crop_matrix(centre, float(side), self.codec.input_size)
 
     def _rng(self, index: int) -> np.random.Generator:
         info = torch.utils.data.get_worker_info()
@@ -168,23 +162,19 @@ class KeypointCropDataset(torch.utils.data.Dataset):
         M = self.sample_matrix(frame, view)  # (3, 3) image -> crop
         perm = np.arange(self.num_joints)
         if self.augment:
-            aug, flipped = augment_matrix(self._rng(index), self.input_size, flip_prob=self.flip_prob)
+            aug, flipped = augment_matrix(self._rng(index), self.codec.input_size, flip_prob=self.flip_prob)
             M = aug @ M
             if flipped:
                 perm = self.flip_perm
         A = M[:2]
-        image = warp_crop(self.seq.frame(view, frame), A, self.input_size)  # (S, S, 3) uint8
-        P, h = self.num_joints, self.heatmap_size
+        image = warp_crop(self.seq.frame(view, frame), A, self.codec.input_size)  # (S, S, 3) uint8
+        P = self.num_joints
         if self.W is not None:
             kp = apply_affine(A, self.W[frame, view])[perm]  # (P, 2) crop px
-            hm_xy = crop_to_heatmap(torch.from_numpy(kp).float(), self.input_size, h)  # (P, 2)
-            inside = torch.isfinite(hm_xy).all(-1) & (hm_xy >= -0.5).all(-1) & (hm_xy < h - 0.5).all(-1)
-            hm_xy = torch.where(inside[:, None], hm_xy, torch.full_like(hm_xy, float("nan")))
-            heatmap = gaussian_heatmaps(hm_xy, (h, h), self.sigma)  # (P, h, h)
-            weight = inside.float()
             keypoints = torch.from_numpy(kp).float()
+            heatmap, weight = self.codec.encode(keypoints)  # (P, h, h), (P,): 0 outside the heatmap
         else:
-            heatmap = torch.zeros(P, h, h)
+            heatmap = self.codec.blank(P)
             weight = torch.zeros(P)
             keypoints = torch.full((P, 2), float("nan"))
         return CropSample(

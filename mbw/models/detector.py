@@ -12,6 +12,7 @@ detector over a whole sequence is :func:`mbw.inference.predict_keypoints`.
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 import os
@@ -26,8 +27,8 @@ from torch import Tensor, nn
 
 from mbw.boxes import box_diagonal
 from mbw.codecs.crops import CropBatch
-from mbw.codecs.heatmaps import decode_heatmaps, heatmap_to_crop
-from mbw.errors import InputError
+from mbw.codecs.heatmaps import HeatmapCodec
+from mbw.errors import ConfigError, InputError
 from mbw.io.checkpoint import load_checkpoint
 from mbw.models.augment import PhotometricAugment
 from mbw.models.backbones import build_backbone
@@ -35,6 +36,7 @@ from mbw.skeleton import Skeleton
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
+_CODEC = HeatmapCodec()
 
 
 class DetectorHParams(Protocol):
@@ -42,9 +44,7 @@ class DetectorHParams(Protocol):
 
     num_joints: int
     backbone: str
-    input_size: int
-    heatmap_size: int
-    sigma: float
+    codec: dict[str, Any]  # HeatmapCodec.as_dict(); the model's codec is :attr:`KeypointDetector.codec`
     lr: float
     weight_decay: float
     flip_pairs: list[tuple[int, int]]
@@ -65,9 +65,9 @@ class KeypointDetector(L.LightningModule):
     Args:
         num_joints: P.
         backbone: see :func:`mbw.models.backbones.available_backbones`.
-        input_size: crop side in pixels.
-        heatmap_size: heatmap side in pixels.
-        sigma: Gaussian target sigma in heatmap pixels.
+        codec: crop size, heatmap size and target sigma (:class:`~mbw.codecs.heatmaps.HeatmapCodec`),
+            saved in the checkpoint; ``mbw fit`` links it into the DataModule, which makes the
+            training crops and targets with it.
         lr: AdamW learning rate (peak, after warm-up).
         weight_decay: AdamW weight decay.
         flip_pairs: left/right joint pairs, used by ``flip_test``.
@@ -98,9 +98,7 @@ class KeypointDetector(L.LightningModule):
         self,
         num_joints: int,
         backbone: str = "hrnet_w32",
-        input_size: int = 256,
-        heatmap_size: int = 64,
-        sigma: float = 2.0,
+        codec: HeatmapCodec = _CODEC,
         lr: float = 1e-3,
         weight_decay: float = 1e-4,
         flip_pairs: list[tuple[int, int]] | None = None,
@@ -122,6 +120,8 @@ class KeypointDetector(L.LightningModule):
         flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
         self.save_hyperparameters()
         self.hparams["flip_pairs"] = flip_pairs
+        self.hparams["codec"] = codec.as_dict()  # plain values: checkpoints hold no objects of ours
+        self.codec = codec
         self.backbone = build_backbone(backbone)
         c = self.backbone.out_channels
         mid = max(32, c // 2)
@@ -203,7 +203,7 @@ class KeypointDetector(L.LightningModule):
         """(B, 3, S, S) float in [0, 1] -> (B, P, h, h) heatmaps."""
         x = ((images - self.mean) / self.std).contiguous(memory_format=torch.channels_last)
         hm = self.head(self.backbone(x))  # (B, P, S/4, S/4)
-        h = self.hp.heatmap_size
+        h = self.codec.heatmap_size
         if hm.shape[-1] != h or hm.shape[-2] != h:
             hm = F.interpolate(hm, size=(h, h), mode="bilinear", align_corners=False)
         return hm
@@ -229,8 +229,7 @@ class KeypointDetector(L.LightningModule):
             perm = self.skeleton.flip_permutation()
             hm_f = self(images.flip(-1)).float().flip(-1)[:, perm]
             hm = 0.5 * (hm + hm_f)
-        xy, peak = decode_heatmaps(hm)
-        return heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size), peak
+        return self.codec.decode(hm)
 
     # -- training ------------------------------------------------------------------------------
     @staticmethod
@@ -260,8 +259,7 @@ class KeypointDetector(L.LightningModule):
         hm = self(batch["image"])
         loss = self.heatmap_loss(hm, batch["heatmap"], batch["weight"])
         self.log("val/loss", loss, on_epoch=True, batch_size=len(hm), sync_dist=True)
-        xy, _ = decode_heatmaps(hm.float())
-        pred = heatmap_to_crop(xy, self.hp.input_size, self.hp.heatmap_size)  # (B, P, 2)
+        pred, _ = self.codec.decode(hm.float())  # (B, P, 2) crop px
         gt = batch["keypoints"]  # (B, P, 2) crop px
         mask = torch.isfinite(gt).all(-1)  # (B, P)
         diag = box_diagonal(gt, mask).nan_to_num(1.0).clamp_min(1.0)  # (B,) at least 1 px
@@ -349,6 +347,14 @@ def load_detector(
     accepted = inspect.signature(KeypointDetector.__init__).parameters
     hp = {k: v for k, v in hp.items() if k in accepted and k != "self"}
     hp["init_weights"] = None
+    codec = hp.get("codec")  # the sizes it was trained with, every one of them
+    names = [f.name for f in dataclasses.fields(HeatmapCodec)]
+    if not isinstance(codec, dict) or sorted(codec) != sorted(names):
+        raise InputError(path, f"checkpoint has no valid heatmap codec (expected {', '.join(names)}, got {codec!r})")
+    try:
+        hp["codec"] = HeatmapCodec(**codec)
+    except ConfigError as exc:
+        raise InputError(path, f"checkpoint has no valid heatmap codec ({exc})") from None
     try:
         model = KeypointDetector(**hp)
         model.load_state_dict(ckpt["state_dict"])

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from mbw.bootstrap import BootstrapCallback
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.filters import TomasiKanadeFilter
 from mbw.io.checkpoint import load_checkpoint
 
@@ -90,7 +91,7 @@ def tiny_dm(tmp_path_factory):
     from mbw.datamodules import SyntheticDataModule
 
     dm = SyntheticDataModule(views=2, frames=24, width=96, height=72, label_fraction=0.15,
-                             cache_dir=str(tmp_path_factory.mktemp("scenes")), input_size=32, heatmap_size=8,
+                             cache_dir=str(tmp_path_factory.mktemp("scenes")), codec=HeatmapCodec(32, 8),
                              batch_size=4)
     dm.setup("fit")
     return dm

@@ -31,8 +31,8 @@ TINY = [
     "--trainer.precision", "32",
     "--trainer.enable_progress_bar", "false",
     "--model.init_args.backbone", "hrnet_tiny_w8",
-    "--data.init_args.input_size", "64",
-    "--data.init_args.heatmap_size", "16",
+    "--model.init_args.codec.input_size", "64",
+    "--model.init_args.codec.heatmap_size", "16",
     "--data.init_args.batch_size", "4",
     "--data.init_args.num_workers", "0",
 ]

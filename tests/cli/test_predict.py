@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from mbw.cli import main
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.io.dlc import read_dlc_csv
 from mbw.io.zoo import load_zoo, read_view
 from mbw.models.detector import KeypointDetector
@@ -20,7 +21,7 @@ SKELETON = Skeleton(names=("head", "left", "right"), bones=((0, 1), (0, 2)), pai
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
     torch.manual_seed(0)
-    model = KeypointDetector.from_skeleton(SKELETON, backbone="hrnet_tiny_w8", input_size=32, heatmap_size=8)
+    model = KeypointDetector.from_skeleton(SKELETON, backbone="hrnet_tiny_w8", codec=HeatmapCodec(32, 8))
     path = tmp_path_factory.mktemp("ckpt") / "detector.ckpt"
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, path)
     return path

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules import DeepLabCutDataModule, MBWZooDataModule
 from mbw.datamodules.dlc import frame_number
 from mbw.errors import InputError
@@ -21,7 +22,7 @@ def scene(tmp_path_factory):
 
 
 def test_zoo_datamodule_loads_and_splits(scene):
-    dm = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=4, val_fraction=0.3)
+    dm = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=4, val_fraction=0.3)
     assert dm.num_joints == 20 and len(dm.flip_pairs) > 0  # skeleton.json is read before setup
     dm.setup("fit")
     assert dm.labels.W.shape == (20, 2, 20, 2) and dm.ground_truth.proj.shape == (20, 2, 3, 4)
@@ -37,7 +38,7 @@ def test_zoo_datamodule_loads_and_splits(scene):
 
 
 def test_samples_per_epoch_sets_the_crop_budget(scene):
-    dm = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=5, samples_per_epoch=15)
+    dm = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=5, samples_per_epoch=15)
     dm.setup("fit")
     loader = dm.train_dataloader()
     assert sum(len(b["frame"]) for b in loader) == 15  # drawn with replacement from a few labels
@@ -46,7 +47,7 @@ def test_samples_per_epoch_sets_the_crop_budget(scene):
 def test_the_loaders_decode_each_labeled_frame_once_per_iteration(scene):
     import torch
 
-    dm = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=5, samples_per_epoch=30)
+    dm = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=5, samples_per_epoch=30)
     dm.setup("fit")
     dm.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
     first = [b["image"] for b in dm.train_dataloader()]
@@ -54,7 +55,7 @@ def test_the_loaders_decode_each_labeled_frame_once_per_iteration(scene):
     assert 0 < len(cache) <= 40 and cache is dm.crop_dataset(dm.labeled_samples("val"), False).seq
     dm.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
     assert dm.crop_dataset(dm.labeled_samples("train"), False).seq is not cache  # a new iteration
-    off = MBWZooDataModule(root=scene, input_size=32, heatmap_size=8, batch_size=5, samples_per_epoch=30,
+    off = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=5, samples_per_epoch=30,
                            frame_cache_mb=0)
     off.setup("fit")
     off.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
@@ -109,6 +110,6 @@ def test_a_skeleton_file_without_pairs_gets_them_from_the_joint_names(scene, tmp
     declared = sorted(tuple(sorted(p)) for p in sk.pop("pairs"))
     (root / "skeleton.json").write_text(json.dumps(sk))
     with caplog.at_level(logging.INFO):
-        dm = MBWZooDataModule(root=root, input_size=32, heatmap_size=8)
+        dm = MBWZooDataModule(root=root, codec=HeatmapCodec(32, 8))
         assert sorted(tuple(sorted(p)) for p in dm.flip_pairs) == declared
     assert "inferred from the joint names: left_ear/right_ear" in caplog.text

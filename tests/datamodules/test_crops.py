@@ -6,7 +6,7 @@ import torch
 
 from mbw.boxes import tight_boxes
 from mbw.codecs.crops import apply_affine, augment_matrix
-from mbw.codecs.heatmaps import crop_to_heatmap, decode_heatmaps
+from mbw.codecs.heatmaps import HeatmapCodec, decode_heatmaps
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.io.frames import ArraySource
 from mbw.sequence import MultiViewSequence
@@ -45,7 +45,7 @@ def nearest_colour(rgb: np.ndarray) -> int:
 def test_items_map_back_to_image_pixels():
     seq, W = dotted_scene()
     box = tight_boxes(W)
-    ds = KeypointCropDataset(seq, np.array([[0, 0], [2, 0]]), W, box, input_size=64, heatmap_size=16, sigma=1.5)
+    ds = KeypointCropDataset(seq, np.array([[0, 0], [2, 0]]), W, box, codec=HeatmapCodec(64, 16, 1.5))
     item = ds[1]
     assert item["image"].shape == (3, 64, 64) and item["image"].dtype == torch.float32
     assert item["heatmap"].shape == (4, 16, 16) and (item["weight"] == 1).all()
@@ -53,7 +53,7 @@ def test_items_map_back_to_image_pixels():
     assert np.allclose(back, W[2, 0], atol=1e-3)
     # the heatmap peaks are at the keypoints
     xy, _ = decode_heatmaps(item["heatmap"])
-    assert torch.allclose(xy, crop_to_heatmap(item["keypoints"], 64, 16), atol=1e-2)
+    assert torch.allclose(xy, ds.codec.to_heatmap(item["keypoints"]), atol=1e-2)
     for j in range(4):
         u, v = np.round(item["keypoints"][j].numpy()).astype(int)
         assert nearest_colour(item["image"][:, v, u].numpy() * 255) == j
@@ -64,14 +64,14 @@ def test_missing_joints_weigh_zero_and_nan_box_falls_back():
     seq, W = dotted_scene(n=1)
     W[0, 0, 2] = np.nan
     box = np.full((1, 1, 4), np.nan, np.float32)
-    ds = KeypointCropDataset(seq, np.array([[0, 0]]), W, box, input_size=64, heatmap_size=16)
+    ds = KeypointCropDataset(seq, np.array([[0, 0]]), W, box, codec=HeatmapCodec(64, 16))
     item = ds[0]
     assert item["weight"].tolist() == [1, 1, 0, 1]
     assert item["heatmap"][2].abs().max() == 0
     # box from the finite targets: the keypoints lie well inside the crop
     assert (item["keypoints"][[0, 1, 3]] > 5).all() and (item["keypoints"][[0, 1, 3]] < 59).all()
     # inference without targets or boxes: the whole image
-    inf = KeypointCropDataset(seq, np.array([[0, 0]]), None, box, input_size=64, heatmap_size=16, num_joints=4)
+    inf = KeypointCropDataset(seq, np.array([[0, 0]]), None, box, codec=HeatmapCodec(64, 16), num_joints=4)
     corners = apply_affine(inf[0]["affine"].double().numpy(), np.array([[-0.5, -0.5], [63.5, 63.5]]))
     assert np.allclose(corners[:, 0], [-0.5, 159.5]) and inf[0]["weight"].sum() == 0  # no margin
 
@@ -85,8 +85,7 @@ def test_augmentation_keeps_keypoints_on_their_content_and_flip_swaps_pairs():
         np.array([[0, 0], [1, 0]]),
         W,
         box,
-        input_size=64,
-        heatmap_size=16,
+        codec=HeatmapCodec(64, 16),
         augment=True,
         skeleton=skel,
         seed=3,
@@ -123,8 +122,7 @@ def test_no_flip_without_pairs():
         np.array([[0, 0]]),
         W,
         tight_boxes(W),
-        input_size=64,
-        heatmap_size=16,
+        codec=HeatmapCodec(64, 16),
         augment=True,
         skeleton=Skeleton.generic(4),
     )
@@ -140,8 +138,8 @@ def test_works_with_a_real_sequence(tmp_path):
         for i in range(2):
             cv2.imwrite(str(tmp_path / f"CAM_{v + 1}" / f"{i:04d}.png"), seq.frame(v, i)[..., ::-1])
     real = MultiViewSequence.from_folder(tmp_path)
-    ds = KeypointCropDataset(real, np.array([[1, 0]]), W, tight_boxes(W), input_size=64, heatmap_size=16)
-    ref = KeypointCropDataset(seq, np.array([[1, 0]]), W, tight_boxes(W), input_size=64, heatmap_size=16)
+    ds = KeypointCropDataset(real, np.array([[1, 0]]), W, tight_boxes(W), codec=HeatmapCodec(64, 16))
+    ref = KeypointCropDataset(seq, np.array([[1, 0]]), W, tight_boxes(W), codec=HeatmapCodec(64, 16))
     assert torch.allclose(ds[0]["image"], ref[0]["image"])
 
 
@@ -149,7 +147,7 @@ def test_works_with_a_real_sequence(tmp_path):
 def test_collates_into_batches(workers):
     seq, W = dotted_scene(n=3)
     ds = KeypointCropDataset(
-        seq, np.array([[0, 0], [1, 0], [2, 0]]), W, tight_boxes(W), input_size=32, heatmap_size=8
+        seq, np.array([[0, 0], [1, 0], [2, 0]]), W, tight_boxes(W), codec=HeatmapCodec(32, 8)
     )
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=3, num_workers=workers)))
     assert batch["image"].shape == (3, 3, 32, 32) and batch["affine"].shape == (3, 2, 3)
@@ -179,9 +177,9 @@ def test_frame_cache_decodes_each_frame_once_and_gives_the_same_crops():
     samples = np.array([[0, 0], [1, 0], [2, 0]] * 4)
     counting = _CountingFrames(seq)
     cache = FrameCache(counting, max_bytes=10 * 2**20)
-    cached = KeypointCropDataset(cache, samples, W, tight_boxes(W), input_size=32, heatmap_size=8, augment=True,
+    cached = KeypointCropDataset(cache, samples, W, tight_boxes(W), codec=HeatmapCodec(32, 8), augment=True,
                                  seed=3)
-    plain = KeypointCropDataset(seq, samples, W, tight_boxes(W), input_size=32, heatmap_size=8, augment=True, seed=3)
+    plain = KeypointCropDataset(seq, samples, W, tight_boxes(W), codec=HeatmapCodec(32, 8), augment=True, seed=3)
     for _ in range(2):  # two epochs' draws
         for i in range(len(samples)):
             a, b = cached[i], plain[i]

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.synth.scene import generate_scene, write_scene
 
 FRAMES, SIZE = 40, (160, 120)
@@ -85,8 +86,8 @@ def save_detector(path: Path, skeleton, seed: int = 0, input_size: int = 64) -> 
     from mbw.models.detector import KeypointDetector
 
     torch.manual_seed(seed)
-    model = KeypointDetector.from_skeleton(skeleton, backbone="hrnet_tiny_w8", input_size=input_size,
-                                           heatmap_size=input_size // 4)
+    model = KeypointDetector.from_skeleton(skeleton, backbone="hrnet_tiny_w8",
+                                           codec=HeatmapCodec(input_size, input_size // 4))
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, path)
     return path
 

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from mbw.boxes import tight_boxes
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.errors import ConfigError, InputError
 from mbw.inference import predict_keypoints
@@ -22,7 +23,7 @@ from mbw.skeleton import Skeleton
 
 COLOURS = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255]], np.uint8)
 SKELETON = Skeleton(names=("nose", "left_ear", "right_ear"), bones=((0, 1), (0, 2)), pairs=((1, 2),))
-TINY = dict(backbone="hrnet_tiny_w8", input_size=64, heatmap_size=16, sigma=1.0)
+TINY = dict(backbone="hrnet_tiny_w8", codec=HeatmapCodec(64, 16, 1.0))
 
 
 
@@ -53,7 +54,7 @@ def test_overfits_a_handful_of_crops():
     seq, W = scene(n=4)
     box = tight_boxes(W)
     samples = all_samples(4, 1)
-    ds = KeypointCropDataset(seq, samples, W, box, input_size=64, heatmap_size=16, sigma=1.0)
+    ds = KeypointCropDataset(seq, samples, W, box, codec=TINY["codec"])
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4)))
     model = KeypointDetector.from_skeleton(SKELETON, photometric=False, **TINY)
     opt = torch.optim.Adam(model.parameters(), 3e-3)
@@ -150,9 +151,7 @@ class DotsDataModule(L.LightningDataModule):
             samples,
             self.W,
             self.box,
-            input_size=64,
-            heatmap_size=16,
-            sigma=1.0,
+            codec=TINY["codec"],  # the detector's (mbw fit links it)
             augment=augment,
             skeleton=self.skeleton,
         )
@@ -191,6 +190,10 @@ def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
     assert loaded.hparams.joint_names == list(SKELETON.names)
     assert [tuple(p) for p in loaded.hparams.flip_pairs] == [(1, 2)]
     assert loaded.skeleton == SKELETON
+    # the codec it was trained with, kept as plain values (the checkpoint loads with weights_only)
+    assert loaded.codec == TINY["codec"] and loaded.codec != HeatmapCodec()
+    assert torch.load(best, weights_only=True)["hyper_parameters"]["codec"] == {"input_size": 64, "heatmap_size": 16,
+                                                                               "sigma": 1.0}
     # the loaded checkpoint predicts exactly what the in-memory best model predicts
     again = load_detector(best)
     a, _ = predict_keypoints(loaded, dm.seq, all_samples(6, 1), dm.box, progress=False)
@@ -225,6 +228,11 @@ def test_bad_checkpoints_are_refused(tmp_path):
     torch.save({**ck, "callbacks": {"x": collections.OrderedDict, "y": pathlib.PurePosixPath("a")}}, hostile)
     with pytest.raises(InputError, match="refusing to load: the checkpoint references"):
         load_detector(hostile)
+    for codec in ({"input_size": 64, "heatmap_size": 128, "sigma": 1.0}, {"input_size": 64}, None):
+        bad_codec = tmp_path / "codec.ckpt"
+        torch.save({**ck, "hyper_parameters": {**ck["hyper_parameters"], "codec": codec}}, bad_codec)
+        with pytest.raises(InputError, match="no valid heatmap codec"):
+            load_detector(bad_codec)
     with pytest.raises(InputError, match="another skeleton"):
         load_detector(good, skeleton=Skeleton(names=("a", "b", "c")))
     with pytest.raises(InputError, match="trained on 3 joints"):
@@ -241,7 +249,7 @@ def test_unknown_backbone_is_a_config_error():
 @pytest.mark.gpu
 def test_gpu_bf16_training_and_inference_with_hrnet_w32(tmp_path):
     torch.manual_seed(0)
-    model = KeypointDetector(num_joints=3, backbone="hrnet_w32", input_size=64, heatmap_size=16, sigma=1.0)
+    model = KeypointDetector(num_joints=3, backbone="hrnet_w32", codec=HeatmapCodec(64, 16, 1.0))
     trainer = _trainer(max_epochs=2, out_dir=tmp_path, accelerator="gpu")
     assert trainer.precision == "bf16-mixed"
     dm = DotsDataModule()

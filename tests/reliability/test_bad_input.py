@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 import torch
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.io.dlc import write_dlc_csv
 from mbw.io.zoo import read_view, write_view
 from mbw.labels import LabelSet
@@ -95,7 +96,7 @@ def _videos(scene: Path, dst: Path, truncate: str | None = None) -> Path:
 
 def _ckpt(path: Path, skeleton: Skeleton, payload: Path | None = None) -> Path:
     torch.manual_seed(0)
-    model = KeypointDetector.from_skeleton(skeleton, backbone="hrnet_tiny_w8", input_size=32, heatmap_size=8)
+    model = KeypointDetector.from_skeleton(skeleton, backbone="hrnet_tiny_w8", codec=HeatmapCodec(32, 8))
     ckpt: dict = {"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}
     if payload is not None:
         ckpt["callbacks"] = _Payload(payload)

@@ -24,7 +24,7 @@ TINY = [
     "--bootstrap.filter.config.training.max_steps", "40",
     "--bootstrap.report", "false",
     "--trainer.enable_progress_bar", "false",
-    "--data.init_args.input_size", "64", "--data.init_args.heatmap_size", "16",
+    "--model.init_args.codec.input_size", "64", "--model.init_args.codec.heatmap_size", "16",
     "--data.init_args.batch_size", "4", "--data.init_args.num_workers", "0",
 ]
 
