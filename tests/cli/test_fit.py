@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from mbw.cli import main
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.io.zoo import load_zoo
 from mbw.labels import LabelSet
 
@@ -113,7 +114,10 @@ def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
                 assert src.frames[v][i]["W_GT"].tobytes() == out.frames[v][i]["W_GT"].tobytes()
     last = LabelSet.load(run / "iterations" / "iter_01" / "labels.npz")
     assert last.accepted[last.manual].all()
-    assert load_detector(run / "detector.ckpt").hparams.num_joints == src.num_joints
+    detector = load_detector(run / "detector.ckpt")
+    assert detector.hparams.num_joints == src.num_joints
+    # the codec the run was configured with (TINY's sizes, the config's sigma) is the checkpoint's
+    assert detector.codec == HeatmapCodec(64, 16, _config(conf)["model"]["init_args"]["codec"]["sigma"])
     assert (run / "frames_to_label.csv").read_text().startswith("rank,frame")
     assert (run / "checkpoints" / "last.ckpt").is_file()
     if conf == "demo.yaml":  # the nested prior Trainers report into the run's TensorBoard
@@ -124,6 +128,12 @@ def test_every_config_runs_end_to_end(conf, scene_dir, tmp_path, tree_hash):
         before = (run / "labels" / "CAM_1.pkl").read_bytes()
         assert main([*args, "--resume"]) == 0
         assert (run / "labels" / "CAM_1.pkl").read_bytes() == before
+
+
+def _config(conf: str) -> dict:
+    import yaml
+
+    return yaml.safe_load((REPO / "conf" / conf).read_text())
 
 
 def _scalar_tags(logdir: Path) -> set[str]:
@@ -325,6 +335,44 @@ def test_print_config_shows_every_loop_setting(conf, capsys):
         for part in key.split("."):
             value = value[part]
         assert isinstance(value, dict) and value, f"{conf}: {key} is {value!r}"
+    # the detector's codec is printed once, in full, on the detector (the DataModule's is linked)
+    assert cfg["model"]["init_args"]["codec"] == _config(conf)["model"]["init_args"]["codec"]
+    assert "codec" not in cfg["data"]["init_args"]
+    assert not {"input_size", "heatmap_size", "sigma"} & (set(cfg["data"]["init_args"]) | set(cfg["model"]["init_args"]))
+
+
+def test_the_detectors_codec_reaches_the_datamodule(scene_dir, tmp_path, monkeypatch):
+    """Set once on the detector, the codec is the DataModule's too: through the real CLI, up to
+    the point where training would start, and the crops are made with it."""
+    import lightning
+
+    seen: dict = {}
+    monkeypatch.setattr(lightning.pytorch.Trainer, "fit",
+                        lambda self, model, datamodule=None, **kw: seen.update(model=model, data=datamodule))
+    assert main(["fit", "--config", str(REPO / "conf" / "zoo_cpu.yaml"), "--data.init_args.root", str(scene_dir),
+                 "--trainer.default_root_dir", str(tmp_path / "run"), "--model.init_args.codec.input_size", "96",
+                 "--model.init_args.codec.heatmap_size", "24", "--model.init_args.codec.sigma", "2.5"]) == 0
+    codec = HeatmapCodec(96, 24, 2.5)
+    assert seen["model"].codec == codec and seen["data"].codec == codec
+    item = seen["data"].crop_dataset(seen["data"].labeled_samples("all")[:1], augment=False)[0]
+    assert item["image"].shape == (3, 96, 96) and item["heatmap"].shape[-2:] == (24, 24)
+
+
+@pytest.mark.parametrize("bad, says", [
+    (["--data.init_args.codec.sigma", "3"],
+     "data.init_args.codec is the detector's codec: set model.init_args.codec instead"),
+    (["--data.init_args.input_size", "64"], "Option 'input_size' is not accepted"),
+    (["--model.init_args.codec.heatmap_size", "400"],
+     "model.init_args.codec: heatmap_size (400) must not exceed input_size (128)"),
+    (["--model.init_args.codec.sigma", "0"], "model.init_args.codec: sigma must be a finite number > 0"),
+])
+def test_a_second_or_bad_codec_is_one_line_exit_2(bad, says, tmp_path, capsys):
+    rc = main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), *bad, "--trainer.default_root_dir",
+               str(tmp_path / "run"), "--data.init_args.cache_dir", str(tmp_path / "scenes")])
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("Seed set to")]
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("mbw: error: ") and says in err[0], err[0]
+    assert not (tmp_path / "run").exists() and not (tmp_path / "scenes").exists()
 
 
 def test_setting_a_derived_trainer_key_is_one_line_exit_2(tmp_path, capsys):
