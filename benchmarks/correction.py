@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 from mbw.boxes import box_diagonal
-from mbw.codecs.heatmaps import _EPS, _refine_at, heatmap_to_crop  # the decoder's own peak refinement
+from mbw.codecs.heatmaps import _EPS, _refine_at  # the decoder's own peak refinement
 from mbw.filters import OutlierFilter
 from mbw.inference import _autocast, _batches  # the detector's own crops and batches
 from mbw.labels import JointState
@@ -449,7 +449,7 @@ def predict_hypotheses(
 
     def to_image(hm: Tensor, A: Tensor) -> tuple[np.ndarray, np.ndarray]:
         c, pv = heatmap_peaks(hm.float(), k=k, radius=radius)  # (B, P, k, 2), (B, P, k)
-        c = heatmap_to_crop(c, hp.input_size, hp.heatmap_size)
+        c = model.codec.to_crop(c)
         img = torch.einsum("bpkj,bij->bpki", c, A[:, :, :2]) + A[:, None, None, :, 2]
         return img.cpu().numpy(), pv.cpu().numpy()
 

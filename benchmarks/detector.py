@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from mbw.boxes import box_diagonal
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.inference import predict_keypoints
 from mbw.metrics import pck, pck_auc
@@ -62,9 +63,8 @@ class _Loaders:
 
     def __init__(self, seq, W, box, skeleton, train, val, cfg, batch_size):
         self.skeleton = skeleton
-        kw = dict(input_size=cfg["input_size"], heatmap_size=cfg["heatmap_size"], sigma=cfg["sigma"])
-        self.train = KeypointCropDataset(seq, train, W, box, augment=True, skeleton=skeleton, **kw)
-        self.val = KeypointCropDataset(seq, val, W, box, augment=False, **kw)
+        self.train = KeypointCropDataset(seq, train, W, box, codec=cfg["codec"], augment=True, skeleton=skeleton)
+        self.val = KeypointCropDataset(seq, val, W, box, codec=cfg["codec"], augment=False)
         self.batch_size = batch_size
 
     def loaders(self):
@@ -119,7 +119,7 @@ def throughput(seq, box, cfg, skeleton, samples, repeats=1) -> tuple[float, floa
     for _ in range(repeats):
         predict_keypoints(model, seq, samples, box, progress=False)
     e2e = repeats * len(samples) / (time.perf_counter() - t)
-    x = torch.rand(32, 3, cfg["input_size"], cfg["input_size"])
+    x = torch.rand(32, 3, cfg["codec"].input_size, cfg["codec"].input_size)
     with torch.inference_mode():
         model(x)
         t = time.perf_counter()
@@ -198,7 +198,7 @@ def main() -> None:
     samples = all_samples(300, 2)[:256]
     configs = [
         ("demo (CPU preset)", cfg),
-        ("256x256, hrnet_tiny_w16", dict(cfg, input_size=256, heatmap_size=64)),
+        ("256x256, hrnet_tiny_w16", dict(cfg, codec=HeatmapCodec(256, 64, cfg["codec"].sigma))),
     ]
     if not args.skip_w32:
         configs.append(("256x256, hrnet_w32 (GPU preset)", GPU_PRESET))
@@ -206,7 +206,8 @@ def main() -> None:
     print("|---|---|---|")
     for name, c in configs:
         e2e, net = throughput(seqA, boxA, c, skeleton, samples if "w32" not in name else samples[:64])
-        print(f"| {name}: {c['backbone']} {c['input_size']}px -> {c['heatmap_size']}px | {e2e:.0f} | {net:.0f} |")
+        codec = c["codec"]
+        print(f"| {name}: {c['backbone']} {codec.input_size}px -> {codec.heatmap_size}px | {e2e:.0f} | {net:.0f} |")
 
 
 if __name__ == "__main__":

@@ -98,6 +98,7 @@ def training_labels(run: str, W_gt: np.ndarray, s: Setting):
 
 def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     from mbw.boxes import box_diagonal
+    from mbw.codecs.heatmaps import HeatmapCodec
     from mbw.datamodules import SyntheticDataModule
     from mbw.metrics import pck, pck_auc
     try:  # run as a script or as a module
@@ -110,7 +111,8 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     from mbw.sequence import all_samples
 
     torch.manual_seed(s.seed)
-    dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=s.sigma,
+    codec = HeatmapCodec(s.input_size, s.heatmap_size, s.sigma)  # the detector's, and so its crops'
+    dm = SyntheticDataModule(cache_dir=cache, codec=codec,
                              batch_size=s.batch_size, samples_per_epoch=s.samples_per_epoch, seed=s.seed)
     dm.setup("fit")
     gt = dm.ground_truth
@@ -118,8 +120,7 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     diag = box_diagonal(W_gt.astype(np.float64))
     labels = training_labels(run, W_gt, s)
     dm.set_labels(labels)
-    model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
-                                           heatmap_size=s.heatmap_size, sigma=s.sigma, lr=s.lr,
+    model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, codec=codec, lr=s.lr,
                                            flip_test=s.flip_test, seed=s.seed)
     out = tempfile.mkdtemp(prefix="mbw-detector-settings-")
     trainer = detector_trainer(s.epochs, out, accelerator="cpu", progress=False, reload_dataloaders_every_n_epochs=1)

@@ -177,13 +177,20 @@ class PerSamplePhotometric(torch.nn.Module):
         return torch.cat([self.aug(im[None]) for im in images])
 
 
+def codec(s: Setting):
+    """The detector's codec of a setting (the demo's sigma)."""
+    from mbw.codecs.heatmaps import HeatmapCodec
+
+    return HeatmapCodec(s.input_size, s.heatmap_size, 1.5)
+
+
 def demo_datamodule(s: Setting, every: int, cache: str | None):
     """The demo scene's DataModule with a labeled set: manual labels + true keypoints every ``every`` frames."""
     from mbw.boxes import sequence_boxes
     from mbw.datamodules import SyntheticDataModule
     from mbw.labels import LabelSet
 
-    dm = SyntheticDataModule(cache_dir=cache, input_size=s.input_size, heatmap_size=s.heatmap_size, sigma=1.5,
+    dm = SyntheticDataModule(cache_dir=cache, codec=codec(s),
                              batch_size=s.batch_size, samples_per_epoch=s.samples, num_workers=s.workers,
                              frame_cache_mb=512 if s.cache_frames else 0)
     dm.setup("fit")
@@ -203,14 +210,14 @@ def run_setting(s: Setting, every: int, cache: str | None, clock_stages: bool) -
     from lightning.pytorch.callbacks import ModelCheckpoint
     from lightning.pytorch.loggers import TensorBoardLogger
 
+    import mbw.codecs.heatmaps as heatmaps_mod
     import mbw.datamodules.crops as crops_mod
     from mbw.models.detector import KeypointDetector
 
     torch.set_num_threads(s.threads)
     torch.manual_seed(0)
     dm = demo_datamodule(s, every, cache)
-    model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, input_size=s.input_size,
-                                           heatmap_size=s.heatmap_size, sigma=1.5, lr=5e-3, flip_test=True,
+    model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, codec=dm.codec, lr=5e-3, flip_test=True,
                                            photometric=s.photometric != "off", schedule_epochs=s.epochs)
     if not s.channels_last:  # weights and the network's input in the default (NCHW) layout
         model.to(memory_format=torch.contiguous_format)
@@ -228,9 +235,10 @@ def run_setting(s: Setting, every: int, cache: str | None, clock_stages: bool) -
     if clock.enabled:  # wrap the dataset's stages and the model's parts
         seq = dm.sequence
         seq.frame = _timed(clock, "decode", seq.frame)
-        for name, stage in (("warp_crop", "crop"), ("gaussian_heatmaps", "heatmap targets")):
-            saved[name] = getattr(crops_mod, name)
-            setattr(crops_mod, name, _timed(clock, stage, saved[name]))
+        for module, name, stage in ((crops_mod, "warp_crop", "crop"),
+                                    (heatmaps_mod, "gaussian_heatmaps", "heatmap targets")):  # in HeatmapCodec.encode
+            saved[module, name] = getattr(module, name)
+            setattr(module, name, _timed(clock, stage, saved[module, name]))
         if model.photometric is not None:
             model.photometric.register_forward_pre_hook(lambda *a: clock.start("augment"))
             model.photometric.register_forward_hook(lambda *a: clock.stop())
@@ -249,8 +257,8 @@ def run_setting(s: Setting, every: int, cache: str | None, clock_stages: bool) -
     with clock.stage("other"):  # what no inner stage claims: Lightning, loss, checkpoints, loader set-up
         trainer.fit(model, datamodule=dm)
     cpu, wall = cpu_seconds() - c0, time.perf_counter() - w0
-    for name, fn in saved.items():
-        setattr(crops_mod, name, fn)
+    for (module, name), fn in saved.items():
+        setattr(module, name, fn)
     crops = s.epochs * s.samples
     stages = dict(clock.seconds)
     if clock.enabled:

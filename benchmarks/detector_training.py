@@ -10,6 +10,8 @@ from typing import Any, TypeVar
 import lightning as L
 import torch
 
+from mbw.codecs.heatmaps import HeatmapCodec
+
 T = TypeVar("T")
 
 
@@ -28,9 +30,9 @@ def parse_setting(base: T, text: str) -> T:
 
 
 #: detector settings for the 2-core CPU demo (see docs/benchmarks.md)
-CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", input_size=128, heatmap_size=32, sigma=1.5, lr=2e-3)
+CPU_PRESET: dict[str, Any] = dict(backbone="hrnet_tiny_w16", codec=HeatmapCodec(128, 32, 1.5), lr=2e-3)
 #: detector settings for GPU runs (HRNet-W32, 256x256 crops, 64x64 heatmaps, as in the paper)
-GPU_PRESET: dict[str, Any] = dict(backbone="hrnet_w32", input_size=256, heatmap_size=64, sigma=2.0)
+GPU_PRESET: dict[str, Any] = dict(backbone="hrnet_w32", codec=HeatmapCodec(256, 64, 2.0))
 
 
 def detector_trainer(

@@ -61,6 +61,7 @@ def make_run(run: Path, root: Path, frames: int, distinct: int) -> None:
     """A finished run on ``root``: ground-truth labels and boxes, an untrained detector."""
     import torch
 
+    from mbw.codecs.heatmaps import HeatmapCodec
     from mbw.io.zoo import make_frames, save_zoo
     from mbw.models.detector import KeypointDetector
     from mbw.skeleton import Skeleton
@@ -73,7 +74,7 @@ def make_run(run: Path, root: Path, frames: int, distinct: int) -> None:
              make_frames(np.full_like(W, np.nan), W_pred=W, bbox=box, confidence=np.ones(W.shape[:2], bool)))
     torch.manual_seed(0)
     model = KeypointDetector.from_skeleton(Skeleton.load(root / "skeleton.json"), backbone="hrnet_tiny_w16",
-                                           input_size=128, heatmap_size=32, flip_test=True)
+                                           codec=HeatmapCodec(128, 32), flip_test=True)
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, run / "detector.ckpt")
 
 
