@@ -338,7 +338,8 @@ def test_print_config_shows_every_loop_setting(conf, capsys):
     # the detector's codec is printed once, in full, on the detector (the DataModule's is linked)
     assert cfg["model"]["init_args"]["codec"] == _config(conf)["model"]["init_args"]["codec"]
     assert "codec" not in cfg["data"]["init_args"]
-    assert not {"input_size", "heatmap_size", "sigma"} & (set(cfg["data"]["init_args"]) | set(cfg["model"]["init_args"]))
+    loose = {"input_size", "heatmap_size", "sigma"}
+    assert not loose & set(cfg["data"]["init_args"]) and not loose & set(cfg["model"]["init_args"])
 
 
 def test_the_detectors_codec_reaches_the_datamodule(scene_dir, tmp_path, monkeypatch):

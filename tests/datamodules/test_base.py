@@ -37,6 +37,14 @@ def test_zoo_datamodule_loads_and_splits(scene):
     assert batch["image"].shape == (4, 3, 32, 32) and batch["heatmap"].shape == (4, 20, 8, 8)
 
 
+def test_without_the_detectors_codec_the_data_loads_but_makes_no_crops(scene):
+    dm = MBWZooDataModule(root=scene)  # mbw fit links the detector's codec in; a script passes it
+    dm.setup("fit")
+    assert dm.codec is None and dm.labels is not None
+    with pytest.raises(ValueError, match="MBWZooDataModule has no codec: give it the detector's"):
+        dm.train_dataloader()
+
+
 def test_samples_per_epoch_sets_the_crop_budget(scene):
     dm = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=5, samples_per_epoch=15)
     dm.setup("fit")
