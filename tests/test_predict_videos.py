@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.errors import InputError
 from mbw.io.dlc import read_dlc_csv
 from mbw.io.zoo import read_view
@@ -24,7 +25,7 @@ JOINTS = Skeleton(names=("nose", "tail"), bones=((0, 1),))
 def ckpt(tmp_path_factory):
     """An untrained detector's checkpoint, as mbw fit saves one (the tests check the plumbing)."""
     torch.manual_seed(1)
-    detector = KeypointDetector.from_skeleton(JOINTS, backbone="hrnet_tiny_w8", input_size=32, heatmap_size=8)
+    detector = KeypointDetector.from_skeleton(JOINTS, backbone="hrnet_tiny_w8", codec=HeatmapCodec(32, 8))
     saved = {"state_dict": detector.state_dict(), "hyper_parameters": dict(detector.hparams)}
     torch.save(saved, path := tmp_path_factory.mktemp("ckpt") / "detector.ckpt")
     return path
