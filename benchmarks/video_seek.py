@@ -6,7 +6,7 @@ a variable frame rate, then reads every frame once in a random order (as a shuff
 loader does) and once in order, and prints a table: milliseconds per frame and how many frames
 came back wrong (another frame than the one asked for).
 
-``python benchmarks/video_seek.py [--frames 300] [--size 640x480] [--gop 30]``
+``python -m benchmarks.video_seek [--frames 300] [--size 640x480] [--gop 30] [--json PATH]``
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ import numpy as np
 
 from mbw.io.frames import VideoSource
 from mbw.io.video import write_video
+
+from benchmarks.table import Report, add_json_argument
 
 BITS = 10
 
@@ -69,6 +71,7 @@ def main() -> None:
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--gop", type=int, default=30, help="keyframe interval of the test videos")
     ap.add_argument("--seed", type=int, default=0)
+    add_json_argument(ap)
     args = ap.parse_args()
     cv2.setNumThreads(1)
     w, h = (int(x) for x in args.size.lower().split("x"))
@@ -78,9 +81,12 @@ def main() -> None:
     gaps = rng.choice([1 / 120, 1 / 60, 1 / 30, 1 / 30, 1 / 30, 1 / 20, 1 / 8], n - 1)
     vfr_times = np.concatenate([[0.0], np.cumsum(gaps)])
     order = np.random.default_rng(args.seed + 1).permutation(n)
-    print(f"{n} frames {w}x{h}, H.264 yuv420p, keyframe every {args.gop} frames; ms per frame (wrong frames)")
-    print("| video | reader | open (ms) | random order | in order |")
-    print("|---|---|---|---|---|")
+    report = Report("video_seek", args)
+    table = report.table(["video", "reader", "open (ms)", "random order", "in order"], stream=True,
+                         title=f"{n} frames {w}x{h}, H.264 yuv420p, keyframe every {args.gop} frames; "
+                               "ms per frame (wrong frames)",
+                         formats={"open (ms)": ".0f", "random order": lambda v: f"{v[0]:.1f} ({v[1]})",
+                                  "in order": lambda v: f"{v[0]:.2f} ({v[1]})"})
     with tempfile.TemporaryDirectory() as tmp:
         for label, times in (("constant 30 fps", None), ("variable rate", vfr_times)):
             path = Path(tmp) / f"{label.split()[0]}.mp4"
@@ -92,7 +98,8 @@ def main() -> None:
                 t_open = 1000 * (time.perf_counter() - t0)
                 rnd, rnd_wrong = measure(reader, order)
                 seq, seq_wrong = measure(make(path), np.arange(n))
-                print(f"| {label} | {name} | {t_open:.0f} | {rnd:.1f} ({rnd_wrong}) | {seq:.2f} ({seq_wrong}) |")
+                table.add(label, name, t_open, [rnd, rnd_wrong], [seq, seq_wrong])
+    report.write(args.json)
 
 
 if __name__ == "__main__":
