@@ -16,8 +16,8 @@ With ``--shared DIR`` (the real sequences of ``/work/shared/data/multiview-keypo
 on Cheetah (6 synchronized GoPros) and Monkey (3 views, frames missing): the first ``--frames``
 frames of every view, each view cut to start at a random frame, its ground-truth 2D plus noise.
 
-``python benchmarks/sync_tracks.py [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]
-[--shared DIR] [--static]``
+``python -m benchmarks.sync_tracks [--seeds 8] [--frames 300] [--noise 2] [--missing 0.2] [--outliers 0]
+[--shared DIR] [--static] [--json PATH]``
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ import time
 import numpy as np
 import torch
 
+from benchmarks.table import Report, add_json_argument
 from mbw.sync import SyncResult, is_trusted, lag_contrast, track_offsets
 from mbw.sync_recording import MIN_TRACK_FRAMES
 from mbw.synth import generate_scene
@@ -72,14 +73,17 @@ def main() -> None:
     ap.add_argument("--max-offset", type=int, default=None, help="search +-this (default: half the shortest view)")
     ap.add_argument("--shared", default=None, help="folder with Cheetah/ and Monkey/: real sequences instead")
     ap.add_argument("--static", action="store_true", help="every frame shows the first one (nothing moves)")
+    add_json_argument(ap)
     args = ap.parse_args()
     torch.set_num_threads(1)
     size = tuple(int(x) for x in args.size.split("x"))
     where = args.shared or f"synthetic {size[0]}x{size[1]}"
-    print(f"{where}: {args.frames} frames, noise {args.noise:g} px, {args.missing:.0%} missing, "
-          f"{args.outliers:.0%} outliers" + (", static" if args.static else ""))
-    print("| seed | view | true offset | estimated | error | confidence | contrast | mbw sync |")
-    print("|---|---|---|---|---|---|---|---|")
+    report = Report("sync_tracks", args)
+    table = report.table(
+        ["seed", "view", "true offset", "estimated", "error", "confidence", "contrast", "mbw sync"], stream=True,
+        title=f"{where}: {args.frames} frames, noise {args.noise:g} px, {args.missing:.0%} missing, "
+              f"{args.outliers:.0%} outliers" + (", static" if args.static else ""),
+        formats={"true offset": "+d", "estimated": "+d", "error": "+d", "confidence": ".2f", "contrast": ".2f"})
     errors, confs, written, t0 = [], [], [], time.perf_counter()
     for trial, (seed, W, visible) in enumerate(cases(args, size)):
         if args.static:
@@ -95,7 +99,7 @@ def main() -> None:
             true = int(starts[v] - starts[0])  # frame i of view v is frame i + d of CAM_1
             d, conf = offsets[v - 1], curves[v - 1].confidence
             if not len(curves[v - 1].lags):  # mbw sync refuses these tracks (too few overlapping frames)
-                print(f"| {seed} | CAM_{v + 1} | {true:+d} | too few paired frames | | | | |", flush=True)
+                table.add(seed, f"CAM_{v + 1}", true, "too few paired frames")
                 continue
             contrast = lag_contrast(curves[v - 1].cost)
             ok = is_trusted(SyncResult("CAM_1", {"v": d}, confidence={"v": conf}, method={"v": "tracks"},
@@ -103,16 +107,16 @@ def main() -> None:
             errors.append(d - true)
             confs.append(conf)
             written.append(ok)
-            print(f"| {seed} | CAM_{v + 1} | {true:+d} | {d:+d} | {d - true:+d} | {conf:.2f} | {contrast:.2f} | "
-                  f"{'writes' if ok else 'refuses'} |", flush=True)
+            table.add(seed, f"CAM_{v + 1}", true, int(d), int(d - true), conf, contrast, "writes" if ok else "refuses")
     e, c, w = np.abs(np.asarray(errors)), np.asarray(confs), np.asarray(written, bool)
     wrong = c[e > 1]
-    print(f"\nexact {int((e == 0).sum())}/{len(e)}, within one frame {int((e <= 1).sum())}/{len(e)}; "
+    report.note(f"\nexact {int((e == 0).sum())}/{len(e)}, within one frame {int((e <= 1).sum())}/{len(e)}; "
           f"median confidence {np.median(c[e <= 1]) if (e <= 1).any() else float('nan'):.2f} within one frame, "
           f"{np.median(wrong) if len(wrong) else float('nan'):.2f} when off by more; mbw sync writes "
           f"{int((w & (e <= 1)).sum())} of the {int((e <= 1).sum())} within one frame and {int((w & (e > 1)).sum())} "
           f"of the {int((e > 1).sum())} off by more; "
           f"{(time.perf_counter() - t0) / len(e):.1f} s per view")
+    report.write(args.json)
 
 
 if __name__ == "__main__":

@@ -19,10 +19,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from benchmarks.table import Report, add_json_argument
 from mbw.io.frames import VideoSource
 from mbw.io.video import write_video
-
-from benchmarks.table import Report, add_json_argument
 
 BITS = 10
 
