@@ -8,7 +8,8 @@ alone; an accepted joint keeps its detected position, only poorly fitted ones ar
 with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network,
 :class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
 
-    python benchmarks/final_3d.py --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_...
+    python -m benchmarks.final_3d --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_... \\
+        [--json PATH]
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.table import Report, add_json_argument
 
 
 def lift_trusted(labels, config, skeleton) -> tuple[np.ndarray, float]:
@@ -77,6 +80,7 @@ def main() -> None:
     p.add_argument("--scene", type=Path, nargs="+", required=True, help="one scene folder per run")
     p.add_argument("--profiles", nargs="*", default=["loop", "lift"], help="none: only the loop's iterations")
     p.add_argument("--seed", type=int, default=0)
+    add_json_argument(p)
     args = p.parse_args()
 
 
@@ -86,7 +90,9 @@ def main() -> None:
     from mbw.prior import PriorConfig
     from mbw.skeleton import Skeleton
 
-    print("| run | 3D from | PA-MPJPE | on iteration 0's frames | train CPU s |\n|---|---|---|---|---|")
+    report = Report("final_3d", args)
+    table = report.table(["run", "3D from", "PA-MPJPE", "on iteration 0's frames", "train CPU s"], stream=True,
+                         digits=5, formats={"train CPU s": ".0f"})
     for run, scene in zip(args.run, args.scene, strict=True):
         gt = load_ground_truth(scene / "ground_truth.npz")
         sk = Skeleton.load(scene / "skeleton.json")
@@ -98,8 +104,7 @@ def main() -> None:
             ok = np.isfinite(S_it).all((-1, -2))
             first = ok if first is None else first
             both = ok & first
-            print(f"| {run.name} | loop, {d.name} | {pa_mpjpe(S_it[ok], S_gt[ok]):.5f} "
-                  f"| {pa_mpjpe(S_it[both], S_gt[both]):.5f} | |")
+            table.add(run.name, f"loop, {d.name}", pa_mpjpe(S_it[ok], S_gt[ok]), pa_mpjpe(S_it[both], S_gt[both]))
         labels = LabelSet.load(iters[-1] / "labels.npz")
         S_gt = np.asarray(gt.S, np.float64)[: labels.num_frames]
         for profile in args.profiles:
@@ -112,9 +117,9 @@ def main() -> None:
             cpu = time.process_time() - t
             ok = np.isfinite(S).all((-1, -2))
             both = ok & first
-            print(f"| {run.name} | final trusted joints, {profile} prior | "
-                  f"{pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]):.5f} "
-                  f"| {pa_mpjpe(S[both].astype(np.float64), S_gt[both]):.5f} | {cpu:.0f} |", flush=True)
+            table.add(run.name, f"final trusted joints, {profile} prior", pa_mpjpe(S[ok].astype(np.float64), S_gt[ok]),
+                      pa_mpjpe(S[both].astype(np.float64), S_gt[both]), cpu)
+    report.write(args.json)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ outlier AP of its ``uncertainty``, the precision of the accepted samples and the
 samples accepted, the PA-MPJPE of ``S_Pred`` (% of the shape radius) and the median error of
 ``W_Reprojected`` on accepted clean samples (% of the box diagonal).
 
-Usage: ``python benchmarks/lift_speed.py [--frames 1400] [--threads 2] [-- EXTRA LIFT ARGS]``.
+Usage: ``python -m benchmarks.lift_speed [--frames 1400] [--threads 2] [--json PATH] [-- EXTRA LIFT ARGS]``.
 """
 
 from __future__ import annotations
@@ -24,15 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.corrupt import corrupt
+from benchmarks.table import Report, add_json_argument
 from mbw.boxes import box_diagonal
 from mbw.io.zoo import make_frames, read_view, save_zoo
 from mbw.metrics import average_precision, pa_mpjpe
 from mbw.synth import generate_scene
-
-try:
-    from corrupt import corrupt
-except ImportError:
-    from benchmarks.corrupt import corrupt
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trusted", type=int, default=20)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("extra", nargs="*", help="extra arguments for mbw lift (after --)")
+    add_json_argument(p)
     args = p.parse_args(argv)
     sc = generate_scene(views=2, frames=args.frames, size=(1000, 1000), seed=0, category="human")
     W, S = sc.W, sc.S.astype(np.float64)
@@ -71,11 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     radius = np.mean(np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1))
     err = np.linalg.norm(W_rep - W, axis=-1) / box_diagonal(W)[..., None]
     print(r.stdout.strip())
-    print("| frames | wall s | AP | acc precision | clean accepted | PA % radius | reproj acc clean med % |")
-    print("|---|---|---|---|---|---|---|")
-    print(f"| {args.frames} | {wall:.1f} | {average_precision(np.nan_to_num(unc[ev], nan=1e6), c.outlier[ev]):.3f} | "
-          f"{(~c.outlier[conf & ev]).mean():.3f} | {conf[clean].mean():.3f} | "
-          f"{100 * pa_mpjpe(S_pred, S) / radius:.1f} | {100 * np.median(err[conf & clean]):.2f} |")
+    report = Report("lift_speed", args)
+    table = report.table(
+        ["frames", "wall s", "AP", "acc precision", "clean accepted", "PA % radius", "reproj acc clean med %"],
+        formats={"wall s": ".1f", "PA % radius": ".1f", "reproj acc clean med %": ".2f"})
+    table.add(args.frames, wall, average_precision(np.nan_to_num(unc[ev], nan=1e6), c.outlier[ev]),
+              (~c.outlier[conf & ev]).mean(), conf[clean].mean(), 100 * pa_mpjpe(S_pred, S) / radius,
+              100 * np.median(err[conf & clean]))
+    print(table.markdown())
+    report.write(args.json)
     return 0
 
 

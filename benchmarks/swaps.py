@@ -15,8 +15,8 @@ Two tables, either or both:
   many of those traded places with the twin and how many share one limb with it, and what
   :func:`mbw.bootstrap.stages.correct_swaps` does to them after the fact.
 
-    python benchmarks/swaps.py --synthetic --seeds 3 4 5
-    python benchmarks/swaps.py --runs /work/runs/a /work/runs/b --scene $MBW_CACHE/synth-3_v2_... $MBW_CACHE/...
+    python -m benchmarks.swaps --synthetic --seeds 3 4 5 [--json PATH]
+    python -m benchmarks.swaps --runs /work/runs/a /work/runs/b --scene $MBW_CACHE/synth-3_v2_... $MBW_CACHE/...
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.table import Report, add_json_argument
 
 
 def swap_scene(category: str, views: int, seed: int, stretches: int = 12):
@@ -132,13 +134,14 @@ def run_table(runs: list[Path], scenes: list[Path], iteration: int | None) -> li
     return rows
 
 
-def _print(rows: list[dict], title: str) -> None:
+def _print(report: Report, rows: list[dict], title: str) -> None:
     if not rows:
         return
-    keys = list(rows[0])
-    print(f"\n{title}\n\n| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
+    keys = list(dict.fromkeys(k for r in rows for k in r))  # every row's keys, in first-seen order
+    table = report.table(keys, title=title)
     for r in rows:
-        print("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in r.values()) + " |")
+        table.add(**r)
+    print("\n" + table.markdown())
 
 
 def main() -> None:
@@ -148,22 +151,22 @@ def main() -> None:
     p.add_argument("--runs", type=Path, nargs="*", default=[])
     p.add_argument("--scene", type=Path, nargs="*", default=[], help="one scene folder per run")
     p.add_argument("--iteration", type=int, default=None)
-    p.add_argument("--json", type=Path, default=None, help="also write the rows here")
+    add_json_argument(p)
     args = p.parse_args()
+    report = Report("swaps", args)
     out: dict[str, list[dict]] = {}
     if args.synthetic:
         out["synthetic"] = synthetic_table(args.seeds)
-        _print(out["synthetic"], "Swap scenes: one view's chains exchanged, then mbw.swaps.correct_swaps")
+        _print(report, out["synthetic"], "Swap scenes: one view's chains exchanged, then mbw.swaps.correct_swaps")
         for cat in ("quadruped", "human"):
             for v in (2, 3):
                 sel = [r for r in out["synthetic"] if r["category"] == cat and r["views"] == v]
-                print(f"mean {cat} {v} views: fixed {np.mean([r['fixed'] for r in sel]):.3f}, "
+                report.note(f"mean {cat} {v} views: fixed {np.mean([r['fixed'] for r in sel]):.3f}, "
                       f"broken {np.mean([r['broken'] for r in sel]):.4f}")
     if args.runs:
         out["runs"] = run_table(args.runs, args.scene, args.iteration)
-        _print(out["runs"], "Runs: wrong joints (> 5% of the box diagonal) and swaps among them")
-    if args.json:
-        args.json.write_text(json.dumps(out, indent=1) + "\n")
+        _print(report, out["runs"], "Runs: wrong joints (> 5% of the box diagonal) and swaps among them")
+    report.write(args.json)
 
 
 if __name__ == "__main__":
