@@ -13,7 +13,7 @@ label is within 5% of the true box diagonal of the truth. It prints
 * for the detector iterations, what a heatmap-peak floor (``select.min_peak``) would do
   to the accepted joints: their precision and their coverage of the right visible joints.
 
-    python benchmarks/likelihood.py --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
+    python -m benchmarks.likelihood --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
         --detector /tmp/demo-s0:1=ITER1.ckpt \\
         --scenes $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1 $MBW_CACHE/synth-2_v2_n300_320x240_s1_lf0.015_cn1
 """
@@ -25,6 +25,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.table import Report, add_json_argument
 
 
 def detector_confidence(ckpt: Path, scene: Path, box: np.ndarray) -> np.ndarray:
@@ -85,6 +87,7 @@ def main() -> None:
     p.add_argument("--fit", type=Path, nargs="*", default=[], help="runs (among --runs) to fit the model on")
     p.add_argument("--detector", nargs="*", default=[], metavar="RUN:K=CKPT",
                    help="for a run without candidates.npz: the checkpoint of its iteration K's detector")
+    add_json_argument(p)
     args = p.parse_args()
     detectors: dict[Path, dict[int, Path]] = {}
     for spec in args.detector:
@@ -103,11 +106,13 @@ def main() -> None:
         cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]])
                for k in ("ratio", "peak", "right")}
         model = fit_likelihood(cat["ratio"], cat["peak"], cat["right"])
-    print(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
+    report = Report("likelihood", args)
+    report.data["model"] = asdict(model)
+    report.note(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
           + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
 
-    print("\n| run | iteration | joints | wrong | ECE (model) | ECE (run's own) | AP 1-likelihood | AP residual "
-          "| AP 1-confidence |\n|---|---|---|---|---|---|---|---|---|")
+    calib = report.table(["run", "iteration", "joints", "wrong", "ECE (model)", "ECE (run's own)", "AP 1-likelihood",
+                          "AP residual", "AP 1-confidence"])
     for run, its in data.items():
         for d in its:
             lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
@@ -116,12 +121,12 @@ def main() -> None:
             own = calibration(d["likelihood"], d["right"])[0] if np.isfinite(d["likelihood"]).any() else np.nan
             has_c = np.isfinite(d["peak"])
             ap_c = average_precision(1 - d["peak"][has_c], wrong[has_c]) if has_c.any() else np.nan
-            print(f"| {run.name} | {int(d['iteration'])} | {len(lik)} | {wrong.mean():.3f} | {ece:.3f} | {own:.3f} "
-                  f"| {average_precision(1 - lik, wrong):.3f} | {average_precision(d['ratio'], wrong):.3f} "
-                  f"| {ap_c:.3f} |")
+            calib.add(run.name, int(d["iteration"]), len(lik), wrong.mean(), ece, own,
+                      average_precision(1 - lik, wrong), average_precision(d["ratio"], wrong), ap_c)
+    print("\n" + calib.markdown())
 
-    print("\n| run | iteration | min_peak | accepted joints | precision | coverage of right visible |"
-          "\n|---|---|---|---|---|---|")
+    floors = report.table(["run", "iteration", "min_peak", "accepted joints", "precision", "coverage of right visible"],
+                          formats={"min_peak": ".1f"})
     for run, its in data.items():
         for d in its:
             if not np.isfinite(d["peak"]).any():
@@ -129,11 +134,12 @@ def main() -> None:
             good = d["right"] & d["visible"]
             for floor in (0.0, 0.2, 0.3, 0.4, 0.5, 0.6):
                 acc = d["trusted"] & ~(d["peak"] < floor)
-                print(f"| {run.name} | {int(d['iteration'])} | {floor:.1f} | {acc.sum()} "
-                      f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
+                floors.add(run.name, int(d["iteration"]), floor, int(acc.sum()), d["right"][acc].mean(),
+                           (acc & good).sum() / max(1, good.sum()))
+    print("\n" + floors.markdown())
 
-    print("\n| run | iteration | every detected joint with likelihood >= | joints | precision "
-          "| coverage of right visible |\n|---|---|---|---|---|---|")
+    levels = report.table(["run", "iteration", "every detected joint with likelihood >=", "joints", "precision",
+                           "coverage of right visible"], formats={"every detected joint with likelihood >=": ".2f"})
     for run, its in data.items():
         for d in its:
             if not np.isfinite(d["peak"]).any():
@@ -142,8 +148,10 @@ def main() -> None:
             lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
             for t in (0.5, 0.7, 0.8, 0.9, 0.95):
                 acc = lik >= t
-                print(f"| {run.name} | {int(d['iteration'])} | {t:.2f} | {acc.sum()} "
-                      f"| {d['right'][acc].mean():.3f} | {(acc & good).sum() / max(1, good.sum()):.3f} |")
+                levels.add(run.name, int(d["iteration"]), t, int(acc.sum()), d["right"][acc].mean(),
+                           (acc & good).sum() / max(1, good.sum()))
+    print("\n" + levels.markdown())
+    report.write(args.json)
 
 
 if __name__ == "__main__":

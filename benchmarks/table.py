@@ -58,7 +58,7 @@ def _plain(value: Any) -> Any:
 class Table:
     """A markdown table: ``columns`` (names), rows added by :meth:`add`, each column printed with
     its entry of ``formats`` (default: floats with ``digits`` decimals, the rest as ``str``; an
-    empty cell for ``None``, ``-`` for NaN). With ``stream``, the header is printed at the first
+    empty cell for ``None``). With ``stream``, the header is printed at the first
     row and every row as it is added (for long runs); :meth:`markdown` still gives the whole table."""
 
     def __init__(self, columns: Sequence[str], title: str = "", formats: Mapping[str, Format] | None = None,
@@ -104,8 +104,6 @@ class Table:
             return fmt(value)
         if isinstance(value, bool | str):
             return str(value)
-        if isinstance(value, float | np.floating) and math.isnan(value):
-            return "-"
         if fmt is not None:
             return format(value, fmt)
         if isinstance(value, float | np.floating):
