@@ -19,7 +19,7 @@ skeleton, and prints, all normalised by the true box diagonal:
   again, and how well its per-joint heatmap confidence flags its own joints that are more than
   5% off (precision and recall of dropping the least confident, and average precision), against
   the run's per-joint prior residual flagging such joints in the iteration's accepted pseudo-labels;
-* with ``--hypotheses``: whether the correction stage (``benchmarks/correction.py``) can fix the
+* with ``--hypotheses``: whether the correction stage (``benchmarks.correction``) can fix the
   gross joints (more than 5% off). On the final detector's predictions of every sample, and with
   ``--detector1 CKPT`` (iteration 1's detector) on iteration 1's accepted pseudo-labels: how often
   each kind of hypothesis (top-1 peak, top-2/3 peaks, the mirrored pass, the flow track, the prior's
@@ -28,9 +28,9 @@ skeleton, and prints, all normalised by the true box diagonal:
   precision and coverage) for the full correction and with one part switched off. The prior is
   fitted as the run fits it (the run's prior settings, manual labels trusted).
 
-    python benchmarks/error_analysis.py --run /tmp/demo --prior --confidence \\
+    python -m benchmarks.error_analysis --run /tmp/demo --prior --confidence \\
         --scene $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1
-    python benchmarks/error_analysis.py --run /tmp/demo --hypotheses --detector1 /tmp/epoch002.ckpt \\
+    python -m benchmarks.error_analysis --run /tmp/demo --hypotheses --detector1 /tmp/epoch002.ckpt \\
         --scene $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1
 """
 
@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+from benchmarks.table import Report, Table, add_json_argument
 
 
 def smooth(W: np.ndarray, window: int, how: str) -> np.ndarray:
@@ -71,7 +73,9 @@ def main() -> None:
                    help="with --hypotheses: the iteration whose boxes the detector's crops use (default: the last; "
                         "iteration k's detector predicted with iteration k-1's boxes)")
     p.add_argument("--k", type=int, default=3, help="heatmap peaks per joint")
+    add_json_argument(p)
     args = p.parse_args()
+    report = Report("error_analysis", args)
 
     from mbw.boxes import box_diagonal
     from mbw.labels import LabelSet
@@ -98,8 +102,7 @@ def main() -> None:
     d_all[:, :, np.arange(P), np.arange(P)] = np.inf
     near_other = gross & (d_all.min(-1) < 0.05)
 
-    print(f"run {args.run}, {it_dir.name}: {labels.num_frames} frames x {labels.num_views} views x {P} joints")
-    print("\n| measure | value |\n|---|---|")
+    report.note(f"run {args.run}, {it_dir.name}: {labels.num_frames} frames x {labels.num_views} views x {P} joints")
     rows = [
         ("PCK AUC (0-0.2)", pck_auc(W, W_gt, diag)),
         ("PCK@0.05", pck(W, W_gt, diag, 0.05)),
@@ -111,20 +114,18 @@ def main() -> None:
         ("gross joints that are occluded", (gross & ~vis).sum() / max(1, gross.sum())),
         ("occluded joints (all)", float((~vis).mean())),
     ]
-    for name, val in rows:
-        print(f"| {name} | {val:.3f} |")
+    _print(report, ["measure", "value"], rows)
+    _print(report, ["joint", "gross share"],
+           sorted(zip(sk.names, gross.mean((0, 1)), strict=True), key=lambda t: -t[1]))
 
-    print("\n| joint | gross share |\n|---|---|")
-    for name, val in sorted(zip(sk.names, gross.mean((0, 1)), strict=True), key=lambda t: -t[1]):
-        print(f"| {name} | {val:.3f} |")
-
-    print("\n| temporal smoothing | PCK AUC | PCK@0.05 |\n|---|---|---|")
-    print(f"| none | {pck_auc(W, W_gt, diag):.4f} | {pck(W, W_gt, diag, 0.05):.4f} |")
+    smoothing = report.table(["temporal smoothing", "PCK AUC", "PCK@0.05"], digits=4)
+    smoothing.add("none", pck_auc(W, W_gt, diag), pck(W, W_gt, diag, 0.05))
     for how in ("median", "mean"):
         for window in (3, 5, 7, 9):
             Ws = smooth(W, window, how)
             auc, p05 = pck_auc(Ws, W_gt, diag), pck(Ws, W_gt, diag, 0.05)
-            print(f"| moving {how}, {window} frames | {auc:.4f} | {p05:.4f} |")
+            smoothing.add(f"moving {how}, {window} frames", auc, p05)
+    print("\n" + smoothing.markdown())
 
     if args.prior:
         from mbw.prior import PriorConfig, PriorScoringConfig, PriorTrainingConfig, ShapePriorFilter
@@ -133,14 +134,13 @@ def main() -> None:
         flt = ShapePriorFilter(PriorConfig(seed=0, training=PriorTrainingConfig(max_steps=args.prior_steps),
                                            scoring=PriorScoringConfig(denoise_factor=None)))
         res = flt.fit(W.astype(np.float32), manual).score(W.astype(np.float32))
-        print(f"\nprior fitted (manual labels trusted, threshold {flt.threshold:.3f})")
-        print("\n| replaced by the reprojection | PCK AUC | PCK@0.05 |\n|---|---|---|")
-        print(f"| nothing | {pck_auc(W, W_gt, diag):.4f} | {pck(W, W_gt, diag, 0.05):.4f} |")
+        report.note(f"\nprior fitted (manual labels trusted, threshold {flt.threshold:.3f})")
         R = np.where(manual[..., None, None], W, res.W_hat.astype(np.float64))
-        print(f"| every joint | {pck_auc(R, W_gt, diag):.4f} | {pck(R, W_gt, diag, 0.05):.4f} |")
-        for t in (0.02, 0.05, 0.08, 0.12):
-            X = np.where(((res.residual > t) & ~manual[..., None])[..., None], R, W)
-            print(f"| joints with residual > {t} | {pck_auc(X, W_gt, diag):.4f} | {pck(X, W_gt, diag, 0.05):.4f} |")
+        replaced = [("nothing", W), ("every joint", R)] + [
+            (f"joints with residual > {t}", np.where(((res.residual > t) & ~manual[..., None])[..., None], R, W))
+            for t in (0.02, 0.05, 0.08, 0.12)]
+        _print(report, ["replaced by the reprojection", "PCK AUC", "PCK@0.05"],
+               [(name, pck_auc(X, W_gt, diag), pck(X, W_gt, diag, 0.05)) for name, X in replaced], digits=4)
 
     if args.confidence:
         from mbw.datamodules import MBWZooDataModule
@@ -155,27 +155,36 @@ def main() -> None:
         Wd, conf = predict_keypoints(model, seq, all_samples(seq.num_frames, seq.num_views), labels.box, progress=False)
         conf = conf.reshape(err.shape)
         bad = np.linalg.norm(Wd - W_gt, axis=-1) / diag[..., None] > 0.05
-        print(f"\nfinal detector: {bad.mean():.3f} of its joints more than 5% off")
-        print("\n| dropped | share of joints | wrong among dropped | wrong ones found |\n|---|---|---|---|")
+        report.note(f"\nfinal detector: {bad.mean():.3f} of its joints more than 5% off")
+        dropped = []
         for q in (0.05, 0.1, 0.2, 0.3):
             drop = conf < np.quantile(conf, q)
-            print(f"| lowest {q:.0%} confidence | {drop.mean():.3f} | {bad[drop].mean():.3f} | "
-                  f"{drop[bad].mean():.3f} |")
+            dropped.append((f"lowest {q:.0%} confidence", drop.mean(), bad[drop].mean(), drop[bad].mean()))
         pseudo = labels.accepted & ~labels.manual  # (N, V): what the next detector trains on
         res = np.nan_to_num(labels.residual, nan=0.0)[pseudo]
         bad_labels = (err > 0.05)[pseudo]
         for t in (0.03, 0.05):
             drop = res > t
-            print(f"| accepted pseudo-labels' prior residual > {t} | {drop.mean():.3f} | "
-                  f"{bad_labels[drop].mean():.3f} | {drop[bad_labels].mean():.3f} |")
-        print("\n| flag of joints more than 5% off | average precision | share of such joints |\n|---|---|---|")
-        print(f"| detector confidence (low first) | {average_precision(-conf.ravel(), bad.ravel()):.3f} | "
-              f"{bad.mean():.3f} |")
-        ap = average_precision(res, bad_labels)
-        print(f"| accepted pseudo-labels' prior residual (high first) | {ap:.3f} | {bad_labels.mean():.3f} |")
+            dropped.append((f"accepted pseudo-labels' prior residual > {t}", drop.mean(), bad_labels[drop].mean(),
+                            drop[bad_labels].mean()))
+        _print(report, ["dropped", "share of joints", "wrong among dropped", "wrong ones found"], dropped)
+        _print(report, ["flag of joints more than 5% off", "average precision", "share of such joints"], [
+            ("detector confidence (low first)", average_precision(-conf.ravel(), bad.ravel()), bad.mean()),
+            ("accepted pseudo-labels' prior residual (high first)", average_precision(res, bad_labels),
+             bad_labels.mean())])
 
     if args.hypotheses:
-        hypothesis_analysis(args, labels, sk, W_gt, diag)
+        hypothesis_analysis(args, report, labels, sk, W_gt, diag)
+    report.write(args.json)
+
+
+def _print(report: Report, columns: list[str], rows, digits: int = 3) -> Table:
+    """A table of ``rows`` (tuples in column order), kept by ``report`` and printed after a blank line."""
+    table = report.table(columns, digits=digits)
+    for r in rows:
+        table.add(*r)
+    print("\n" + table.markdown())
+    return table
 
 
 def _run_prior_config(run: Path):
@@ -193,7 +202,8 @@ def _run_prior_config(run: Path):
     return PriorConfig(seed=0)
 
 
-def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, diag: np.ndarray) -> None:
+def hypothesis_analysis(args: argparse.Namespace, report: Report, labels, sk, W_gt: np.ndarray,
+                        diag: np.ndarray) -> None:
     """``--hypotheses``: see the module docstring."""
     import time
 
@@ -248,8 +258,8 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         err = np.linalg.norm(cand - W_gt, axis=-1) / diag[..., None]  # (N, V, P)
         sel = where[..., None] & np.isfinite(err)  # (N, V, P) the joints this case is about
         gross = sel & (err > 0.05)
-        print(f"\n#### {title}\n\n{int(sel.sum())} joints, {gross.sum() / max(1, sel.sum()):.3f} more than 5% off "
-              f"(setup: detector passes, prior fit, leave-one-out predictions: {t_setup:.0f} s)")
+        report.note(f"\n#### {title}\n\n{int(sel.sum())} joints, {gross.sum() / max(1, sel.sum()):.3f} more than "
+                    f"5% off (setup: detector passes, prior fit, leave-one-out predictions: {t_setup:.0f} s)")
 
         def near(xy: np.ndarray | None) -> np.ndarray:  # (N, V, P, K, 2) -> (N, V, P) any within 5%
             if xy is None:
@@ -269,20 +279,20 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         kinds["any of these"] = np.any(list(kinds.values()), 0)
         kinds["any but the prior's"] = np.any([v for k, v in kinds.items()
                                                if k not in ("prior's leave-one-out prediction", "any of these")], 0)
-        print(f"\n| hypothesis within 5% of the truth | share of the {int(gross.sum())} gross joints | "
-              "of the visible ones | of the occluded ones |\n|---|---|---|---|")
         vis = np.load(args.scene / "ground_truth.npz")["visible"][:N].astype(bool)
-        for name, ok in kinds.items():
-            g = ok[gross]
-            print(f"| {name} | {g.mean():.3f} | {ok[gross & vis].mean():.3f} | {ok[gross & ~vis].mean():.3f} |")
+        _print(report, ["hypothesis within 5% of the truth", f"share of the {int(gross.sum())} gross joints",
+                        "of the visible ones", "of the occluded ones"],
+               [(name, ok[gross].mean(), ok[gross & vis].mean(), ok[gross & ~vis].mean())
+                for name, ok in kinds.items()])
 
-        print("\n| the prior's prediction of a joint | median error | within 5% |\n|---|---|---|")
+        predictions = []
         for name, W in (("reprojection, from the true joints", reproject(W_gt.astype(np.float32))),
                         ("leave-one-out, from the true joints", leave_one_out(reproject, W_gt.astype(np.float32))),
                         ("reprojection, from the labels", reproject(cand)),
                         ("leave-one-out, from the labels", loo)):
             e = (np.linalg.norm(W - W_gt, axis=-1) / diag[..., None])[sel]
-            print(f"| {name} | {np.median(e):.3f} | {(e <= 0.05).mean():.3f} |")
+            predictions.append((name, np.median(e), (e <= 0.05).mean()))
+        _print(report, ["the prior's prediction of a joint", "median error", "within 5%"], predictions)
 
         # the swap test's view of the chains that really are swapped in one view
         R = reproject(cand)
@@ -307,7 +317,7 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
                 n_kept += int((really & swapped[:, v, c]).sum())
                 ratios.append((after / before)[really])
         r = np.concatenate(ratios) if ratios else np.zeros(0)
-        print(f"\nchains (a whole limb's left/right pairs) really swapped in one view: {n_true} of "
+        report.note(f"\nchains (a whole limb's left/right pairs) really swapped in one view: {n_true} of "
               f"{int(where.sum()) * len(chains)} (sample, chain); the swap test keeps {n_kept} of them; the prior's "
               f"residual after swapping them back / before: median {np.median(r) if r.size else np.nan:.2f}")
 
@@ -324,17 +334,18 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
                 CorrectConfig(kind_cost={k.name: 0.0 if k == Kind.CANDIDATE else 1.0 for k in Kind}, reject_cost=0.1),
                 False, []),
         }
-        print("\n| labels | PCK AUC (0-0.2) | joints > 5% off | > 10% off | kept joints | kept joints > 5% off | "
-              "gross fixed | good broken | s |\n|---|---|---|---|---|---|---|---|---|")
+        print()
+        corrected = report.table(["labels", "PCK AUC (0-0.2)", "joints > 5% off", "> 10% off", "kept joints",
+                                  "kept joints > 5% off", "gross fixed", "good broken", "s"], stream=True,
+                                 formats={"PCK AUC (0-0.2)": ".4f", "s": ".0f"})
 
         def row(name: str, W: np.ndarray, kept: np.ndarray, seconds: float) -> None:
             e = np.linalg.norm(W - W_gt, axis=-1) / diag[..., None]
             auc = pck_auc(W, W_gt, diag, mask=np.broadcast_to(where[..., None], err.shape))
             bad = e > 0.05
-            print(f"| {name} | {auc:.4f} | {bad[sel].mean():.3f} | {(e > 0.1)[sel].mean():.3f} | "
-                  f"{kept[sel].mean():.3f} | {bad[sel & kept].mean():.3f} | "
-                  f"{(~bad & gross).sum() / max(1, gross.sum()):.3f} | "
-                  f"{(bad & sel & ~gross).sum() / max(1, (sel & ~gross).sum()):.3f} | {seconds:.0f} |")
+            corrected.add(name, auc, bad[sel].mean(), (e > 0.1)[sel].mean(), kept[sel].mean(), bad[sel & kept].mean(),
+                          (~bad & gross).sum() / max(1, gross.sum()),
+                          (bad & sel & ~gross).sum() / max(1, (sel & ~gross).sum()), seconds)
 
         row("as labeled (no correction)", cand, np.isfinite(cand).all(-1), 0)
         for name, (cfg, prior_kind, ch) in variants.items():
@@ -346,8 +357,8 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
             row(name, W, kept, sec)
             if name == "full correction (defaults)":
                 dec = res.decision[sel]
-                print("| ... decisions: " + ", ".join(f"{JointState(c).name.lower()} {float((dec == c).mean()):.3f}"
-                                                       for c in JointState if c) + " | | | | | | | | |")
+                shares = (f"{JointState(c).name.lower()} {float((dec == c).mean()):.3f}" for c in JointState if c)
+                corrected.add("... decisions: " + ", ".join(shares))
         best = np.where(kinds["any of these"][..., None], _closest(base, loo, W_gt), cand)
         row("oracle: the hypothesis nearest the truth", best, np.isfinite(best).all(-1), 0)
 
@@ -359,7 +370,7 @@ def hypothesis_analysis(args: argparse.Namespace, labels, sk, W_gt: np.ndarray, 
         title = "The final detector's" if args.detector is None else f"{final.name}'s"
         case(f"{title} predictions of all samples (boxes of {box_it.name})", final, last.box, None, ~manual)
     else:
-        print(f"\n(no {final}: the run has not finished; only iteration 1 is analysed)")
+        report.note(f"\n(no {final}: the run has not finished; only iteration 1 is analysed)")
     if args.detector1 is not None:
         it0 = LabelSet.load(args.run / "iterations" / "iter_00" / "labels.npz")
         it1 = LabelSet.load(args.run / "iterations" / "iter_01" / "labels.npz")
