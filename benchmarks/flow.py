@@ -12,7 +12,7 @@ Prints markdown tables:
 3. throughput in frame pairs per second (each step tracks forward, then backward for the check,
    plus the patch check) at 320x240 and 1280x720, 20 points.
 
-Run: ``python benchmarks/flow.py [--frames 300] [--raft-weights raft_large.pth]``.
+Run: ``python -m benchmarks.flow [--frames 300] [--raft-weights raft_large.pth] [--json PATH]``.
 RAFT rows appear only when a local weights file is given (random weights cannot track).
 """
 
@@ -25,6 +25,7 @@ import time
 import cv2
 import numpy as np
 
+from benchmarks.table import Report, Table, add_json_argument
 from mbw.models.flow import FlowPropagation, propagate
 from mbw.models.flow_backends import TrackRequest, build_backend
 from mbw.synth import generate_scene
@@ -58,7 +59,7 @@ class SceneSequence:
         return self.scene.size
 
 
-def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
+def synthetic_table(report: Report, frames: int, raft_weights: str | None, seed: int) -> Table:
     scene = generate_scene(views=2, frames=frames, size=(320, 240), seed=seed)
     seq = SceneSequence(scene)
     for v in range(seq.num_views):  # render up front so timings below are tracking only
@@ -84,15 +85,13 @@ def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
     ]
     if raft_weights:
         runs.append(("raft", {"backend": "raft", "weights": raft_weights}))
-    lines = [
-        f"Synthetic scene: 2 views x {frames} frames, 320x240, seed {seed}, manual frames "
-        f"{scene.manual_frames.tolist()}; errors over non-manual joints inside the image.",
-        "",
-        "| backend | time s | coverage | precision (5% diag) | recall (5% diag) | median err px | "
-        + " | ".join(f"prec d{a}-{b if b < 10_000 else 'max'}" for a, b in BINS)
-        + " |",
-        "|---|---|---|---|---|---|" + "---|" * len(BINS),
-    ]
+    bins = [f"prec d{a}-{b if b < 10_000 else 'max'}" for a, b in BINS]
+    table = report.table(
+        ["backend", "time s", "coverage", "precision (5% diag)", "recall (5% diag)", "median err px", *bins],
+        title=f"Synthetic scene: 2 views x {frames} frames, 320x240, seed {seed}, manual frames "
+              f"{scene.manual_frames.tolist()}; errors over non-manual joints inside the image.",
+        formats={"time s": ".1f", "median err px": ".2f", **{b: lambda v: f"{v[0]:.3f} ({v[1]})" for b in bins}},
+        empty="-")
     for name, kw in runs:
         t = time.perf_counter()
         r = propagate(seq, scene.W_manual, manual, FlowConfig(**kw), progress=False)
@@ -106,17 +105,13 @@ def synthetic_table(frames: int, raft_weights: str | None, seed: int) -> str:
         cells = []
         for a, b in BINS:
             sel = cand & (dist >= a) & (dist <= b)
-            cells.append(f"{good[sel].mean():.3f} ({int(sel.sum())})" if sel.any() else "-")
-        lines.append(
-            f"| {name} | {dt:.1f} | {cand.sum() / denom.sum():.3f} | {good.sum() / max(cand.sum(), 1):.3f} | "
-            f"{good.sum() / denom.sum():.3f} | {np.median(err[cand]):.2f} | " + " | ".join(cells) + " |"
-        )
-    lines.append("")
-    lines.append("`prec dA-B`: precision of candidates A..B frames from the nearest label (count).")
-    return "\n".join(lines)
+            cells.append([good[sel].mean(), int(sel.sum())] if sel.any() else None)
+        table.add(name, dt, cand.sum() / denom.sum(), good.sum() / max(cand.sum(), 1), good.sum() / denom.sum(),
+                  np.median(err[cand]), *cells)
+    return table
 
 
-def motorcycle_table(raft_weights: str | None) -> str:
+def motorcycle_table(report: Report, raft_weights: str | None) -> Table:
     from skimage.data import stereo_motorcycle
 
     left, right, disp = stereo_motorcycle()  # (H, W, 3) uint8 x2, (H, W) float32 (inf unknown)
@@ -129,32 +124,25 @@ def motorcycle_table(raft_weights: str | None) -> str:
     pts = pts[valid[pts[:, 1].astype(int), pts[:, 0].astype(int)]]
     target = pts + gt[pts[:, 1].astype(int), pts[:, 0].astype(int)]
     names = ["lk", "dis"] + (["raft"] if raft_weights else [])
-    lines = [
-        f"stereo_motorcycle (Middlebury, {w}x{h}, disparity {np.nanmin(disp[valid]):.0f}-"
-        f"{disp[valid].max():.0f} px as horizontal flow): {len(pts)} grid points every 8 px.",
-        "",
-        "| backend | dense EPE px (all valid px) | point EPE px (all) | pass check | "
-        "point EPE px (passing) | passing within 3 px |",
-        "|---|---|---|---|---|---|",
-    ]
+    epe = ["dense EPE px (all valid px)", "point EPE px (all)", "point EPE px (passing)"]
+    table = report.table(
+        ["backend", epe[0], epe[1], "pass check", epe[2], "passing within 3 px"],
+        title=f"stereo_motorcycle (Middlebury, {w}x{h}, disparity {np.nanmin(disp[valid]):.0f}-"
+              f"{disp[valid].max():.0f} px as horizontal flow): {len(pts)} grid points every 8 px.",
+        formats=dict.fromkeys(epe, ".2f"), empty="-")
     for name in names:
         b = build_backend(name, weights=raft_weights if name == "raft" else None)
         a, c = b.prepare(left), b.prepare(right)
-        dense = "-"
+        dense = None
         if hasattr(b, "flows"):
             fwd, _ = b.flows([(a, c)])[0]
-            dense = f"{np.linalg.norm(fwd - gt, axis=-1)[valid].mean():.2f}"
+            dense = np.linalg.norm(fwd - gt, axis=-1)[valid].mean()
         # forward point EPE, and among points passing the forward-backward check (2 px)
         new, err, ok = b.track([TrackRequest(a, c, pts)])[0]
         pe = np.linalg.norm(new - target, axis=-1)
         passing = ok & (err <= 2.0)
-        lines.append(
-            f"| {name} | {dense} | {np.nanmean(pe):.2f} | {passing.mean():.3f} | "
-            f"{np.nanmean(pe[passing]):.2f} | {(pe[passing] <= 3).mean():.3f} |"
-        )
-    lines.append("")
-    lines.append("`point EPE (all)`: forward track of every grid point that the tracker kept in the image.")
-    return "\n".join(lines)
+        table.add(name, dense, np.nanmean(pe), passing.mean(), np.nanmean(pe[passing]), (pe[passing] <= 3).mean())
+    return table
 
 
 def _texture(h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -164,19 +152,17 @@ def _texture(h: int, w: int, seed: int = 0) -> np.ndarray:
     return ((img - img.min()) / np.ptp(img) * 255).astype(np.uint8)
 
 
-def throughput_table(raft_weights: str | None, steps: int = 100, raft_720p: bool = False) -> str:
+def throughput_table(report: Report, raft_weights: str | None, steps: int = 100, raft_720p: bool = False) -> Table:
     import torch
 
     gpu = torch.cuda.is_available()
-    lines = [
-        "Frame pairs per second for one track of 20 points: forward + backward LK/flow for the check,"
-        " the patch check, RGB->gray; frames already decoded in memory. `spread`: points over the"
-        " central 60% of the frame; `compact`: points in a 200x200 box (one animal), where LK"
-        " tracks on a crop.",
-        "",
-        "| backend | device | 320x240 spread | 1280x720 spread | 1280x720 compact |",
-        "|---|---|---|---|---|",
-    ]
+    sizes = ["320x240 spread", "1280x720 spread", "1280x720 compact"]
+    table = report.table(
+        ["backend", "device", *sizes], formats=dict.fromkeys(sizes, ".3g"),
+        title="Frame pairs per second for one track of 20 points: forward + backward LK/flow for the check,"
+              " the patch check, RGB->gray; frames already decoded in memory. `spread`: points over the"
+              " central 60% of the frame; `compact`: points in a 200x200 box (one animal), where LK"
+              " tracks on a crop.")
     configs = [((320, 240), "spread"), ((1280, 720), "spread"), ((1280, 720), "compact")]
     for name in ["lk", "dis", "raft_small", "raft_large"]:
         row = []
@@ -212,11 +198,11 @@ def throughput_table(raft_weights: str | None, steps: int = 100, raft_720p: bool
             for i in range(n):
                 new, _, ok = m.step([(0, i, i + 1, p)])[0]
                 p = np.where(ok[:, None], new, p)
-            row.append(f"{n / (time.perf_counter() - t):.3g}")
+            row.append(n / (time.perf_counter() - t))
         note = " (random weights: speed only)" if name.startswith("raft") else ""
         dev = "cuda" if (gpu and name.startswith("raft")) else "cpu"
-        lines.append(f"| {name}{note} | {dev} | " + " | ".join(row) + " |")
-    return "\n".join(lines)
+        table.add(f"{name}{note}", dev, *row)
+    return table
 
 
 class _ListSequence:
@@ -242,15 +228,20 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--raft-weights", default=None, help="local RAFT large .pth (optional)")
     parser.add_argument("--skip", nargs="*", default=[], choices=["synthetic", "motorcycle", "throughput"])
+    add_json_argument(parser)
     args = parser.parse_args()
+    report = Report("flow", args)
     threads = __import__("torch").get_num_threads()
-    print(f"machine: {os.cpu_count()} CPU cores visible, torch threads {threads}\n")
+    report.note(f"machine: {os.cpu_count()} CPU cores visible, torch threads {threads}\n")
     if "synthetic" not in args.skip:
-        print(synthetic_table(args.frames, args.raft_weights, args.seed), "\n")
+        print(synthetic_table(report, args.frames, args.raft_weights, args.seed).markdown() + "\n")
+        report.note("`prec dA-B`: precision of candidates A..B frames from the nearest label (count).\n\n")
     if "motorcycle" not in args.skip:
-        print(motorcycle_table(args.raft_weights), "\n")
+        print(motorcycle_table(report, args.raft_weights).markdown() + "\n")
+        report.note("`point EPE (all)`: forward track of every grid point that the tracker kept in the image.\n\n")
     if "throughput" not in args.skip:
-        print(throughput_table(args.raft_weights))
+        print(throughput_table(report, args.raft_weights).markdown())
+    report.write(args.json)
 
 
 if __name__ == "__main__":

@@ -57,12 +57,12 @@ def _plain(value: Any) -> Any:
 
 class Table:
     """A markdown table: ``columns`` (names), rows added by :meth:`add`, each column printed with
-    its entry of ``formats`` (default: floats with ``digits`` decimals, the rest as ``str``; an
-    empty cell for ``None``). With ``stream``, the header is printed at the first
+    its entry of ``formats`` (default: floats with ``digits`` decimals, the rest as ``str``; ``empty``
+    for ``None``). With ``stream``, the header is printed at the first
     row and every row as it is added (for long runs); :meth:`markdown` still gives the whole table."""
 
     def __init__(self, columns: Sequence[str], title: str = "", formats: Mapping[str, Format] | None = None,
-                 digits: int = 3, stream: bool = False) -> None:
+                 digits: int = 3, stream: bool = False, empty: str = "") -> None:
         if len(set(columns)) != len(columns):
             raise ValueError(f"repeated column names in {list(columns)}")
         unknown = set(formats or {}) - set(columns)
@@ -73,6 +73,7 @@ class Table:
         self.formats = dict(formats or {})
         self.digits = digits
         self.stream = stream
+        self.empty = empty
         self.rows: list[dict[str, Any]] = []
 
     def add(self, *values: Any, **named: Any) -> dict[str, Any]:
@@ -98,7 +99,7 @@ class Table:
     def cell(self, column: str, value: Any) -> str:
         """The printed text of ``value`` in ``column``."""
         if value is None:
-            return ""
+            return self.empty
         fmt = self.formats.get(column)
         if callable(fmt):
             return fmt(value)
@@ -139,9 +140,9 @@ class Report:
         self.data: dict[str, Any] = {}
 
     def table(self, columns: Sequence[str], title: str = "", formats: Mapping[str, Format] | None = None,
-              digits: int = 3, stream: bool = False) -> Table:
+              digits: int = 3, stream: bool = False, empty: str = "") -> Table:
         """A new :class:`Table`, kept by the report (printing it is the caller's)."""
-        t = Table(columns, title=title, formats=formats, digits=digits, stream=stream)
+        t = Table(columns, title=title, formats=formats, digits=digits, stream=stream, empty=empty)
         self.items.append(t)
         return t
 
