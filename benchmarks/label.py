@@ -17,7 +17,7 @@ display (the detector included); the same frames loaded again are timed too (det
 
 Prints a table (median, 90th percentile, max, in ms). Targets: page load < 300 ms, click < 100 ms.
 
-    python benchmarks/label.py [--frames 600] [--loads 10] [--clicks 30] [--detector]
+    python -m benchmarks.label [--frames 600] [--loads 10] [--clicks 30] [--detector] [--json PATH]
 """
 
 from __future__ import annotations
@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.table import Report, add_json_argument
 
 
 def make_recording(root: Path, frames: int, distinct: int) -> None:
@@ -78,9 +80,10 @@ def make_run(run: Path, root: Path, frames: int, distinct: int) -> None:
     torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, run / "detector.ckpt")
 
 
-def stats(ms: list[float]) -> str:
+def stats(ms: list[float]) -> tuple[float, float, float]:
+    """Median, 90th percentile and maximum of ``ms``."""
     a = np.asarray(ms)
-    return f"| {np.median(a):.0f} | {np.percentile(a, 90):.0f} | {a.max():.0f} |"
+    return float(np.median(a)), float(np.percentile(a, 90)), float(a.max())
 
 
 def main() -> int:
@@ -90,6 +93,7 @@ def main() -> int:
     ap.add_argument("--loads", type=int, default=10)
     ap.add_argument("--clicks", type=int, default=30)
     ap.add_argument("--detector", action="store_true", help="serve with --run: the run's detector proposes")
+    add_json_argument(ap)
     args = ap.parse_args()
 
     from selenium import webdriver
@@ -154,14 +158,17 @@ def main() -> int:
             proc.terminate()
             proc.wait(30)
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"mbw label, 2 views x {args.frames} frames of 1280x720 JPEG; {status}; proposals from {sources}")
-    print("| measure | median ms | p90 ms | max ms |")
-    print("|---|---|---|---|")
+    report = Report("label", args)
+    table = report.table(["measure", "median ms", "p90 ms", "max ms"], digits=0,
+                         title=f"mbw label, 2 views x {args.frames} frames of 1280x720 JPEG; {status}; "
+                               f"proposals from {sources}")
     what = "first display, the run's detector proposing" if args.detector else "navigation to frame drawn"
-    print(f"| page load ({what}), {len(loads)} frames " + stats(loads))
+    table.add(f"page load ({what}), {len(loads)} frames", *stats(loads))
     if again:
-        print(f"| page load (the same frames again, detections cached), {len(again)} frames " + stats(again))
-    print(f"| click round trip (saved + suggestions drawn), {len(clicks)} clicks " + stats(clicks))
+        table.add(f"page load (the same frames again, detections cached), {len(again)} frames", *stats(again))
+    table.add(f"click round trip (saved + suggestions drawn), {len(clicks)} clicks", *stats(clicks))
+    print(table.markdown())
+    report.write(args.json)
     return 0
 
 
