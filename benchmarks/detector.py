@@ -7,10 +7,10 @@ the image as labels, ground-truth boxes), then reports PCK@0.1 and PCK AUC (thre
 box-diagonal normalised) on A's unlabeled frames, PCK@0.1 on scene B (seed 1, a different
 animation, texture and camera rig) for the 100% model, training time per epoch, and
 inference throughput in crops/s (frame decode + crop + network + decode, batch 32) at the demo
-size and at 256x256. Prints a markdown table.
+size and at 256x256. Prints markdown tables (``--json PATH``: their rows).
 
-    python benchmarks/detector.py --threads 1 --skip-w32   # about 13 minutes on a busy 2-core CPU
-    python benchmarks/detector.py --steps 200      # shorter training (lower accuracy)
+    python -m benchmarks.detector --threads 1 --skip-w32   # about 13 minutes on a busy 2-core CPU
+    python -m benchmarks.detector --steps 200      # shorter training (lower accuracy)
 """
 
 from __future__ import annotations
@@ -24,20 +24,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks.detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
+from benchmarks.table import Report, add_json_argument
 from mbw.boxes import box_diagonal
 from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules.crops import KeypointCropDataset
 from mbw.inference import predict_keypoints
+from mbw.io.ground_truth import load_ground_truth
 from mbw.metrics import pck, pck_auc
 from mbw.models.detector import KeypointDetector, load_detector
 from mbw.sequence import MultiViewSequence, all_samples
 from mbw.skeleton import Skeleton
-
-try:  # run as a script (python benchmarks/detector.py) or as a module (python -m benchmarks.detector)
-    from detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
-except ImportError:
-    from benchmarks.detector_training import CPU_PRESET, GPU_PRESET, detector_trainer
-from mbw.io.ground_truth import load_ground_truth
 from mbw.synth import ensure_scene
 
 
@@ -138,7 +135,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--cache", default=None, help="scene cache folder (default: mbw's)")
     ap.add_argument("--skip-w32", action="store_true", help="skip the HRNet-W32 256x256 throughput row")
+    add_json_argument(ap)
     args = ap.parse_args()
+    report = Report("detector", args)
     torch.set_num_threads(args.threads)
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     size = (320, 240)
@@ -146,7 +145,7 @@ def main() -> None:
     seqB, WB, boxB, _ = load_scene(1, 2, 300, size, args.cache)
     cfg = dict(CPU_PRESET)
     train_cfg = dict(cfg, lr=args.lr)
-    print(f"detector: {train_cfg}; {args.steps} steps of batch {args.batch_size}; torch threads {args.threads}\n")
+    report.note(f"detector: {train_cfg}; {args.steps} steps of batch {args.batch_size}; torch threads {args.threads}\n")
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -179,21 +178,14 @@ def main() -> None:
                 flush=True,
             )
 
-    print(
-        "\n| labeled frames | train samples | steps | train time | s / epoch | train crops/s "
-        "| unlabeled A: PCK@0.1 | unlabeled A: PCK AUC | scene B: PCK@0.1 | scene B: PCK AUC |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-
-    def fmt(x: float) -> str:
-        return "-" if np.isnan(x) else f"{x:.3f}"
-
-    for frac, r, pckA, aucA, pckB, aucB in rows:
-        print(
-            f"| {frac:.0%} ({r['frames']}) | {r['train_samples']} | {r['steps']} | {r['train_s']:.0f} s "
-            f"| {r['s_per_epoch']:.1f} | {r['crops_per_s']:.0f} | {fmt(pckA)} | {fmt(aucA)} "
-            f"| {fmt(pckB)} | {fmt(aucB)} |"
-        )
+    accuracy = report.table(
+        ["labeled frames", "train samples", "steps", "train time", "s / epoch", "train crops/s",
+         "unlabeled A: PCK@0.1", "unlabeled A: PCK AUC", "scene B: PCK@0.1", "scene B: PCK AUC"],
+        formats={"train time": lambda v: f"{v:.0f} s", "s / epoch": ".1f", "train crops/s": ".0f"}, empty="-")
+    for frac, r, *scores in rows:
+        accuracy.add(f"{frac:.0%} ({r['frames']})", r["train_samples"], r["steps"], r["train_s"], r["s_per_epoch"],
+                     r["crops_per_s"], *(None if np.isnan(x) else x for x in scores))
+    print("\n" + accuracy.markdown())
 
     samples = all_samples(300, 2)[:256]
     configs = [
@@ -202,12 +194,13 @@ def main() -> None:
     ]
     if not args.skip_w32:
         configs.append(("256x256, hrnet_w32 (GPU preset)", GPU_PRESET))
-    print("\n| inference config | end-to-end crops/s | network-only crops/s |")
-    print("|---|---|---|")
+    print()
+    speed = report.table(["inference config", "end-to-end crops/s", "network-only crops/s"], digits=0, stream=True)
     for name, c in configs:
         e2e, net = throughput(seqA, boxA, c, skeleton, samples if "w32" not in name else samples[:64])
         codec = c["codec"]
-        print(f"| {name}: {c['backbone']} {codec.input_size}px -> {codec.heatmap_size}px | {e2e:.0f} | {net:.0f} |")
+        speed.add(f"{name}: {c['backbone']} {codec.input_size}px -> {codec.heatmap_size}px", e2e, net)
+    report.write(args.json)
 
 
 if __name__ == "__main__":
