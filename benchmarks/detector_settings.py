@@ -19,10 +19,10 @@ residual under the run's prior is above T (a box-diagonal fraction, what the met
 ``labels=mask_true`` drops those whose true error is above 5% (an oracle: the most it could buy).
 
     python -m mbw fit --config conf/demo.yaml --trainer.default_root_dir /tmp/demo   # once
-    python benchmarks/detector_settings.py --run /tmp/demo \\
+    python -m benchmarks.detector_settings --run /tmp/demo \\
         --settings "" "labels=gt_same" "backbone=hrnet_tiny_w16" "backbone=hrnet_tiny_w16,lr=5e-3"
 
-Prints a markdown table; each setting takes 1.5-5 minutes on 2 CPU cores.
+Prints a markdown table (``--json PATH``: its rows); each setting takes 1.5-5 minutes on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -37,10 +37,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import torch
 
-try:  # run as a script or as a module
-    from detector_training import parse_setting
-except ImportError:
-    from benchmarks.detector_training import parse_setting
+from benchmarks.detector_training import detector_trainer, parse_setting
+from benchmarks.table import Report, add_json_argument
 
 
 @dataclass(frozen=True)
@@ -100,13 +98,8 @@ def run_setting(s: Setting, run: str, cache: str | None) -> dict[str, float]:
     from mbw.boxes import box_diagonal
     from mbw.codecs.heatmaps import HeatmapCodec
     from mbw.datamodules import SyntheticDataModule
-    from mbw.metrics import pck, pck_auc
-    try:  # run as a script or as a module
-        from detector_training import detector_trainer
-    except ImportError:
-        from benchmarks.detector_training import detector_trainer
-
     from mbw.inference import predict_keypoints
+    from mbw.metrics import pck, pck_auc
     from mbw.models.detector import KeypointDetector
     from mbw.sequence import all_samples
 
@@ -149,6 +142,7 @@ def main() -> None:
     p.add_argument("--settings", nargs="+", default=[""], help="comma-separated key=value overrides per run")
     p.add_argument("--cache", default=None, help="scene cache (default $MBW_CACHE)")
     p.add_argument("--threads", type=int, default=2)
+    add_json_argument(p)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
@@ -161,12 +155,12 @@ def main() -> None:
         res = run_setting(s, args.run, args.cache)
         rows.append((changed, res))
         print(f"{changed}: " + ", ".join(f"{k} {v:.4g}" for k, v in res.items()), flush=True)
-    keys = list(rows[0][1])
-    print("\n| setting | " + " | ".join(keys) + " |")
-    print("|---" * (len(keys) + 1) + "|")
+    report = Report("detector_settings", args)
+    table = report.table(["setting", *rows[0][1]], formats={"train samples": ".0f", "train s": ".0f"})
     for name, res in rows:
-        print(f"| {name} | " + " | ".join(f"{res[k]:.0f}" if k in ("train samples", "train s") else f"{res[k]:.3f}"
-                                         for k in keys) + " |")
+        table.add(name, **res)
+    print("\n" + table.markdown())
+    report.write(args.json)
 
 
 if __name__ == "__main__":
