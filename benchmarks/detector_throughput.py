@@ -22,14 +22,13 @@ same load.
         --json /tmp/throughput.json
 
 (Run it as a module from the repository root, so the working tree's ``mbw`` is imported, not an
-installed one.) Prints markdown tables; writes JSON beside (``--json``, default ``detector_throughput.json`` in the
-working directory).
+installed one.) Prints markdown tables; ``--json PATH`` writes their rows and every run's raw timings (rewritten
+after each run, so an interrupted benchmark keeps the runs it finished).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import resource
 import tempfile
@@ -38,16 +37,13 @@ import warnings
 from collections import defaultdict
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import lightning as L
 import numpy as np
 import torch
 
-try:  # run as a script or as a module
-    from detector_training import parse_setting
-except ImportError:
-    from benchmarks.detector_training import parse_setting
+from benchmarks.detector_training import parse_setting
+from benchmarks.table import Report, add_json_argument
 
 STAGES = ("decode", "crop", "heatmap targets", "collate+loader", "augment", "forward", "backward", "optimizer",
           "logging", "validation", "other")
@@ -274,45 +270,49 @@ def main() -> None:
     p.add_argument("--every", type=int, default=4, help="true keypoints on every N-th frame join the labeled set")
     p.add_argument("--cache", default=None, help="scene cache (default $MBW_CACHE)")
     p.add_argument("--no-stages", action="store_true", help="no per-stage clocks (pure throughput)")
-    p.add_argument("--json", default="detector_throughput.json")
+    add_json_argument(p)
     args = p.parse_args()
+    report = Report("detector_throughput", args)
     warnings.filterwarnings("ignore")
     logging.getLogger("lightning.pytorch").setLevel(logging.ERROR)
     settings = [Setting.parse(t) for t in args.settings]
     results: list[dict] = []
+    report.data = {"settings": [asdict(s) for s in settings], "runs": results}
     for rep in range(args.repeats):
         for s in settings:
             r = run_setting(s, args.every, args.cache, not args.no_stages)
             r["repeat"] = rep
             results.append(r)
-            Path(args.json).write_text(json.dumps({"settings": [asdict(s) for s in settings], "runs": results},
-                                                  indent=1))  # so far (an interrupted run keeps its rows)
+            report.write(args.json)  # the runs so far (an interrupted benchmark keeps them)
             print(f"{r['setting']} (run {rep + 1}): {r['crops_per_cpu_s']:.1f} crops/CPU-s, {r['cpu_s']:.1f} CPU-s, "
                   f"{r['wall_s']:.1f} s wall{', ' + r['compiled'] if r['compiled'] else ''}", flush=True)
     base = [r["crops_per_cpu_s"] for r in results if r["setting"] == settings[0].name()]
     ref = float(np.mean(base))
-    print("\n| setting | crops/CPU-s (each run) | mean | vs first | CPU-s per run |")
-    print("|---|---|---|---|---|")
+    speed = report.table(["setting", "crops/CPU-s (each run)", "mean", "vs first", "CPU-s per run"],
+                         formats={"crops/CPU-s (each run)": lambda v: ", ".join(f"{x:.1f}" for x in v), "mean": ".1f",
+                                  "vs first": lambda v: f"{v:.2f}x", "CPU-s per run": ".1f"})
     for s in settings:
         rs = [r for r in results if r["setting"] == s.name()]
         v = [r["crops_per_cpu_s"] for r in rs]
-        print(f"| {s.name()} | {', '.join(f'{x:.1f}' for x in v)} | {np.mean(v):.1f} | {np.mean(v) / ref:.2f}x | "
-              f"{np.mean([r['cpu_s'] for r in rs]):.1f} |")
+        speed.add(s.name(), v, np.mean(v), np.mean(v) / ref, np.mean([r["cpu_s"] for r in rs]))
+    print("\n" + speed.markdown())
     staged = [r for r in results if r["stages"]]
     if staged:
-        print("\nCPU seconds per stage (mean over repeats; share of the run's CPU time):\n")
         names = list(dict.fromkeys(r["setting"] for r in staged))
-        print("| stage | " + " | ".join(names) + " |")
-        print("|---" * (len(names) + 1) + "|")
+        share = dict.fromkeys(names, lambda v: f"{v[0]:.1f} s ({v[1]:.0f}%)")
+        per_stage = report.table(["stage", *names], formats=share,
+                                 title="CPU seconds per stage (mean over repeats; share of the run's CPU time):")
         for st in STAGES:
             cells = []
             for n in names:
                 rs = [r for r in staged if r["setting"] == n]
                 sec = np.mean([r["stages"][st] for r in rs])
-                cells.append(f"{sec:.1f} s ({100 * sec / np.mean([r['cpu_s'] for r in rs]):.0f}%)")
-            print(f"| {st} | " + " | ".join(cells) + " |")
-    Path(args.json).write_text(json.dumps({"settings": [asdict(s) for s in settings], "runs": results}, indent=1))
-    print(f"\nJSON: {args.json}")
+                cells.append([sec, 100 * sec / np.mean([r["cpu_s"] for r in rs])])
+            per_stage.add(st, *cells)
+        print("\n" + per_stage.markdown())
+    report.write(args.json)
+    if args.json is not None:
+        print(f"\nJSON: {args.json}")
 
 
 if __name__ == "__main__":
