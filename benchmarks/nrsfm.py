@@ -28,9 +28,10 @@ precision >= 0.95 (best threshold in hindsight); ``accepted``, ``clean accepted`
 precision`` at the prior's calibrated threshold; ``reproj acc med`` = median full
 reprojection error of the accepted clean samples.
 
-Usage: ``python benchmarks/nrsfm.py [--sets Cheetah Monkey synth human] [--views 2 3]
+Usage: ``python -m benchmarks.nrsfm [--sets Cheetah Monkey synth human] [--views 2 3]
 [--trusted 0.01 0.02] [--regimes clean gross subtle] [--seeds 0 1 2]
-[--prior training.max_steps=3000 ...] [--no-baselines]``. Prints markdown tables.
+[--prior training.max_steps=3000 ...] [--no-baselines] [--json PATH]``. Prints markdown tables (``--json``:
+their rows, and every row's full measurements).
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks.corrupt import corrupt
+from benchmarks.lowrank import low_rank_nrsfm
+from benchmarks.table import Report, add_json_argument
 from mbw.boxes import box_diagonal
 from mbw.filters import (
     LowRankFilter,
@@ -59,13 +63,6 @@ from mbw.geometry import factorize_views, procrustes, triangulate_dlt
 from mbw.io.zoo import load_zoo
 from mbw.metrics import MIRROR, average_precision, best_mirror, pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
-
-try:  # run as a script (python benchmarks/nrsfm.py) or as a module (python -m benchmarks.nrsfm)
-    from corrupt import corrupt
-    from lowrank import low_rank_nrsfm
-except ImportError:
-    from benchmarks.corrupt import corrupt
-    from benchmarks.lowrank import low_rank_nrsfm
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "multiview-keypoints"
@@ -308,6 +305,8 @@ COLUMNS_OUT = [
 
 
 def _cell(k: str, v) -> str:
+    """A cell of column ``k``: PA, times and the trusted share with one decimal, reprojections with two, other
+    floats with three."""
     if isinstance(v, np.floating):
         v = float(v)
     if not isinstance(v, float):
@@ -317,11 +316,12 @@ def _cell(k: str, v) -> str:
     return f"{v:.3f}"
 
 
-def table(rows: list[dict], columns: list[str]) -> str:
-    out = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+def table(report: Report, rows: list[dict], columns: list[str], title: str) -> str:
+    """``rows`` (each row's ``columns``) as a table of ``report``, in markdown."""
+    t = report.table(columns, title=title, formats={c: (lambda v, c=c: _cell(c, v)) for c in columns})
     for r in rows:
-        out.append("| " + " | ".join(_cell(k, r.get(k, "")) for k in columns) + " |")
-    return "\n".join(out)
+        t.add(**{k: r.get(k) for k in columns})
+    return t.markdown()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -337,7 +337,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prior", nargs="*", default=[], metavar="PART.FIELD=VALUE",
                    help="PriorConfig overrides, e.g. training.max_steps=4000 model.dims=256,128,64")
     p.add_argument("--no-baselines", action="store_true", help="only the prior (faster)")
+    add_json_argument(p)
     args = p.parse_args(argv)
+    report = Report("nrsfm", args)
     torch.set_num_threads(1)
     rows, notes = [], []
     for seed in args.seeds:
@@ -359,17 +361,18 @@ def main(argv: list[str] | None = None) -> int:
     clean = [r for r in rows if r["regime"] == "clean"]
     corr = [r for r in rows if r["regime"] != "clean"]
     if clean:
-        print("3D from clean candidates (PA-MPJPE in % of the shape radius; reprojection in % of the box)\n")
-        print(table(clean, COLUMNS_3D))
+        print(table(report, clean, COLUMNS_3D,
+                    "3D from clean candidates (PA-MPJPE in % of the shape radius; reprojection in % of the box)"))
         print()
     if corr:
-        print("Outlier filtering (30% of the non-trusted samples corrupted)\n")
-        print(table(corr, COLUMNS_OUT))
+        print(table(report, corr, COLUMNS_OUT, "Outlier filtering (30% of the non-trusted samples corrupted)"))
         print()
     if args.prior:
-        print(f"prior overrides: {' '.join(args.prior)}")
+        report.note(f"prior overrides: {' '.join(args.prior)}")
     for n in notes:
-        print(f"- {n}")
+        report.note(f"- {n}")
+    report.data["rows"] = rows
+    report.write(args.json)
     return 0
 
 
