@@ -20,10 +20,10 @@ JSON of every iteration (``RUN/iterations/iter_XX/metrics.json``). Three groups:
 report) and the grid, so the whole benchmark fits a shared 2-core CPU in well under an hour.
 A failed run is kept as a row with its exit code and the last error line of its log.
 
-Usage: ``python benchmarks/pipeline.py [--quick] [--only filters|views|scaling]
+Usage: ``python -m benchmarks.pipeline [--quick] [--only filters|views|scaling]
 [--filters prior none] [--scene-seeds 0 1 2] [--views-filters prior none] [--combos 3x0.015 2x0.02]
-[--config conf/demo_human.yaml] [--out-dir DIR] [--threads 1] [--timeout 1800] [-- MORE FIT ARGS]``.
-Prints markdown tables (with several scene seeds, a mean row per filter).
+[--config conf/demo_human.yaml] [--out-dir DIR] [--threads 1] [--timeout 1800] [--json PATH] [-- MORE FIT ARGS]``.
+Prints markdown tables (with several scene seeds, a mean row per filter); ``--json PATH``: their rows.
 """
 
 from __future__ import annotations
@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+from benchmarks.table import Report, Table, add_json_argument
 
 REPO = Path(__file__).resolve().parents[1]
 CB = "--bootstrap."
@@ -171,10 +173,9 @@ def run_one(spec: Spec, out_dir: Path, quick: bool, threads: int, timeout: float
     return res
 
 
-def fmt(x: Any, spec: str = "{:.3f}") -> str:
-    if isinstance(x, int | float) and x == x:
-        return spec.format(x)
-    return "-"
+def num(x: Any) -> float | int | None:
+    """``x`` when it is a number (not NaN), else None (a ``-`` cell)."""
+    return x if isinstance(x, int | float) and not isinstance(x, bool) and x == x else None
 
 
 def status(r: Result) -> str:
@@ -187,30 +188,28 @@ def mean_of(results: list[Result], key: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def table_filters(results: list[Result]) -> str:
+def table_filters(report: Report, results: list[Result], title: str = "") -> Table:
     """One row per run, then (with several scene seeds) one mean row per filter."""
     n_iter = max((len(r.iterations) for r in results), default=0)
     head = ["filter", "scene seed", "PCK AUC", "PCK@0.05", "accepted precision", "labeled fraction",
             "PA-MPJPE", "wall (s)"] + [f"AUC it{k}" for k in range(n_iter)] + ["status"]
-    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    table = report.table(head, title=title, formats={"PA-MPJPE": ".4f", "wall (s)": ".0f"}, empty="-")
     for r in results:
         f = r.final
-        aucs = [fmt(m.get("pck_auc")) for m in r.iterations] + ["-"] * (n_iter - len(r.iterations))
-        rows.append("| " + " | ".join([
-            r.spec.filter, str(r.spec.scene_seed), fmt(f.get("pck_auc")), fmt(f.get("pck@0.05")),
-            fmt(f.get("accepted_precision")), fmt(f.get("labeled_fraction")),
-            fmt(f.get("pa_mpjpe"), "{:.4f}"), fmt(r.wall_s, "{:.0f}"), *aucs, status(r)]) + " |")
+        aucs = [num(m.get("pck_auc")) for m in r.iterations] + [None] * (n_iter - len(r.iterations))
+        table.add(r.spec.filter, r.spec.scene_seed, num(f.get("pck_auc")), num(f.get("pck@0.05")),
+                  num(f.get("accepted_precision")), num(f.get("labeled_fraction")), num(f.get("pa_mpjpe")),
+                  num(r.wall_s), *aucs, status(r))
     seeds = sorted({r.spec.scene_seed for r in results})
     if len(seeds) > 1:
         for name in dict.fromkeys(r.spec.filter for r in results):
             rs = [r for r in results if r.spec.filter == name]
             n_ok = sum(r.ok for r in rs)
-            rows.append("| " + " | ".join([
-                f"**{name}, mean**", f"{n_ok} of {len(rs)}", fmt(mean_of(rs, "pck_auc")),
-                fmt(mean_of(rs, "pck@0.05")), fmt(mean_of(rs, "accepted_precision")),
-                fmt(mean_of(rs, "labeled_fraction")), fmt(mean_of(rs, "pa_mpjpe"), "{:.4f}"),
-                fmt(float(np.mean([r.wall_s for r in rs])), "{:.0f}"), *["-"] * n_iter, ""]) + " |")
-    return "\n".join(rows)
+            table.add(f"**{name}, mean**", f"{n_ok} of {len(rs)}", num(mean_of(rs, "pck_auc")),
+                      num(mean_of(rs, "pck@0.05")), num(mean_of(rs, "accepted_precision")),
+                      num(mean_of(rs, "labeled_fraction")), num(mean_of(rs, "pa_mpjpe")),
+                      num(float(np.mean([r.wall_s for r in rs]))), *[None] * n_iter, "")
+    return table
 
 
 def manual_frames(r: Result) -> int | str:
@@ -222,20 +221,20 @@ def manual_frames(r: Result) -> int | str:
         return int(z["manual"].any(axis=1).sum())
 
 
-def table_views(results: list[Result]) -> str:
+def table_views(report: Report, results: list[Result], title: str = "") -> Table:
     head = ["views", "labels", "filter", "scene seed", "manual frames", "PCK AUC", "PCK@0.05", "accepted precision",
             "labeled fraction", "PA-MPJPE", "AUC it1 -> itK", "wall (s)", "status"]
-    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    table = report.table(head, title=title, empty="-", formats={
+        "PA-MPJPE": ".4f", "wall (s)": ".0f",
+        "AUC it1 -> itK": lambda v: " -> ".join("-" if x is None else f"{x:.3f}" for x in v)})
     for r in results:
         f, s = r.final, r.spec
         it1 = r.iterations[1].get("pck_auc") if len(r.iterations) > 1 else None
-        trend = f"{fmt(it1)} -> {fmt(f.get('pck_auc'))}" if it1 is not None else "-"
-        rows.append("| " + " | ".join([
-            str(s.views), f"{100 * s.label_fraction:g}%", s.filter, str(s.scene_seed), str(manual_frames(r)),
-            fmt(f.get("pck_auc")), fmt(f.get("pck@0.05")), fmt(f.get("accepted_precision")),
-            fmt(f.get("labeled_fraction")), fmt(f.get("pa_mpjpe"), "{:.4f}"), trend,
-            fmt(r.wall_s, "{:.0f}"), status(r)]) + " |")
-    return "\n".join(rows)
+        trend = [num(it1), num(f.get("pck_auc"))] if it1 is not None else None
+        table.add(s.views, f"{100 * s.label_fraction:g}%", s.filter, s.scene_seed, manual_frames(r),
+                  num(f.get("pck_auc")), num(f.get("pck@0.05")), num(f.get("accepted_precision")),
+                  num(f.get("labeled_fraction")), num(f.get("pa_mpjpe")), trend, num(r.wall_s), status(r))
+    return table
 
 
 def stage_times(r: Result) -> dict[str, float]:
@@ -247,20 +246,17 @@ def stage_times(r: Result) -> dict[str, float]:
     return t
 
 
-def table_scaling(results: list[Result]) -> str:
-    head = ["frames", "samples", "flow (s)", "prior (s)", "detector predict (s)",
-            "rest: start-up, scene, detector training, outputs (s)", "wall (s)",
-            "wall / frame (ms)", "peak RSS (MB)", "PCK AUC", "status"]
-    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+def table_scaling(report: Report, results: list[Result], title: str = "") -> Table:
+    seconds = ["flow (s)", "prior (s)", "detector predict (s)", "rest: start-up, scene, detector training, outputs (s)"]
+    head = ["frames", "samples", *seconds, "wall (s)", "wall / frame (ms)", "peak RSS (MB)", "PCK AUC", "status"]
+    table = report.table(head, title=title, empty="-", formats={
+        **dict.fromkeys(seconds, ".1f"), **dict.fromkeys(["wall (s)", "wall / frame (ms)", "peak RSS (MB)"], ".0f")})
     for r in results:
         t = stage_times(r)
-        rows.append("| " + " | ".join([
-            str(r.spec.frames), str(r.spec.frames * r.spec.views), fmt(t["flow"], "{:.1f}"),
-            fmt(t["prior"], "{:.1f}"), fmt(t["detector_predict"], "{:.1f}"),
-            fmt(t["other"], "{:.1f}"), fmt(r.wall_s, "{:.0f}"),
-            fmt(1000 * r.wall_s / r.spec.frames, "{:.0f}"), fmt(r.peak_rss_mb, "{:.0f}"),
-            fmt(r.final.get("pck_auc")), status(r)]) + " |")
-    return "\n".join(rows)
+        table.add(r.spec.frames, r.spec.frames * r.spec.views, num(t["flow"]), num(t["prior"]),
+                  num(t["detector_predict"]), num(t["other"]), num(r.wall_s), num(1000 * r.wall_s / r.spec.frames),
+                  num(r.peak_rss_mb), num(r.final.get("pck_auc")), status(r))
+    return table
 
 
 def grid(group: str, filters: list[str], seeds: list[int], views_filters: list[str],
@@ -309,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, default=REPO / "conf" / "demo.yaml",
                    help="base config of every run (default conf/demo.yaml; conf/demo_human.yaml for the person)")
     p.add_argument("extra", nargs="*", help="more mbw fit arguments for every run (after --)")
+    add_json_argument(p)
     args = p.parse_args(argv)
+    report = Report("pipeline", args)
     groups = args.only or ["filters", "views", "scaling"]
     out_dir = args.out_dir.resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -323,17 +321,16 @@ def main(argv: list[str] | None = None) -> int:
         return done[key]
 
     t0 = time.perf_counter()
-    tables = []
     for group in groups:
         specs = grid(group, args.filters, args.scene_seeds, args.views_filters, args.combos)
         results = [run(with_config_scene(s, args.config)) for s in specs]
         render = {"filters": table_filters, "views": table_views, "scaling": table_scaling}[group]
-        tables.append(f"### {group}\n\n{render(results)}\n")
-        print(tables[-1], flush=True)
-    print(f"total wall time {time.perf_counter() - t0:.0f} s; quick overrides: "
-          f"{' '.join(quick_overrides()) if args.quick else 'none (the config as is)'}; "
-          f"OMP_NUM_THREADS={args.threads}; config {args.config}; extra: {' '.join(args.extra) or 'none'}",
-          flush=True)
+        print(render(report, results, title=f"### {group}").markdown() + "\n", flush=True)
+        report.write(args.json)  # the groups so far
+    report.note(f"total wall time {time.perf_counter() - t0:.0f} s; quick overrides: "
+                f"{' '.join(quick_overrides()) if args.quick else 'none (the config as is)'}; "
+                f"OMP_NUM_THREADS={args.threads}; config {args.config}; extra: {' '.join(args.extra) or 'none'}")
+    report.write(args.json)
     ok = all(r.ok for r in done.values())
     return 0 if ok else 1
 
