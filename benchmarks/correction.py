@@ -1,6 +1,6 @@
 """The correction stage, measured and not in the loop (docs/benchmarks.md, "Can the wrong joints be
 corrected?"): per joint and view, one of a few hypotheses, or none. Used by
-``benchmarks/error_analysis.py --hypotheses``; kept here, outside ``mbw/``, so the measurement can be
+``python -m benchmarks.error_analysis --hypotheses``; kept here, outside ``mbw/``, so the measurement can be
 rerun.
 
 Pure numpy (the shape prior enters only as a ``reproject`` function, (M, V, P, 2) -> (M, V, P, 2)
