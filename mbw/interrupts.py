@@ -3,8 +3,8 @@
 Lightning turns a ``KeyboardInterrupt`` inside ``Trainer.fit`` into ``sys.exit(1)`` (after
 ignoring further Ctrl-C), the flow stage runs a nested Trainer inside the outer
 one, and an interrupt that lands in a finaliser (``__del__``, a weakref callback) is printed and
-swallowed by Python. So what a user saw after Ctrl-C used to depend on where it landed: status 1,
-status 0 (the run went on), or death by the signal. :class:`CtrlC` records the request itself:
+swallowed by Python. Left to those, what a user sees after Ctrl-C depends on where it lands: status 1,
+status 0 (the run goes on), or death by the signal. :class:`CtrlC` records the request itself:
 
 * its SIGINT handler sets :attr:`CtrlC.requested` and raises ``KeyboardInterrupt`` as Python's
   default handler does;

@@ -55,7 +55,7 @@ class JointState(enum.IntEnum):
 
 
 _ARRAYS = ("W", "manual", "residual", "accepted", "source", "S", "box", "joint_state", "likelihood")
-_OPTIONAL = ("joint_state", "likelihood")  # absent from label sets written before per-joint decisions
+_OPTIONAL = ("joint_state", "likelihood")  # a file may lack them: LabelSet() derives them from the samples
 
 
 @dataclass(init=False)

@@ -108,7 +108,7 @@ def _config(project: Path) -> dict:
 
 def _extras(project: Path, cfg: dict) -> dict:
     """mbw's extras of a project it wrote: ``pairs``, ``views``, ``videos`` from ``mbw.json``
-    (from the ``mbw_*`` keys of config.yaml in projects written before it), else {}."""
+    (else from the ``mbw_*`` keys of the project's config.yaml), else {}."""
     path = project / SIDE_FILE
     if path.is_file():
         from mbw.io.jsonfile import read_json

@@ -76,8 +76,9 @@ class PriorModelConfig:
             the plain weighted solve; the robust loss already discounts bad joints).
         view_iters: robust view re-weighting rounds at inference.
 
-    Test-time refinement, a linear (rank-3K) decoder, its low-rank initialisation and shape
-    normalisation were measured and rejected (docs/benchmarks.md, "Candidates"), and removed.
+    The network has no test-time refinement, linear (rank-3K) decoder, low-rank initialisation or
+    shape normalisation: none of them beats it on both the 3D and the outlier ranking
+    (docs/benchmarks.md, "Candidates").
     """
 
     dims: tuple[int, ...] = (256, 128, 64)
@@ -117,8 +118,8 @@ class PriorTrainingConfig:
             validation error, a calibrated threshold that accepts wrong joints and a 3D two to
             three times worse (docs/benchmarks.md, "Restarts").
 
-    Distillation from a low-rank NRSfM was measured and rejected (docs/benchmarks.md,
-    "Candidates"), and removed.
+    Training has no distillation from a low-rank NRSfM: it gives a worse 3D (docs/benchmarks.md,
+    "Candidates").
     """
 
     lr: float = 2e-3
@@ -216,7 +217,7 @@ class NRSfMPrior(L.LightningModule):
         """w (B, V, P, 2) normalised, mask (B, V, P) -> codes (B, V, K).
 
         The 'gram' head reads the code from the blocks' Gram matrix and never needs the
-        rotation factorisation (its power iterations were about a quarter of a training step)."""
+        rotation factorisation (its power iterations cost about a quarter of a training step)."""
         B, V, P, _ = w.shape
         if self.gram_head is not None:
             M = self.encoder.blocks(w.reshape(B * V, P, 2), mask.reshape(B * V, P))  # (BV, 6, k)

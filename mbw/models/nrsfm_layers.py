@@ -150,8 +150,8 @@ def pool_views(code: Tensor, view_weight: Tensor, eps: float = 1e-9) -> Tensor:
 class ShapeDecoder(nn.Module):
     """Code (k_n,) -> canonical 3D shape (P, 3) through the mirrored dictionary sizes
     (k_n -> ... -> k1 -> 3P), with ReLU (non-negative sparse codes) between layers, centred.
-    (A linear rank-3K last map and unit-radius shapes were measured and rejected:
-    docs/benchmarks.md, "Candidates".)"""
+    (A linear rank-3K last map or unit-radius shapes do not beat it on both the 3D and the outlier
+    ranking: docs/benchmarks.md, "Candidates".)"""
 
     def __init__(self, num_joints: int, dims: Sequence[int]) -> None:
         super().__init__()
