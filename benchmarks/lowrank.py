@@ -6,8 +6,8 @@ by :func:`~mbw.geometry.onp_weak_perspective`), and the mean, basis and per-fram
 to every sample's 2D by Adam on a robust reprojection loss. The views of one frame share its
 shape, so two or more views pin the depth down; the shared low-rank space ties the frames
 together. This is the linear baseline the learned prior (:mod:`mbw.models.nrsfm`) is measured
-against in ``benchmarks/nrsfm.py`` (it was also tried as an initialisation and a distillation
-target of the prior: rejected, docs/benchmarks.md).
+against in ``python -m benchmarks.nrsfm`` (as an initialisation or a distillation target of the prior it
+does not beat the prior's own training: docs/benchmarks.md, "Candidates").
 
 The mean shape starts from per-frame Tomasi-Kanade factorisations (frames with 2+ views),
 aligned by Procrustes (mirror allowed) and averaged; the basis starts small and random.
