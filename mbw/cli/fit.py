@@ -137,6 +137,12 @@ def main(argv: list[str]) -> int:
             ours = _our_error(exc)  # e.g. a check of ours that jsonargparse ran while parsing
             msg = str(ours) if ours is not None else _condense(" ".join(str(exc).split()))
             raise ConfigError(f"{where}: {msg}" if where else msg) from None
+        except ValueError as exc:  # jsonargparse instantiating a class whose own check failed
+            ours = _our_error(exc)
+            if ours is None:
+                raise
+            where = _config_file(args)
+            raise ConfigError(f"{where}: {ours}" if where else str(ours)) from None
         except (KeyboardInterrupt, SystemExit):
             # Lightning turns Ctrl-C into sys.exit(1), also in the nested prior/flow Trainers
             if not ctrl_c.requested:

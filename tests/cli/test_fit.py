@@ -202,6 +202,7 @@ def lightning_import_cpu() -> float:
     (["--bootstrap.flow.merge", "bogus"], "bootstrap.flow.merge"),
     (["--bootstrap.flow.backend", "raft"], "flow backend 'raft' needs weights"),
     (["--data.init_args.category", "bogus"], "category"),
+    (["--data.init_args.frames", "0"], "synthetic scene: frames must be an integer >= 2, got 0"),
 ])
 def test_a_bad_choice_exits_2_when_parsed(bad, says, tmp_path, lightning_import_cpu):
     """A choice that cannot work stops when the config is read: one line, exit 2, in seconds,
