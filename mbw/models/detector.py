@@ -118,6 +118,8 @@ class KeypointDetector(L.LightningModule):
         if schedule_epochs is not None and schedule_epochs < 1:
             raise ValueError(f"schedule_epochs must be >= 1 or None, got {schedule_epochs}")
         flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
+        if isinstance(codec, dict):  # Lightning's load_from_checkpoint passes the saved plain values
+            codec = HeatmapCodec(**codec)
         self.save_hyperparameters()
         self.hparams["flip_pairs"] = flip_pairs
         self.hparams["codec"] = codec.as_dict()  # plain values: checkpoints hold no objects of ours

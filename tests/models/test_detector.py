@@ -194,6 +194,8 @@ def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
     assert loaded.codec == TINY["codec"] and loaded.codec != HeatmapCodec()
     assert torch.load(best, weights_only=True)["hyper_parameters"]["codec"] == {"input_size": 64, "heatmap_size": 16,
                                                                                "sigma": 1.0}
+    # and Lightning's own loader rebuilds the codec from those values
+    assert KeypointDetector.load_from_checkpoint(best, map_location="cpu").codec == TINY["codec"]
     # the loaded checkpoint predicts exactly what the in-memory best model predicts
     again = load_detector(best)
     a, _ = predict_keypoints(loaded, dm.seq, all_samples(6, 1), dm.box, progress=False)
