@@ -310,14 +310,15 @@ class NRSfMPrior(L.LightningModule):
         return self._output(S, code, view_code, w, mask, centre, scale, W, vw)
 
     # ------------------------------------------------------------------ training
-    def _loss(self, out: NRSfMOutput, W: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
+    def _loss(self, w_hat: Tensor, w: Tensor, mask: Tensor, weight: Tensor, trusted: Tensor) -> Tensor:
         """Per-joint reprojection loss in normalised units, weighted per sample: the
-        ``trusted_loss`` on trusted samples, the (annealed) robust ``loss`` on the others."""
+        ``trusted_loss`` on trusted samples, the (annealed) robust ``loss`` on the others.
+
+        w_hat (B, V, P, 2) the reprojection and w (B, V, P, 2) the 2D, both normalised; mask
+        (B, V, P) the present joints; weight (B, V) and trusted (B, V) per sample."""
         hp = self.training_config
-        mask = torch.isfinite(W).all(-1)
-        w, _, _ = normalize_2d(W, mask)
-        err = (out.w_hat - w).norm(dim=-1)  # (B, V, P)
-        m = mask.to(W.dtype) * weight.unsqueeze(-1)
+        err = (w_hat - w).norm(dim=-1)  # (B, V, P)
+        m = mask.to(w.dtype) * weight.unsqueeze(-1)
         frac = min(1.0, self.steps_done / max(1, hp.anneal_steps))
         c_cand = hp.loss_scale * (5.0 - 4.0 * frac)
         rho = torch.where(
@@ -331,7 +332,7 @@ class NRSfMPrior(L.LightningModule):
         W, weight, trusted = batch["W"], batch["weight"], batch["trusted"]  # (B,V,P,2), (B,V), (B,V)
         hp = self.training_config
         mask = torch.isfinite(W).all(-1)  # (B, V, P)
-        w, centre, scale = normalize_2d(W, mask)
+        w, _, _ = normalize_2d(W, mask)
         # encoder input: joint dropout + jitter; loss and OnP use every present joint
         keep = mask & (torch.rand_like(w[..., 0]) >= hp.joint_dropout)
         keep = torch.where(keep.any(-1, keepdim=True), keep, mask)
@@ -342,8 +343,9 @@ class NRSfMPrior(L.LightningModule):
         vkeep = torch.where(vkeep.any(-1, keepdim=True), vkeep, present)
         code = pool_views(view_code, vkeep.to(W.dtype))
         S = self.decoder(code)
-        out = self._output(S, code, view_code, w, mask, centre, scale, W, vkeep.to(W.dtype), onp_iters=0)
-        return self._loss(out, W, weight, trusted)
+        # the loss needs only the normalised reprojection: no pixels, residuals or camera outputs
+        _, _, _, w_hat = self._cameras(S, w, mask, iters=0)
+        return self._loss(w_hat, w, mask, weight, trusted)
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         """The mean reprojection error of a batch's present joints, as a fraction of each sample's
