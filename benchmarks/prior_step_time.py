@@ -8,8 +8,14 @@ runtime.num_threads=N``) for ``--steps`` optimiser steps and the user CPU time o
 the CPU per step. Run it at two step counts to separate the per-step cost from the fixed one
 (scoring and calibration). ``--profile`` adds cProfile's top functions by own time.
 
+``--loop`` times the training steps alone instead of a fit: the module's ``training_step``,
+``backward`` and optimiser step (as :func:`mbw.prior.training.train_prior` runs them, without
+validation) over the fit's own training batches, ``--steps`` of them after ``--warmup``, with
+``time.process_time`` (the mean, and the best of 10 blocks); ``--torch-profile`` adds
+``torch.profiler``'s ops by own CPU time.
+
 Usage: ``python -m benchmarks.prior_step_time [--frames 1400] [--steps 300] [--profile]
-[--prior training.batch_size=16 ...] [--json PATH]``.
+[--loop [--warmup 20] [--torch-profile]] [--prior training.batch_size=16 ...] [--json PATH]``.
 """
 
 from __future__ import annotations
@@ -21,11 +27,51 @@ import resource
 import time
 
 import numpy as np
+import torch
 
 from benchmarks.corrupt import corrupt
 from benchmarks.table import Report, add_json_argument
+from mbw.models.nrsfm import NRSfMPrior
 from mbw.prior import PriorConfig, ShapePriorFilter
+from mbw.prior.data import split_frames, training_loaders
 from mbw.synth import generate_scene
+
+
+def loop_time(W: np.ndarray, trusted: np.ndarray, cfg: PriorConfig, steps: int, warmup: int,
+              profile: bool) -> tuple[float, float]:
+    """CPU ms per training step (``time.process_time``) of ``steps`` steps after ``warmup``, on
+    the batches the fit of ``cfg`` would draw, in 10 blocks: (the mean, the best block); with
+    ``profile``, print torch.profiler's table instead."""
+    W = W.astype(np.float32)
+    train_f, val_f = split_frames(trusted, cfg.training, cfg.seed)
+    train_dl, _ = training_loaders(W, trusted, train_f, val_f, cfg.training, cfg.seed)
+    batches = [b for _ in range((steps + warmup) // len(train_dl) + 1) for b in train_dl][: steps + warmup]
+    torch.manual_seed(cfg.seed)
+    module = NRSfMPrior(W.shape[2], cfg.model, cfg.training).train()
+    opt = module.configure_optimizers()["optimizer"]
+    torch.set_num_threads(cfg.runtime.num_threads or torch.get_num_threads())
+
+    def run(part: list[dict[str, torch.Tensor]], first: int) -> None:
+        for i, batch in enumerate(part, first):
+            module.steps_done = i
+            opt.zero_grad(set_to_none=True)
+            loss = module.training_step(batch, i)
+            loss.backward()
+            opt.step()
+
+    run(batches[:warmup], 0)
+    if profile:
+        with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+            run(batches[warmup:], warmup)
+        print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=30))
+        return float("nan"), float("nan")
+    blocks = np.array_split(np.arange(warmup, warmup + steps), min(10, max(1, steps)))
+    ms = []
+    for idx in blocks:  # the best block is the figure least disturbed by other jobs on a shared machine
+        cpu0 = time.process_time()
+        run(batches[idx[0] : idx[-1] + 1], int(idx[0]))
+        ms.append(1000 * (time.process_time() - cpu0) / len(idx))
+    return float(np.mean(ms)), float(np.min(ms))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trusted", type=int, default=20)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--profile", action="store_true", help="print cProfile's top 25 functions by own time")
+    p.add_argument("--loop", action="store_true", help="time the training steps alone (no fit)")
+    p.add_argument("--warmup", type=int, default=20, help="untimed steps before the timed ones (--loop)")
+    p.add_argument("--torch-profile", action="store_true", help="print torch.profiler's ops (--loop)")
     p.add_argument("--prior", nargs="*", default=[], metavar="PART.FIELD=VALUE")
     add_json_argument(p)
     args = p.parse_args(argv)
@@ -42,6 +91,15 @@ def main(argv: list[str] | None = None) -> int:
     trusted[np.linspace(0, args.frames - 1, args.trusted).round().astype(int)] = True
     c = corrupt(sc.W, "gross", 0.3, np.random.default_rng(2), protect=trusted)
     cfg = PriorConfig(seed=0).with_overrides([f"training.max_steps={args.steps}", *args.prior])
+    if args.loop:
+        mean, best = loop_time(c.W, trusted, cfg, args.steps, args.warmup, args.torch_profile)
+        report = Report("prior_step_time", args)
+        table = report.table(["steps", "CPU ms per step", "best block", "batch", "overrides"],
+                             formats={"CPU ms per step": ".2f", "best block": ".2f"})
+        table.add(args.steps, mean, best, cfg.training.batch_size, " ".join(args.prior) or "-")
+        print(table.markdown())
+        report.write(args.json)
+        return 0
     flt = ShapePriorFilter(cfg)
     prof = cProfile.Profile() if args.profile else None
     cpu0, t0 = resource.getrusage(resource.RUSAGE_SELF).ru_utime, time.perf_counter()
