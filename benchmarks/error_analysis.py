@@ -187,21 +187,6 @@ def _print(report: Report, columns: list[str], rows, digits: int = 3) -> Table:
     return table
 
 
-def _run_prior_config(run: Path):
-    """The run's prior settings (its saved LightningCLI config), else the defaults."""
-    import yaml
-
-    from mbw.prior import PriorConfig
-
-    cfg = run / "lightning_logs" / "version_0" / "config.yaml"
-    if cfg.is_file():
-        loop = yaml.safe_load(cfg.read_text())["bootstrap"]
-        # bootstrap.filter.init_args.config (bootstrap.prior in older runs)
-        init_args = (loop.get("filter") or {}).get("init_args") or {}
-        return PriorConfig.from_dict(init_args.get("config", loop.get("prior")))
-    return PriorConfig(seed=0)
-
-
 def hypothesis_analysis(args: argparse.Namespace, report: Report, labels, sk, W_gt: np.ndarray,
                         diag: np.ndarray) -> None:
     """``--hypotheses``: see the module docstring."""
@@ -218,6 +203,7 @@ def hypothesis_analysis(args: argparse.Namespace, report: Report, labels, sk, W_
         predict_hypotheses,
         swap_test,
     )
+    from benchmarks.final_3d import run_prior_config
     from mbw.datamodules import MBWZooDataModule
     from mbw.inference import predict_keypoints
     from mbw.labels import JointState, LabelSet
@@ -238,7 +224,7 @@ def hypothesis_analysis(args: argparse.Namespace, report: Report, labels, sk, W_
     W_flow = np.load(tracks[0])["W"].astype(np.float32) if tracks else None
     perm = sk.flip_permutation()
     chains = limb_chains(sk.pairs, sk.bones)
-    prior_cfg = _run_prior_config(args.run)
+    prior_cfg = run_prior_config(args.run)
     N = labels.num_frames
 
     def case(title: str, ckpt: Path, box: np.ndarray, candidate: np.ndarray | None, where: np.ndarray) -> None:

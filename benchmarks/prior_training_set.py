@@ -32,21 +32,8 @@ COLUMNS = ["run", "training set", "val error", "threshold", "wrong share", "AP r
            "AP leave-one-out", "under threshold", "their precision", "PA-MPJPE all", "PA-MPJPE it0 frames", "cpu s"]
 
 
-def leave_one_out(prior, W: np.ndarray, diag: np.ndarray) -> np.ndarray:
-    """(N, V, P) distance of each joint of ``W`` (N, V, P, 2) to its reprojection when that joint
-    (in that view) is left out of the prior's input, in box diagonals."""
-    N, V, P, _ = W.shape
-    out = np.full((N, V, P), np.nan)
-    for v in range(V):
-        for j in range(P):
-            Wm = W.copy()
-            Wm[:, v, j] = np.nan
-            W_hat = prior.predict(Wm)["W_hat"]
-            out[:, v, j] = np.linalg.norm(W_hat[:, v, j] - W[:, v, j], axis=-1) / diag[:, v]
-    return out
-
-
 def measure(run: Path, scene: Path, table) -> None:
+    from benchmarks.correction import leave_one_out
     from benchmarks.final_3d import run_prior_config
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet, Source
@@ -94,7 +81,8 @@ def measure(run: Path, scene: Path, table) -> None:
                "PA-MPJPE all": pa_mpjpe(S[ok], S_gt[ok]),
                "PA-MPJPE it0 frames": pa_mpjpe(S[ok & frames0], S_gt[ok & frames0])}
         if name == "loop":
-            loo = np.nan_to_num(leave_one_out(prior, W_det, diag), nan=9.0)
+            W_loo = leave_one_out(lambda W, f=prior: f.predict(W)["W_hat"], W_det)  # (N, V, P, 2)
+            loo = np.nan_to_num(np.linalg.norm(W_loo - W_det, axis=-1) / diag[..., None], nan=9.0)
             row["AP leave-one-out"] = average_precision(loo[ev], wrong[ev])
         row["cpu s"] = time.process_time() - t
         table.add(**row)

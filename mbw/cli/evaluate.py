@@ -99,6 +99,8 @@ def _run_3d(args: argparse.Namespace, run_dir: RunDir) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.threshold > 0:  # also NaN
+        raise InputError(None, f"--threshold must be a fraction of the box diagonal > 0, got {args.threshold:g}")
     run_dir = RunDir(args.run)
     if not run_dir.root.is_dir():
         raise InputError(run_dir.root, "run directory not found")

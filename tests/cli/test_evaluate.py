@@ -51,6 +51,9 @@ def test_evaluate_bad_inputs_exit_2(tmp_path, capsys):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "junk.npz")]) == 2
     assert "junk.npz" in capsys.readouterr().err
+    for bad in ("0", "-0.05", "nan"):
+        assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz"), "--threshold", bad]) == 2
+        assert "--threshold must be a fraction of the box diagonal > 0" in capsys.readouterr().err
 
 
 TRUTH = {"bias": -1.0, "residual": -1.5, "peak": 5.0, "flow_bias": 0.5, "flow_residual": -2.0}
