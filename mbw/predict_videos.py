@@ -133,7 +133,8 @@ def predict_videos(
             from mbw.viz import write_labeled_video
 
             fps = config.fps or (src.fps if isinstance(src, VideoSource) and src.fps > 0 else 30.0)
-            write_labeled_video((seq.frame(0, i) for i in range(n)), W, skel, out / f"{name}_labeled.mp4", fps=fps)
+            write_labeled_video((seq.frame(0, i) for i in range(n)), W, skel, out / f"{name}_labeled.mp4", fps=fps,
+                                progress=progress)
         done.append(ViewPrediction(name=name, path=path, num_frames=n, peak=peak))
         if on_view is not None:
             on_view(done[-1])

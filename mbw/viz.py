@@ -94,9 +94,11 @@ def write_labeled_video(
     fps: float = 30,
     accepted: np.ndarray | None = None,
     color: tuple[int, int, int] = (255, 200, 0),
+    progress: bool = True,
 ) -> Path:
     """Write an H.264 ``yuv420p`` mp4 (plays in browsers) of ``frames`` with ``keypoints``
-    (N, P, 2) drawn on them, through PyAV (:func:`mbw.io.video.write_video`).
+    (N, P, 2) drawn on them, through PyAV (:func:`mbw.io.video.write_video`), with a progress
+    bar unless ``progress`` is False.
 
     frames: N RGB uint8 images (H, W, 3) of one size; ``accepted`` (N,) bool optional
     outline per frame. Written atomically: a reader never sees a partial video. Raises
@@ -115,7 +117,8 @@ def write_labeled_video(
 
     def drawn() -> Iterable[np.ndarray]:
         nonlocal count
-        for frame in tqdm(frames, total=n, desc=f"video {path.name}", unit="frame", leave=False):
+        for frame in tqdm(frames, total=n, desc=f"video {path.name}", unit="frame", leave=False,
+                          disable=not progress):
             if count >= n:
                 raise ValueError(f"more frames than keypoint rows ({n})")
             acc = None if accepted is None else bool(accepted[count])

@@ -51,7 +51,7 @@ def folder(tmp_path_factory):
     return path
 
 
-def test_video_writes_csv_zoo_and_labeled_video(tmp_path, ckpt, video):
+def test_video_writes_csv_zoo_and_labeled_video(tmp_path, ckpt, video, capsys):
     out = tmp_path / "out"
     before = video.read_bytes()
     rc = main(
@@ -69,6 +69,7 @@ def test_video_writes_csv_zoo_and_labeled_video(tmp_path, ckpt, video):
         ]
     )
     assert rc == 0
+    assert "video CAM_" not in capsys.readouterr().err  # --no-progress: no bar for the labeled videos either
     for k in (1, 2):
         W, like, parts, index = read_dlc_csv(out / f"CAM_{k}.csv")
         assert W.shape == (5, 3, 2) and np.isfinite(W).all() and parts == list(SKELETON.names)
