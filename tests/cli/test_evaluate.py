@@ -52,7 +52,8 @@ def test_evaluate_bad_inputs_exit_2(tmp_path, capsys):
     assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "junk.npz")]) == 2
     assert "junk.npz" in capsys.readouterr().err
     for bad in ("0", "-0.05", "nan"):
-        assert main(["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz"), "--threshold", bad]) == 2
+        args = ["evaluate", "--run", str(run), "--ground-truth", str(tmp_path / "gt.npz"), "--threshold", bad]
+        assert main(args) == 2
         assert "--threshold must be a fraction of the box diagonal > 0" in capsys.readouterr().err
 
 
