@@ -50,8 +50,8 @@ def joints_of(run: Path, scene: Path, detectors: dict[int, Path] | None = None) 
     (residual / threshold), confidence (NaN without a heatmap), right, trusted, visible. The
     confidence comes from ``iter_XX/candidates.npz``, or for a run written before those, from
     ``detectors[k]``, the checkpoint of iteration k's detector, run again."""
-    from mbw.boxes import box_diagonal
-    from mbw.labels import LabelSet, Source
+    from mbw.evaluation import likelihood_evidence, pseudo_label_joints
+    from mbw.labels import LabelSet
 
     gt = np.load(scene / "ground_truth.npz")
     out = []
@@ -61,22 +61,17 @@ def joints_of(run: Path, scene: Path, detectors: dict[int, Path] | None = None) 
         k = int(it.name[5:])
         n = labels.num_frames
         W_gt, vis = gt["W"][:n].astype(np.float64), gt["visible"][:n]
-        diag = box_diagonal(W_gt)
-        right = np.linalg.norm(labels.W - W_gt, axis=-1) / diag[..., None] <= 0.05
-        thr = float(labels.meta.get("threshold", np.nan))
-        conf = np.full(labels.residual.shape, np.nan)
+        conf = None
         cpath = it / "candidates.npz"
-        det = (labels.source == Source.DETECTOR)[..., None]
         if cpath.is_file():
             with np.load(cpath) as c:
-                conf = np.where(det, c["peak"], np.nan)
+                conf = c["peak"]
         elif detectors and k in detectors and prev_box is not None:
-            conf = np.where(det, detector_confidence(detectors[k], scene, prev_box), np.nan)
+            conf = detector_confidence(detectors[k], scene, prev_box)
         prev_box = labels.box
-        keep = labels.mask & ~labels.manual[..., None]
-        out.append({"iteration": np.array(k), "ratio": (labels.residual / thr)[keep],
-                    "peak": conf[keep], "right": right[keep], "trusted": labels.trusted[keep],
-                    "visible": vis[keep], "likelihood": labels.likelihood[keep]})
+        keep = pseudo_label_joints(labels, W_gt)
+        out.append({"iteration": np.array(k), **likelihood_evidence(labels, W_gt, conf),
+                    "trusted": labels.trusted[keep], "visible": vis[keep]})
     return out
 
 

@@ -135,6 +135,13 @@ def joint_metrics(labels: LabelSet, W_gt: np.ndarray, diag: np.ndarray, visible:
     return out
 
 
+def pseudo_label_joints(labels: LabelSet, W_gt: np.ndarray) -> np.ndarray:
+    """(N, V, P) bool: the joints of ``labels`` that are present, not manual and have a finite
+    truth in ``W_gt`` (the joints :func:`likelihood_evidence` returns, in that order)."""
+    W_gt = np.asarray(W_gt)[: labels.num_frames]
+    return labels.mask & ~labels.manual[..., None] & np.isfinite(W_gt).all(-1)
+
+
 def likelihood_evidence(labels: LabelSet, W_gt: np.ndarray, peak: np.ndarray | None = None,
                         tolerance: float = 0.05) -> dict[str, np.ndarray]:
     """The pseudo-label joints of ``labels`` (present, not manual), flat: ``ratio`` (residual over
@@ -155,7 +162,7 @@ def likelihood_evidence(labels: LabelSet, W_gt: np.ndarray, peak: np.ndarray | N
     peaks = np.full(labels.residual.shape, np.nan)
     if peak is not None:
         peaks = np.where(detected, np.asarray(peak, np.float64), np.nan)
-    keep = labels.mask & ~labels.manual[..., None] & np.isfinite(W_gt).all(-1)
+    keep = pseudo_label_joints(labels, W_gt)
     return {"ratio": ratio[keep], "peak": peaks[keep], "right": right[keep],
             "likelihood": labels.likelihood.astype(np.float64)[keep]}
 
