@@ -132,17 +132,15 @@ def main(argv: list[str]) -> int:
         warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\)")
         try:
             _run_cli(args)
-        except ArgumentError as exc:  # jsonargparse: unknown key, wrong type, missing value
-            where = _config_file(args)
-            ours = _our_error(exc)  # e.g. a check of ours that jsonargparse ran while parsing
-            msg = str(ours) if ours is not None else _condense(" ".join(str(exc).split()))
-            raise ConfigError(f"{where}: {msg}" if where else msg) from None
-        except ValueError as exc:  # jsonargparse instantiating a class whose own check failed
+        except (ArgumentError, ValueError) as exc:
+            # jsonargparse: an unknown key, a wrong type, a missing value (ArgumentError), or a check
+            # of ours that failed while it parsed or instantiated a class (raised from our error)
             ours = _our_error(exc)
-            if ours is None:
+            if ours is None and not isinstance(exc, ArgumentError):
                 raise
             where = _config_file(args)
-            raise ConfigError(f"{where}: {ours}" if where else str(ours)) from None
+            msg = str(ours) if ours is not None else _condense(" ".join(str(exc).split()))
+            raise ConfigError(f"{where}: {msg}" if where else msg) from None
         except (KeyboardInterrupt, SystemExit):
             # Lightning turns Ctrl-C into sys.exit(1), also in the nested prior/flow Trainers
             if not ctrl_c.requested:
