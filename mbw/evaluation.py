@@ -19,6 +19,7 @@ from mbw.filters import sample_scores
 from mbw.labels import LabelSet
 from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood, fitted_parts
 from mbw.metrics import average_precision, bone_length, pa_mpjpe, pck, pck_auc
+from mbw.nanstats import nanmedian
 from mbw.skeleton import Skeleton
 
 
@@ -93,7 +94,7 @@ def evaluate_labels(labels: LabelSet, gt, tolerance: float = 0.05, bone: tuple[i
     if bone is not None:
         length = bone_length(W_gt, bone)  # (N, V)
         with np.errstate(all="ignore"):
-            ref = np.nanmedian(np.where(length > 0, length, np.nan), 0)  # (V,)
+            ref = nanmedian(np.where(length > 0, length, np.nan), 0)  # (V,), NaN: a view without the bone
         out["pck_auc_bone"] = pck_auc(W, W_gt, np.broadcast_to(ref, diag.shape))
     S_gt = getattr(gt, "S", None)
     if S_gt is not None and np.isfinite(labels.S).any():

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from mbw.geometry import procrustes
+from mbw.nanstats import nanmean
 
 __all__ = [
     "average_precision",
@@ -70,8 +71,7 @@ def median_spread(S: np.ndarray) -> float:
     ok = np.isfinite(S).all(-1)
     if not ok.any():
         return float("nan")
-    with np.errstate(invalid="ignore"):
-        centre = np.nanmean(np.where(ok[..., None], S, np.nan), -2, keepdims=True)
+    centre = nanmean(np.where(ok[..., None], S, np.nan), -2, keepdims=True)  # NaN: a frame without 3D
     return float(np.nanmedian(np.linalg.norm(S - centre, axis=-1)[ok]))
 
 

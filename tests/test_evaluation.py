@@ -3,6 +3,7 @@ occluded apart), the precision of the per-sample flag, the outlier AP and PCK by
 
 from __future__ import annotations
 
+import warnings
 from types import SimpleNamespace
 
 import numpy as np
@@ -69,6 +70,19 @@ def test_pck_by_the_head_bone_and_which_bone_that_is():
     W = W_gt + [1.0, 0.0]  # a tenth of the bone: correct at half of the 0-0.2 thresholds
     m = evaluate_labels(LabelSet(W=W, manual=np.zeros(W.shape[:2], bool)), SimpleNamespace(W=W_gt), bone=(2, 3))
     assert m["pck_auc_bone"] == pytest.approx(0.5, abs=0.06)
+
+
+def test_a_view_without_the_head_bone_is_left_out_of_its_pck_quietly():
+    W_gt, _ = scene()
+    W_gt[..., 2, :] = W_gt[..., 3, :] + [10.0, 0.0]
+    W_gt[:, 1, 2] = np.nan  # the head never labeled in view 1: no bone length there
+    W = W_gt + [1.0, 0.0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        m = evaluate_labels(LabelSet(W=W, manual=np.zeros(W.shape[:2], bool)), SimpleNamespace(W=W_gt), bone=(2, 3))
+    one_view = evaluate_labels(LabelSet(W=W[:, :1], manual=np.zeros((len(W), 1), bool)),
+                               SimpleNamespace(W=W_gt[:, :1]), bone=(2, 3))
+    assert m["pck_auc_bone"] == one_view["pck_auc_bone"] == pytest.approx(0.5, abs=0.06)
 
 
 def test_likelihood_evidence_is_each_pseudo_label_joint_with_its_ratio_peak_and_truth():

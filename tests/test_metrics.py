@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from mbw.metrics import (
     average_precision,
     best_mirror,
     bone_length,
+    median_spread,
     mpjpe,
     pa_mpjpe,
     pck,
@@ -172,3 +174,14 @@ def test_precision_recall_curve_hand_worked() -> None:
     np.testing.assert_allclose(precision, [1.0, 2 / 3, 0.5])
     np.testing.assert_allclose(recall, [0.5, 1.0, 1.0])
     assert average_precision(scores, labels) == pytest.approx(0.5 + 0.5 * 2 / 3)
+
+
+def test_median_spread_skips_frames_without_3d_quietly() -> None:
+    S = np.zeros((3, 4, 3))
+    S[:, :, 0] = [0.0, 2.0, 4.0, 6.0]  # distances to the centroid 3, 1, 1, 3: median 2
+    S[1] = np.nan  # a frame the prior had no 3D for
+    S[2, 0] = np.nan  # and a missing joint: centroid of the rest (4), distances 2, 0, 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert median_spread(S) == 2.0
+        assert math.isnan(median_spread(np.full((2, 4, 3), np.nan)))

@@ -36,6 +36,7 @@ from mbw.io.zoo import (
     save_zoo,
 )
 from mbw.labels import LabelSet
+from mbw.nanstats import nanmax
 from mbw.run_dir import RunDir, Sources
 
 
@@ -249,7 +250,7 @@ def log_iteration(trainer, dm, labels: LabelSet, code: np.ndarray | None, metric
         exp.add_figure("bootstrap/residual_histograms",
                        viz.plot_residual_histograms(s, metrics.get("threshold"), names), k)
         if code is not None and len(code) == labels.num_frames and code.shape[1] >= 2:
-            exp.add_figure("bootstrap/code", viz.plot_code_scatter(code[:, :2], np.nanmax(s, 1)), k)
+            exp.add_figure("bootstrap/code", viz.plot_code_scatter(code[:, :2], nanmax(s, 1)), k)
         finite = np.nonzero(np.isfinite(labels.S).all((-1, -2)))[0]
         if len(finite):
             exp.add_figure("bootstrap/skeleton_3d", viz.plot_skeleton_3d(labels.S[finite[0]], dm.skeleton), k)
