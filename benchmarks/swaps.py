@@ -2,11 +2,12 @@
 
 Two tables, either or both:
 
-* ``--synthetic``: swap scenes. The true 2D keypoints of synthetic scenes (perspective, lens
-  distortion, 1 px noise) with limb chains (70%) or single left/right pairs exchanged in one view
-  over 12 stretches of 5-30 frames; :func:`mbw.swaps.correct_swaps` on them. "fixed": the joints
-  an exchange put more than 5% of the box diagonal off that end within 5%; "broken": the clean
-  joints that end more than 5% off. The settings were chosen on scene seeds 0-2; report others.
+* ``--synthetic``: swap scenes (:func:`mbw.synth.swaps.swap_scene`): the true 2D keypoints of
+  synthetic scenes (perspective, lens distortion, 1 px noise) with limb chains (70%) or single
+  left/right pairs exchanged in one view over 12 stretches of 5-30 frames;
+  :func:`mbw.swaps.correct_swaps` on them. "fixed": the joints an exchange put more than 5% of the
+  box diagonal off that end within 5%; "broken": the clean joints that end more than 5% off. The
+  settings were chosen on scene seeds 0-2; report others.
 * ``--runs RUN ...`` with ``--scene DIR`` for each: a finished run's labels (the final
   iteration's, or ``--iteration K``) against the scene's ground truth: the share of joints more
   than 5% off, the share of those that sit within 5% of their left/right twin's true position (a
@@ -31,39 +32,15 @@ import numpy as np
 from benchmarks.table import Report, add_json_argument
 
 
-def swap_scene(category: str, views: int, seed: int, stretches: int = 12):
-    """(scene, true W with noise, W with exchanges, true box diagonals, wrong mask)."""
-    from mbw.boxes import box_diagonal
-    from mbw.swaps import exchange_groups
-    from mbw.synth.scene import generate_scene
-
-    sc = generate_scene(views=views, frames=300, seed=seed, category=category)
-    sk = sc.skeleton
-    rng = np.random.default_rng(100 + seed)
-    W = sc.W + rng.normal(0.0, 1.0, sc.W.shape).astype(np.float32)
-    chains = [g for g in exchange_groups(sk.pairs, sk.bones) if 1 < len(g) < len(sk.pairs)]
-    Wb = W.copy()
-    for _ in range(stretches):
-        g = chains[rng.integers(len(chains))] if rng.random() < 0.7 else [sk.pairs[rng.integers(len(sk.pairs))]]
-        v = int(rng.integers(views))
-        t0, length = int(rng.integers(0, len(W) - 30)), int(rng.integers(5, 30))
-        fr = np.arange(t0, t0 + length)
-        fr = fr[~sc.manual[fr, v]]
-        for a, b in g:
-            Wb[fr, v, a], Wb[fr, v, b] = Wb[fr, v, b].copy(), Wb[fr, v, a].copy()
-    diag = box_diagonal(sc.W)
-    wrong = np.linalg.norm(Wb - W, axis=-1) / diag[..., None] > 0.05
-    return sc, W, Wb, diag, wrong
-
-
 def synthetic_table(seeds: list[int]) -> list[dict]:
     from mbw.swaps import correct_swaps
+    from mbw.synth.swaps import swap_scene
 
     rows = []
     for category in ("quadruped", "human"):
         for views in (2, 3):
             for seed in seeds:
-                sc, W, Wb, diag, wrong = swap_scene(category, views, seed)
+                sc, W, Wb, diag, wrong = swap_scene(views, seed, category)
                 t = time.process_time()
                 res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
                 cpu = time.process_time() - t

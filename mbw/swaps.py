@@ -21,15 +21,15 @@ nothing. Manual labels are never exchanged, and they anchor the pass.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from mbw.boxes import box_diagonal
+from mbw.nanstats import nanmean, nanmedian
 
 __all__ = ["AffineViews", "SwapConfig", "SwapResult", "affine_residual", "correct_swaps", "exchange_groups",
-           "fit_affine_views", "limb_chains"]
+           "fit_affine_views", "limb_chains", "view_columns"]
 
 
 @dataclass
@@ -127,16 +127,17 @@ class AffineViews:
     scale: np.ndarray
 
 
-def _columns(W: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def view_columns(W: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(N, V, P, 2) -> (N, 2V, P) each view's joints centred on the joints seen in every view and
-    divided by the view's scale (NaN where missing), and (N, P) bool seen in every view."""
+    divided by the view's scale (NaN where missing), the space :class:`AffineViews` is fitted in;
+    (N, P) bool seen in every view; and (N, V, 2) the centres (pixels)."""
     N, V, P, _ = W.shape
     seen = np.isfinite(W).all(-1).all(1)  # (N, P)
     X = np.asarray(W, np.float64)
     n = np.maximum(seen.sum(-1), 1)[:, None, None]
     centre = np.where(seen[:, None, :, None], X, 0.0).sum(2) / n  # (N, V, 2)
     X = (X - centre[:, :, None]) / scale[None, :, None, None]
-    return np.swapaxes(X, -1, -2).reshape(N, 2 * V, P), seen
+    return np.swapaxes(X, -1, -2).reshape(N, 2 * V, P), seen, centre
 
 
 def fit_affine_views(W: np.ndarray, half_window: int = 15, rounds: int = 2) -> AffineViews:
@@ -145,9 +146,9 @@ def fit_affine_views(W: np.ndarray, half_window: int = 15, rounds: int = 2) -> A
     that joints far from it (a swap, a wrong detection) weigh less."""
     N, V, P, _ = W.shape
     diag = box_diagonal(W)
-    scale = np.nanmedian(np.where(np.isfinite(diag) & (diag > 0), diag, np.nan), 0)
+    scale = nanmedian(np.where(np.isfinite(diag) & (diag > 0), diag, np.nan), 0)  # NaN: a view never seen
     scale = np.where(np.isfinite(scale), scale, 1.0)
-    cols, seen = _columns(W, scale)
+    cols, seen, _ = view_columns(W, scale)
     basis = np.full((N, 2 * V, 3), np.nan)
     for t in range(N):
         lo, hi = max(0, t - half_window), min(N, t + half_window + 1)
@@ -168,7 +169,7 @@ def fit_affine_views(W: np.ndarray, half_window: int = 15, rounds: int = 2) -> A
 def affine_residual(W: np.ndarray, views: AffineViews) -> np.ndarray:
     """(N, V, P, 2) -> (N, P) each joint's distance to the views' rank-3 space (:class:`AffineViews`)
     in box diagonals (the epipolar distance of two affine views); NaN unless seen in every view."""
-    cols, seen = _columns(W, views.scale)
+    cols, seen, _ = view_columns(W, views.scale)
     U = views.basis  # (N, 2V, 3)
     res = np.linalg.norm(cols - U @ (np.swapaxes(U, -1, -2) @ cols), axis=1)  # (N, P)
     diag = box_diagonal(W).mean(-1) / views.scale.mean()  # (N,) box diagonal in scale units
@@ -180,8 +181,7 @@ def _motion(A: np.ndarray, B: np.ndarray, joints: np.ndarray, diag: np.ndarray, 
     """(N-1,) mean over views and ``joints`` of the capped motion from A[t] to B[t+1] (N, V, P, 2)."""
     d = np.linalg.norm(A[:-1][:, :, joints] - B[1:][:, :, joints], axis=-1) / diag[:-1, :, None]
     d = np.minimum(d, cap)
-    with np.errstate(invalid="ignore"):
-        m = np.nanmean(d.reshape(len(d), -1), -1) if d.size else np.zeros(0)
+    m = nanmean(d.reshape(len(d), -1), -1) if d.size else np.zeros(0)  # NaN: no joint seen in both frames
     return np.nan_to_num(m, nan=0.0)
 
 
@@ -235,9 +235,8 @@ def correct_swaps(W: np.ndarray, pairs: list[tuple[int, int]] | tuple[tuple[int,
             Ws = W.copy()
             Ws[:, v] = W[:, v][:, perm]
             states.append(Ws)
-        with np.errstate(invalid="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # frames without the group's joints: NaN
-            r = np.stack([np.nanmean(np.minimum(affine_residual(S, views)[:, joints], cfg.cap), -1)
+        with np.errstate(invalid="ignore"):  # frames without the group's joints: NaN
+            r = np.stack([nanmean(np.minimum(affine_residual(S, views)[:, joints], cfg.cap), -1)
                           if np.isfinite(S[:, :, joints]).any() else np.full(N, np.nan) for S in states], -1)
         unary = np.where(np.isfinite(r[:, :1]), r[:, :1], 0.0).repeat(1 + V, -1)
         with np.errstate(invalid="ignore"):

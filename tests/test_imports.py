@@ -86,12 +86,12 @@ def test_models_and_data_never_import_each_other(side: str, other: str) -> None:
 
 
 @pytest.mark.parametrize("module", ["mbw.tracking", "mbw.geometry", "mbw.metrics", "mbw.codecs.heatmaps",
-                                    "mbw.codecs.crops", "mbw.boxes", "mbw.likelihood"])
+                                    "mbw.codecs.crops", "mbw.boxes", "mbw.likelihood", "mbw.nanstats"])
 def test_pure_modules_import_no_other_stage(module: str) -> None:
     """Pure functions: they may use errors and other pure modules, never a model, a DataModule,
     the loop, or I/O."""
     allowed = {"mbw.errors", "mbw.geometry", "mbw.metrics", "mbw.boxes", "mbw.skeleton", "mbw.codecs",
-               "mbw.codecs.heatmaps", "mbw.codecs.crops"}
+               "mbw.codecs.heatmaps", "mbw.codecs.crops", "mbw.nanstats"}
     assert import_graph()[module] <= allowed
 
 

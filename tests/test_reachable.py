@@ -24,6 +24,9 @@ ALLOWED = {
     # a new detector for a skeleton: benchmarks/detector*.py and label.py, and the tests (tests/cli/test_predict.py,
     # tests/reliability/test_bad_input.py) build one; mbw fit builds its detector through LightningCLI's links
     "mbw.models.detector.KeypointDetector.from_skeleton",
+    # test and benchmark data: synthetic labels with known left/right swaps, for mbw.swaps (tests/test_swaps.py and
+    # benchmarks/swaps.py --synthetic build them; no command does)
+    "mbw.synth.swaps.swap_scene",
 }
 
 

@@ -2,35 +2,15 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
 from mbw.boxes import box_diagonal
 from mbw.swaps import SwapConfig, affine_residual, correct_swaps, exchange_groups, fit_affine_views
 from mbw.synth.scene import generate_scene
-
-
-def _swap_scene(views: int, seed: int, category: str = "quadruped", stretches: int = 12):
-    """True 2D (perspective, lens distortion, 1 px noise) with limb chains or single pairs
-    exchanged in one view over stretches of 5-30 frames (never on manual frames)."""
-    sc = generate_scene(views=views, frames=300, seed=seed, category=category)
-    sk = sc.skeleton
-    rng = np.random.default_rng(100 + seed)
-    W = sc.W + rng.normal(0.0, 1.0, sc.W.shape).astype(np.float32)
-    chains = [g for g in exchange_groups(sk.pairs, sk.bones) if 1 < len(g) < len(sk.pairs)]
-    Wb = W.copy()
-    n = len(W)
-    for _ in range(stretches):
-        g = chains[rng.integers(len(chains))] if rng.random() < 0.7 else [sk.pairs[rng.integers(len(sk.pairs))]]
-        v = int(rng.integers(views))
-        t0, length = int(rng.integers(0, n - 30)), int(rng.integers(5, 30))
-        fr = np.arange(t0, t0 + length)
-        fr = fr[~sc.manual[fr, v]]
-        for a, b in g:
-            Wb[fr, v, a], Wb[fr, v, b] = Wb[fr, v, b].copy(), Wb[fr, v, a].copy()
-    diag = box_diagonal(sc.W)
-    wrong = np.linalg.norm(Wb - W, axis=-1) / diag[..., None] > 0.05
-    return sc, W, Wb, diag, wrong
+from mbw.synth.swaps import swap_scene
 
 
 def test_groups_are_mirror_then_limbs_then_pairs():
@@ -61,7 +41,7 @@ def test_swaps_in_one_view_are_found_and_fixed(views, seeds):
     # scene seeds not used to choose the settings (they were chosen on seeds 0-2)
     fixed_share, broken_share = [], []
     for seed in seeds:
-        sc, W, Wb, diag, wrong = _swap_scene(views, seed)
+        sc, W, Wb, diag, wrong = swap_scene(views, seed)
         res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
         err = np.linalg.norm(res.W - W, axis=-1) / diag[..., None] > 0.05
         assert wrong.sum() > 200
@@ -71,6 +51,26 @@ def test_swaps_in_one_view_are_found_and_fixed(views, seeds):
         assert res.exchanged.any() and (res.exchanged == (res.W != Wb).any(-1)).all()
     assert np.mean(fixed_share) >= 0.8, fixed_share
     assert np.mean(broken_share) <= 0.01, broken_share
+
+
+def test_frames_no_view_saw_give_no_warning():
+    """Frames missing in every view (a track that stopped), or some joints missing in every view,
+    leave empty slices in the motion and residual means: no RuntimeWarning (``mbw fit`` printed
+    "Mean of empty slice"), they stay missing, and the one swap elsewhere is undone, exactly."""
+    sc = generate_scene(views=2, frames=300, seed=5)
+    W = sc.W + np.random.default_rng(1).normal(0.0, 1.0, sc.W.shape).astype(np.float32)
+    a, b = sc.skeleton.pairs[1]
+    W[60:80, 0, a], W[60:80, 0, b] = W[60:80, 0, b].copy(), W[60:80, 0, a].copy()
+    W[140:150] = np.nan
+    W[200:210, :, :5] = np.nan
+    assert not sc.manual[60:80, 0].any()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        res = correct_swaps(W, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
+    assert np.isnan(res.W[140:150]).all() and np.isnan(res.W[200:210, :, :5]).all()
+    expected = np.zeros_like(res.exchanged)
+    expected[60:80, 0, [a, b]] = True
+    assert (res.exchanged == expected).all()
 
 
 def test_clean_labels_are_left_alone():
