@@ -6,9 +6,11 @@ The model is the detector (any :class:`~mbw.models.detector.KeypointDetector` su
 data any :class:`~mbw.datamodules.MultiViewKeypointDataModule` subclass, and the loop itself is
 the :class:`~mbw.bootstrap.BootstrapCallback`, configured in its own top-level ``bootstrap:``
 section; the trainer's ``max_epochs`` and dataloader reload are derived from it. The detector's
-joint count, names, bones and left/right pairs are linked from the DataModule's skeleton; the
-heatmap codec (crop size, heatmap size, sigma) is the detector's (``model.init_args.codec``), linked
-into the DataModule, and set there only.
+joint count, names, bones and left/right pairs are linked from the DataModule's skeleton, and its
+``schedule_epochs`` from ``bootstrap.epochs_per_iteration``; the heatmap codec (crop size, heatmap
+size, sigma) is the detector's (``model.init_args.codec``), linked into the DataModule, and set there
+only. A linked key set by hand to a different value than its link's is refused (one line, exit 2),
+not silently overridden; the same value is fine.
 ``--resume`` continues the run in ``default_root_dir`` after its last completed iteration (it is
 ``--ckpt_path last``).
 """
@@ -34,10 +36,16 @@ from mbw.interrupts import CtrlC
 from mbw.models.detector import KeypointDetector
 from mbw.run_dir import RunDir
 
+#: the detector's arguments that come from the DataModule's skeleton (``data.KEY -> model.init_args.KEY``)
+SKELETON_LINKS = ("num_joints", "flip_pairs", "joint_names", "bones")
+
 
 class MBWCLI(LightningCLI):
     """LightningCLI with the bootstrap loop as its own section, the skeleton linked into the
     detector, the detector's codec into the DataModule, and a resumable checkpoint."""
+
+    #: the detector's values for :data:`SKELETON_LINKS` as the config gave them (None: not given)
+    _given_skeleton: dict[str, Any] = {}
 
     def add_arguments_to_parser(self, parser) -> None:
         # the loop is always there: its own top-level section (``--bootstrap.filter.config.training.max_steps``)
@@ -49,18 +57,33 @@ class MBWCLI(LightningCLI):
         parser.link_arguments("bootstrap.epochs_per_iteration", "trainer.reload_dataloaders_every_n_epochs",
                               compute_fn=BootstrapCallback.reload_every, apply_on="parse")
         # each iteration gets its own learning-rate schedule (warm-up and cosine) on its labeled set
-        parser.link_arguments("bootstrap.epochs_per_iteration", "model.init_args.schedule_epochs", apply_on="parse")
+        parser.link_arguments(("bootstrap.epochs_per_iteration", "model.init_args.schedule_epochs"),
+                              "model.init_args.schedule_epochs", compute_fn=self.schedule_epochs, apply_on="parse")
         # the codec has one place, the detector; the DataModule's crops and targets take the same
         parser.link_arguments(("model.init_args.codec", "data.init_args.codec"), "data.init_args.codec",
                               compute_fn=self.detector_codec, apply_on="parse")
         # the skeleton reaches the detector by this one route
-        for src, dst in (
-            ("num_joints", "num_joints"),
-            ("flip_pairs", "flip_pairs"),
-            ("joint_names", "joint_names"),
-            ("bones", "bones"),
-        ):
-            parser.link_arguments(f"data.{src}", f"model.init_args.{dst}", apply_on="instantiate")
+        for key in SKELETON_LINKS:
+            parser.link_arguments(f"data.{key}", f"model.init_args.{key}", compute_fn=self._skeleton_link(key),
+                                  apply_on="instantiate")
+
+    @staticmethod
+    def schedule_epochs(epochs_per_iteration: int, given: int | None) -> int:
+        """The detector's ``schedule_epochs``: the loop's epochs per iteration. A different one
+        given to the detector is refused (it would be overridden)."""
+        _check_linked("model.init_args.schedule_epochs", given, epochs_per_iteration, "bootstrap.epochs_per_iteration")
+        return epochs_per_iteration
+
+    def _skeleton_link(self, key: str):
+        """The link ``data.KEY -> model.init_args.KEY``: the DataModule's value, refused where the
+        config gave the detector a different one (read before the classes are built)."""
+
+        def checked(value: Any) -> Any:
+            _check_linked(f"model.init_args.{key}", self._given_skeleton.get(key), value, f"data.{key}")
+            return value
+
+        checked.__name__ = f"skeleton_{key}"  # how --help names the link
+        return checked
 
     @staticmethod
     def detector_codec(model_codec: Any, data_codec: Any) -> Any:
@@ -81,6 +104,8 @@ class MBWCLI(LightningCLI):
         # DataModule (which may generate a scene) or the detector is built
         cfg = self.config[self.subcommand] if self.subcommand else self.config
         BootstrapCallback.check_settings(cfg["bootstrap"].as_dict())
+        # what the config gave the detector for the skeleton's keys, before the links set them
+        self._given_skeleton = {key: cfg.get(f"model.init_args.{key}") for key in SKELETON_LINKS}
 
     def instantiate_trainer(self, **kwargs):
         cfg = self._get(self.config_init, "trainer", default={})
@@ -180,6 +205,21 @@ def _run_dir(args: list[str]) -> Path | None:
     return found
 
 
+def _check_linked(target: str, given: Any, linked: Any, source: str) -> None:
+    """Refuse a value given for a link ``target`` that differs from the ``linked`` one (from
+    ``source``); the same value, or none (None), is fine."""
+    if given is not None and _plain(given) != _plain(linked):
+        raise ConfigError(f"{target} is {_plain(given)} but is linked from {source}, which is {_plain(linked)}: "
+                          f"leave {target} out")
+
+
+def _plain(value: Any) -> Any:
+    """Lists for tuples, all the way down (a config's [[0, 1]] and a skeleton's ((0, 1),) compare)."""
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
 def _codec_values(value: Any) -> dict[str, Any]:
     """A parsed codec's fields: jsonargparse gives a codec as a Namespace of its fields, or once
     linked into the DataModule's optional one, with ``class_path`` and ``init_args``."""
@@ -204,6 +244,9 @@ def _condense(msg: str) -> str:
     link = re.search(r"argument \w+\(([^)]*)\) --> ([\w.]+)", msg)
     if link:
         return f"{link.group(2)} is derived from {link.group(1)}: set those instead"
+    link = re.search(r'Linked "([\w.]+)" must be given via "([^"]+)"', msg)
+    if link:
+        return f"{link.group(1)} is derived from {link.group(2)}: set those instead"
     pattern = r'Parser key "([^"]+)":.*?Problem with given class_path \'([^\']+)\': (.*?)(?: - Problem| - Expected|$)'
     m = re.match(pattern, msg)
     return f"{m.group(1)} ({m.group(2)}): {m.group(3)}" if m else msg

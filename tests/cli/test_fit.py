@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import lightning  # at import its log handlers take sys.stderr: the real one here, not one test's capsys
 import numpy as np
 import pytest
 
@@ -346,8 +347,6 @@ def test_print_config_shows_every_loop_setting(conf, capsys):
 def test_the_detectors_codec_reaches_the_datamodule(scene_dir, tmp_path, monkeypatch):
     """Set once on the detector, the codec is the DataModule's too: through the real CLI, up to
     the point where training would start, and the crops are made with it."""
-    import lightning
-
     seen: dict = {}
     monkeypatch.setattr(lightning.pytorch.Trainer, "fit",
                         lambda self, model, datamodule=None, **kw: seen.update(model=model, data=datamodule))
@@ -377,10 +376,55 @@ def test_a_second_or_bad_codec_is_one_line_exit_2(bad, says, tmp_path, capsys):
     assert not (tmp_path / "run").exists() and not (tmp_path / "scenes").exists()
 
 
-def test_setting_a_derived_trainer_key_is_one_line_exit_2(tmp_path, capsys):
-    rc = main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), "--trainer.max_epochs", "5",
+@pytest.mark.parametrize("key, says", [
+    ("max_epochs", "trainer.max_epochs is derived from bootstrap.iterations, bootstrap.epochs_per_iteration"),
+    ("reload_dataloaders_every_n_epochs",
+     "trainer.reload_dataloaders_every_n_epochs is derived from bootstrap.epochs_per_iteration: set those instead"),
+])
+def test_setting_a_derived_trainer_key_is_one_line_exit_2(key, says, tmp_path, capsys):
+    rc = main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), f"--trainer.{key}", "5",
                "--trainer.default_root_dir", str(tmp_path / "run")])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
-    assert "trainer.max_epochs is derived from bootstrap.iterations, bootstrap.epochs_per_iteration" in err[0]
+    assert says in err[0], err[0]
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("bad, says", [
+    (["--model.init_args.num_joints", "5"],
+     "model.init_args.num_joints is 5 but is linked from data.num_joints, which is 20: "
+     "leave model.init_args.num_joints out"),
+    (["--model.init_args.flip_pairs", "[[1, 2]]"], "model.init_args.flip_pairs is [[1, 2]] but is linked from "
+     "data.flip_pairs, which is [["),
+    (["--model.init_args.bones", "[[0, 1]]"], "model.init_args.bones is [[0, 1]] but is linked from data.bones"),
+    (["--model.init_args.joint_names", "[a, b]"], "model.init_args.joint_names is ['a', 'b'] but is linked from "
+     "data.joint_names, which is ["),
+    (["--model.init_args.schedule_epochs", "7"], "model.init_args.schedule_epochs is 7 but is linked from "
+     "bootstrap.epochs_per_iteration, which is 3: leave model.init_args.schedule_epochs out"),
+])
+def test_a_linked_key_set_to_another_value_is_one_line_exit_2(bad, says, scene_dir, tmp_path, capsys):
+    """Set by hand, a key that a link sets (the skeleton's, the schedule's) would be overridden
+    silently: a different value is refused, naming the key and both values, before the detector is built."""
+    rc = main(["fit", "--config", str(REPO / "conf" / "zoo_cpu.yaml"), "--data.init_args.root", str(scene_dir),
+               "--bootstrap.epochs_per_iteration", "3", *bad, "--trainer.default_root_dir", str(tmp_path / "run")])
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "Seed set to" not in line]
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith("mbw: error: ") and says in err[0], err[0]
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_linked_key_set_to_its_linked_value_is_fine(scene_dir, tmp_path, monkeypatch):
+    from mbw.skeleton import Skeleton
+
+    sk = Skeleton.load(scene_dir / "skeleton.json")
+    seen: dict = {}
+    monkeypatch.setattr(lightning.pytorch.Trainer, "fit",
+                        lambda self, model, datamodule=None, **kw: seen.update(model=model))
+    pairs = "[" + ", ".join(f"[{a}, {b}]" for a, b in sk.pairs) + "]"
+    assert main(["fit", "--config", str(REPO / "conf" / "zoo_cpu.yaml"), "--data.init_args.root", str(scene_dir),
+                 "--trainer.default_root_dir", str(tmp_path / "run"), "--bootstrap.epochs_per_iteration", "3",
+                 "--model.init_args.schedule_epochs", "3", "--model.init_args.num_joints", str(sk.num_joints),
+                 "--model.init_args.flip_pairs", pairs]) == 0
+    hp = seen["model"].hparams
+    assert hp.num_joints == sk.num_joints and hp.schedule_epochs == 3
+    assert hp.flip_pairs == [tuple(p) for p in sk.pairs] and list(hp.joint_names) == list(sk.names)
