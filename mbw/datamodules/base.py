@@ -11,18 +11,23 @@ from __future__ import annotations
 
 import functools
 import zlib
+from typing import TYPE_CHECKING
 
 import lightning as L
 import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
-from torch.utils.data import DataLoader, RandomSampler
+from torch.utils.data import DataLoader, RandomSampler, Sampler, WeightedRandomSampler
 
 from mbw.codecs.heatmaps import HeatmapCodec
+from mbw.errors import ConfigError
 from mbw.io.ground_truth import GroundTruth
 from mbw.labels import LabelSet
 from mbw.sequence import MultiViewSequence
 from mbw.skeleton import Skeleton
+
+if TYPE_CHECKING:  # imported where used: the crops module loads on the first loader
+    from mbw.datamodules.crops import FrameCache
 
 
 class MultiViewKeypointDataModule(L.LightningDataModule):
@@ -49,6 +54,11 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         frame_cache_mb: memory for the labeled set's decoded frames (uint8), so the detector's
             crops decode each labeled frame once per iteration, not once per crop (the crops are
             the same); 0 turns it off. Past the budget frames are read as before.
+        manual_share: the expected share of each epoch's crops drawn from the manual labels (with
+            ``samples_per_epoch``); 0 draws every labeled sample alike, so a handful of manual
+            frames among hundreds of pseudo-labels are a few percent of the crops. The default 0.2
+            raised the final PCK AUC on 6 of 6 synthetic runs (+0.004 to +0.011, docs/benchmarks.md,
+            "The manual labels' share of the crops").
     """
 
     def __init__(
@@ -62,6 +72,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         samples_per_epoch: int | None = None,
         seed: int = 0,
         frame_cache_mb: float = 512,
+        manual_share: float = 0.2,
     ) -> None:
         super().__init__()
         self.codec = codec
@@ -73,7 +84,10 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         self.samples_per_epoch = samples_per_epoch
         self.seed = seed
         self.frame_cache_mb = frame_cache_mb
-        self._frame_cache = None  # a FrameCache of the current labeled set, made on first use
+        if not 0.0 <= manual_share < 1.0:
+            raise ConfigError(f"data: manual_share must be in [0, 1), got {manual_share!r}")
+        self.manual_share = float(manual_share)
+        self._frame_cache: FrameCache | None = None  # a FrameCache of the current labeled set, made on first use
         self._epoch_draws = 0
         self.sequence: MultiViewSequence | None = None
         self.W_manual: np.ndarray | None = None
@@ -189,7 +203,7 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         assert self.sequence is not None and self.labels is not None, "call setup() first"
         if self.codec is None:
             raise ValueError(f"{type(self).__name__} has no codec: give it the detector's (codec=model.codec)")
-        frames = self.sequence
+        frames: MultiViewSequence | FrameCache = self.sequence
         if self.frame_cache_mb > 0:
             from mbw.datamodules.crops import FrameCache
 
@@ -216,10 +230,26 @@ class MultiViewKeypointDataModule(L.LightningDataModule):
         epoch = self.trainer.current_epoch if self.trainer is not None else self._epoch_draws
         self._epoch_draws += 1
         gen = torch.Generator().manual_seed(self.seed * 100_003 + int(epoch))
-        sampler = RandomSampler(range(len(samples)), replacement=True, num_samples=self.samples_per_epoch,
-                                generator=gen)
+        weights = self.sample_weights(samples)
+        sampler: Sampler[int]
+        if weights is None:
+            sampler = RandomSampler(range(len(samples)), replacement=True, num_samples=self.samples_per_epoch,
+                                    generator=gen)
+        else:
+            sampler = WeightedRandomSampler(weights, self.samples_per_epoch, replacement=True, generator=gen)
         return DataLoader(self.crop_dataset(samples, self.augment), batch_size=self.batch_size,
                           sampler=sampler, num_workers=self.num_workers, drop_last=False)
+
+    def sample_weights(self, samples: np.ndarray) -> list[float] | None:
+        """(M,) draw weights of the training ``samples`` that give the manual ones
+        ``manual_share`` of the crops; None to draw them alike (no share, or all or none manual)."""
+        assert self.labels is not None, "call setup() first"
+        is_manual = self.labels.manual[samples[:, 0], samples[:, 1]] if len(samples) else np.zeros(0, bool)
+        m = int(is_manual.sum())
+        if self.manual_share <= 0 or m == 0 or m == len(samples):
+            return None
+        w = np.where(is_manual, self.manual_share / m, (1.0 - self.manual_share) / (len(samples) - m))
+        return w.tolist()
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.labeled_samples("val"), False, shuffle=False)

@@ -8,7 +8,7 @@ import pytest
 from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.datamodules import DeepLabCutDataModule, MBWZooDataModule
 from mbw.datamodules.dlc import frame_number
-from mbw.errors import InputError
+from mbw.errors import ConfigError, InputError
 from mbw.labels import LabelSet
 
 
@@ -50,6 +50,26 @@ def test_samples_per_epoch_sets_the_crop_budget(scene):
     dm.setup("fit")
     loader = dm.train_dataloader()
     assert sum(len(b["frame"]) for b in loader) == 15  # drawn with replacement from a few labels
+
+
+def test_manual_share_sets_the_manual_labels_share_of_the_crops(scene):
+    def manual_share_of_draws(share: float) -> float:
+        dm = MBWZooDataModule(root=scene, codec=HeatmapCodec(32, 8), batch_size=50, samples_per_epoch=2000,
+                              manual_share=share, augment=False)
+        dm.setup("fit")
+        dm.set_labels(LabelSet(W=dm.ground_truth.W, manual=dm.manual, accepted=np.ones((20, 2), bool)))
+        train = dm.labeled_samples("train")
+        is_manual = dm.manual[train[:, 0], train[:, 1]]
+        assert 0 < is_manual.sum() < len(train) / 4  # a few manual samples among many pseudo-labels
+        drawn = list(iter(dm.train_dataloader().sampler))
+        return float(is_manual[drawn].mean()), float(is_manual.mean())
+
+    drawn, base = manual_share_of_draws(0.0)
+    assert abs(drawn - base) < 0.04  # every labeled sample alike
+    drawn, _ = manual_share_of_draws(0.5)
+    assert abs(drawn - 0.5) < 0.04
+    with pytest.raises(ConfigError, match="manual_share must be in"):
+        MBWZooDataModule(root=scene, manual_share=1.0)
 
 
 def test_the_loaders_decode_each_labeled_frame_once_per_iteration(scene):
