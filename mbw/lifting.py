@@ -36,6 +36,18 @@ from mbw.prior import PriorConfig, ShapePriorFilter
 #: without manual labels, samples whose every joint is at least this likely are trusted
 TRUST_LIKELIHOOD = 0.95
 
+#: ``mbw lift``'s ``training.restart_steps``: its restarts are decided at this step (measured on
+#: the lift: the same restart kept, 40% less CPU; docs/benchmarks.md, "restarts decided early")
+LIFT_RESTART_STEPS = 200
+
+
+def lift_prior_config(seed: int = 0) -> PriorConfig:
+    """The prior ``mbw lift`` starts from (before ``--prior-set``): the code's, its restarts
+    decided at :data:`LIFT_RESTART_STEPS`."""
+    cfg = PriorConfig(seed=seed)
+    cfg.training.restart_steps = LIFT_RESTART_STEPS
+    return cfg
+
 
 @dataclass
 class LiftInput:
@@ -110,9 +122,8 @@ def load_input(input: Path | None, dlc: list[Path] | None, trusted_frames: Path 
     W = np.where(trusted[:, :, None, None], z.W_gt, z.W_pred).astype(np.float32)
     note = None
     if not trusted.any():  # predictions alone (e.g. a network's output, imported)
-        lik = stack_likelihood(z, files)
-        if lik is None:
-            lik = np.full(W.shape[:3], np.nan, np.float32)
+        stored = stack_likelihood(z, files)
+        lik = np.full(W.shape[:3], np.nan, np.float32) if stored is None else stored
         trusted, note = trust_by_likelihood(W, lik, trust_likelihood, input)
     return LiftInput(input, z.view_names, z.frames, W, trusted, files, note)
 

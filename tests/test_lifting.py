@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mbw.errors import InputError
-from mbw.lifting import fit_rounds, read_trusted_frames, trust_by_likelihood
+from mbw.lifting import LIFT_RESTART_STEPS, fit_rounds, lift_prior_config, read_trusted_frames, trust_by_likelihood
 from mbw.prior import PriorConfig
 
 
@@ -32,6 +32,13 @@ def test_trust_by_likelihood_needs_every_joint_present_and_likely(tmp_path):
     assert "trusting the 1 of 3 samples" in note
     with pytest.raises(InputError, match="--trust-likelihood must be in"):
         trust_by_likelihood(W, lik, 0.0, tmp_path)
+
+
+def test_the_lift_decides_its_restarts_early_and_the_loop_does_not():
+    cfg = lift_prior_config(seed=4)
+    assert cfg.seed == 4 and cfg.training.restart_steps == LIFT_RESTART_STEPS == 200
+    assert PriorConfig().training.restart_steps is None  # the loop's prior: every restart to the end
+    assert cfg.with_overrides(["training.restart_steps=null"]).training.restart_steps is None  # --prior-set
 
 
 def test_rounds_below_one_are_refused():

@@ -1,7 +1,7 @@
 """A logger for the shape prior's training in a bootstrap iteration, so its training curves land in
 the run's own TensorBoard, one scalar group per iteration.
 
-The prior's training loop (:func:`mbw.prior.training.train_prior`) gets a :class:`ChildLogger`;
+The prior's training loop (:class:`mbw.prior.training.PriorTraining`) gets a :class:`ChildLogger`;
 it forwards every scalar to the outer trainer's loggers under ``PREFIX/...`` (e.g.
 ``prior/iter_01/train_loss`` against the prior's own step) and ignores hyperparameters, which
 belong to the outer run.

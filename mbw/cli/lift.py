@@ -43,8 +43,7 @@ from mbw.errors import InputError
 from mbw.filters import ThresholdRule
 from mbw.io.atomic import check_outside
 from mbw.io.zoo import save_zoo
-from mbw.lifting import TRUST_LIKELIHOOD, check_input, fit_rounds, lifted_frames, load_input
-from mbw.prior import PriorConfig
+from mbw.lifting import TRUST_LIKELIHOOD, check_input, fit_rounds, lift_prior_config, lifted_frames, load_input
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
     if args.rounds < 1:
         raise InputError(None, f"--rounds must be at least 1, got {args.rounds}")
     try:
-        cfg = PriorConfig(seed=args.seed).with_overrides(args.prior_set)
+        cfg = lift_prior_config(args.seed).with_overrides(args.prior_set)
     except ValueError as exc:
         raise InputError(None, f"--prior-set: {exc}") from None
     if args.threshold is not None:

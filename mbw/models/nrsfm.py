@@ -43,6 +43,7 @@ from lightning.pytorch.utilities.types import OptimizerLRSchedulerConfig
 from torch import Tensor
 
 from mbw.boxes import box_diagonal
+from mbw.errors import ConfigError
 from mbw.models.nrsfm_layers import (
     BlockSparseEncoder,
     ShapeDecoder,
@@ -117,6 +118,15 @@ class PriorTrainingConfig:
             training in a few ends in a poor local minimum, with several times the others'
             validation error, a calibrated threshold that accepts wrong joints and a 3D two to
             three times worse (docs/benchmarks.md, "Restarts").
+        restart_steps: with several ``restarts``, decide early: every restart trains to its
+            first validation at or after this step, only the one with the lowest validation
+            error so far trains on to the end (its run the same as if it had trained alone).
+            None (or at least ``max_steps``): every restart trains to the end. A failed training
+            shows early (from step 100 on, at least 2.9 times every good training's error on the
+            runs measured), so 200 keeps what the restarts are for; ``mbw lift`` decides at 200
+            (:data:`mbw.lifting.LIFT_RESTART_STEPS`), 40% off its CPU with the same result. The
+            loop keeps None until a whole run is measured with it (docs/benchmarks.md, "restarts
+            decided early").
 
     Training has no distillation from a low-rank NRSfM: it gives a worse 3D (docs/benchmarks.md,
     "Candidates").
@@ -141,6 +151,11 @@ class PriorTrainingConfig:
     view_dropout: float = 0.3
     noise: float = 0.005
     restarts: int = 2
+    restart_steps: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.restart_steps is not None and self.restart_steps < 1:
+            raise ConfigError(f"training.restart_steps must be at least 1 or None, got {self.restart_steps}")
 
 
 @dataclass
@@ -357,10 +372,17 @@ class NRSfMPrior(L.LightningModule):
         err = torch.nanmean(frac)
         return err
 
-    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
+    def optimizer_and_schedule(self) -> tuple[torch.optim.AdamW, torch.optim.lr_scheduler.CosineAnnealingLR]:
+        """The optimiser and its learning-rate schedule, stepped once per optimiser step (the plain
+        training loop's, :class:`mbw.prior.training.PriorTraining`; Lightning's through
+        :meth:`configure_optimizers`)."""
         # fused: one kernel per step instead of ~10 small ops per parameter (deterministic)
         t = self.training_config
         opt = torch.optim.AdamW(self.parameters(), lr=t.lr, weight_decay=t.weight_decay, fused=True)
         # cosine decay of the learning rate to 5% over the step limit
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, t.max_steps), eta_min=0.05 * t.lr)
+        return opt, sched
+
+    def configure_optimizers(self) -> OptimizerLRSchedulerConfig:
+        opt, sched = self.optimizer_and_schedule()
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}

@@ -11,7 +11,7 @@ Modules, one job each:
 * :mod:`mbw.prior.config`: the settings (:class:`PriorConfig` and its parts), ``PART.FIELD=VALUE``
   overrides (parsed by jsonargparse);
 * :mod:`mbw.prior.data`: the split into training and held-out frames, the training batches;
-* :mod:`mbw.prior.training`: the training loop, its device and threads;
+* :mod:`mbw.prior.training`: the training loop (it can stop and go on), its device and threads;
 * :mod:`mbw.prior.filter`: :class:`ShapePriorFilter` (fit, predict, score);
 * :mod:`mbw.prior.persistence`: the prior on disk.
 """
@@ -25,9 +25,9 @@ from mbw.prior.config import (
     min_trusted_frames_needed,
 )
 from mbw.prior.filter import MIN_SAMPLE_JOINTS, ShapePriorFilter
-from mbw.prior.training import train_prior, training_device
+from mbw.prior.training import PriorTraining, training_device
 
 __all__ = [
     "MIN_SAMPLE_JOINTS", "PriorConfig", "PriorModelConfig", "PriorRuntimeConfig", "PriorScoringConfig",
-    "PriorTrainingConfig", "ShapePriorFilter", "min_trusted_frames_needed", "train_prior", "training_device",
+    "PriorTraining", "PriorTrainingConfig", "ShapePriorFilter", "min_trusted_frames_needed", "training_device",
 ]

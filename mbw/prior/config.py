@@ -13,7 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, TypeGuard, get_args
 
 from mbw.filters import ThresholdRule, check_reduce
 from mbw.models.nrsfm import PriorModelConfig, PriorTrainingConfig
@@ -26,6 +26,12 @@ __all__ = [
 
 #: Lightning-style accelerators the prior's training takes (:func:`~mbw.prior.training.training_device`)
 Accelerator = Literal["cpu", "gpu", "cuda", "mps", "auto"]
+
+
+def is_accelerator(name: str) -> TypeGuard[Accelerator]:
+    """Whether ``name`` (a torch device type, as the bootstrap loop passes its trainer's) is an
+    :data:`Accelerator` the prior trains on."""
+    return name in get_args(Accelerator)
 
 
 @dataclass

@@ -27,17 +27,18 @@ import copy
 import os
 import time
 from dataclasses import replace
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 import torch
 
+from mbw.errors import ConfigError
 from mbw.filters import FilterResult, FitContext, OutlierFilter, calibrate_threshold, joint_scales, make_result
 from mbw.models.nrsfm import NRSfMPrior
-from mbw.prior.config import PriorConfig, min_trusted_frames_needed
+from mbw.prior.config import Accelerator, PriorConfig, is_accelerator, min_trusted_frames_needed
 from mbw.prior.data import split_frames, training_loaders
 from mbw.prior.persistence import load_prior, save_prior
-from mbw.prior.training import torch_threads, train_prior, training_device
+from mbw.prior.training import PriorTraining, torch_threads, training_device
 
 __all__ = ["MIN_SAMPLE_JOINTS", "ShapePriorFilter"]
 
@@ -68,7 +69,9 @@ class ShapePriorFilter(OutlierFilter):
     Attributes after :meth:`fit`: ``module`` (the trained :class:`NRSfMPrior`), ``threshold``,
     ``history`` (list of ``{"epoch", "step", "train_loss", "val_error"}``), ``train_seconds``
     (all restarts), ``val_scores`` (held-out trusted scores used for calibration),
-    ``restart_errors`` (each restart's best validation error) and ``restart`` (the one kept).
+    ``restart_errors`` (each restart's best validation error; with ``training.restart_steps``, the
+    dropped restarts' best when they stopped), ``restart_histories`` (each restart's validation
+    history), ``restart_steps_done`` (each restart's optimiser steps) and ``restart`` (the one kept).
     ``logger`` (None: none) takes the first restart's training curve; :meth:`for_run` sets it and
     the device from the run.
     """
@@ -85,13 +88,20 @@ class ShapePriorFilter(OutlierFilter):
         self.joint_scale: np.ndarray | None = None  # (V, P) typical residual per view and joint
         self.val_error: float = float("inf")  # the best validation error of the training kept
         self.restart_errors: list[float] = []
+        self.restart_histories: list[list[dict[str, float]]] = []
+        self.restart_steps_done: list[int] = []
         self.restart: int = 0
+        self._training: PriorTraining | None = None  # a training under way (inside fit)
+        self._data: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def for_run(self, context: FitContext) -> ShapePriorFilter:
         """An unfitted prior with this one's settings, on ``context``'s device (when it names one)
         and with its training curve to ``context.logger``."""
         config = self.config
         if context.accelerator is not None:
+            if not is_accelerator(context.accelerator):
+                raise ConfigError(f"the shape prior trains on {', '.join(get_args(Accelerator))}, not on "
+                                  f"{context.accelerator!r}")
             config = replace(config, runtime=replace(config.runtime, accelerator=context.accelerator,
                                                      devices=context.devices))
         out = ShapePriorFilter(config)
@@ -104,26 +114,56 @@ class ShapePriorFilter(OutlierFilter):
     # ------------------------------------------------------------------ training
     def fit(self, W: np.ndarray, trusted: np.ndarray) -> ShapePriorFilter:
         """Train on ``W`` (N, V, P, 2) with ``trusted`` (N, V) samples, ``training.restarts`` times
-        (the first restart's logger only); keep the lowest validation error; calibrate the threshold."""
-        rt = self.config.runtime
+        (the first restart's logger only); keep the lowest validation error; calibrate the threshold.
+
+        With ``training.restart_steps`` below ``max_steps``, every restart trains to its first
+        validation at or after that step and only the lowest validation error so far trains on;
+        the others' ``restart_errors`` are their best at that point."""
+        cfg, rt = self.config.training, self.config.runtime
+        n = max(1, cfg.restarts)
+        if n == 1:
+            return self.fit_one(W, trusted)
+        early = cfg.restart_steps is not None and cfg.restart_steps < cfg.max_steps
         with torch_threads(rt.num_threads if rt.accelerator == "cpu" else None):
-            fits = []
-            for r in range(max(1, self.config.training.restarts)):
+            fits, runs = [], []
+            for r in range(n):
                 f = self if r == 0 else ShapePriorFilter(self.config)
-                fits.append(f._fit(W, trusted, restart=r))
-        errors = [f.val_error for f in fits]
-        best = fits[int(np.argmin(errors))]
+                runs.append(f._start(W, trusted, r, until=cfg.restart_steps if early else None))
+                fits.append(f)
+            errors = [t.best_error for t in runs]
+            best = fits[int(np.argmin(errors))]
+            best._finish()
+        errors[best.restart] = best.val_error
+        seconds = float(sum(f.train_seconds for f in fits))
+        histories, steps = [t.history for t in runs], [t.step for t in runs]
+        for f in fits:
+            f._training = f._data = None
         if best is not self:
             logger = self.logger
             self.__dict__.update(best.__dict__)
             self.logger = logger
-        self.train_seconds = float(sum(f.train_seconds for f in fits))
-        self.restart_errors = errors
+        self.train_seconds = seconds
+        self.restart_errors, self.restart_histories, self.restart_steps_done = errors, histories, steps
         self.fit_summary = {} if len(errors) < 2 else {
             "restart": float(self.restart), **{f"restart{r}/val_error": float(e) for r, e in enumerate(errors)}}
         return self
 
-    def _fit(self, W: np.ndarray, trusted: np.ndarray, restart: int = 0) -> ShapePriorFilter:
+    def fit_one(self, W: np.ndarray, trusted: np.ndarray, restart: int = 0) -> ShapePriorFilter:
+        """One training, no restarts: the ``restart``-th of :meth:`fit` (initialisation and batches
+        seeded by ``seed + 7919 * restart``, the held-out frames by ``seed``, as in every restart);
+        calibrate the threshold."""
+        with torch_threads(self.config.runtime.num_threads if self.config.runtime.accelerator == "cpu" else None):
+            training = self._start(W, trusted, restart)
+            self._finish()
+        self.restart_errors = [self.val_error]
+        self.restart_histories, self.restart_steps_done = [training.history], [training.step]
+        self._training = self._data = None
+        self.fit_summary = {}
+        return self
+
+    def _start(self, W: np.ndarray, trusted: np.ndarray, restart: int, until: int | None = None) -> PriorTraining:
+        """Set up the ``restart``-th training and train it to the end (``until``: to the first
+        validation at or after that step); the training, also kept for :meth:`_finish`."""
         W, trusted = _validate(W, trusted)
         # a sample with fewer than MIN_SAMPLE_JOINTS joints fixes no camera; in training, its
         # normalised 2D blows up (one two-joint flow track took the human demo's 3D from 39 mm to 230 mm)
@@ -135,20 +175,32 @@ class ShapePriorFilter(OutlierFilter):
         self.restart = restart
         V, P = W.shape[1:3]
         train_f, val_f = split_frames(trusted, cfg, self.config.seed)
-        Wt = np.where(trusted[:, :, None, None], W, np.nan)
         t0 = time.perf_counter()
         train_dl, val_dl = training_loaders(W, trusted, train_f, val_f, cfg, seed)
         torch.manual_seed(seed)
-        self.module = NRSfMPrior(P, self.config.model, self.config.training)
+        module = self.module = NRSfMPrior(P, self.config.model, self.config.training)
         self.num_views = V
-        self.history = train_prior(self.module, train_dl, val_dl, cfg, training_device(rt.accelerator, rt.devices),
-                                   self.logger, rt.progress_bar)
+        self._data = (W, trusted, val_f)
+        training = self._training = PriorTraining(module, train_dl, val_dl, cfg,
+                                                  training_device(rt.accelerator, rt.devices), self.logger,
+                                                  rt.progress_bar).run(until)
         self.train_seconds = time.perf_counter() - t0
+        return training
+
+    def _finish(self) -> ShapePriorFilter:
+        """Train the started training on to its end, restore its best weights and calibrate."""
+        training, data = self._training, self._data
+        assert training is not None and data is not None
+        t0 = time.perf_counter()
+        self.history = training.run().finish()
+        self.train_seconds += time.perf_counter() - t0
         errors = [h["val_error"] for h in self.history if np.isfinite(h["val_error"])]
         self.val_error = min(errors) if errors else float("inf")  # the weights restored
-        self.module = self.module.cpu().eval()
+        self.module = training.module.cpu().eval()
+        W, trusted, val_f = data
         fit_res = self.score(W, calibrated=False)
         self.joint_scale = joint_scales(fit_res.residual)
+        Wt = np.where(trusted[:, :, None, None], W, np.nan)
         val = self.score(Wt[val_f], calibrated=False)
         self.val_scores = val.score[trusted[val_f]]
         self.threshold = calibrate_threshold(self.val_scores, self.config.threshold)

@@ -1,6 +1,6 @@
 """How the shape prior is trained: a plain loop over the module's own steps
-(:func:`train_prior`), on one device (:func:`training_device`) with a set number of CPU threads
-(:func:`torch_threads`).
+(:class:`PriorTraining`, which can stop after a validation and go on later), on one device
+(:func:`training_device`) with a set number of CPU threads (:func:`torch_threads`).
 
 Early stopping watches the held-out trusted frames' reprojection error, and the best weights are
 restored (:class:`~mbw.best_weights.BestWeights`). The loop replaces a nested Lightning Trainer:
@@ -23,7 +23,7 @@ from mbw.best_weights import BestWeights
 from mbw.models.nrsfm import NRSfMPrior
 from mbw.prior.config import PriorTrainingConfig
 
-__all__ = ["torch_threads", "train_prior", "training_device"]
+__all__ = ["PriorTraining", "torch_threads", "training_device"]
 
 
 @contextlib.contextmanager
@@ -54,65 +54,119 @@ def training_device(accelerator: str, devices: int | list[int]) -> torch.device:
     return torch.device("cuda", int(index))
 
 
-def train_prior(module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cfg: PriorTrainingConfig,
-                device: torch.device, logger: Any = None, progress: bool = False) -> list[dict[str, float]]:
-    """Train ``module`` in a plain loop (the module's own ``training_step``, ``validation_step``
-    and ``configure_optimizers``); returns the history, one ``{"epoch", "step", "train_loss",
-    "val_error"}`` per validation.
+def _rng_state(device: torch.device) -> dict[str, torch.Tensor]:
+    """The random states a training step draws from on ``device`` (the CPU's, and the device's own)."""
+    state = {"cpu": torch.get_rng_state()}
+    if device.type == "cuda":
+        state["cuda"] = torch.cuda.get_rng_state(device)
+    elif device.type == "mps":
+        state["mps"] = torch.mps.get_rng_state()
+    return state
+
+
+def _set_rng_state(state: dict[str, torch.Tensor], device: torch.device) -> None:
+    torch.set_rng_state(state["cpu"])
+    if "cuda" in state:
+        torch.cuda.set_rng_state(state["cuda"], device)
+    if "mps" in state:
+        torch.mps.set_rng_state(state["mps"])
+
+
+class PriorTraining:
+    """One training of ``module`` in a plain loop (the module's own ``training_step``,
+    ``validation_step`` and ``optimizer_and_schedule``) that can stop after a validation and go on
+    later (:meth:`run` with ``until``), the same run as without the stop, bit for bit: the
+    optimiser, the schedule, the best weights, the batches and the random state (torch's global
+    generators, which the steps' dropout draws from) are kept in between. A whole training is
+    ``PriorTraining(...).run().finish()``.
 
     An epoch is one pass over ``train_dl`` (``steps_per_epoch`` batches); a validation on
-    ``val_dl`` follows each complete epoch. Training stops after ``max_steps`` optimiser steps,
+    ``val_dl`` follows each complete epoch. Training ends after ``max_steps`` optimiser steps,
     ``max_epochs`` epochs, ``patience`` validations without a lower ``val_error``, or a
-    non-finite one; the weights of the lowest ``val_error`` are restored at the end
-    (:class:`~mbw.best_weights.BestWeights`). ``logger`` (a Lightning logger, or None) receives
+    non-finite one (:attr:`done`). ``logger`` (a Lightning logger, or None) receives
     ``train_loss`` every ``steps_per_epoch`` steps and ``val_error`` after each validation;
     ``progress`` shows a progress bar of the steps.
+
+    Attributes: ``history`` (one ``{"epoch", "step", "train_loss", "val_error"}`` per validation),
+    ``step`` (optimiser steps so far), ``done``, ``best_error`` (the lowest ``val_error`` so far).
     """
-    module.to(device)
-    optim = module.configure_optimizers()
-    opt, sched = optim["optimizer"], optim["lr_scheduler"]["scheduler"]
-    best, history, step, since_best = BestWeights(), [], 0, 0
-    bar = tqdm(total=cfg.max_steps, desc="prior", unit="step", disable=not progress, leave=False)
 
-    def on_device(batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {k: v.to(device) for k, v in batch.items()}
+    def __init__(self, module: NRSfMPrior, train_dl: DataLoader, val_dl: DataLoader, cfg: PriorTrainingConfig,
+                 device: torch.device, logger: Any = None, progress: bool = False) -> None:
+        self.module, self.train_dl, self.val_dl, self.cfg = module, train_dl, val_dl, cfg
+        self.device, self.logger, self.progress = device, logger, progress
+        module.to(device)
+        self.opt, self.sched = module.optimizer_and_schedule()
+        self.best = BestWeights()
+        self.history: list[dict[str, float]] = []
+        self.step = self.epoch = self.since_best = 0
+        self.done = False
+        self._rng: dict[str, torch.Tensor] | None = None  # the random state at a stop
 
-    for epoch in range(cfg.max_epochs):
-        module.train()
-        losses: list[float] = []
-        at_limit, n_batches = False, 0
-        for n_batches, batch in enumerate(train_dl, 1):
-            module.steps_done = step
-            opt.zero_grad(set_to_none=True)
-            loss = module.training_step(on_device(batch), n_batches - 1)
-            loss.backward()
-            opt.step()
-            sched.step()
-            step += 1
-            bar.update()
-            losses.append(float(loss.detach()))
-            if logger is not None and step % cfg.steps_per_epoch == 0:
-                logger.log_metrics({"train_loss": losses[-1]}, step=step)
-            if step >= cfg.max_steps:
-                at_limit = True
+    @property
+    def best_error(self) -> float:
+        """The lowest finite validation error so far (inf before any)."""
+        return float(self.best.key)
+
+    def _on_device(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return {k: v.to(self.device) for k, v in batch.items()}
+
+    def run(self, until: int | None = None) -> PriorTraining:
+        """Train to the end, or with ``until`` to the first validation at or after step ``until``."""
+        cfg, module = self.cfg, self.module
+        if self._rng is not None:
+            _set_rng_state(self._rng, self.device)
+            self._rng = None
+        bar = tqdm(total=cfg.max_steps, initial=self.step, desc="prior", unit="step", disable=not self.progress,
+                   leave=False)
+        while not self.done and (until is None or self.step < until):
+            if self.epoch >= cfg.max_epochs:
+                self.done = True
                 break
-        if n_batches < len(train_dl):  # max_steps inside the epoch: no validation
-            break
-        module.eval()
-        with torch.no_grad():
-            errs = [float(module.validation_step(on_device(b), i)) for i, b in enumerate(val_dl)]
-        val = float(np.mean(errs)) if errs else float("nan")
-        if logger is not None:
-            logger.log_metrics({"val_error": val}, step=step)
-        history.append({"epoch": epoch, "step": step, "train_loss": sum(losses) / len(losses) if losses
-                        else float("nan"), "val_error": val})
-        if best.offer(val, module):
-            since_best = 0
-        else:
-            since_best += 1
-        if at_limit or since_best >= cfg.patience or not np.isfinite(val):
-            break
-    bar.close()
-    best.restore(module)
-    module.eval()
-    return history
+            module.train()
+            losses: list[float] = []
+            at_limit, n_batches = False, 0
+            for n_batches, batch in enumerate(self.train_dl, 1):
+                module.steps_done = self.step
+                self.opt.zero_grad(set_to_none=True)
+                loss = module.training_step(self._on_device(batch), n_batches - 1)
+                loss.backward()
+                self.opt.step()
+                self.sched.step()
+                self.step += 1
+                bar.update()
+                losses.append(float(loss.detach()))
+                if self.logger is not None and self.step % cfg.steps_per_epoch == 0:
+                    self.logger.log_metrics({"train_loss": losses[-1]}, step=self.step)
+                if self.step >= cfg.max_steps:
+                    at_limit = True
+                    break
+            if n_batches < len(self.train_dl):  # max_steps inside the epoch: no validation
+                self.done = True
+                break
+            module.eval()
+            with torch.no_grad():
+                errs = [float(module.validation_step(self._on_device(b), i)) for i, b in enumerate(self.val_dl)]
+            val = float(np.mean(errs)) if errs else float("nan")
+            if self.logger is not None:
+                self.logger.log_metrics({"val_error": val}, step=self.step)
+            self.history.append({"epoch": self.epoch, "step": self.step, "train_loss": sum(losses) / len(losses)
+                                 if losses else float("nan"), "val_error": val})
+            self.epoch += 1
+            if self.best.offer(val, module):
+                self.since_best = 0
+            else:
+                self.since_best += 1
+            if at_limit or self.since_best >= cfg.patience or not np.isfinite(val):
+                self.done = True
+        bar.close()
+        if not self.done:
+            self._rng = _rng_state(self.device)
+        return self
+
+    def finish(self) -> list[dict[str, float]]:
+        """Restore the weights of the lowest validation error (the module in eval mode); the history."""
+        self.best.restore(self.module)
+        self.module.eval()
+        return self.history
+

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbw.errors import InputError
+from mbw.errors import ConfigError, InputError
 from mbw.filters import FilterResult
 from mbw.metrics import pa_mpjpe
 from mbw.prior import PriorConfig, ShapePriorFilter
@@ -103,6 +103,8 @@ def test_for_run_puts_the_prior_on_the_runs_device_and_logger_and_keeps_its_sett
     kept = template.for_run(FitContext(accelerator=None))  # None keeps the filter's own device
     assert kept.config.runtime == template.config.runtime
     assert template.frames_needed() == template.config.training.min_trusted_frames
+    with pytest.raises(ConfigError, match="the shape prior trains on cpu, gpu, cuda, mps, auto, not on 'xla'"):
+        template.for_run(FitContext(accelerator="xla"))  # a device type the prior has no training for
 
 
 def test_restarts_keep_the_lowest_validation_error(nonrigid_scene, prior_config) -> None:
@@ -141,3 +143,54 @@ def test_upright_result_keeps_projections_and_points_the_cameras_up(fitted) -> N
     np.testing.assert_allclose(image_up, np.broadcast_to([0.0, 0.0, 1.0], image_up.shape), atol=1e-5)
     radius = np.linalg.norm(S - S.mean(1, keepdims=True), axis=-1).mean()
     assert abs(pa_mpjpe(res.S, S) - pa_mpjpe(S0, S)) < 1e-3 * radius  # a rotation per frame
+
+
+def test_restarts_decided_early_train_only_the_best_on_and_change_nothing_else(nonrigid_scene, prior_config) -> None:
+    """``training.restart_steps``: every restart to that step, the lowest validation error so far on
+    to the end, its run the same as when every restart trains to the end; at ``max_steps`` or with
+    one restart, the same results bit for bit."""
+    from dataclasses import replace
+
+    import torch
+
+    torch.set_num_threads(1)
+    W, _ = nonrigid_scene(frames=60)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[::5] = True
+
+    def fit(**training) -> ShapePriorFilter:
+        cfg = replace(prior_config, training=replace(prior_config.training, max_steps=100, **training))
+        return ShapePriorFilter(cfg).fit(W, trusted)
+
+    full, early = fit(restarts=3, restart_steps=None), fit(restarts=3, restart_steps=30)
+    assert full.restart_steps_done == [100] * 3 and len(early.restart_steps_done) == 3
+    at_40 = [min(h["val_error"] for h in hist if h["step"] <= 40) for hist in full.restart_histories]
+    kept = int(np.argmin(at_40))  # steps_per_epoch 20: the decision at the validation of step 40
+    assert early.restart == kept and early.restart_steps_done[kept] == 100
+    assert [s for r, s in enumerate(early.restart_steps_done) if r != kept] == [40, 40]
+    assert early.history == full.restart_histories[kept]  # the kept restart's run, as when all train on
+    assert early.restart_errors[kept] == early.val_error == full.restart_errors[kept]
+    assert early.restart_errors == [at_40[r] if r != kept else full.restart_errors[r] for r in range(3)]
+    assert early.fit_summary["restart"] == kept and len(early.fit_summary) == 4
+    assert early.train_seconds < full.train_seconds
+    alone = ShapePriorFilter(early.config).fit_one(W, trusted, restart=kept)  # that restart alone: bit for bit
+    assert alone.history == early.history and alone.threshold == early.threshold
+    assert np.array_equal(alone.score(W).W_reproj, early.score(W).W_reproj)
+    for same in (fit(restarts=3, restart_steps=100), fit(restarts=3, restart_steps=None)):
+        assert same.restart == full.restart and same.restart_errors == full.restart_errors
+        assert np.array_equal(same.score(W).W_reproj, full.score(W).W_reproj)
+        assert same.threshold == full.threshold
+    one, one_early = fit(restarts=1, restart_steps=None), fit(restarts=1, restart_steps=30)
+    assert np.array_equal(one.score(W).W_reproj, one_early.score(W).W_reproj) and one.history == one_early.history
+    assert one.history == full.restart_histories[0]  # restart 0 is the single training
+
+
+def test_restart_steps_must_be_positive() -> None:
+    from mbw.errors import ConfigError
+    from mbw.prior import PriorTrainingConfig
+
+    with pytest.raises(ConfigError, match="restart_steps"):
+        PriorTrainingConfig(restart_steps=0)
+    with pytest.raises(ValueError, match="restart_steps"):
+        PriorConfig().with_overrides(["training.restart_steps=-5"])
+    assert PriorConfig().with_overrides(["training.restart_steps=300"]).training.restart_steps == 300
