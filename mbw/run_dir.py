@@ -22,6 +22,7 @@ the files is written by :mod:`mbw.bootstrap.outputs` and read by the commands.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,14 +50,14 @@ class Sources:
         return json.dumps(doc, indent=1) + "\n"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class RunDir:
     """The paths of one run directory (nothing is created or checked until asked)."""
 
-    root: Path  # a str or os.PathLike is taken too
+    root: Path
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "root", Path(self.root))
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        object.__setattr__(self, "root", Path(root))  # frozen: set once, here
 
     # -- written during the run
     @property

@@ -47,7 +47,7 @@ class CocoKeypoints:
     likelihood: np.ndarray | None = None  # (N, V, P) float32 from ``mbw_likelihood``, when written
     manual: np.ndarray | None = None  # (N, V) bool from ``mbw_manual``, when written
     paired: bool = True  # frames are the same instant across views (False: each view's images in order)
-    images: list[dict] | None = None  # ``info.mbw_images``: per view {"path", "kind": "folder"|"video"}
+    images: list[dict | None] | None = None  # ``info.mbw_images``: per view {"path", "kind": "folder"|"video"} or None
 
 
 def write_coco(
@@ -165,8 +165,9 @@ def _layout(path: Path, images: list[dict], strict: bool) -> tuple[list[str], di
         groups.setdefault(str(Path(str(im["file_name"])).parent), []).append(im)
     names = sorted(groups, key=natural_key)
     view_names = [Path(nm).name or "CAM_1" for nm in names]
-    numbers = {k: _numbers(g) for k, g in groups.items()}
-    if all(nums is not None for nums in numbers.values()):  # pair the views' images by frame number
+    found = {k: _numbers(g) for k, g in groups.items()}
+    numbers = {k: nums for k, nums in found.items() if nums is not None}
+    if len(numbers) == len(groups):  # every view's images have frame numbers: pair them by those
         rank = {f: i for i, f in enumerate(sorted(set().union(*(nums.values() for nums in numbers.values()))))}
         pos = {i: (rank[f], j) for j, name in enumerate(names) for i, f in numbers[name].items()}
         return view_names, pos, len(rank), True
@@ -240,7 +241,8 @@ def _read_doc(path: Path, doc: Any, category: str | int | None, strict: bool) ->
         view_names, pos, n, paired = _layout(path, images, strict)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, f"malformed 'images' entries ({exc})") from None
-    info = doc.get("info") if isinstance(doc.get("info"), dict) else {}
+    raw_info = doc.get("info")
+    info: dict = raw_info if isinstance(raw_info, dict) else {}
     if len(info.get("mbw_views", [])) == len(view_names):
         view_names = [str(x) for x in info["mbw_views"]]
     where = info.get("mbw_images")

@@ -362,8 +362,9 @@ def read_dlc_predictions(folder: str | os.PathLike) -> MultiViewKeypoints:
     preds = prediction_files(folder)
     if not preds:
         raise InputError(folder, "no DeepLabCut network outputs (*DLC_*.csv or .h5) in this folder")
-    cfg = {"video_sets": {str(f): {} for f in sorted(folder.iterdir())
-                          if f.suffix.lower() in VIDEO_SUFFIXES or (f.is_dir() and _has_images(f))}}
+    videos: dict[str, dict[str, str]] = {str(f): {} for f in sorted(folder.iterdir())
+                                         if f.suffix.lower() in VIDEO_SUFFIXES or (f.is_dir() and _has_images(f))}
+    cfg = {"video_sets": videos}  # what a project's config.yaml says of its videos
     keys = [_stem_of(f, folder, cfg, {}) for f in preds]
     if len(set(keys)) != len(keys):
         dup = next(k for k in keys if keys.count(k) > 1)

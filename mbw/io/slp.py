@@ -21,6 +21,7 @@ alone, which must be the same frames in every view.
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from collections.abc import Sequence
@@ -85,6 +86,11 @@ def _video_path(video, path: Path) -> Path | None:
 
 def _embedded(video) -> bool:
     return bool(getattr(getattr(video, "backend", None), "has_embedded_images", False))
+
+
+def _embedded_frame(video, frame: int) -> np.ndarray:
+    """One image stored in the label file, (H, W, 3) uint8 RGB."""
+    return np.asarray(video[frame])
 
 
 def _stored(video) -> str:
@@ -172,7 +178,7 @@ def _read_one(path: Path, kind: str) -> tuple[Skeleton, list[str], list[_SlpView
         inside = None
         if _embedded(v):
             inside = EmbeddedFrames(frames=sorted(int(f) for f in v.backend.embedded_frame_inds),
-                                    read=lambda f, v=v: np.asarray(v[f]))
+                                    read=functools.partial(_embedded_frame, v))
         views.append(_SlpView(_video_path(v, path), _stored(v), per_video[k], inside))
     return skeleton, names, views
 
