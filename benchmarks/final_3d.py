@@ -63,9 +63,10 @@ def run_prior_config(run: Path):
     from jsonargparse import ArgumentParser
 
     from mbw.prior import PriorConfig
+    from mbw.run_dir import RunDir
 
-    cfgs = sorted(run.glob("lightning_logs/version_*/config.yaml"))
-    loop = yaml.safe_load(cfgs[-1].read_text())["bootstrap"] if cfgs else {}
+    saved = RunDir(run).config()
+    loop = yaml.safe_load(saved.read_text())["bootstrap"] if saved is not None else {}
     flt = loop.get("filter")  # a class_path and its init_args, or (runs written before) a name
     values = (flt.get("init_args") or {}).get("config") if isinstance(flt, dict) else None
     values = values or loop.get("prior") or {}

@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,17 @@ from mbw.synth import generate_scene
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def lift_input(frames: int = 1400, n_trusted: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray, Any]:
+    """The benchmark's input: the person's 2D ``W`` (N, 2, 17, 2) and 3D ``S`` (N, 17, 3, float64),
+    the ``trusted`` (N, 2) frames (evenly spaced) and the corruption (``benchmarks.corrupt``: its
+    ``W`` is what ``mbw lift`` reads, ``outlier`` the corrupted samples)."""
+    sc = generate_scene(views=2, frames=frames, size=(1000, 1000), seed=0, category="human")
+    W, S = sc.W, sc.S.astype(np.float64)
+    trusted = np.zeros(W.shape[:2], bool)
+    trusted[np.linspace(0, frames - 1, n_trusted).round().astype(int)] = True
+    return W, S, trusted, corrupt(W, "gross", 0.3, np.random.default_rng(2), protect=trusted)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=1400)
@@ -42,11 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("extra", nargs="*", help="extra arguments for mbw lift (after --)")
     add_json_argument(p)
     args = p.parse_args(argv)
-    sc = generate_scene(views=2, frames=args.frames, size=(1000, 1000), seed=0, category="human")
-    W, S = sc.W, sc.S.astype(np.float64)
-    trusted = np.zeros(W.shape[:2], bool)
-    trusted[np.linspace(0, args.frames - 1, args.trusted).round().astype(int)] = True
-    c = corrupt(W, "gross", 0.3, np.random.default_rng(2), protect=trusted)
+    W, S, trusted, c = lift_input(args.frames, args.trusted)
     with tempfile.TemporaryDirectory() as tmp:
         src, out = Path(tmp) / "in", Path(tmp) / "out"
         W_gt = np.where(trusted[:, :, None, None], c.W, np.nan)

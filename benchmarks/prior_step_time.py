@@ -9,7 +9,7 @@ the CPU per step. Run it at two step counts to separate the per-step cost from t
 (scoring and calibration). ``--profile`` adds cProfile's top functions by own time.
 
 ``--loop`` times the training steps alone instead of a fit: the module's ``training_step``,
-``backward`` and optimiser step (as :func:`mbw.prior.training.train_prior` runs them, without
+``backward`` and optimiser step (as :class:`mbw.prior.training.PriorTraining` runs them, without
 validation) over the fit's own training batches, ``--steps`` of them after ``--warmup``, with
 ``time.process_time`` (the mean, and the best of 10 blocks); ``--torch-profile`` adds
 ``torch.profiler``'s ops by own CPU time.
@@ -29,12 +29,11 @@ import time
 import numpy as np
 import torch
 
-from benchmarks.corrupt import corrupt
+from benchmarks.lift_speed import lift_input
 from benchmarks.table import Report, add_json_argument
 from mbw.models.nrsfm import NRSfMPrior
 from mbw.prior import PriorConfig, ShapePriorFilter
 from mbw.prior.data import split_frames, training_loaders
-from mbw.synth import generate_scene
 
 
 def loop_time(W: np.ndarray, trusted: np.ndarray, cfg: PriorConfig, steps: int, warmup: int,
@@ -48,7 +47,7 @@ def loop_time(W: np.ndarray, trusted: np.ndarray, cfg: PriorConfig, steps: int, 
     batches = [b for _ in range((steps + warmup) // len(train_dl) + 1) for b in train_dl][: steps + warmup]
     torch.manual_seed(cfg.seed)
     module = NRSfMPrior(W.shape[2], cfg.model, cfg.training).train()
-    opt = module.configure_optimizers()["optimizer"]
+    opt, _ = module.optimizer_and_schedule()
     torch.set_num_threads(cfg.runtime.num_threads or torch.get_num_threads())
 
     def run(part: list[dict[str, torch.Tensor]], first: int) -> None:
@@ -86,10 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prior", nargs="*", default=[], metavar="PART.FIELD=VALUE")
     add_json_argument(p)
     args = p.parse_args(argv)
-    sc = generate_scene(views=2, frames=args.frames, size=(1000, 1000), seed=0, category="human")
-    trusted = np.zeros(sc.W.shape[:2], bool)
-    trusted[np.linspace(0, args.frames - 1, args.trusted).round().astype(int)] = True
-    c = corrupt(sc.W, "gross", 0.3, np.random.default_rng(2), protect=trusted)
+    _, _, trusted, c = lift_input(args.frames, args.trusted)  # the input of benchmarks.lift_speed
     cfg = PriorConfig(seed=0).with_overrides([f"training.max_steps={args.steps}", *args.prior])
     if args.loop:
         mean, best = loop_time(c.W, trusted, cfg, args.steps, args.warmup, args.torch_profile)
