@@ -43,7 +43,9 @@ class SwapConfig:
         min_gain: ...and lower it by at least this much.
         exchange_cost: the cost of a frame exchanged, so that an exchange is kept only where it
             is clearly better over the frames it spans (the temporal pass then carries it through
-            frames where both assignments fit, e.g. legs crossing).
+            frames where both assignments fit, e.g. legs crossing). 0.01 fixes at least 80% of
+            one view's swaps on every kind of swap scene (docs/benchmarks.md, "The swap
+            correction"); 0.02 left a person's swaps at 69-77%.
         cap: a joint's residual counts at most this much (one wild joint does not decide).
         motion_weight: weight of the joints' motion between consecutive frames (mean over the
             group's joints and the views) in the temporal pass.
@@ -56,7 +58,7 @@ class SwapConfig:
     ratio: float = 0.5
     min_gain: float = 0.01
     cap: float = 0.2
-    exchange_cost: float = 0.02
+    exchange_cost: float = 0.01
     motion_weight: float = 4.0
     motion_cap: float = 0.5
     half_window: int = 15

@@ -36,12 +36,18 @@ def test_affine_residual_is_small_for_true_labels_and_large_for_a_swap():
     assert np.median(rs[60:70, a][far]) > 2 * np.nanmedian(r)
 
 
-@pytest.mark.parametrize("views,seeds", [(2, (5, 6, 7)), (3, (5, 6))])
-def test_swaps_in_one_view_are_found_and_fixed(views, seeds):
-    # scene seeds not used to choose the settings (they were chosen on seeds 0-2)
+@pytest.mark.parametrize("category,views,seeds", [
+    ("quadruped", 2, (8, 9, 10, 11)),
+    ("quadruped", 3, (8, 9, 10, 11)),
+    ("human", 2, tuple(range(8, 16))),
+    ("human", 3, tuple(range(8, 16))),
+])
+def test_swaps_in_one_view_are_found_and_fixed(category, views, seeds):
+    # scene seeds not used to choose the settings (chosen on seeds 0-2, the exchange cost on 0-7);
+    # a person's swaps vary more from seed to seed, so its target is asserted on the mean of eight
     fixed_share, broken_share = [], []
     for seed in seeds:
-        sc, W, Wb, diag, wrong = swap_scene(views, seed)
+        sc, W, Wb, diag, wrong = swap_scene(views, seed, category)
         res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
         err = np.linalg.norm(res.W - W, axis=-1) / diag[..., None] > 0.05
         assert wrong.sum() > 200
