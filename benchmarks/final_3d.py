@@ -5,8 +5,8 @@ quadruped, millimetres for the person) of every iteration's ``S`` (the loop's pr
 the manual labels plus that iteration's candidates), and of ``S`` from
 :func:`lift_trusted` (a prior trained on the final labels' trusted joints
 alone; an accepted joint keeps its detected position, only poorly fitted ones are denoised)
-with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network,
-:class:`mbw.prior.PriorConfig` defaults), with its CPU seconds.
+with each prior profile: ``loop`` (the run's own prior settings) and ``lift`` (the ``mbw lift`` network and
+schedule, :func:`mbw.lifting.lift_prior_config`), with its CPU seconds.
 
     python -m benchmarks.final_3d --run /work/runs/human --scene $MBW_CACHE/synth-3_human_static_v3_... \\
         [--json PATH]
@@ -88,7 +88,7 @@ def main() -> None:
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet
     from mbw.metrics import pa_mpjpe
-    from mbw.prior import PriorConfig
+    from mbw.lifting import lift_prior_config
     from mbw.skeleton import Skeleton
 
     report = Report("final_3d", args)
@@ -112,7 +112,7 @@ def main() -> None:
             if profile == "loop":
                 cfg = run_prior_config(run)
             else:
-                cfg = PriorConfig(seed=args.seed)
+                cfg = lift_prior_config(args.seed)
             t = time.process_time()
             S, _ = lift_trusted(labels, cfg, sk)
             cpu = time.process_time() - t
