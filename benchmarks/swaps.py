@@ -7,7 +7,8 @@ Two tables, either or both:
   left/right pairs exchanged in one view over 12 stretches of 5-30 frames;
   :func:`mbw.swaps.correct_swaps` on them. "fixed": the joints an exchange put more than 5% of the
   box diagonal off that end within 5%; "broken": the clean joints that end more than 5% off. The
-  settings were chosen on scene seeds 0-2; report others.
+  settings were chosen on scene seeds 0-2, the exchange cost on 0-7; report others. ``--set
+  KEY=VALUE`` changes a :class:`mbw.swaps.SwapConfig` setting for this table.
 * ``--runs RUN ...`` with ``--scene DIR`` for each: a finished run's labels (the final
   iteration's, or ``--iteration K``) against the scene's ground truth: the share of joints more
   than 5% off, the share of those that sit within 5% of their left/right twin's true position (a
@@ -16,7 +17,7 @@ Two tables, either or both:
   many of those traded places with the twin and how many share one limb with it, and what
   :func:`mbw.bootstrap.stages.correct_swaps` does to them after the fact.
 
-    python -m benchmarks.swaps --synthetic --seeds 3 4 5 [--json PATH]
+    python -m benchmarks.swaps --synthetic --seeds 8 9 10 [--set exchange_cost=0.02] [--json PATH]
     python -m benchmarks.swaps --runs /work/runs/a /work/runs/b --scene $MBW_CACHE/synth-3_v2_... $MBW_CACHE/...
 """
 
@@ -32,7 +33,24 @@ import numpy as np
 from benchmarks.table import Report, add_json_argument
 
 
-def synthetic_table(seeds: list[int]) -> list[dict]:
+def swap_config(settings: list[str]):
+    """A :class:`mbw.swaps.SwapConfig` with ``KEY=VALUE`` settings (floats, ints) over the defaults."""
+    import dataclasses
+
+    from mbw.swaps import SwapConfig
+
+    cfg = SwapConfig()
+    types = {f.name: f.type for f in dataclasses.fields(SwapConfig)}
+    for item in settings:
+        key, _, value = item.partition("=")
+        if key not in types or not value:
+            raise SystemExit(f"--set {item}: expected KEY=VALUE with KEY one of {', '.join(types)}")
+        old = getattr(cfg, key)
+        setattr(cfg, key, value.lower() in ("1", "true", "yes") if isinstance(old, bool) else type(old)(value))
+    return cfg
+
+
+def synthetic_table(seeds: list[int], config=None) -> list[dict]:
     from mbw.swaps import correct_swaps
     from mbw.synth.swaps import swap_scene
 
@@ -42,7 +60,7 @@ def synthetic_table(seeds: list[int]) -> list[dict]:
             for seed in seeds:
                 sc, W, Wb, diag, wrong = swap_scene(views, seed, category)
                 t = time.process_time()
-                res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual)
+                res = correct_swaps(Wb, sc.skeleton.pairs, sc.skeleton.bones, fixed=sc.manual, config=config)
                 cpu = time.process_time() - t
                 err = np.linalg.norm(res.W - W, axis=-1) / diag[..., None] > 0.05
                 rows.append({"category": category, "views": views, "seed": seed, "swapped": int(wrong.sum()),
@@ -125,6 +143,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--synthetic", action="store_true", help="the swap-scene table")
     p.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="SwapConfig settings for the swap-scene table, e.g. exchange_cost=0.02")
     p.add_argument("--runs", type=Path, nargs="*", default=[])
     p.add_argument("--scene", type=Path, nargs="*", default=[], help="one scene folder per run")
     p.add_argument("--iteration", type=int, default=None)
@@ -133,7 +153,7 @@ def main() -> None:
     report = Report("swaps", args)
     out: dict[str, list[dict]] = {}
     if args.synthetic:
-        out["synthetic"] = synthetic_table(args.seeds)
+        out["synthetic"] = synthetic_table(args.seeds, swap_config(args.set))
         _print(report, out["synthetic"], "Swap scenes: one view's chains exchanged, then mbw.swaps.correct_swaps")
         for cat in ("quadruped", "human"):
             for v in (2, 3):

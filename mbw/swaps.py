@@ -41,11 +41,15 @@ class SwapConfig:
         ratio: a group is looked at only where, in some frame, an exchange brings the mean
             residual of its joints below this share of their residual as labeled...
         min_gain: ...and lower it by at least this much.
-        exchange_cost: the cost of a frame exchanged, so that an exchange is kept only where it
-            is clearly better over the frames it spans (the temporal pass then carries it through
-            frames where both assignments fit, e.g. legs crossing). 0.01 fixes at least 80% of
-            one view's swaps on every kind of swap scene (docs/benchmarks.md, "The swap
-            correction"); 0.02 left a person's swaps at 69-77%.
+        exchange_cost: the cost of a frame exchanged with three or more views, so that an
+            exchange is kept only where it is clearly better over the frames it spans (the
+            temporal pass then carries it through frames where both assignments fit, e.g. legs
+            crossing). 0.01 fixes at least 80% of one view's swaps on swap scenes with three
+            views, where 0.02 left a person's at 73% (docs/benchmarks.md, "The swap
+            correction's exchange cost").
+        exchange_cost_two_views: the same with two views, where the residual cannot say which
+            view is wrong and only the motion decides: on the 2-view demo's detections a lower
+            cost exchanged more right joints than wrong ones.
         cap: a joint's residual counts at most this much (one wild joint does not decide).
         motion_weight: weight of the joints' motion between consecutive frames (mean over the
             group's joints and the views) in the temporal pass.
@@ -59,6 +63,7 @@ class SwapConfig:
     min_gain: float = 0.01
     cap: float = 0.2
     exchange_cost: float = 0.01
+    exchange_cost_two_views: float = 0.02
     motion_weight: float = 4.0
     motion_cap: float = 0.5
     half_window: int = 15
@@ -226,6 +231,7 @@ def correct_swaps(W: np.ndarray, pairs: list[tuple[int, int]] | tuple[tuple[int,
     diag = box_diagonal(W)  # (N, V), unchanged by an exchange
     diag = np.where(np.isfinite(diag) & (diag > 0), diag, np.nan)
     views = fit_affine_views(W, cfg.half_window)
+    exchange_cost = cfg.exchange_cost_two_views if V == 2 else cfg.exchange_cost
     for g, group in enumerate(groups):
         perm = np.arange(P)
         for a, b in group:
@@ -246,7 +252,7 @@ def correct_swaps(W: np.ndarray, pairs: list[tuple[int, int]] | tuple[tuple[int,
         # an exchange needs both twins in that view, and never touches a manual label
         both = np.isfinite(W[:, :, joints]).all(-1).all(-1)  # (N, V)
         allowed = both & ~fixed
-        unary[:, 1:] = np.where(allowed, np.nan_to_num(r[:, 1:], nan=np.inf) + cfg.exchange_cost, np.inf)
+        unary[:, 1:] = np.where(allowed, np.nan_to_num(r[:, 1:], nan=np.inf) + exchange_cost, np.inf)
         if not (allowed & better).any():
             continue
         pairwise = np.stack([np.stack([cfg.motion_weight * _motion(states[i], states[j], joints, diag, cfg.motion_cap)
