@@ -87,8 +87,8 @@ def main() -> None:
 
     from mbw.io.ground_truth import load_ground_truth
     from mbw.labels import LabelSet
-    from mbw.metrics import pa_mpjpe
     from mbw.lifting import lift_prior_config
+    from mbw.metrics import pa_mpjpe
     from mbw.skeleton import Skeleton
 
     report = Report("final_3d", args)
