@@ -10,8 +10,9 @@ an installed one)::
 Every script prints its tables through :mod:`benchmarks.table` and, with ``--json PATH``, writes
 the same rows (as values) to ``PATH``. The scripts: ``detector``, ``detector_settings``,
 ``detector_throughput``, ``error_analysis``, ``final_3d``, ``flow``, ``label``, ``lift_speed``,
-``likelihood``, ``nrsfm``, ``pipeline``, ``prior_diagnosis``, ``prior_seeds``, ``prior_step_time``,
-``swaps``, ``sync_tracks``, ``video_seek``. The helpers (no command line): ``table`` (the table
+``likelihood``, ``multiview_prediction``, ``nrsfm``, ``pipeline``, ``prior_diagnosis``,
+``prior_seeds``, ``prior_step_time``, ``prior_training_set``, ``restart_ranking``, ``swaps``,
+``sync_tracks``, ``trust``, ``video_seek``. The helpers (no command line): ``table`` (the table
 printer), ``corrupt`` (corruption regimes of 2D candidates), ``lowrank`` (the linear low-rank
 NRSfM baseline), ``correction`` (the measured correction stage, outside the loop) and
 ``detector_training`` (a detector Trainer and the CPU/GPU presets).

@@ -38,7 +38,7 @@ from mbw import interrupts
 from mbw.best_weights import BestWeights
 from mbw.bootstrap import outputs
 from mbw.bootstrap.child_logger import ChildLogger
-from mbw.bootstrap.select import SelectConfig, select_labels
+from mbw.bootstrap.select import SelectConfig, final_trust, select_labels
 from mbw.bootstrap.stages import (
     correct_swaps,
     fit_filter,
@@ -349,7 +349,7 @@ class BootstrapCallback(L.Callback):
         prior = fit_filter(self.filter, W_train, dm.manual, dm.ground_truth, self._prior_logger(trainer, 0), **device)
         timings["prior"] = time.perf_counter() - t1
         cand, _ = score_candidates(prior, W_flow, Source.FLOW, corrected=exchanged)
-        labels = select_labels(manual_labels, [cand], self.select_config)
+        labels = self._final(select_labels(manual_labels, [cand], self.select_config), 0)
         labels.box = self._boxes(dm, labels, W_flow, detections=False)
         self._complete(trainer, dm, 0, labels, prior, timings, time.perf_counter() - t0,
                        swaps=self._swap_metrics(exchanged, labels))
@@ -384,10 +384,15 @@ class BootstrapCallback(L.Callback):
         cands = [score_candidates(prior, W_det, Source.DETECTOR, peak_det, exchanged)[0]]
         detections = {"W": W_det, "W_raw": W_raw, "exchanged": exchanged, "peak": peak_det,
                       "residual": cands[0].residual, "threshold": np.asarray(cands[0].threshold, np.float32)}
-        labels = select_labels(prev, cands, self.select_config)
+        labels = self._final(select_labels(prev, cands, self.select_config), k)
         labels.box = self._boxes(dm, labels, W_det, detections=True)
         self._complete(trainer, dm, k, labels, prior, timings, time.perf_counter() - t0, detections,
                        swaps=self._swap_metrics(exchanged, labels))
+
+    def _final(self, labels: LabelSet, k: int) -> LabelSet:
+        """The last iteration's labels (what users get) trust by likelihood
+        (:func:`~mbw.bootstrap.select.final_trust`); the others as selected."""
+        return final_trust(labels, self.select_config.trust_likelihood) if k >= self.iterations else labels
 
     def _boxes(self, dm: MultiViewKeypointDataModule, labels: LabelSet, candidates: np.ndarray,
                detections: bool) -> np.ndarray:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mbw.errors import ConfigError
 from mbw.filters import sample_scores
 from mbw.labels import JointState, LabelSet, Source
 from mbw.likelihood import LikelihoodModel
@@ -44,6 +45,13 @@ class SelectConfig:
         partial: a sample the filter rejects still enters the labeled set with its accepted joints
             when at least ``min_joint_fraction`` of them pass the joint rules.
         likelihood: the per-joint likelihood written with the labels (:mod:`mbw.likelihood`).
+        trust_likelihood: the last iteration's labels, the ones users get, trust a joint of an
+            accepted sample when its likelihood is at least this, and only then
+            (:func:`final_trust`; manual labels always); the iterations before keep the decisions
+            above, which the detector trains on. 0: those decisions at the end too. At 0.7 the
+            trusted joints of three human-demo runs were 87-92% of the visible ones at precision
+            0.88-0.92, against 93-98% at 0.86-0.88 (docs/benchmarks.md, "The final labels' trust
+            flag").
     """
 
     revoke: bool = True
@@ -54,6 +62,11 @@ class SelectConfig:
     min_likelihood: float = 0.0
     partial: bool = False
     likelihood: LikelihoodModel = field(default_factory=LikelihoodModel)
+    trust_likelihood: float = 0.7
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.trust_likelihood <= 1.0:
+            raise ConfigError(f"trust_likelihood must be in [0, 1], got {self.trust_likelihood!r}")
 
 
 @dataclass
@@ -158,6 +171,22 @@ def select_labels(prev: LabelSet, candidates: list[Candidate], config: SelectCon
     return LabelSet(W=W, manual=man.copy(), residual=residual, accepted=accepted, source=source,
                     S=prev.S.copy(), box=prev.box.copy(), joint_state=joint_state, likelihood=likelihood,
                     meta=dict(prev.meta))
+
+
+def final_trust(labels: LabelSet, min_likelihood: float) -> LabelSet:
+    """``labels`` with each joint of an accepted, non-manual sample trusted exactly when its
+    likelihood is at least ``min_likelihood``: a rejected one becomes accepted (its position
+    unchanged), an accepted or corrected one below it rejected (kept in ``W`` as the best guess).
+    A joint without a likelihood (NaN) keeps its decision; ``min_likelihood`` 0 changes nothing."""
+    out = labels.copy()
+    if min_likelihood <= 0:
+        return out
+    judged = (labels.accepted & ~labels.manual)[..., None] & labels.mask & np.isfinite(labels.likelihood)
+    likely = labels.likelihood >= min_likelihood
+    state = out.joint_state
+    state[judged & likely & (state == JointState.REJECTED)] = JointState.ACCEPTED
+    state[judged & ~likely & np.isin(state, (JointState.ACCEPTED, JointState.CORRECTED))] = JointState.REJECTED
+    return out
 
 
 def frames_to_label(labels: LabelSet, max_rows: int | None = None) -> list[dict]:

@@ -195,6 +195,35 @@ def test_a_detector_iteration_scores_detections_and_rebuilds_the_labeled_set(tin
         assert cands["residual"].shape == W_det.shape[:3] and float(cands["threshold"]) > 0
 
 
+def test_only_the_last_iterations_labels_trust_by_likelihood(tiny_dm, tmp_path, monkeypatch):
+    """The labels users get trust a joint when its likelihood reaches ``select.trust_likelihood``;
+    an earlier iteration keeps the prior's decisions, which the next detector trains on."""
+    import numpy as np
+
+    from mbw.bootstrap import callback as cb_module
+
+    dm = tiny_dm
+    W_det = dm.ground_truth.W.astype(np.float32)
+    peak = np.full(W_det.shape[:3], 0.9, np.float32)
+    peak[..., 0] = 0.02  # one joint the heatmap barely saw: accepted by the prior, unlikely
+    monkeypatch.setattr(cb_module, "predict_detector", lambda *a, **k: (W_det, peak))
+    m, prev = dm.manual, dm.labels
+    for iterations, final in ((2, False), (1, True)):
+        loop = BootstrapCallback(iterations=iterations, epochs_per_iteration=1, filter=TomasiKanadeFilter(),
+                                 report=False)
+        loop._detector_iteration(_trainer(tmp_path / str(iterations)), torch.nn.Linear(1, 1), dm, 1)
+        new = dm.labels
+        judged = (new.accepted & ~m)[..., None] & new.mask
+        unlikely = judged & (new.likelihood < 0.7)
+        assert unlikely[..., 0].any() and not unlikely[..., 1:].all()
+        if final:
+            assert np.array_equal(new.trusted[judged], (new.likelihood >= 0.7)[judged])
+        else:
+            assert new.trusted[unlikely].any()
+        assert new.trusted[m & new.mask.any(-1)].any() and new.trusted[m[..., None] & new.mask].all()
+    dm.set_labels(prev)  # the module's DataModule as the other tests found it
+
+
 def test_time_per_stage_reaches_metrics_json_the_end_of_run_table_and_tensorboard(tiny_dm, tmp_path, monkeypatch):
     """The detector's training time (first epoch's start to the iteration's last epoch's end) joins
     the loop's own stages in metrics.json, in the table printed at the end and in TensorBoard."""
@@ -244,12 +273,15 @@ def test_time_per_stage_reaches_metrics_json_the_end_of_run_table_and_tensorboar
 def test_set_labels_changes_what_the_next_training_loader_yields(tiny_dm):
     import numpy as np
 
+    from mbw.labels import JointState
+
     dm = tiny_dm
     old = dm.labels
     first = dm.train_dataloader().dataset
     grown = old.copy()
     grown.accepted[:] = True
     grown.W = np.where(grown.manual[..., None, None], grown.W, dm.ground_truth.W.astype(np.float32) + 1.0)
+    grown.joint_state[:] = np.where(grown.mask, JointState.ACCEPTED, JointState.NONE)  # every joint trained on
     try:
         dm.set_labels(grown)
         second = dm.train_dataloader().dataset
@@ -258,5 +290,5 @@ def test_set_labels_changes_what_the_next_training_loader_yields(tiny_dm):
     assert len(second.samples) > len(first.samples)
     assert {tuple(s) for s in second.samples} == {tuple(s) for s in dm.labeled_samples("train")} | {
         tuple(s) for s in second.samples}
-    n, v = second.samples[-1]
+    n, v = next(s for s in second.samples[::-1] if not grown.manual[s[0], s[1]])  # a pseudo-label: it changed
     assert np.array_equal(second.W[n, v], grown.W[n, v]) and not np.array_equal(first.W[n, v], second.W[n, v])

@@ -168,3 +168,42 @@ def test_joints_the_swap_correction_exchanged_are_corrected_when_trusted():
     assert (out.joint_state[3, 0] == JointState.REJECTED).all()
     assert (out.joint_state[0] == JointState.ACCEPTED).all()  # manual
     assert out.trusted[1, 1, :2].all()  # the detector trains on corrected joints
+
+
+def test_final_trust_follows_the_likelihood_in_accepted_samples_only():
+    from mbw.bootstrap.select import final_trust
+    from mbw.labels import JointState
+
+    n, v, p = 3, 2, 4
+    W = np.full((n, v, p, 2), 5.0, np.float32)
+    W[2, 1, 3] = np.nan  # missing
+    manual = np.zeros((n, v), bool)
+    manual[0, 0] = True
+    accepted = np.ones((n, v), bool)
+    accepted[2, 0] = False  # a sample the prior rejected: its joints stay untrusted
+    state = np.full((n, v, p), JointState.ACCEPTED, np.int8)
+    state[1, 0] = [JointState.REJECTED, JointState.REJECTED, JointState.CORRECTED, JointState.ACCEPTED]
+    state[2, 0] = JointState.REJECTED
+    state[2, 1, 3] = JointState.NONE
+    lik = np.full((n, v, p), 0.9, np.float32)
+    lik[0, 0] = 0.1  # manual: never judged
+    lik[1, 0] = [0.8, 0.2, 0.3, np.nan]  # promoted, left out, corrected but unlikely, no likelihood
+    lik[1, 1, 0] = 0.5  # accepted but unlikely
+    lik[2, 1, 3] = np.nan
+    labels = LabelSet(W=W, manual=manual, accepted=accepted, joint_state=state, likelihood=lik)
+    out = final_trust(labels, 0.7)
+    assert list(out.joint_state[1, 0]) == [JointState.ACCEPTED, JointState.REJECTED, JointState.REJECTED,
+                                           JointState.ACCEPTED]
+    assert out.joint_state[1, 1, 0] == JointState.REJECTED and out.trusted[1, 1, 1:].all()
+    assert out.trusted[0, 0].all()  # manual labels stay trusted whatever their stored likelihood
+    assert not out.trusted[2, 0].any() and out.joint_state[2, 1, 3] == JointState.NONE
+    assert np.array_equal(out.W, W, equal_nan=True) and np.array_equal(out.accepted, accepted)
+    assert np.array_equal(labels.joint_state, state)  # the input is not modified
+    assert np.array_equal(final_trust(labels, 0.0).joint_state, state)
+
+
+def test_a_trust_likelihood_outside_0_1_is_a_config_error():
+    from mbw.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="trust_likelihood"):
+        SelectConfig(trust_likelihood=1.5)
