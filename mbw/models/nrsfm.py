@@ -125,8 +125,8 @@ class PriorTrainingConfig:
             shows early (from step 100 on, at least 2.9 times every good training's error on the
             runs measured), so 200 keeps what the restarts are for; ``mbw lift`` decides at 200
             (:data:`mbw.lifting.LIFT_RESTART_STEPS`), 40% off its CPU with the same result. The
-            loop keeps None until a whole run is measured with it (docs/benchmarks.md, "restarts
-            decided early").
+            loop keeps None: with 200 the demo's seed 1 ended 0.018 lower, for about 4% of its
+            time (docs/benchmarks.md, "Restarts decided early, in the loop").
 
     Training has no distillation from a low-rank NRSfM: it gives a worse 3D (docs/benchmarks.md,
     "Candidates").
