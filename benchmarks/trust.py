@@ -5,10 +5,12 @@ are right, as the run decided and with the likelihood threshold of
 For each finished run on a synthetic scene, the last iteration's labels: the share of the visible,
 non-manual joints that are trusted ("trusted") and the share of those within 5% of the true box
 diagonal of the truth ("precision"); the issue's target is 85% trusted at precision 0.95. The
-run's own flag comes first (the prior's decisions in runs made before ``trust_likelihood``), then
-``final_trust`` of those labels at each ``--thresholds`` value (0: the prior's decisions).
+run's own flag comes first, then ``final_trust`` of those labels at each ``--thresholds`` value (0
+leaves the run's own). A run made before ``trust_likelihood`` carries the prior's decisions; one
+made since carries its ``trust_likelihood`` flag, and a lower threshold than its own cannot bring
+back the decisions it replaced.
 
-    python -m benchmarks.trust --runs RUN... --scenes SCENE... [--thresholds 0 0.6 0.7 0.8] [--json PATH]
+    python -m benchmarks.trust --runs RUN... --scenes SCENE... [--thresholds 0.6 0.7 0.8] [--json PATH]
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=Path, nargs="+", required=True, help="finished runs on synthetic scenes")
     p.add_argument("--scenes", type=Path, nargs="+", required=True, help="each run's scene folder")
-    p.add_argument("--thresholds", type=float, nargs="*", default=[0.0, 0.6, 0.7, 0.75, 0.8])
+    p.add_argument("--thresholds", type=float, nargs="*", default=[0.6, 0.7, 0.75, 0.8])
     add_json_argument(p)
     args = p.parse_args()
     if len(args.runs) != len(args.scenes):
