@@ -48,10 +48,11 @@ class SelectConfig:
         trust_likelihood: the last iteration's labels, the ones users get, trust a joint of an
             accepted sample when its likelihood is at least this, and only then
             (:func:`final_trust`; manual labels always); the iterations before keep the decisions
-            above, which the detector trains on. 0: those decisions at the end too. At 0.7 the
-            trusted joints of three human-demo runs were 87-92% of the visible ones at precision
-            0.88-0.92, against 93-98% at 0.86-0.88 (docs/benchmarks.md, "The final labels' trust
-            flag").
+            above, which the detector trains on (with ``bootstrap.iterations`` 0 the flow
+            iteration is the last, and the one detector round trains on its final trust). 0:
+            those decisions at the end too. At 0.7 the trusted joints of three human-demo runs
+            were 87-92% of the visible ones at precision 0.88-0.92, against 93-98% at 0.86-0.88
+            (docs/benchmarks.md, "The final labels' trust flag").
     """
 
     revoke: bool = True
