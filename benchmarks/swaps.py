@@ -34,20 +34,18 @@ from benchmarks.table import Report, add_json_argument
 
 
 def swap_config(settings: list[str]):
-    """A :class:`mbw.swaps.SwapConfig` with ``KEY=VALUE`` settings (floats, ints) over the defaults."""
-    import dataclasses
+    """A :class:`mbw.swaps.SwapConfig` with ``KEY=VALUE`` settings over the defaults, each value
+    parsed and checked against the field's type by jsonargparse (as ``mbw fit --bootstrap.swaps.KEY``)."""
+    from jsonargparse import ArgumentParser
 
     from mbw.swaps import SwapConfig
 
-    cfg = SwapConfig()
-    types = {f.name: f.type for f in dataclasses.fields(SwapConfig)}
-    for item in settings:
-        key, _, value = item.partition("=")
-        if key not in types or not value:
-            raise SystemExit(f"--set {item}: expected KEY=VALUE with KEY one of {', '.join(types)}")
-        old = getattr(cfg, key)
-        setattr(cfg, key, value.lower() in ("1", "true", "yes") if isinstance(old, bool) else type(old)(value))
-    return cfg
+    parser = ArgumentParser(exit_on_error=False)
+    parser.add_argument("--swaps", type=SwapConfig, default=SwapConfig())
+    try:
+        return parser.instantiate(parser.parse_args([f"--swaps.{item}" for item in settings])).swaps
+    except Exception as exc:  # jsonargparse's ArgumentError: an unknown key or a value that does not parse
+        raise SystemExit(f"--set {' '.join(settings)}: {' '.join(str(exc).split())}") from None
 
 
 def synthetic_table(seeds: list[int], config=None) -> list[dict]:
