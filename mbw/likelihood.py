@@ -49,7 +49,7 @@ class LikelihoodModel:
             return (1.0 / (1.0 + np.exp(-z))).astype(np.float32)
 
 
-def _logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -> np.ndarray:
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-3, iters: int = 50) -> np.ndarray:
     """Logistic regression by Newton's method (IRLS): X (M, D) with a bias column, y (M,) in {0, 1}
     -> (D,) coefficients; ``l2`` keeps a separable set finite."""
     w = np.zeros(X.shape[1])
@@ -95,11 +95,11 @@ def fit_likelihood(ratio: np.ndarray, peak: np.ndarray, right: np.ndarray) -> Li
     model = LikelihoodModel()
     det = ok & np.isfinite(conf)
     if fit_det:
-        b, r, c = _logistic(np.stack([np.ones(det.sum()), x[det], conf[det]], 1), y[det])
+        b, r, c = fit_logistic(np.stack([np.ones(det.sum()), x[det], conf[det]], 1), y[det])
         model.bias, model.residual, model.peak = float(b), float(r), float(c)
     flow = ok & ~np.isfinite(conf)
     if fit_flow:
-        b, r = _logistic(np.stack([np.ones(flow.sum()), x[flow]], 1), y[flow])
+        b, r = fit_logistic(np.stack([np.ones(flow.sum()), x[flow]], 1), y[flow])
         model.flow_bias, model.flow_residual = float(b), float(r)
     return model
 
