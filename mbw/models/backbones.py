@@ -1,9 +1,11 @@
 """HRNet backbones from timm, built from scratch (random init) and returning stride-4 features.
 
 Any timm ``hrnet_*`` name works (``hrnet_w32`` as in the paper for GPU runs,
-``hrnet_w18_small`` for modest CPUs), plus two slim variants of the same architecture for the
+``hrnet_w18_small`` for modest CPUs), plus slim variants of the same architecture for the
 2-core CPU demo: ``hrnet_tiny_w16`` and ``hrnet_tiny_w8`` (timm's HRNet with a narrow stem, one
-block per branch and branch widths w, 2w, 4w, 8w). All four branch outputs are upsampled to
+block per branch and branch widths w, 2w, 4w, 8w), and ``hrnet_lite_w16``, ``hrnet_tiny_w16`` with
+a basic block of w channels in the first stage instead of a bottleneck of 4 x 2w (the first stage
+and the transition out of it were 43% of ``hrnet_tiny_w16``'s multiply-adds; 15% here). All four branch outputs are upsampled to
 stride 4 and concatenated (the HRNetV2 representation), so the head sees every resolution.
 Weights never come from the network: ``pretrained`` is always False here; the detector loads
 initial weights from a local file when asked.
@@ -22,7 +24,7 @@ from torch import Tensor, nn
 from mbw.errors import ConfigError
 
 
-def _tiny_cfg(w: int) -> dict:
+def _tiny_cfg(w: int, lite: bool = False) -> dict:
     def stage(branches: int, block: str = "BASIC") -> dict:
         return dict(
             num_modules=1,
@@ -36,9 +38,9 @@ def _tiny_cfg(w: int) -> dict:
     s1 = dict(
         num_modules=1,
         num_branches=1,
-        block_type="BOTTLENECK",
+        block_type="BASIC" if lite else "BOTTLENECK",
         num_blocks=(1,),
-        num_channels=(2 * w,),
+        num_channels=(w,) if lite else (2 * w,),
         fuse_method="SUM",
     )
     return dict(stem_width=16, stage1=s1, stage2=stage(2), stage3=stage(3), stage4=stage(4))
@@ -48,6 +50,7 @@ def _tiny_cfg(w: int) -> dict:
 TINY: dict[str, tuple[str, dict]] = {
     "hrnet_tiny_w16": ("hrnet_w18_small", _tiny_cfg(16)),
     "hrnet_tiny_w8": ("hrnet_w18_small", _tiny_cfg(8)),
+    "hrnet_lite_w16": ("hrnet_w18_small", _tiny_cfg(16, lite=True)),
 }
 
 

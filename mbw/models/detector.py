@@ -89,6 +89,8 @@ class KeypointDetector(L.LightningModule):
             set that grows (more batches per epoch) gets the same schedule.
         seed: seed of the photometric augmentation (reseeded per batch from it, the epoch and
             the batch index, so a resumed run draws the same augmentations).
+        head_channels: the width of the head's hidden 1x1 layer (None: half the backbone's
+            output channels, at least 32).
     """
 
     mean: Tensor  # (1, 3, 1, 1) buffer: ImageNet channel means
@@ -111,6 +113,7 @@ class KeypointDetector(L.LightningModule):
         warmup_steps: int = 50,
         schedule_epochs: int | None = None,
         seed: int = 0,
+        head_channels: int | None = None,
     ) -> None:
         super().__init__()
         if joint_names is not None and len(joint_names) != num_joints:
@@ -126,7 +129,7 @@ class KeypointDetector(L.LightningModule):
         self.codec = codec
         self.backbone = build_backbone(backbone)
         c = self.backbone.out_channels
-        mid = max(32, c // 2)
+        mid = int(head_channels) if head_channels else max(32, c // 2)
         self.head = nn.Sequential(
             nn.Conv2d(c, mid, 1, bias=False),
             nn.BatchNorm2d(mid),
