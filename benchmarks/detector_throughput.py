@@ -55,6 +55,7 @@ class Setting:
     current defaults."""
 
     backbone: str = "hrnet_tiny_w16"
+    head_channels: int = 0  # the head's hidden width (0: the detector's default, half the backbone's channels)
     input_size: int = 128
     heatmap_size: int = 32
     batch_size: int = 16
@@ -214,7 +215,8 @@ def run_setting(s: Setting, every: int, cache: str | None, clock_stages: bool) -
     torch.manual_seed(0)
     dm = demo_datamodule(s, every, cache)
     model = KeypointDetector.from_skeleton(dm.skeleton, backbone=s.backbone, codec=dm.codec, lr=5e-3, flip_test=True,
-                                           photometric=s.photometric != "off", schedule_epochs=s.epochs)
+                                           photometric=s.photometric != "off", schedule_epochs=s.epochs,
+                                           head_channels=s.head_channels or None)
     if not s.channels_last:  # weights and the network's input in the default (NCHW) layout
         model.to(memory_format=torch.contiguous_format)
         model.backbone.register_forward_pre_hook(lambda m, args: (args[0].contiguous(),))

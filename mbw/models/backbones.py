@@ -3,9 +3,10 @@
 Any timm ``hrnet_*`` name works (``hrnet_w32`` as in the paper for GPU runs,
 ``hrnet_w18_small`` for modest CPUs), plus slim variants of the same architecture for the
 2-core CPU demo: ``hrnet_tiny_w16`` and ``hrnet_tiny_w8`` (timm's HRNet with a narrow stem, one
-block per branch and branch widths w, 2w, 4w, 8w), and ``hrnet_lite_w16``, ``hrnet_tiny_w16`` with
-a basic block of w channels in the first stage instead of a bottleneck of 4 x 2w (the first stage
-and the transition out of it were 43% of ``hrnet_tiny_w16``'s multiply-adds; 15% here). All four branch outputs are upsampled to
+block per branch and branch widths w, 2w, 4w, 8w), and ``hrnet_lite_w16``: ``hrnet_tiny_w16`` with
+a basic block of w channels as its first stage instead of a bottleneck of 4 x 2w (the first stage
+and the transition out of it are 43% of ``hrnet_tiny_w16``'s convolutions' multiply-adds at 128
+px, 17% of the lite one's, which has 68% of the total). All four branch outputs are upsampled to
 stride 4 and concatenated (the HRNetV2 representation), so the head sees every resolution.
 Weights never come from the network: ``pretrained`` is always False here; the detector loads
 initial weights from a local file when asked.

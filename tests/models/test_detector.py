@@ -206,6 +206,18 @@ def test_lightning_fit_selects_on_validation_and_saves_the_skeleton(tmp_path):
     assert torch.equal(init.head[-1].weight, loaded.head[-1].weight)
 
 
+def test_head_channels_set_the_heads_width_and_travel_with_the_checkpoint(tmp_path):
+    default = KeypointDetector.from_skeleton(SKELETON, **TINY)
+    assert default.head[0].out_channels == max(32, default.backbone.out_channels // 2)
+    model = KeypointDetector.from_skeleton(SKELETON, head_channels=40, **TINY)
+    assert model.head[0].out_channels == 40 and model.head[-1].in_channels == 40
+    path = tmp_path / "narrow.ckpt"
+    torch.save({"state_dict": model.state_dict(), "hyper_parameters": dict(model.hparams)}, path)
+    loaded = load_detector(path, skeleton=SKELETON)
+    assert loaded.head[0].out_channels == 40
+    assert torch.equal(loaded.head[0].weight, model.head[0].weight)
+
+
 def test_bad_checkpoints_are_refused(tmp_path):
     with pytest.raises(InputError, match="checkpoint not found"):
         load_detector(tmp_path / "nope.ckpt")
