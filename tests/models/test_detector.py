@@ -216,6 +216,11 @@ def test_head_channels_set_the_heads_width_and_travel_with_the_checkpoint(tmp_pa
     loaded = load_detector(path, skeleton=SKELETON)
     assert loaded.head[0].out_channels == 40
     assert torch.equal(loaded.head[0].weight, model.head[0].weight)
+    # a checkpoint written before head_channels existed loads with the width it was trained with
+    old = tmp_path / "old.ckpt"
+    hp = {k: v for k, v in default.hparams.items() if k != "head_channels"}
+    torch.save({"state_dict": default.state_dict(), "hyper_parameters": hp}, old)
+    assert load_detector(old, skeleton=SKELETON).head[0].out_channels == default.head[0].out_channels
 
 
 def test_bad_checkpoints_are_refused(tmp_path):
