@@ -22,7 +22,7 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
-    backbone: hrnet_lite_w16  # a basic first stage: 30% less CPU than hrnet_tiny_w16 at the same PCK (docs/benchmarks.md)
+    backbone: hrnet_lite_w16  # a basic first stage: 1.36x hrnet_tiny_w16's crops per CPU-second, same PCK (docs/benchmarks.md)
     head_channels: 64  # the head's hidden 1x1 layer (default: half the backbone's 240 channels)
     codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
       input_size: 128

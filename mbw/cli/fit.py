@@ -104,6 +104,10 @@ class MBWCLI(LightningCLI):
         # DataModule (which may generate a scene) or the detector is built
         cfg = self.config[self.subcommand] if self.subcommand else self.config
         BootstrapCallback.check_settings(cfg["bootstrap"].as_dict())
+        model = cfg.get("model.init_args")
+        if model is not None:
+            KeypointDetector.check_settings(schedule_epochs=model.get("schedule_epochs"),
+                                            head_channels=model.get("head_channels"))
         # what the config gave the detector for the skeleton's keys, before the links set them
         self._given_skeleton = {key: cfg.get(f"model.init_args.{key}") for key in SKELETON_LINKS}
 

@@ -118,8 +118,7 @@ class KeypointDetector(L.LightningModule):
         super().__init__()
         if joint_names is not None and len(joint_names) != num_joints:
             raise ValueError(f"{len(joint_names)} joint names for num_joints={num_joints}")
-        if schedule_epochs is not None and schedule_epochs < 1:
-            raise ValueError(f"schedule_epochs must be >= 1 or None, got {schedule_epochs}")
+        self.check_settings(schedule_epochs=schedule_epochs, head_channels=head_channels)
         flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
         if isinstance(codec, dict):  # Lightning's load_from_checkpoint passes the saved plain values
             codec = HeatmapCodec(**codec)
@@ -129,7 +128,7 @@ class KeypointDetector(L.LightningModule):
         self.codec = codec
         self.backbone = build_backbone(backbone)
         c = self.backbone.out_channels
-        mid = int(head_channels) if head_channels else max(32, c // 2)
+        mid = max(32, c // 2) if head_channels is None else int(head_channels)
         self.head = nn.Sequential(
             nn.Conv2d(c, mid, 1, bias=False),
             nn.BatchNorm2d(mid),
@@ -148,6 +147,15 @@ class KeypointDetector(L.LightningModule):
             self.load_initial_weights(init_weights)
         self._val: list[Tensor] = []
         self._said_flip = False
+
+    @staticmethod
+    def check_settings(schedule_epochs: int | None = None, head_channels: int | None = None) -> None:
+        """ConfigError for the settings the constructor refuses (``mbw fit`` checks them while
+        parsing, before the DataModule or the detector is built)."""
+        if schedule_epochs is not None and schedule_epochs < 1:
+            raise ConfigError(f"model: schedule_epochs must be >= 1 or None, got {schedule_epochs}")
+        if head_channels is not None and head_channels < 1:
+            raise ConfigError(f"model: head_channels must be >= 1 or None, got {head_channels}")
 
     # -- skeleton ------------------------------------------------------------------------------
     @classmethod

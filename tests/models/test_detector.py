@@ -118,7 +118,7 @@ def test_lr_schedule_restarts_every_schedule_epochs_and_is_sized_in_epochs():
     assert f(4, 200, 400) == pytest.approx(f(1, 50, 100))
     whole = _attached(KeypointDetector.from_skeleton(SKELETON, warmup_steps=5, **TINY), max_epochs=6)
     assert whole.lr_factor(3, 0, 100) == pytest.approx(half)
-    with pytest.raises(ValueError, match="schedule_epochs"):
+    with pytest.raises(ConfigError, match="schedule_epochs"):
         KeypointDetector.from_skeleton(SKELETON, schedule_epochs=0, **TINY)
 
 
