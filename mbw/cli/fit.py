@@ -106,8 +106,10 @@ class MBWCLI(LightningCLI):
         BootstrapCallback.check_settings(cfg["bootstrap"].as_dict())
         model = cfg.get("model.init_args")
         if model is not None:
+            codec = model.get("codec")
             KeypointDetector.check_settings(schedule_epochs=model.get("schedule_epochs"),
-                                            head_channels=model.get("head_channels"))
+                                            head_channels=model.get("head_channels"),
+                                            input_size=_codec_values(codec).get("input_size") if codec else None)
         # what the config gave the detector for the skeleton's keys, before the links set them
         self._given_skeleton = {key: cfg.get(f"model.init_args.{key}") for key in SKELETON_LINKS}
 

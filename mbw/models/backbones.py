@@ -47,6 +47,10 @@ def _tiny_cfg(w: int, lite: bool = False) -> dict:
     return dict(stem_width=16, stage1=s1, stage2=stage(2), stage3=stage(3), stage4=stage(4))
 
 
+#: the stride of every HRNet's coarsest branch: its branches fuse only when the input's sides are
+#: multiples of it
+INPUT_MULTIPLE = 32
+
 #: slim variants: name -> (timm base model, cfg overrides)
 TINY: dict[str, tuple[str, dict]] = {
     "hrnet_tiny_w16": ("hrnet_w18_small", _tiny_cfg(16)),

@@ -31,7 +31,7 @@ from mbw.codecs.heatmaps import HeatmapCodec
 from mbw.errors import ConfigError, InputError
 from mbw.io.checkpoint import load_checkpoint
 from mbw.models.augment import PhotometricAugment
-from mbw.models.backbones import build_backbone
+from mbw.models.backbones import INPUT_MULTIPLE, build_backbone
 from mbw.skeleton import Skeleton
 
 _MEAN = (0.485, 0.456, 0.406)
@@ -118,10 +118,11 @@ class KeypointDetector(L.LightningModule):
         super().__init__()
         if joint_names is not None and len(joint_names) != num_joints:
             raise ValueError(f"{len(joint_names)} joint names for num_joints={num_joints}")
-        self.check_settings(schedule_epochs=schedule_epochs, head_channels=head_channels)
         flip_pairs = [(int(a), int(b)) for a, b in flip_pairs or []]
         if isinstance(codec, dict):  # Lightning's load_from_checkpoint passes the saved plain values
             codec = HeatmapCodec(**codec)
+        self.check_settings(schedule_epochs=schedule_epochs, head_channels=head_channels,
+                            input_size=codec.input_size)
         self.save_hyperparameters()
         self.hparams["flip_pairs"] = flip_pairs
         self.hparams["codec"] = codec.as_dict()  # plain values: checkpoints hold no objects of ours
@@ -149,9 +150,13 @@ class KeypointDetector(L.LightningModule):
         self._said_flip = False
 
     @staticmethod
-    def check_settings(schedule_epochs: int | None = None, head_channels: int | None = None) -> None:
+    def check_settings(schedule_epochs: int | None = None, head_channels: int | None = None,
+                       input_size: int | None = None) -> None:
         """ConfigError for the settings the constructor refuses (``mbw fit`` checks them while
-        parsing, before the DataModule or the detector is built)."""
+        parsing, before the DataModule or the detector is built); ``input_size`` is the codec's."""
+        if input_size is not None and input_size % INPUT_MULTIPLE:
+            raise ConfigError(f"model: codec.input_size must be a multiple of {INPUT_MULTIPLE} (the stride of the "
+                              f"HRNet backbone's coarsest branch), got {input_size}")
         if schedule_epochs is not None and schedule_epochs < 1:
             raise ConfigError(f"model: schedule_epochs must be >= 1 or None, got {schedule_epochs}")
         if head_channels is not None and head_channels < 1:

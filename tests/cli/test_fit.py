@@ -367,6 +367,8 @@ def test_the_detectors_codec_reaches_the_datamodule(scene_dir, tmp_path, monkeyp
      "model.init_args.codec: heatmap_size (400) must not exceed input_size (128)"),
     (["--model.init_args.codec.sigma", "0"], "model.init_args.codec: sigma must be a finite number > 0"),
     (["--model.init_args.head_channels", "0"], "model: head_channels must be >= 1 or None, got 0"),
+    (["--model.init_args.codec.input_size", "112", "--model.init_args.codec.heatmap_size", "28"],
+     "model: codec.input_size must be a multiple of 32 (the stride of the HRNet backbone's coarsest branch), got 112"),
 ])
 def test_a_second_or_bad_codec_or_head_is_one_line_exit_2(bad, says, tmp_path, capsys):
     rc = main(["fit", "--config", str(REPO / "conf" / "demo.yaml"), *bad, "--trainer.default_root_dir",
