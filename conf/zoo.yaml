@@ -16,7 +16,7 @@ model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
     backbone: hrnet_w32
-    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+    codec:  # the detector's crop (a multiple of 32) and heatmap sizes (pixels) and target sigma (heatmap pixels)
       input_size: 256
       heatmap_size: 64
       sigma: 2.0

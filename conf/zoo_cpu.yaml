@@ -17,9 +17,9 @@ bootstrap:  # the MBW loop: iterations, flow, shape prior, selection (BootstrapC
 model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
-    backbone: hrnet_lite_w16  # a basic first stage: 1.36x hrnet_tiny_w16's crops per CPU-second, same PCK (docs/benchmarks.md)
+    backbone: hrnet_lite_w16  # 1.36x hrnet_tiny_w16's crops per CPU-second, same PCK (docs/benchmarks.md)
     head_channels: 64  # the head's hidden 1x1 layer (default: half the backbone's 240 channels)
-    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+    codec:  # the detector's crop (a multiple of 32) and heatmap sizes (pixels) and target sigma (heatmap pixels)
       input_size: 128
       heatmap_size: 32
       sigma: 1.5

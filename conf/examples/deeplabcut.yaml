@@ -15,7 +15,7 @@ model:
   class_path: mbw.models.detector.KeypointDetector
   init_args:
     backbone: hrnet_tiny_w8
-    codec:  # the detector's crop and heatmap sizes (pixels) and target sigma (heatmap pixels)
+    codec:  # the detector's crop (a multiple of 32) and heatmap sizes (pixels) and target sigma (heatmap pixels)
       input_size: 128
       heatmap_size: 32
       sigma: 1.5
