@@ -376,6 +376,6 @@ def load_detector(
     try:
         model = KeypointDetector(**hp)
         model.load_state_dict(ckpt["state_dict"])
-    except (TypeError, RuntimeError, ValueError) as exc:
+    except (TypeError, RuntimeError, ValueError, ConfigError) as exc:
         raise InputError(path, f"checkpoint does not match the detector ({str(exc).splitlines()[0]})") from None
     return model.eval()

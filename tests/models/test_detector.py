@@ -221,6 +221,10 @@ def test_head_channels_set_the_heads_width_and_travel_with_the_checkpoint(tmp_pa
     hp = {k: v for k, v in default.hparams.items() if k != "head_channels"}
     torch.save({"state_dict": default.state_dict(), "hyper_parameters": hp}, old)
     assert load_detector(old, skeleton=SKELETON).head[0].out_channels == default.head[0].out_channels
+    bad = tmp_path / "bad.ckpt"
+    torch.save({"state_dict": model.state_dict(), "hyper_parameters": {**dict(model.hparams), "head_channels": 0}}, bad)
+    with pytest.raises(InputError, match="checkpoint does not match the detector .*head_channels"):
+        load_detector(bad)
 
 
 def test_bad_checkpoints_are_refused(tmp_path):
