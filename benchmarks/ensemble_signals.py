@@ -97,10 +97,9 @@ def final_detector_signals(run: Path, scene: Path, box: np.ndarray) -> dict[str,
 def run_signals(run: Path, scene: Path) -> tuple[dict[str, np.ndarray], float]:
     """Flat signals and ``right`` of the last iteration's detected pseudo-label joints, and the
     largest difference between the re-predicted and the run's own detections (pixels)."""
-    from mbw.boxes import box_diagonal
-    from mbw.evaluation import pseudo_label_joints
+    from mbw.evaluation import likelihood_evidence, pseudo_label_joints
     from mbw.io.ground_truth import load_ground_truth
-    from mbw.labels import LabelSet, Source
+    from mbw.labels import LabelSet
 
     its = sorted((run / "iterations").glob("iter_*"))
     if len(its) < 3:
@@ -111,18 +110,18 @@ def run_signals(run: Path, scene: Path) -> tuple[dict[str, np.ndarray], float]:
     with np.load(its[-2] / "candidates.npz") as c:
         W_before = c["W"]
     det = final_detector_signals(run, scene, LabelSet.load(its[-2] / "labels.npz").box)
-    gt = load_ground_truth(scene)
-    W_gt = np.asarray(gt.W[: labels.num_frames], np.float64)
-    right = np.nan_to_num(np.linalg.norm(labels.W - W_gt, axis=-1) / box_diagonal(W_gt)[..., None], nan=np.inf) <= 0.05
+    W_gt = np.asarray(load_ground_truth(scene).W[: labels.num_frames], np.float64)
+    # ratio, peak (NaN but for detections) and right of the pseudo-label joints, flat
+    ev = likelihood_evidence(labels, W_gt, det["peak"])
     b = labels.box.astype(np.float64)
     diag = np.hypot(b[..., 2] - b[..., 0], b[..., 3] - b[..., 1])[..., None]  # the labels' own box, not the truth's
+    flat = pseudo_label_joints(labels, W_gt)  # the joints ev holds, in its order
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.log(np.clip(labels.residual / float(labels.meta["threshold"]), 1e-3, None))
-    signals = {"ratio": ratio, "peak": det["peak"], "iterations": _log_distance(labels.W, W_before, diag),
-               "flip": _log_distance(det["W_plain"], det["W_mirror"], diag), "second mode": det["second mode"],
-               "twin": det["twin"], "right": right}
-    keep = pseudo_label_joints(labels, W_gt) & (labels.source == Source.DETECTOR)[..., None]
-    keep &= np.isfinite(ratio) & np.isfinite(det["peak"])
+        ratio = np.log(np.clip(ev["ratio"], 1e-3, None))
+    signals = {"ratio": ratio, "peak": ev["peak"], "iterations": _log_distance(labels.W, W_before, diag)[flat],
+               "flip": _log_distance(det["W_plain"], det["W_mirror"], diag)[flat],
+               "second mode": det["second mode"][flat], "twin": det["twin"][flat], "right": ev["right"]}
+    keep = np.isfinite(ratio) & np.isfinite(ev["peak"])  # detections with a residual
     return {k: a[keep] for k, a in signals.items()}, float(np.nanmax(np.abs(det["W"] - W_run)))
 
 
