@@ -14,6 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from mbw import __version__
+from mbw.allocator import keep_freed_memory
 from mbw.errors import MbwError
 
 #: subcommand -> (module, one-line help). ``fit`` is handled by LightningCLI.
@@ -60,6 +61,7 @@ def _fail(message: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    keep_freed_memory()  # training steps reuse freed memory instead of page-faulting it back in
     try:
         if argv and argv[0] == "fit" and "fit" in _available():
             return importlib.import_module(SUBCOMMANDS["fit"][0]).main(argv[1:])
