@@ -40,12 +40,20 @@ TRUST_LIKELIHOOD = 0.95
 #: the lift: the same restart kept, 40% less CPU; docs/benchmarks.md, "restarts decided early")
 LIFT_RESTART_STEPS = 200
 
+#: ``mbw lift``'s ``training.max_steps`` (the code's default is 4000): on the person over three
+#: seeds the same 3D and outlier AP in 35% less time (docs/benchmarks.md, "A shorter schedule")
+LIFT_MAX_STEPS = 2500
+
 
 def lift_prior_config(seed: int = 0) -> PriorConfig:
-    """The prior ``mbw lift`` starts from (before ``--prior-set``): the code's, its restarts
-    decided at :data:`LIFT_RESTART_STEPS`."""
+    """The prior ``mbw lift`` starts from (before ``--prior-set``): the code's network, trained
+    for :data:`LIFT_MAX_STEPS` (the candidates' loss annealed over the same share of them,
+    15%), its restarts decided at :data:`LIFT_RESTART_STEPS`."""
     cfg = PriorConfig(seed=seed)
-    cfg.training.restart_steps = LIFT_RESTART_STEPS
+    t = cfg.training
+    t.anneal_steps = round(t.anneal_steps * LIFT_MAX_STEPS / t.max_steps)
+    t.max_steps = LIFT_MAX_STEPS
+    t.restart_steps = LIFT_RESTART_STEPS
     return cfg
 
 

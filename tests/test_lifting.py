@@ -7,7 +7,14 @@ import numpy as np
 import pytest
 
 from mbw.errors import InputError
-from mbw.lifting import LIFT_RESTART_STEPS, fit_rounds, lift_prior_config, read_trusted_frames, trust_by_likelihood
+from mbw.lifting import (
+    LIFT_MAX_STEPS,
+    LIFT_RESTART_STEPS,
+    fit_rounds,
+    lift_prior_config,
+    read_trusted_frames,
+    trust_by_likelihood,
+)
 from mbw.prior import PriorConfig
 
 
@@ -37,6 +44,9 @@ def test_trust_by_likelihood_needs_every_joint_present_and_likely(tmp_path):
 def test_the_lift_decides_its_restarts_early_and_the_loop_does_not():
     cfg = lift_prior_config(seed=4)
     assert cfg.seed == 4 and cfg.training.restart_steps == LIFT_RESTART_STEPS == 200
+    # the shorter schedule, its candidates' loss annealed over the same share of it as the code's
+    assert (cfg.training.max_steps, cfg.training.anneal_steps) == (LIFT_MAX_STEPS, 375) == (2500, 375)
+    assert PriorConfig().training.max_steps == 4000  # the loop's and zoo.yaml's
     assert PriorConfig().training.restart_steps is None  # the loop's prior: every restart to the end
     assert cfg.with_overrides(["training.restart_steps=null"]).training.restart_steps is None  # --prior-set
 

@@ -75,7 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--prior-set", nargs="+", default=[], metavar="PART.FIELD=VALUE",
         help="prior settings, e.g. model.dims=256,128,64 model.bottleneck=16 training.lr=0.002 "
-        "training.max_steps=4000 training.patience=80 (more accurate 3D, slower: see docs/benchmarks.md)",
+        "training.max_steps=4000 training.anneal_steps=600 (the code's schedule; the lift's is 2500 and 375 "
+        "steps: see docs/benchmarks.md)",
     )
 
 
