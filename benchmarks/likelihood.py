@@ -16,6 +16,9 @@ label is within 5% of the true box diagonal of the truth. It prints
     python -m benchmarks.likelihood --fit /tmp/demo-s0 --runs /tmp/demo-s0 /tmp/demo-s1 \\
         --detector /tmp/demo-s0:1=ITER1.ckpt \\
         --scenes $MBW_CACHE/synth-2_v2_n300_320x240_s0_lf0.015_cn1 $MBW_CACHE/synth-2_v2_n300_320x240_s1_lf0.015_cn1
+
+``--leave-one-out`` scores each run with the model fitted on the other ``--fit`` runs (every
+iteration of each), to see how a fit pooled over scenes calibrates a scene it has not seen.
 """
 
 from __future__ import annotations
@@ -80,6 +83,8 @@ def main() -> None:
     p.add_argument("--runs", type=Path, nargs="+", required=True, help="finished runs on synthetic scenes")
     p.add_argument("--scenes", type=Path, nargs="+", required=True, help="each run's scene folder")
     p.add_argument("--fit", type=Path, nargs="*", default=[], help="runs (among --runs) to fit the model on")
+    p.add_argument("--leave-one-out", action="store_true",
+                   help="each run's model fitted on the --fit runs other than it (out of sample)")
     p.add_argument("--detector", nargs="*", default=[], metavar="RUN:K=CKPT",
                    help="for a run without candidates.npz: the checkpoint of its iteration K's detector")
     add_json_argument(p)
@@ -91,26 +96,33 @@ def main() -> None:
         detectors.setdefault(Path(run_s), {})[int(k)] = Path(ckpt)
     if len(args.runs) != len(args.scenes):
         p.error("give one --scenes folder per run")
+    if args.leave_one_out and len(args.fit) < 2:
+        p.error("--leave-one-out needs at least two --fit runs")
 
     from mbw.likelihood import LikelihoodModel, calibration, fit_likelihood
     from mbw.metrics import average_precision
 
     data = {run: joints_of(run, scene, detectors.get(run)) for run, scene in zip(args.runs, args.scenes, strict=True)}
-    model = LikelihoodModel()
-    if args.fit:
-        cat = {k: np.concatenate([d[k] for run in args.fit for d in data[run]])
-               for k in ("ratio", "peak", "right")}
-        model = fit_likelihood(cat["ratio"], cat["peak"], cat["right"])
+
+    def fitted(runs: list[Path]) -> LikelihoodModel:
+        if not runs:
+            return LikelihoodModel()
+        cat = {k: np.concatenate([d[k] for run in runs for d in data[run]]) for k in ("ratio", "peak", "right")}
+        return fit_likelihood(cat["ratio"], cat["peak"], cat["right"])
+
+    model = fitted(args.fit)
+    models = {run: fitted([r for r in args.fit if r != run]) if args.leave_one_out else model for run in data}
     report = Report("likelihood", args)
     report.data["model"] = asdict(model)
     report.note(f"likelihood model ({'fitted on ' + ', '.join(map(str, args.fit)) if args.fit else 'defaults'}): "
-          + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items()))
+          + ", ".join(f"{k}={v:.3f}" for k, v in asdict(model).items())
+          + ("; each run's table rows use the model fitted on the other --fit runs" if args.leave_one_out else ""))
 
     calib = report.table(["run", "iteration", "joints", "wrong", "ECE (model)", "ECE (run's own)", "AP 1-likelihood",
                           "AP residual", "AP 1-confidence"])
     for run, its in data.items():
         for d in its:
-            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
+            lik = models[run](np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
             wrong = ~d["right"]
             ece = calibration(lik, d["right"])[0]
             own = calibration(d["likelihood"], d["right"])[0] if np.isfinite(d["likelihood"]).any() else np.nan
@@ -140,7 +152,7 @@ def main() -> None:
             if not np.isfinite(d["peak"]).any():
                 continue
             good = d["right"] & d["visible"]
-            lik = model(np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
+            lik = models[run](np.nan_to_num(d["ratio"], nan=1.0), d["peak"])
             for t in (0.5, 0.7, 0.8, 0.9, 0.95):
                 acc = lik >= t
                 levels.add(run.name, int(d["iteration"]), t, int(acc.sum()), d["right"][acc].mean(),
