@@ -72,6 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--save-prior", type=Path, default=None, help="write the trained prior here (torch file)"
     )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar of the prior's training")
     parser.add_argument(
         "--prior-set", nargs="+", default=[], metavar="PART.FIELD=VALUE",
         help="prior settings, e.g. model.dims=256,128,64 model.bottleneck=16 training.lr=0.002 "
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         cfg.threshold = ThresholdRule(mode="fixed", value=float(args.threshold), floor=cfg.threshold.floor)
     if args.max_steps is not None:
         cfg.training.max_steps = int(args.max_steps)
+    cfg.runtime.progress_bar = not args.no_progress
     check_input(inp, cfg, "" if note is None else
                 f" ({note.split(': ', 1)[1]}: lower --trust-likelihood, or label a few frames with mbw label)")
     if note is not None:

@@ -59,7 +59,9 @@ def test_lift_round_trip(tmp_path: Path, capsys) -> None:
     before = _hashes(d)
     out = tmp_path / "out"
     assert main(["lift", "--input", str(d), "--output", str(out), *STEPS]) == 0
-    assert "accepted" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "accepted" in printed.out
+    assert "prior:" in printed.err and "step" in printed.err  # the training's progress bar
     assert _hashes(d) == before
     for k in (1, 2):
         src, dst = read_view(d / f"CAM_{k}.pkl"), read_view(out / f"CAM_{k}.pkl")
@@ -193,8 +195,9 @@ def test_dlc_predictions_without_trusted_frames_trust_their_likelihood(tmp_path:
         csvs.append(str(tmp_path / f"cam{v + 1}DLC_resnet50_x.csv"))
         write_dlc_csv(csvs[-1], W[:, v], lik[:, v], names)
     out = tmp_path / "out"
-    assert main(["lift", "--dlc", *csvs, "--output", str(out), *STEPS]) == 0
+    assert main(["lift", "--dlc", *csvs, "--output", str(out), *STEPS, "--no-progress"]) == 0
     err = capsys.readouterr().err
+    assert "prior:" not in err  # --no-progress: the note is all there is
     assert "trusting the 52 of 80 samples whose every joint has likelihood >= 0.95" in err, err
     frames = read_view(out / "CAM_1.pkl")
     assert np.isnan(frames[0]["W_GT"]).all() and np.isfinite(frames[1]["W_GT"]).all()
