@@ -4,8 +4,11 @@ Every training step of the shape prior and of the detector allocates and frees t
 few megabytes. With glibc's default settings, freed blocks of that size go back to the
 operating system (``munmap``, or a trim of the heap) and the next step maps them again, page by
 page: the page faults cost ``mbw lift`` about 10 s of system time in its 90 s (docs/benchmarks.md,
-"The allocator"). :func:`keep_freed_memory` raises glibc's mmap and trim thresholds so that the
-process keeps freed memory for its next step. Results do not change; only the system time does.
+"`mbw lift` speed: the allocator, and a shorter schedule"). :func:`keep_freed_memory` raises
+glibc's mmap and trim thresholds so that the process keeps freed memory for its next step. Results
+do not change; only the system time does. The commands that train or run networks call it first
+(:data:`mbw.cli.KEEP_FREED_MEMORY`); a long-lived process such as the labeling server does not,
+so that it gives memory back after a peak.
 """
 
 from __future__ import annotations

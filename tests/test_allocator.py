@@ -61,8 +61,12 @@ def test_off_linux_nothing_is_done(monkeypatch: pytest.MonkeyPatch) -> None:
     assert not allocator.keep_freed_memory()
 
 
-def test_every_command_sets_it(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+def test_the_commands_that_train_set_it(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+                                        tmp_path) -> None:
     calls: list[int] = []
     monkeypatch.setattr(cli, "keep_freed_memory", lambda: calls.append(1) or True)
     assert cli.main([]) == 0  # no command: the help
-    assert calls == [1]
+    assert cli.main(["export", str(tmp_path / "missing"), "--format", "slp", "--out", str(tmp_path / "x")]) == 2
+    assert calls == []  # the other commands leave the allocator alone
+    assert cli.main(["lift", "--input", str(tmp_path / "missing"), "--output", str(tmp_path / "out")]) == 2
+    assert calls == [1]  # set before the input is read

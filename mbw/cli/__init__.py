@@ -32,6 +32,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+#: the commands that train or run networks: their steps' freed memory is kept for the next step
+#: (:func:`~mbw.allocator.keep_freed_memory`); the others (the labeling server among them) leave
+#: the C allocator as it is
+KEEP_FREED_MEMORY = frozenset({"fit", "lift", "track", "predict"})
+
+
 def _available() -> dict[str, tuple[str, str]]:
     out = {}
     for name, (module, help_) in SUBCOMMANDS.items():
@@ -61,15 +67,17 @@ def _fail(message: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    keep_freed_memory()  # training steps reuse freed memory instead of page-faulting it back in
     try:
         if argv and argv[0] == "fit" and "fit" in _available():
+            keep_freed_memory()
             return importlib.import_module(SUBCOMMANDS["fit"][0]).main(argv[1:])
         parser = build_parser()
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 0
+        if args.command in KEEP_FREED_MEMORY:
+            keep_freed_memory()  # training steps reuse freed memory instead of page-faulting it back in
         return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
     except MbwError as exc:
         return _fail(str(exc))
