@@ -6,7 +6,8 @@ distortion) with 20 trusted frames (evenly spaced, 1-2 px jitter) and 30% of the
 corrupted (``benchmarks/corrupt.py``, gross regime), written as MBW-Zoo annotations. ``mbw lift``
 runs as a subprocess (train + score + write), timed wall-clock. Reported besides the time: the
 outlier AP of its ``uncertainty``, the precision of the accepted samples and the share of clean
-samples accepted, the PA-MPJPE of ``S_Pred`` (% of the shape radius) and the median error of
+samples accepted, the PA-MPJPE of ``S_Pred`` (% of the shape radius; over every frame, and over the
+frames whose every view is trusted or accepted) and the median error of
 ``W_Reprojected`` on accepted clean samples (% of the box diagonal).
 
 Usage: ``python -m benchmarks.lift_speed [--frames 1400] [--threads 2] [--json PATH] [-- EXTRA LIFT ARGS]``.
@@ -79,11 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     print(r.stdout.strip())
     report = Report("lift_speed", args)
     table = report.table(
-        ["frames", "wall s", "AP", "acc precision", "clean accepted", "PA % radius", "reproj acc clean med %"],
-        formats={"wall s": ".1f", "PA % radius": ".1f", "reproj acc clean med %": ".2f"})
+        ["frames", "wall s", "AP", "acc precision", "clean accepted", "PA % radius", "PA % radius, confident frames",
+         "reproj acc clean med %"],
+        formats={"wall s": ".1f", "PA % radius": ".1f", "PA % radius, confident frames": ".1f",
+                 "reproj acc clean med %": ".2f"})
+    sure = conf.all(1)  # frames whose every view is trusted or accepted: the 3D a user keeps
     table.add(args.frames, wall, average_precision(np.nan_to_num(unc[ev], nan=1e6), c.outlier[ev]),
               (~c.outlier[conf & ev]).mean(), conf[clean].mean(), 100 * pa_mpjpe(S_pred, S) / radius,
-              100 * np.median(err[conf & clean]))
+              100 * pa_mpjpe(S_pred[sure], S[sure]) / radius, 100 * np.median(err[conf & clean]))
     print(table.markdown())
     report.write(args.json)
     return 0
