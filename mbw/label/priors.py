@@ -22,11 +22,12 @@ if TYPE_CHECKING:
 
 def default_prior_config():
     """Settings for a prior trained while the user labels: the trusted samples only (there are
-    no candidates yet), short training, one thread."""
+    no candidates yet), short training, one thread, and its restarts one after the other (it
+    trains in a thread of the labeling server, which forks no processes)."""
     from mbw.prior import PriorConfig, PriorRuntimeConfig, PriorTrainingConfig
 
     return PriorConfig(seed=0, training=PriorTrainingConfig(candidate_weight=0.0, max_steps=600, patience=20),
-                       runtime=PriorRuntimeConfig(num_threads=1))
+                       runtime=PriorRuntimeConfig(num_threads=1, parallel_restarts=False))
 
 
 def trusted_samples(W: np.ndarray, min_view_clicks: int = 3) -> np.ndarray:

@@ -72,6 +72,11 @@ class PriorRuntimeConfig:
         score_batch: frames per inference batch.
         num_threads: torch intra-op threads while training and scoring on a CPU (None: torch's
             default). The network is tiny, so one thread is fastest; more threads only contend.
+        parallel_restarts: with several ``training.restarts`` that all train to the end
+            (``restart_steps`` None), train the restarts after the first in forked processes
+            beside it, on the CPU's other cores (Linux, on a CPU with cores to spare; elsewhere one
+            after the other). Each restart is seeded on its own, so the results are the same
+            either way (:func:`mbw.prior.parallel.train_restarts`).
     """
 
     accelerator: Accelerator = "cpu"
@@ -79,6 +84,7 @@ class PriorRuntimeConfig:
     progress_bar: bool = False
     score_batch: int = 2048
     num_threads: int | None = 1
+    parallel_restarts: bool = True
 
 
 @dataclass

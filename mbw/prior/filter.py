@@ -37,6 +37,7 @@ from mbw.filters import FilterResult, FitContext, OutlierFilter, calibrate_thres
 from mbw.models.nrsfm import NRSfMPrior
 from mbw.prior.config import Accelerator, PriorConfig, is_accelerator, min_trusted_frames_needed
 from mbw.prior.data import split_frames, training_loaders
+from mbw.prior.parallel import map_forked, spare_workers
 from mbw.prior.persistence import load_prior, save_prior
 from mbw.prior.training import PriorTraining, torch_threads, training_device
 
@@ -124,15 +125,32 @@ class ShapePriorFilter(OutlierFilter):
         if n == 1:
             return self.fit_one(W, trusted)
         early = cfg.restart_steps is not None and cfg.restart_steps < cfg.max_steps
+        workers = 0
+        if not early and rt.parallel_restarts and rt.accelerator == "cpu":
+            workers = min(n - 1, spare_workers(rt.num_threads))
         with torch_threads(rt.num_threads if rt.accelerator == "cpu" else None):
-            fits, runs = [], []
-            for r in range(n):
-                f = self if r == 0 else ShapePriorFilter(self.config)
-                runs.append(f._start(W, trusted, r, until=cfg.restart_steps if early else None))
-                fits.append(f)
+            if workers:  # restarts 1.. in forked processes while this one trains restart 0
+                run0, done = map_forked(_train_restart, [(self.config, W, trusted, r) for r in range(1, n)],
+                                        workers, rt.num_threads, lambda: self._start(W, trusted, 0))
+                fits: list[ShapePriorFilter] = [self]
+                runs: list[Any] = [run0]
+                for r, state in enumerate(done, 1):
+                    f = ShapePriorFilter(self.config)
+                    runs.append(f._start(W, trusted, r) if state is None else f._trained(state, W.shape[2]))
+                    fits.append(f)
+            else:
+                fits, runs = [], []
+                for r in range(n):
+                    f = self if r == 0 else ShapePriorFilter(self.config)
+                    runs.append(f._start(W, trusted, r, until=cfg.restart_steps if early else None))
+                    fits.append(f)
             errors = [t.best_error for t in runs]
             best = fits[int(np.argmin(errors))]
-            best._finish()
+            if best._training is None:  # trained in a child process: its best weights are in place
+                best._data = self._data
+                best._calibrate()
+            else:
+                best._finish()
         errors[best.restart] = best.val_error
         seconds = float(sum(f.train_seconds for f in fits))
         histories, steps = [t.history for t in runs], [t.step for t in runs]
@@ -189,15 +207,30 @@ class ShapePriorFilter(OutlierFilter):
 
     def _finish(self) -> ShapePriorFilter:
         """Train the started training on to its end, restore its best weights and calibrate."""
-        training, data = self._training, self._data
-        assert training is not None and data is not None
+        training = self._training
+        assert training is not None
         t0 = time.perf_counter()
         self.history = training.run().finish()
         self.train_seconds += time.perf_counter() - t0
+        self.module = training.module.cpu().eval()
+        return self._calibrate()
+
+    def _trained(self, state: dict[str, Any], num_joints: int) -> _TrainedElsewhere:
+        """Take a restart trained in another process (:func:`_train_restart`'s ``state``): its best
+        weights, history and time; what :meth:`fit` reads of a training, as that training."""
+        self.restart, self.num_views = int(state["restart"]), int(state["num_views"])
+        self.module = NRSfMPrior(num_joints, self.config.model, self.config.training)
+        self.module.load_state_dict({k: torch.from_numpy(v) for k, v in state["weights"].items()})
+        self.module.eval()
+        self.history, self.train_seconds = state["history"], float(state["train_seconds"])
+        return _TrainedElsewhere(self.history, int(state["step"]))
+
+    def _calibrate(self) -> ShapePriorFilter:
+        """The trained module's validation error, the joints' typical residuals and the threshold."""
+        assert self._data is not None and self.module is not None
         errors = [h["val_error"] for h in self.history if np.isfinite(h["val_error"])]
         self.val_error = min(errors) if errors else float("inf")  # the weights restored
-        self.module = training.module.cpu().eval()
-        W, trusted, val_f = data
+        W, trusted, val_f = self._data
         fit_res = self.score(W, calibrated=False)
         self.joint_scale = joint_scales(fit_res.residual)
         Wt = np.where(trusted[:, :, None, None], W, np.nan)
@@ -271,3 +304,26 @@ class ShapePriorFilter(OutlierFilter):
     def load(cls, path: str | os.PathLike) -> ShapePriorFilter:
         """Read a filter written by :meth:`save` (:func:`~mbw.prior.persistence.load_prior`)."""
         return load_prior(path, cls)
+
+
+class _TrainedElsewhere:
+    """What :meth:`ShapePriorFilter.fit` reads of a restart trained in a child process: its
+    validation history, steps and best validation error (as :class:`PriorTraining` has them)."""
+
+    def __init__(self, history: list[dict[str, float]], step: int) -> None:
+        self.history, self.step = history, step
+        errors = [h["val_error"] for h in history if np.isfinite(h["val_error"])]
+        self.best_error = min(errors) if errors else float("inf")
+
+
+def _train_restart(config: PriorConfig, W: np.ndarray, trusted: np.ndarray, restart: int) -> dict[str, Any]:
+    """The ``restart``-th training of :meth:`ShapePriorFilter.fit` to its end, its best weights
+    restored (run in a child process by :func:`mbw.prior.parallel.map_forked`; no progress bar,
+    no logger): what :meth:`ShapePriorFilter._trained` takes back."""
+    config = replace(config, runtime=replace(config.runtime, progress_bar=False))
+    f = ShapePriorFilter(config)
+    training = f._start(W, trusted, restart)
+    history = training.finish()
+    weights = {k: v.detach().cpu().numpy().copy() for k, v in training.module.state_dict().items()}
+    return {"restart": restart, "num_views": f.num_views, "weights": weights, "history": history,
+            "step": training.step, "train_seconds": f.train_seconds}

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mbw.label.priors import PriorService, trusted_samples
+from mbw.label.priors import PriorService, default_prior_config, trusted_samples
 from mbw.label.suggest import check_clicks, known_views, leave_one_out, propose
 from mbw.prior import PriorConfig, PriorModelConfig, PriorTrainingConfig
 
@@ -106,3 +106,9 @@ def test_prior_service_waits_for_enough_frames() -> None:
     W[:3] = 1.0
     assert trusted_samples(W).sum() == 6
     assert not svc.update(W) and svc.state == "none"
+
+
+def test_the_labeling_prior_forks_no_processes() -> None:
+    """It trains in a thread of the labeling server: its restarts one after the other."""
+    cfg = default_prior_config()
+    assert cfg.training.restarts > 1 and not cfg.runtime.parallel_restarts
