@@ -41,7 +41,8 @@ TRUST_LIKELIHOOD = 0.95
 LIFT_RESTART_STEPS = 200
 
 #: ``mbw lift``'s ``training.max_steps`` (the code's default is 4000): on the person over three
-#: seeds the same 3D and outlier AP in 35% less time (docs/benchmarks.md, "A shorter schedule")
+#: seeds the same 3D and outlier AP in a quarter to a third less time (docs/benchmarks.md, "`mbw
+#: lift` speed: the allocator, and a shorter schedule")
 LIFT_MAX_STEPS = 2500
 
 

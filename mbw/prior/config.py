@@ -76,7 +76,7 @@ class PriorRuntimeConfig:
             (``restart_steps`` None), train the restarts after the first in forked processes
             beside it, on the CPU's other cores (Linux, on a CPU with cores to spare; elsewhere one
             after the other). Each restart is seeded on its own, so the results are the same
-            either way (:func:`mbw.prior.parallel.train_restarts`).
+            either way (:func:`mbw.prior.parallel.map_forked`).
     """
 
     accelerator: Accelerator = "cpu"
