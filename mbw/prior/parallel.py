@@ -4,7 +4,11 @@ The prior trains on one torch thread (its network is too small for more to help)
 with two or more cores its restarts can train at the same time: the first in this process, the
 others in forked child processes. Each restart seeds its own initialisation and batches, so the
 results are the same as one after the other, to the bit. :func:`spare_workers` says how many
-children the CPU has room for (0 where processes are not forked: off Linux, or with one core).
+children the CPU has room for (0 where processes are not forked: off Linux, with one core, or off
+the main thread: a thread that forks while others hold locks can leave the child hung, as the
+labeling server's tests showed). A child that has not answered well after the parent's own
+training ended (:data:`WAIT_FACTOR`, :data:`WAIT_GRACE`) is stopped, and the caller trains that
+restart itself.
 """
 
 from __future__ import annotations
@@ -13,13 +17,19 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
 import torch
 
-__all__ = ["map_forked", "spare_workers"]
+__all__ = ["WAIT_FACTOR", "WAIT_GRACE", "map_forked", "spare_workers"]
+
+#: a child's answer is awaited for this many times the parent's own work, plus WAIT_GRACE seconds
+WAIT_FACTOR = 4.0
+WAIT_GRACE = 30.0
 
 
 def spare_workers(num_threads: int | None) -> int:
@@ -27,7 +37,8 @@ def spare_workers(num_threads: int | None) -> int:
     on this process's CPU cores beside its own; 0 off Linux (forking a process with torch's thread
     pools is relied on there only, as torch's DataLoader workers do)."""
     if (not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods()
-            or multiprocessing.current_process().daemon):  # a daemonic process may not have children
+            or multiprocessing.current_process().daemon  # a daemonic process may not have children
+            or threading.current_thread() is not threading.main_thread()):
         return 0
     cores = len(os.sched_getaffinity(0))
     if torch.distributed.is_available() and torch.distributed.is_initialized():
@@ -52,8 +63,9 @@ def map_forked(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers
                here: Callable[[], Any]) -> tuple[Any, list[Any]]:
     """``here()`` in this process while ``fn(*args)`` runs for each of ``calls`` in forked child
     processes, at most ``workers`` at a time (``num_threads`` torch threads each): ``here()``'s
-    result and each call's, None for a call whose child raised or died (the caller runs it again
-    itself, and meets the error there).
+    result and each call's, None for a call whose child raised, died or did not answer within
+    ``WAIT_FACTOR`` times ``here()``'s time plus ``WAIT_GRACE`` seconds (the caller runs it
+    again itself, and meets any error there).
 
     An exception in ``here()`` (Ctrl-C among them) stops the children and propagates."""
     ctx = multiprocessing.get_context("fork")
@@ -72,15 +84,20 @@ def map_forked(fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]], workers
 
     try:
         start()
+        t0 = time.monotonic()
         out = here()
+        patience = WAIT_FACTOR * (time.monotonic() - t0) + WAIT_GRACE
         while running:
-            i, proc, conn = running.pop(0)
+            i, proc, conn = running[0]
             try:
-                results[i] = conn.recv()
+                results[i] = conn.recv() if conn.poll(patience) else None  # None: no answer in time
             except (EOFError, OSError):  # the child raised or died before sending
                 results[i] = None
-            conn.close()
+            running.pop(0)
+            if proc.is_alive():
+                proc.terminate()
             proc.join()
+            conn.close()
             start()
         return out, results
     finally:

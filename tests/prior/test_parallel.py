@@ -89,6 +89,28 @@ def test_map_forked_results_and_failures() -> None:
     assert map_forked(lambda: _die(), [()], 1, 1, lambda: 1) == (1, [None])  # a child that dies: None
 
 
+def test_a_child_that_hangs_is_stopped(monkeypatch) -> None:
+    if spare_workers(1) < 1:
+        pytest.skip("needs two cores and fork (Linux)")
+    import mbw.prior.parallel as parallel
+
+    monkeypatch.setattr(parallel, "WAIT_GRACE", 1.0)
+    t0 = time.perf_counter()
+    assert map_forked(_sleep, [(60.0,)], 1, 1, lambda: "here") == ("here", [None])
+    assert time.perf_counter() - t0 < 20 and not multiprocessing.active_children()
+
+
+def test_no_forks_off_the_main_thread() -> None:
+    """A prior trained in a thread (the labeling server's) keeps its restarts in turn."""
+    import threading
+
+    seen: list[int] = []
+    t = threading.Thread(target=lambda: seen.append(spare_workers(1)))
+    t.start()
+    t.join()
+    assert seen == [0]
+
+
 def test_an_interrupt_here_stops_the_children() -> None:
     if spare_workers(1) < 1:
         pytest.skip("needs two cores and fork (Linux)")
