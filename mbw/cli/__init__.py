@@ -67,17 +67,16 @@ def _fail(message: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in KEEP_FREED_MEMORY:
+        keep_freed_memory()  # training steps reuse freed memory instead of page-faulting it back in
     try:
         if argv and argv[0] == "fit" and "fit" in _available():
-            keep_freed_memory()
             return importlib.import_module(SUBCOMMANDS["fit"][0]).main(argv[1:])
         parser = build_parser()
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
             return 0
-        if args.command in KEEP_FREED_MEMORY:
-            keep_freed_memory()  # training steps reuse freed memory instead of page-faulting it back in
         return int(importlib.import_module(SUBCOMMANDS[args.command][0]).run(args) or 0)
     except MbwError as exc:
         return _fail(str(exc))
