@@ -128,22 +128,19 @@ class ShapePriorFilter(OutlierFilter):
         workers = 0
         if not early and rt.parallel_restarts and rt.accelerator == "cpu":
             workers = min(n - 1, spare_workers(rt.num_threads))
+        until = cfg.restart_steps if early else None
         with torch_threads(rt.num_threads if rt.accelerator == "cpu" else None):
             if workers:  # restarts 1.. in forked processes while this one trains restart 0
                 run0, done = map_forked(_train_restart, [(self.config, W, trusted, r) for r in range(1, n)],
                                         workers, rt.num_threads, lambda: self._start(W, trusted, 0))
-                fits: list[ShapePriorFilter] = [self]
-                runs: list[Any] = [run0]
-                for r, state in enumerate(done, 1):
-                    f = ShapePriorFilter(self.config)
-                    runs.append(f._start(W, trusted, r) if state is None else f._trained(state, W.shape[2]))
-                    fits.append(f)
             else:
-                fits, runs = [], []
-                for r in range(n):
-                    f = self if r == 0 else ShapePriorFilter(self.config)
-                    runs.append(f._start(W, trusted, r, until=cfg.restart_steps if early else None))
-                    fits.append(f)
+                run0, done = self._start(W, trusted, 0, until=until), [None] * (n - 1)
+            fits: list[ShapePriorFilter] = [self]
+            runs: list[Any] = [run0]
+            for r, state in enumerate(done, 1):  # state None: not trained in a child, so here
+                f = ShapePriorFilter(self.config)
+                runs.append(f._start(W, trusted, r, until=until) if state is None else f._trained(state, W.shape[2]))
+                fits.append(f)
             errors = [t.best_error for t in runs]
             best = fits[int(np.argmin(errors))]
             if best._training is None:  # trained in a child process: its best weights are in place
@@ -228,8 +225,7 @@ class ShapePriorFilter(OutlierFilter):
     def _calibrate(self) -> ShapePriorFilter:
         """The trained module's validation error, the joints' typical residuals and the threshold."""
         assert self._data is not None and self.module is not None
-        errors = [h["val_error"] for h in self.history if np.isfinite(h["val_error"])]
-        self.val_error = min(errors) if errors else float("inf")  # the weights restored
+        self.val_error = _best_error(self.history)  # the weights restored
         W, trusted, val_f = self._data
         fit_res = self.score(W, calibrated=False)
         self.joint_scale = joint_scales(fit_res.residual)
@@ -311,9 +307,14 @@ class _TrainedElsewhere:
     validation history, steps and best validation error (as :class:`PriorTraining` has them)."""
 
     def __init__(self, history: list[dict[str, float]], step: int) -> None:
-        self.history, self.step = history, step
-        errors = [h["val_error"] for h in history if np.isfinite(h["val_error"])]
-        self.best_error = min(errors) if errors else float("inf")
+        self.history, self.step, self.best_error = history, step, _best_error(history)
+
+
+def _best_error(history: list[dict[str, float]]) -> float:
+    """The lowest finite validation error of a training's history (inf without one): the one
+    whose weights :class:`~mbw.best_weights.BestWeights` kept."""
+    errors = [h["val_error"] for h in history if np.isfinite(h["val_error"])]
+    return min(errors) if errors else float("inf")
 
 
 def _train_restart(config: PriorConfig, W: np.ndarray, trusted: np.ndarray, restart: int) -> dict[str, Any]:
